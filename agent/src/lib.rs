@@ -1,0 +1,8 @@
+//! The onboard agent of aos-sar.
+//!
+//! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
+//!
+//! Integration, detection, planning, the autopilot link and the simulator arrive with their
+//! issues (see the workspace README).
+
+pub mod report;

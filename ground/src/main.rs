@@ -1,0 +1,99 @@
+//! `aos-ground`: the ground station's command line.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use proto::Direction;
+use proto::wire::MissionKey;
+use std::io::{BufRead, Write};
+
+#[derive(Parser)]
+#[command(name = "aos-ground", version, about = "aos-sar ground station: receive, store and show what the drone finds")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Dir {
+    /// Drone to ground.
+    Downlink,
+    /// Ground to drone.
+    Uplink,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Open hex packets (one per line, from --input or stdin) with the mission key and print one
+    /// JSON line each: the decoded message, or why it was rejected; a summary goes to stderr.
+    Inspect {
+        /// Mission key, 64 hex digits.
+        #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
+        key: String,
+        /// Which way the packets travelled.
+        #[arg(long, value_enum, default_value_t = Dir::Downlink)]
+        direction: Dir,
+        /// File of hex packets; stdin when absent.
+        #[arg(long)]
+        input: Option<std::path::PathBuf>,
+    },
+}
+
+fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.downcast_ref::<std::io::Error>().is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) => {
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Inspect { key, direction, input } => {
+            let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
+            let direction = match direction {
+                Dir::Downlink => Direction::Downlink,
+                Dir::Uplink => Direction::Uplink,
+            };
+            let reader: Box<dyn BufRead> = match &input {
+                Some(p) => Box::new(std::io::BufReader::new(
+                    std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?,
+                )),
+                None => Box::new(std::io::stdin().lock()),
+            };
+            let mut inspector = ground::inspect::Inspector::new(&key, direction);
+            let mut out = std::io::stdout().lock();
+            for line in reader.lines() {
+                let line = line.context("reading packets")?;
+                if line.trim().is_empty() {
+                    continue;
+                }
+                serde_json::to_writer(&mut out, &inspector.inspect_hex(&line))?;
+                writeln!(out)?;
+            }
+            let r = inspector.rejected();
+            eprintln!(
+                "accepted {} rejected {} (forged {}, replayed {}, truncated {}, oversize {}, unknown version {}, unknown kind {}, wrong direction {}, malformed {})",
+                inspector.accepted(),
+                r.total(),
+                r.forged,
+                r.replayed,
+                r.truncated,
+                r.oversize,
+                r.unknown_version,
+                r.unknown_kind,
+                r.wrong_direction,
+                r.malformed
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Installs what aos-sar needs on a fresh Debian machine, skipping whatever is already there.
+# Safe to run again and again. Writes target/aos-env.sh with the environment the project uses.
+#
+#   scripts/setup.sh            everything (Rust targets, Debian packages, ONNX Runtime, Leaflet)
+#
+# Environment: AOS_SKIP_APT=1 skips Debian packages (for machines without root).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# --- Rust: the wasm32 target for the web UI, rustfmt and clippy for the checks.
+if ! rustup target list --installed | grep -qx wasm32-unknown-unknown; then
+  log "adding rustup target wasm32-unknown-unknown"
+  rustup target add wasm32-unknown-unknown
+fi
+for c in rustfmt clippy; do
+  if ! rustup component list --installed | grep -q "^$c"; then
+    log "adding rustup component $c"
+    rustup component add "$c"
+  fi
+done
+
+# --- Debian packages (none needed by the current crates beyond the base image; later features
+# add theirs here: mesa-vulkan-drivers for wgpu on lavapipe, chromium for browser tests).
+APT_PACKAGES=(pkg-config)
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ] && [ -z "${AOS_SKIP_APT:-}" ]; then
+  log "installing Debian packages: ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+# --- ONNX Runtime shared library from the PyPI wheel (ort loads it at run time).
+ORT_VERSION=1.31.1
+venv="$root/.venv"
+ort_lib() { ls "$venv"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n1; }
+if [ -z "$(ort_lib)" ]; then
+  log "installing onnxruntime==$ORT_VERSION into .venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q --disable-pip-version-check "onnxruntime==$ORT_VERSION"
+fi
+ORT_DYLIB_PATH=$(ort_lib)
+[ -n "$ORT_DYLIB_PATH" ] || { echo "setup: onnxruntime wheel has no libonnxruntime.so" >&2; exit 1; }
+
+# --- Leaflet from the npm registry, bundled by the ground server (no CDN).
+LEAFLET_VERSION=1.9.4
+vendor="$root/web/vendor/leaflet"
+if [ ! -f "$vendor/leaflet.js" ] || [ "$(cat "$vendor/VERSION" 2>/dev/null)" != "$LEAFLET_VERSION" ]; then
+  log "fetching leaflet@$LEAFLET_VERSION from the npm registry"
+  tmp=$(mktemp -d)
+  (cd "$tmp" && npm pack --silent "leaflet@$LEAFLET_VERSION" >/dev/null && tar xzf leaflet-*.tgz)
+  rm -rf "$vendor" && mkdir -p "$vendor"
+  cp -r "$tmp/package/dist/." "$vendor/"
+  echo "$LEAFLET_VERSION" > "$vendor/VERSION"
+  rm -rf "$tmp"
+fi
+
+mkdir -p target
+cat > target/aos-env.sh <<ENV
+# Written by scripts/setup.sh
+export ORT_DYLIB_PATH="$ORT_DYLIB_PATH"
+export AOS_LEAFLET_DIR="$vendor"
+export XDG_RUNTIME_DIR="\${XDG_RUNTIME_DIR:-/tmp}"
+ENV
+log "ready (ORT_DYLIB_PATH=$ORT_DYLIB_PATH)"

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The whole test suite, as CI runs it: setup, formatting, lints (host and wasm32), the wasm32
+# build of the web UI, then every test of the workspace.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+# shellcheck source=/dev/null
+source target/aos-env.sh
+set -x
+cargo fmt --all -- --check
+cargo clippy --workspace --all-targets --locked -- -D warnings
+cargo clippy -p aos-web --target wasm32-unknown-unknown --locked -- -D warnings
+cargo build -p aos-web --target wasm32-unknown-unknown --locked
+cargo test --workspace --locked
