@@ -5,4 +5,7 @@
 //! Integration, detection, planning, the autopilot link and the simulator arrive with their
 //! issues (see the workspace README).
 
+pub mod dem;
+pub mod pose;
 pub mod report;
+pub mod sim;

@@ -14,7 +14,28 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+enum SimCommand {
+    /// Render one flight of a scene: frames and poses in the AOS folder format, true poses and
+    /// ground truth (see `agent::sim::output`).
+    Render {
+        /// Scene description (TOML); `aos-agent sim example-scene` prints a documented one.
+        #[arg(long)]
+        scene: std::path::PathBuf,
+        /// Output folder (created; existing files are overwritten).
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
+    /// Print a documented example scene to stdout.
+    ExampleScene,
+}
+
+#[derive(Subcommand)]
 enum Command {
+    /// The simulator: procedural forest, thermal camera, pose errors.
+    Sim {
+        #[command(subcommand)]
+        command: SimCommand,
+    },
     /// Print a fresh random 256-bit mission key (64 hex digits) for the agent and the ground.
     Keygen,
     /// Print the sealed downlink packets of a scripted detection (first sighting, thumbnail,
@@ -53,6 +74,8 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Sim { command: SimCommand::ExampleScene } => print!("{}", agent::sim::EXAMPLE_SCENE),
+        Command::Sim { command: SimCommand::Render { scene, out } } => sim_render(&scene, &out)?,
         Command::Keygen => {
             let key: [u8; 32] = rand::random();
             println!("{}", MissionKey::from_bytes(key).to_hex());
@@ -68,5 +91,40 @@ fn run(cli: Cli) -> Result<()> {
             tracing::info!(packets = packets.len(), next_seq = sealer.next_seq(), "sealed");
         }
     }
+    Ok(())
+}
+
+fn sim_render(scene: &std::path::Path, out: &std::path::Path) -> Result<()> {
+    use agent::sim::{SceneConfig, World, output};
+    let text = std::fs::read_to_string(scene).with_context(|| format!("cannot read scene {}", scene.display()))?;
+    let cfg = SceneConfig::from_toml(&text)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("scene {}", scene.display()))?;
+    let started = std::time::Instant::now();
+    let world = World::generate(&cfg)?;
+    let generated = started.elapsed();
+    let frames = (cfg.flight.length_m / (cfg.flight.speed_mps * cfg.flight.frame_interval_s) + 1e-9).floor() as u64 + 1;
+    let bar = indicatif::ProgressBar::new(frames).with_style(
+        indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} frames ({per_sec}, eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("rendering");
+    let mut flight = output::render_flight(&cfg, &world, &|| bar.inc(1));
+    bar.finish_and_clear();
+    output::write_flight(&cfg, &mut flight, out)?;
+    let occl: f64 =
+        flight.truth.frames.iter().map(|f| f.occlusion).sum::<f64>() / flight.truth.frames.len().max(1) as f64;
+    let persons = world.objects.iter().filter(|o| o.kind == agent::sim::scene::ObjectKind::Person).count();
+    println!(
+        "{} frames -> {} (world {:.2} s, {} occluders, {} persons; mean single-frame occlusion {:.0} %; total {:.2} s)",
+        flight.images.len(),
+        out.display(),
+        generated.as_secs_f64(),
+        world.splats.splats.len(),
+        persons,
+        occl * 100.0,
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }

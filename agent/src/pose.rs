@@ -1,0 +1,144 @@
+//! Camera poses and the pinhole model, with the AOS `M3x4` convention converted at the edge.
+//!
+//! Inside: the mission ENU frame (x east, y north, z up); a camera pose is the camera-to-world
+//! `Isometry3`, the camera frame being computer-vision style (x right, y down, z forward).
+//! AOS files: world x = east, y = south, z = down, and `M3x4 = [R|t]` maps world to camera.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+/// ENU <-> AOS world: flip y and z.
+fn flip() -> Matrix3<f64> {
+    Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))
+}
+
+/// Camera-to-world pose in the mission frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraPose(pub Isometry3<f64>);
+
+impl CameraPose {
+    /// A camera at `position` looking straight down, the image's up (-y) pointing along
+    /// `heading` (radians clockwise from north), then tilted by small `roll` and `pitch`.
+    pub fn nadir(position: Vector3<f64>, heading: f64, roll: f64, pitch: f64) -> CameraPose {
+        // Camera axes at heading 0: x east, y south, z down.
+        let base = Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0));
+        let yaw = Rotation3::from_axis_angle(&Vector3::z_axis(), -heading);
+        let tilt = Rotation3::from_euler_angles(roll, pitch, 0.0);
+        let r = yaw * base * tilt;
+        CameraPose(Isometry3::from_parts(Translation3::from(position), UnitQuaternion::from_rotation_matrix(&r)))
+    }
+
+    pub fn position(&self) -> Vector3<f64> {
+        self.0.translation.vector
+    }
+
+    /// The AOS world-to-camera `[R|t]`, rows of 4.
+    pub fn to_aos_m3x4(&self) -> [[f64; 4]; 3] {
+        let r_cw = self.0.rotation.to_rotation_matrix().into_inner();
+        let r = r_cw.transpose() * flip();
+        let t = -(r_cw.transpose() * self.position());
+        let mut m = [[0.0; 4]; 3];
+        for (i, row) in m.iter_mut().enumerate() {
+            *row = [r[(i, 0)], r[(i, 1)], r[(i, 2)], t[i]];
+        }
+        m
+    }
+
+    /// From an AOS `M3x4`; the rotation is re-orthonormalised (files carry 9 digits).
+    pub fn from_aos_m3x4(m: &[[f64; 4]; 3]) -> CameraPose {
+        let r = Matrix3::from_fn(|i, j| m[i][j]);
+        let t = Vector3::new(m[0][3], m[1][3], m[2][3]);
+        // p_cam = R p_aos + t = R F p_enu + t  =>  R_cw = (R F)^T, c = -R_cw t.
+        let r_wc = r * flip();
+        let rot = UnitQuaternion::from_matrix(&r_wc.transpose());
+        let c = -(rot * t);
+        CameraPose(Isometry3::from_parts(Translation3::from(c), rot))
+    }
+
+    /// World point into camera coordinates.
+    #[inline]
+    pub fn to_camera(&self, p: &Point3<f64>) -> Point3<f64> {
+        self.0.inverse_transform_point(p)
+    }
+}
+
+/// Square pinhole camera after undistortion: fx = fy = size / f_factor, principal point at the
+/// centre; fov = 2 atan(f_factor / 2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pinhole {
+    pub size: u32,
+    pub f_factor: f64,
+}
+
+impl Pinhole {
+    /// The authors' FLIR Vue Pro after undistortion: 512 px, 50.815 degrees.
+    pub const FLIR_VUE_PRO: Pinhole = Pinhole { size: 512, f_factor: 0.95 };
+
+    pub fn focal(&self) -> f64 {
+        f64::from(self.size) / self.f_factor
+    }
+
+    pub fn fov(&self) -> f64 {
+        2.0 * (self.f_factor / 2.0).atan()
+    }
+
+    /// Pixel coordinates (u right, v down; pixel i spans [i, i+1)) of a camera-frame point in
+    /// front of the camera.
+    #[inline]
+    pub fn project(&self, p: &Point3<f64>) -> Option<(f64, f64)> {
+        if p.z <= 1e-6 {
+            return None;
+        }
+        let (f, c) = (self.focal(), f64::from(self.size) / 2.0);
+        Some((c + f * p.x / p.z, c + f * p.y / p.z))
+    }
+
+    /// Camera-frame direction (unnormalised, z = 1) through pixel coordinates (u, v).
+    #[inline]
+    pub fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        let (f, c) = (self.focal(), f64::from(self.size) / 2.0);
+        Vector3::new((u - c) / f, (v - c) / f, 1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fov_matches_the_data_readme() {
+        assert!((Pinhole::FLIR_VUE_PRO.fov().to_degrees() - 50.815436).abs() < 1e-5);
+        assert!((Pinhole { size: 512, f_factor: 0.79 }.fov().to_degrees() - 43.108040).abs() < 1e-5);
+    }
+
+    #[test]
+    fn nadir_camera_sees_north_up() {
+        let cam = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), 0.0, 0.0, 0.0);
+        let pin = Pinhole::FLIR_VUE_PRO;
+        let (u, v) = pin.project(&cam.to_camera(&Point3::new(0.0, 0.0, 0.0))).unwrap();
+        assert!((u - 256.0).abs() < 1e-9 && (v - 256.0).abs() < 1e-9);
+        let (u, v) = pin.project(&cam.to_camera(&Point3::new(5.0, 10.0, 0.0))).unwrap();
+        assert!(u > 256.0 && v < 256.0, "east is right, north is up: {u} {v}");
+        // Heading east: north now points left in the image.
+        let east = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+        let (u, _) = pin.project(&east.to_camera(&Point3::new(0.0, 10.0, 0.0))).unwrap();
+        assert!(u < 256.0, "{u}");
+    }
+
+    #[test]
+    fn aos_round_trip_and_real_f6_pose() {
+        let cam = CameraPose::nadir(Vector3::new(12.0, -3.0, 35.0), 0.7, 0.02, -0.03);
+        let back = CameraPose::from_aos_m3x4(&cam.to_aos_m3x4());
+        assert!((back.position() - cam.position()).norm() < 1e-9);
+        assert!(back.0.rotation.angle_to(&cam.0.rotation) < 1e-9);
+        // F6 line 1, first frame: ~35.7 m above the z = 0 ground plane, looking down.
+        let m = [
+            [-0.830037475, -0.556614637, -0.034899503, 14.7259197],
+            [0.556932628, -0.823961854, -0.104464792, 7.62598944],
+            [0.0293907747, -0.106146365, 0.993916094, 35.677639],
+        ];
+        let f6 = CameraPose::from_aos_m3x4(&m);
+        assert!((f6.position().z - 35.0).abs() < 1.5, "{:?}", f6.position());
+        let down = f6.0.rotation * Vector3::z();
+        assert!(down.z < -0.99, "optical axis points down: {down:?}");
+    }
+}
