@@ -6,6 +6,9 @@
 //! issues (see the workspace README).
 
 pub mod dem;
+pub mod integrate;
 pub mod pose;
+pub mod preprocess;
+pub mod replay;
 pub mod report;
 pub mod sim;

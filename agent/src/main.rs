@@ -1,7 +1,7 @@
 //! `aos-agent`: the onboard agent's command line.
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use proto::wire::{MissionKey, Sealer};
 use proto::{Direction, DroneId};
 use std::io::Write;
@@ -29,8 +29,61 @@ enum SimCommand {
     ExampleScene,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum Camera {
+    /// FLIR Vue Pro 640x512 16-bit TIFF (F0, F6), f_factor 0.95.
+    FlirVuePro,
+    /// HDMI frame grabber 640x480 RGB (open_field), f_factor 0.79.
+    HdmiGrabber,
+    /// Already undistorted square frames.
+    Undistorted,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Norm {
+    None,
+    Mean,
+    Median,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// Folder of the frames named in the pose file.
+    #[arg(long)]
+    images: std::path::PathBuf,
+    /// AOS pose file ({"images": [{"imagefile", "M3x4"}]}).
+    #[arg(long)]
+    poses: std::path::PathBuf,
+    #[arg(long, value_enum, default_value_t = Camera::FlirVuePro)]
+    camera: Camera,
+    /// Square pinhole f_factor of the integral (default: the camera's own).
+    #[arg(long)]
+    f_factor: Option<f64>,
+    /// Frames per window; windows slide by one frame. Default: all frames in one window.
+    #[arg(long)]
+    window: Option<usize>,
+    /// Virtual camera: `center` (frame (N-1)/2 in time) or a 0-based index within the window.
+    #[arg(long, default_value = "center")]
+    r#virtual: String,
+    /// Focal plane at this AOS z (z points down: a plane 280 m up is -280).
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "dem")]
+    plane: Option<f64>,
+    /// Focal surface from a DEM (GeoTIFF with dem_info.json beside it, or an AOS .obj mesh).
+    #[arg(long)]
+    dem: Option<std::path::PathBuf>,
+    /// Per-frame normalisation before integrating.
+    #[arg(long, value_enum, default_value_t = Norm::None)]
+    normalise: Norm,
+    /// Output folder for integral-<K>.png and integral-<K>.json.
+    #[arg(long)]
+    out: std::path::PathBuf,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Integrate a recorded flight (AOS folder layout) into integral images, window by window.
+    /// K in integral-<K> is the 1-based index, in time order, of the window's last frame.
+    Replay(ReplayArgs),
     /// The simulator: procedural forest, thermal camera, pose errors.
     Sim {
         #[command(subcommand)]
@@ -74,6 +127,7 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Replay(args) => replay(&args)?,
         Command::Sim { command: SimCommand::ExampleScene } => print!("{}", agent::sim::EXAMPLE_SCENE),
         Command::Sim { command: SimCommand::Render { scene, out } } => sim_render(&scene, &out)?,
         Command::Keygen => {
@@ -126,5 +180,55 @@ fn sim_render(scene: &std::path::Path, out: &std::path::Path) -> Result<()> {
         occl * 100.0,
         started.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+fn replay(a: &ReplayArgs) -> Result<()> {
+    use agent::preprocess::{CameraModel, Normalise, Preprocessor};
+    use agent::replay::{Recording, VirtualChoice, surface_from_args};
+    let model = match a.camera {
+        Camera::FlirVuePro => CameraModel::FlirVuePro,
+        Camera::HdmiGrabber => CameraModel::HdmiGrabber,
+        Camera::Undistorted => CameraModel::Undistorted,
+    };
+    let normalise = match a.normalise {
+        Norm::None => Normalise::None,
+        Norm::Mean => Normalise::Mean,
+        Norm::Median => Normalise::Median,
+    };
+    let f_factor = a.f_factor.unwrap_or(model.default_f_factor());
+    if !(0.05..5.0).contains(&f_factor) {
+        anyhow::bail!("--f-factor {f_factor} must be between 0.05 and 5");
+    }
+    let choice = match a.r#virtual.as_str() {
+        "center" | "centre" => VirtualChoice::Centre,
+        s => VirtualChoice::Index(s.parse().with_context(|| format!("--virtual {s}: expected `center` or an index"))?),
+    };
+    let surface = surface_from_args(a.plane, a.dem.as_deref(), None)?;
+    let pre = Preprocessor::new(model, agent::pose::Pinhole { size: 512, f_factor }, normalise);
+    let rec = Recording::load(&a.images, &a.poses, &pre)?;
+    let n = rec.frames.len();
+    let w = a.window.unwrap_or(n);
+    if w == 0 || w > n {
+        anyhow::bail!("--window {w}: the pose file has {n} frames");
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let bar = indicatif::ProgressBar::new((n - w + 1) as u64).with_style(
+        indicatif::ProgressStyle::with_template("integrating [{bar:40}] {pos}/{len} windows").expect("template"),
+    );
+    for end in w..=n {
+        let (integral, report) = rec.integrate(end - w..end, choice, &surface)?;
+        let png = a.out.join(format!("integral-{end}.png"));
+        image::GrayImage::from_raw(512, 512, integral.to_u8())
+            .context("integral size")?
+            .save(&png)
+            .with_context(|| format!("cannot write {}", png.display()))?;
+        let json = a.out.join(format!("integral-{end}.json"));
+        std::fs::write(&json, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("cannot write {}", json.display()))?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    println!("{} window(s) of {w} frames -> {} ({})", n - w + 1, a.out.display(), surface.describe());
     Ok(())
 }

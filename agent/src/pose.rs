@@ -49,7 +49,15 @@ impl CameraPose {
         let t = Vector3::new(m[0][3], m[1][3], m[2][3]);
         // p_cam = R p_aos + t = R F p_enu + t  =>  R_cw = (R F)^T, c = -R_cw t.
         let r_wc = r * flip();
-        let rot = UnitQuaternion::from_matrix(&r_wc.transpose());
+        // Nearest rotation by SVD (nalgebra's iterative `from_matrix` starts at the identity and
+        // can settle on a wrong rotation for the near-180-degree flips a nadir camera has).
+        let svd = r_wc.transpose().svd(true, true);
+        let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
+        let mut ortho = u * vt;
+        if ortho.determinant() < 0.0 {
+            ortho = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0)) * vt;
+        }
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(ortho));
         let c = -(rot * t);
         CameraPose(Isometry3::from_parts(Translation3::from(c), rot))
     }
@@ -140,5 +148,25 @@ mod tests {
         assert!((f6.position().z - 35.0).abs() < 1.5, "{:?}", f6.position());
         let down = f6.0.rotation * Vector3::z();
         assert!(down.z < -0.99, "optical axis points down: {down:?}");
+        // open_field, K = 45, first entry: 312 m up (AOS z = -312), heading about 6 degrees.
+        let of = [
+            [0.9945218953682733, -0.10452846326765342, -0.0, -3.1725731711559653],
+            [0.10452846326765342, 0.9945218953682733, 0.0, 14.66177421312209],
+            [0.0, -0.0, 1.0, 312.23864195287615],
+        ];
+        let p = CameraPose::from_aos_m3x4(&of);
+        assert!((p.position().z - 312.2386).abs() < 1e-3, "{:?}", p.position());
+        // c_aos = -R^T t = (-1.62, -14.91, -312.24); ENU flips y and z.
+        assert!(
+            (p.position().x - 1.6226).abs() < 1e-3 && (p.position().y - 14.9131).abs() < 1e-3,
+            "{:?}",
+            p.position()
+        );
+        let back = p.to_aos_m3x4();
+        for (r, row) in back.iter().enumerate() {
+            for (c, v) in row.iter().enumerate() {
+                assert!((v - of[r][c]).abs() < 1e-9, "M3x4[{r}][{c}] {v} vs {}", of[r][c]);
+            }
+        }
     }
 }

@@ -1,0 +1,213 @@
+//! Replay of recorded flights in the AOS folder layouts of `../shared/data` (open_field, F0,
+//! the cvlab F6 line): pose files, frames, windows, integral images.
+
+use crate::dem::Dem;
+use crate::integrate::{FocalSurface, Integral, VirtualView, integrate};
+use crate::pose::{CameraPose, Pinhole};
+use crate::preprocess::{Frame, Preprocessor};
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A number that some pose files write as a string.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(untagged)]
+enum Num {
+    F(f64),
+    S(#[serde(deserialize_with = "de_str")] f64),
+}
+
+fn de_str<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    let s = String::deserialize(d)?;
+    s.trim().parse().map_err(serde::de::Error::custom)
+}
+
+#[derive(Debug, Deserialize)]
+struct RawEntry {
+    imagefile: String,
+    #[serde(rename = "M3x4")]
+    m3x4: Vec<Vec<Num>>,
+}
+
+#[derive(Debug, Deserialize)]
+struct RawPoses {
+    images: Vec<RawEntry>,
+}
+
+/// One frame of a pose file.
+#[derive(Debug, Clone)]
+pub struct PoseEntry {
+    pub imagefile: String,
+    pub pose: CameraPose,
+}
+
+/// Reads an AOS pose file (numbers or numeric strings).
+pub fn read_poses(path: &Path) -> Result<Vec<PoseEntry>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read poses {}", path.display()))?;
+    let raw: RawPoses =
+        serde_json::from_str(&text).with_context(|| format!("{} is not an AOS pose file", path.display()))?;
+    raw.images
+        .into_iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let v = |r: usize, c: usize| match e.m3x4.get(r).and_then(|row| row.get(c)) {
+                Some(Num::F(x) | Num::S(x)) => Ok(*x),
+                None => bail!("{}: entry {i} ({}) has no M3x4[{r}][{c}]", path.display(), e.imagefile),
+            };
+            let mut m = [[0.0; 4]; 3];
+            for (r, row) in m.iter_mut().enumerate() {
+                for (c, x) in row.iter_mut().enumerate() {
+                    *x = v(r, c)?;
+                }
+            }
+            Ok(PoseEntry { imagefile: e.imagefile, pose: CameraPose::from_aos_m3x4(&m) })
+        })
+        .collect()
+}
+
+/// Finds the image a pose entry names: as written, or with `.png` for `.tiff` (F0, open_field).
+pub fn resolve_image(dir: &Path, name: &str) -> Result<PathBuf> {
+    let p = dir.join(name);
+    if p.exists() {
+        return Ok(p);
+    }
+    let stem = Path::new(name).file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+    for ext in ["png", "tiff", "tif"] {
+        let q = dir.join(format!("{stem}.{ext}"));
+        if q.exists() {
+            return Ok(q);
+        }
+    }
+    bail!("image {name} named in the pose file is not in {}", dir.display())
+}
+
+/// Frames in time order: by the number in the file name where every name has one (open_field's
+/// ring-buffer files), else by name (timestamps), else as listed.
+pub fn time_order(entries: &[PoseEntry]) -> Vec<usize> {
+    let num = |s: &str| -> Option<u64> { Path::new(s).file_stem()?.to_str()?.parse().ok() };
+    let mut idx: Vec<usize> = (0..entries.len()).collect();
+    if entries.iter().all(|e| num(&e.imagefile).is_some()) {
+        idx.sort_by_key(|i| num(&entries[*i].imagefile));
+    } else {
+        idx.sort_by(|a, b| entries[*a].imagefile.cmp(&entries[*b].imagefile));
+    }
+    idx
+}
+
+/// Which frame of a window is the virtual camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VirtualChoice {
+    /// The frame in the middle in time, index (N - 1) / 2, as the AOS onboard code picks it.
+    Centre,
+    /// This index (0-based, time order) within the window.
+    Index(usize),
+}
+
+/// Metadata written next to each integral.
+#[derive(Debug, Serialize)]
+pub struct WindowReport {
+    pub window: usize,
+    pub frames: usize,
+    pub images: Vec<String>,
+    pub virtual_image: String,
+    #[serde(rename = "virtual_M3x4")]
+    pub virtual_m3x4: [[f64; 4]; 3],
+    pub focal_surface: String,
+    pub valid_fraction: f64,
+}
+
+/// A loaded recording: frames in time order with poses.
+#[derive(Debug)]
+pub struct Recording {
+    pub names: Vec<String>,
+    pub frames: Vec<Frame>,
+    pub poses: Vec<CameraPose>,
+    pub pin: Pinhole,
+}
+
+impl Recording {
+    /// Loads every frame of a pose file (in parallel), in time order.
+    pub fn load(images: &Path, poses: &Path, pre: &Preprocessor) -> Result<Recording> {
+        let entries = read_poses(poses)?;
+        if entries.is_empty() {
+            bail!("{} lists no frames", poses.display());
+        }
+        let order = time_order(&entries);
+        let frames: Vec<Frame> = order
+            .par_iter()
+            .map(|i| pre.load(&resolve_image(images, &entries[*i].imagefile)?))
+            .collect::<Result<_>>()?;
+        Ok(Recording {
+            names: order.iter().map(|i| entries[*i].imagefile.clone()).collect(),
+            poses: order.iter().map(|i| entries[*i].pose).collect(),
+            frames,
+            pin: pre.out,
+        })
+    }
+
+    /// Integrates frames `range` with the chosen virtual camera on `surface`.
+    pub fn integrate(
+        &self,
+        range: std::ops::Range<usize>,
+        choice: VirtualChoice,
+        surface: &FocalSurface,
+    ) -> Result<(Integral, WindowReport)> {
+        let n = range.len();
+        let v = match choice {
+            VirtualChoice::Centre => (n.max(1) - 1) / 2,
+            VirtualChoice::Index(i) if i < n => i,
+            VirtualChoice::Index(i) => bail!("--virtual {i} is outside a window of {n} frames"),
+        };
+        let vpose = self.poses[range.start + v];
+        let view = VirtualView::new(vpose, self.pin, surface);
+        let pairs: Vec<(&Frame, &CameraPose)> = range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
+        let integral = integrate(&view, &pairs, &self.pin);
+        let report = WindowReport {
+            window: range.end,
+            frames: n,
+            images: self.names[range.clone()].to_vec(),
+            virtual_image: self.names[range.start + v].clone(),
+            virtual_m3x4: vpose.to_aos_m3x4(),
+            focal_surface: surface.describe(),
+            valid_fraction: integral.valid_fraction(),
+        };
+        Ok((integral, report))
+    }
+}
+
+/// A focal surface from the command line: a plane at AOS `z` (down, so height = -z), or a DEM.
+pub fn surface_from_args(
+    plane_z_aos: Option<f64>,
+    dem: Option<&Path>,
+    dem_centre: Option<(f64, f64)>,
+) -> Result<FocalSurface> {
+    match (plane_z_aos, dem) {
+        (Some(_), Some(_)) => bail!("give either --plane or --dem, not both"),
+        (Some(z), None) => Ok(FocalSurface::Plane(-z)),
+        (None, Some(path)) => {
+            let d = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
+                Dem::from_obj(path, 0.5)?
+            } else {
+                let centre = match dem_centre {
+                    Some(c) => c,
+                    None => dem_centre_from_info(path)?,
+                };
+                Dem::from_geotiff(path, centre)?
+            };
+            Ok(FocalSurface::Dem(std::sync::Arc::new(d)))
+        }
+        (None, None) => Ok(FocalSurface::Plane(0.0)),
+    }
+}
+
+/// The AOS `dem_info.json` beside a DEM gives the centre the poses are relative to.
+fn dem_centre_from_info(dem: &Path) -> Result<(f64, f64)> {
+    let info = dem.with_file_name("dem_info.json");
+    let text = std::fs::read_to_string(&info)
+        .with_context(|| format!("no --dem-centre given and cannot read {}", info.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", info.display()))?;
+    let c = v["centerGKM31"].as_array().filter(|a| a.len() >= 2).context("dem_info.json has no centerGKM31")?;
+    Ok((c[0].as_f64().context("centerGKM31")?, c[1].as_f64().context("centerGKM31")?))
+}
