@@ -100,15 +100,49 @@ impl VirtualView {
     pub fn new(pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> VirtualView {
         let n = pin.size as usize;
         let c = pose.position();
+        let exact = |u: f64, v: f64| surface.intersect(&c, &(pose.0.rotation * pin.ray(u, v)));
         let mut points = vec![Vector3::repeat(f32::NAN); n * n];
-        points.par_chunks_mut(n).enumerate().for_each(|(j, row)| {
-            for (i, p) in row.iter_mut().enumerate() {
-                let d = pose.0.rotation * pin.ray(i as f64 + 0.5, j as f64 + 0.5);
-                if let Some(w) = surface.intersect(&c, &d) {
-                    *p = w.cast();
+        match surface {
+            FocalSurface::Plane(_) => points.par_chunks_mut(n).enumerate().for_each(|(j, row)| {
+                for (i, p) in row.iter_mut().enumerate() {
+                    if let Some(w) = exact(i as f64 + 0.5, j as f64 + 0.5) {
+                        *p = w.cast();
+                    }
                 }
+            }),
+            FocalSurface::Dem(_) => {
+                // Exact ray-DEM intersections every STEP pixels, bilinear in between: the DEM
+                // is smooth at that scale (STEP pixels are ~25 cm at 35 m), and it saves 15 of
+                // every 16 iterative intersections.
+                const STEP: usize = 4;
+                let m = n / STEP + 1;
+                let lattice: Vec<Option<Vector3<f64>>> = (0..m * m)
+                    .into_par_iter()
+                    .map(|k| exact(((k % m) * STEP) as f64 + 0.5, ((k / m) * STEP) as f64 + 0.5))
+                    .collect();
+                points.par_chunks_mut(n).enumerate().for_each(|(j, row)| {
+                    let (lj, fy) = (j / STEP, (j % STEP) as f64 / STEP as f64);
+                    let lj1 = (lj + 1).min(m - 1);
+                    for (i, p) in row.iter_mut().enumerate() {
+                        let (li, fx) = (i / STEP, (i % STEP) as f64 / STEP as f64);
+                        let li1 = (li + 1).min(m - 1);
+                        let q = [
+                            lattice[lj * m + li],
+                            lattice[lj * m + li1],
+                            lattice[lj1 * m + li],
+                            lattice[lj1 * m + li1],
+                        ];
+                        *p = match q {
+                            [Some(a), Some(b), Some(cc), Some(d)] => {
+                                ((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (cc * (1.0 - fx) + d * fx) * fy).cast()
+                            }
+                            // Near the DEM's edge or no-data: fall back to the exact ray.
+                            _ => exact(i as f64 + 0.5, j as f64 + 0.5).map_or(Vector3::repeat(f32::NAN), |w| w.cast()),
+                        };
+                    }
+                });
             }
-        });
+        }
         VirtualView { pose, pin, points }
     }
 }
@@ -156,17 +190,12 @@ impl Accumulator {
     /// Adds one frame (no allocation).
     pub fn add(&mut self, view: &VirtualView, frame: &Frame, pose: &CameraPose, pin: &Pinhole) {
         let pr = Projector::new(pose, pin);
-        let n = view.pin.size as usize;
-        self.sum.par_chunks_mut(n).zip(self.count.par_chunks_mut(n)).zip(view.points.par_chunks(n)).for_each(
-            |((sum, count), pts)| {
-                for ((s, c), p) in sum.iter_mut().zip(count.iter_mut()).zip(pts) {
-                    if let Some(v) = pr.project(p).and_then(|(u, v)| frame.sample(u, v)).filter(|v| v.is_finite()) {
-                        *s += v;
-                        *c += 1;
-                    }
-                }
-            },
-        );
+        let chunk = view.pin.size as usize * BAND;
+        self.sum
+            .par_chunks_mut(chunk)
+            .zip(self.count.par_chunks_mut(chunk))
+            .zip(view.points.par_chunks(chunk))
+            .for_each(|((sum, count), pts)| sample_into(&pr, frame, pts, sum, count));
     }
 
     pub fn integral(&self, size: u32) -> Integral {
@@ -176,6 +205,9 @@ impl Accumulator {
     }
 }
 
+/// Rows per parallel task.
+const BAND: usize = 8;
+
 /// The authors' direct method: integrate `frames` through the virtual view.
 pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole) -> Integral {
     let mut acc = Accumulator::new(view);
@@ -183,6 +215,47 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
         acc.add(view, f, p, pin);
     }
     acc.integral(view.pin.size)
+}
+
+/// The inner loop: project, bilinear-sample, accumulate. Two passes per chunk: the projection
+/// (straight-line arithmetic the compiler vectorises) into a small buffer, then the gather.
+#[inline]
+fn sample_into(pr: &Projector, frame: &Frame, pts: &[Vector3<f32>], sum: &mut [f32], cnt: &mut [u16]) {
+    const CHUNK: usize = 256;
+    let n = frame.size as usize;
+    // Keep x0 + 1 and y0 + 1 inside the frame without clamping in the loop.
+    let lim = (n - 1) as f32 - 1e-3;
+    let d = &frame.data;
+    let (r, t) = (&pr.r, &pr.t);
+    let (mut xs, mut ys) = ([0f32; CHUNK], [0f32; CHUNK]);
+    for ((pts, sum), cnt) in pts.chunks(CHUNK).zip(sum.chunks_mut(CHUNK)).zip(cnt.chunks_mut(CHUNK)) {
+        for ((p, x), y) in pts.iter().zip(xs.iter_mut()).zip(ys.iter_mut()) {
+            let qz = r[(2, 0)] * p.x + r[(2, 1)] * p.y + r[(2, 2)] * p.z + t.z;
+            let qx = r[(0, 0)] * p.x + r[(0, 1)] * p.y + r[(0, 2)] * p.z + t.x;
+            let qy = r[(1, 0)] * p.x + r[(1, 1)] * p.y + r[(1, 2)] * p.z + t.y;
+            let iz = pr.f / qz;
+            // Pixel i spans [i, i+1): sample centres sit at i + 0.5. Behind the camera -> -1.
+            let ok = qz > 1e-3;
+            *x = if ok { pr.c + qx * iz - 0.5 } else { -1.0 };
+            *y = if ok { pr.c + qy * iz - 0.5 } else { -1.0 };
+        }
+        for (((x, y), s), c) in xs.iter().zip(&ys).zip(sum.iter_mut()).zip(cnt.iter_mut()) {
+            // NaN points fail these comparisons too.
+            if *x >= 0.0 && *y >= 0.0 && *x <= lim && *y <= lim {
+                let (x0, y0) = (*x as usize, *y as usize);
+                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+                let i = y0 * n + x0;
+                let (a, b) = (d[i], d[i + 1]);
+                let (cc, dd) = (d[i + n], d[i + n + 1]);
+                let top = a + (b - a) * fx;
+                let v = top + (cc + (dd - cc) * fx - top) * fy;
+                if v.is_finite() {
+                    *s += v;
+                    *c += 1;
+                }
+            }
+        }
+    }
 }
 
 /// Sums and counts on a raster over the focal surface.
@@ -372,6 +445,31 @@ impl SlidingWindow {
     }
 }
 
+/// The homography taking virtual-view pixels to frame pixels for a plane focal surface, in
+/// OpenCV's pixel convention (centres at integers), for `cv2.warpPerspective(.., WARP_INVERSE_MAP)`
+/// baselines. Solved from four exact correspondences (DLT).
+pub fn plane_homography(virt: &CameraPose, frame: &CameraPose, pin: &Pinhole, surface: &FocalSurface) -> [[f64; 3]; 3] {
+    let s = f64::from(pin.size);
+    let corners = [(0.1 * s, 0.1 * s), (0.9 * s, 0.1 * s), (0.9 * s, 0.9 * s), (0.1 * s, 0.9 * s)];
+    let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+    let mut b = nalgebra::SVector::<f64, 8>::zeros();
+    for (k, (u, v)) in corners.iter().enumerate() {
+        let d = virt.0.rotation * pin.ray(*u, *v);
+        let w = surface.intersect(&virt.position(), &d).unwrap_or_else(|| Vector3::repeat(f64::NAN));
+        let (x, y) = pin.project(&frame.to_camera(&nalgebra::Point3::from(w))).unwrap_or((f64::NAN, f64::NAN));
+        let (u, v, x, y) = (u - 0.5, v - 0.5, x - 0.5, y - 0.5);
+        a.set_row(2 * k, &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[u, v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x]));
+        a.set_row(
+            2 * k + 1,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[0.0, 0.0, 0.0, u, v, 1.0, -u * y, -v * y]),
+        );
+        b[2 * k] = x;
+        b[2 * k + 1] = y;
+    }
+    let h = a.lu().solve(&b).unwrap_or_else(nalgebra::SVector::<f64, 8>::zeros);
+    [[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6], h[7], 1.0]]
+}
+
 /// Pearson correlation over the pixels where `mask` holds.
 pub fn pearson(a: &[f32], b: &[f32], mask: impl Fn(usize) -> bool) -> f64 {
     let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
@@ -425,6 +523,22 @@ mod tests {
         let slid = win.render(&view);
         let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
         assert!(r > 0.97, "sliding window vs direct: {r}");
+    }
+
+    #[test]
+    fn plane_homography_matches_the_projection() {
+        let pin = Pinhole::FLIR_VUE_PRO;
+        let a = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), 0.1, 0.01, 0.0);
+        let b = CameraPose::nadir(Vector3::new(3.0, 10.0, 35.5), 0.3, 0.0, -0.02);
+        let plane = FocalSurface::Plane(1.0);
+        let h = plane_homography(&a, &b, &pin, &plane);
+        let (u, v) = (100.5, 300.5);
+        let w = plane.intersect(&a.position(), &(a.0.rotation * pin.ray(u, v))).unwrap();
+        let (x, y) = pin.project(&b.to_camera(&nalgebra::Point3::from(w))).unwrap();
+        let (uc, vc) = (u - 0.5, v - 0.5);
+        let z = h[2][0] * uc + h[2][1] * vc + h[2][2];
+        let (hx, hy) = ((h[0][0] * uc + h[0][1] * vc + h[0][2]) / z, (h[1][0] * uc + h[1][1] * vc + h[1][2]) / z);
+        assert!((hx - (x - 0.5)).abs() < 1e-6 && (hy - (y - 0.5)).abs() < 1e-6, "{hx},{hy} vs {x},{y}");
     }
 
     #[test]

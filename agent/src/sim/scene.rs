@@ -212,7 +212,7 @@ impl Default for CameraConfig {
             drift_k: 0.05,
             vignetting: 0.05,
             bit_depth: 16,
-            counts_per_k: 12.0,
+            counts_per_k: 8.0,
             counts_at_0c: 5800.0,
             range_c: [-5.0, 35.0],
         }

@@ -1,0 +1,126 @@
+//! Integration speed: N = 30 frames at 512x512 over a DEM focal surface (the simulator's
+//! terrain), full integral and one incremental slide; preprocessing of real F6 frames; and, in
+//! the same run, the baseline a user would write instead: OpenCV `warpPerspective` of every
+//! frame onto the virtual view for a flat plane, then averaging (scripts/bench-opencv.py).
+//!
+//! `scripts/bench.sh integrate` (installs opencv-python-headless into .venv first).
+
+use agent::integrate::{Accumulator, FocalSurface, SlidingWindow, VirtualView, integrate};
+use agent::pose::Pinhole;
+use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
+use agent::sim::render::render;
+use agent::sim::{EXAMPLE_SCENE, SceneConfig, World};
+use std::sync::Arc;
+use std::time::Instant;
+
+fn median_ms(mut f: impl FnMut(), runs: usize) -> f64 {
+    let mut t: Vec<f64> = (0..runs)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[runs / 2]
+}
+
+fn main() {
+    let threads = rayon::current_num_threads();
+    let mut cfg = SceneConfig::from_toml(EXAMPLE_SCENE).expect("scene");
+    cfg.flight.length_m = 39.0;
+    cfg.flight.start = [0.0, -19.5];
+    let world = World::generate(&cfg).expect("world");
+    let pin = Pinhole::FLIR_VUE_PRO;
+    let flight = agent::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut rand::rng());
+    let frames: Vec<Frame> =
+        flight.iter().map(|f| Frame { size: 512, data: render(&world, &f.true_pose, &pin).temp_k }).collect();
+    let poses: Vec<_> = flight.iter().map(|f| f.known_pose).collect();
+    let surface = FocalSurface::Dem(Arc::new(world.dem.clone()));
+    println!("integration, 512x512, N = 30, DEM focal surface, {threads} threads (medians)");
+
+    let vpose = poses[14];
+    let view_ms = median_ms(|| drop(VirtualView::new(vpose, pin, &surface)), 15);
+    let view = VirtualView::new(vpose, pin, &surface);
+    let pairs: Vec<_> = frames[..30].iter().zip(&poses[..30]).collect();
+    let accum_ms = median_ms(|| drop(integrate(&view, &pairs, &pin)), 15);
+    println!(
+        "  full integral: {:.2} ms  (virtual view over the DEM {view_ms:.2} ms + 30 frames {accum_ms:.2} ms)",
+        view_ms + accum_ms
+    );
+    let mut acc = Accumulator::new(&view);
+    let one_ms = median_ms(|| acc.add(&view, &frames[0], &poses[0], &pin), 31);
+    println!("  one frame into a fixed view: {one_ms:.3} ms");
+
+    let mut win = SlidingWindow::new(30, pin, &surface, world.dem.bounds(), 0.05);
+    for i in 0..30 {
+        win.push(frames[i].clone(), poses[i]);
+    }
+    let mut next = 30;
+    let slide_ms = median_ms(
+        || {
+            let i = next % frames.len();
+            next += 1;
+            win.push(frames[i].clone(), poses[i]);
+        },
+        9,
+    );
+    let render_ms = median_ms(|| drop(win.render(&view)), 15);
+    println!("  sliding window: slide (add newest + drop oldest) {slide_ms:.2} ms, view of it {render_ms:.2} ms");
+
+    // Preprocessing of the real F6 frames, when the data is present.
+    let f6 = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/cvlab-f6-line1/Images/1");
+    if let Ok(dir) = std::fs::read_dir(&f6) {
+        let mut paths: Vec<_> = dir.flatten().map(|e| e.path()).collect();
+        paths.sort();
+        let pre = Preprocessor::new(CameraModel::FlirVuePro, pin, Normalise::Mean);
+        let load_ms = median_ms(|| drop(pre.load(&paths[0]).expect("frame")), 15);
+        let (w, h, raw) = read_channel(&paths[0]).expect("frame");
+        let und = Undistorter::new(CameraModel::FlirVuePro.lens().expect("lens"), pin);
+        let und_ms = median_ms(|| drop(und.apply(&raw)), 31);
+        let map_ms = median_ms(|| drop(Undistorter::new(CameraModel::FlirVuePro.lens().expect("lens"), pin)), 5);
+        println!(
+            "  preprocessing per F6 frame ({w}x{h} 16-bit TIFF): read + undistort + normalise {load_ms:.2} ms, undistort alone {und_ms:.2} ms (remap built once: {map_ms:.1} ms)"
+        );
+    } else {
+        println!("  preprocessing: SKIPPED, ../shared/data is absent");
+    }
+
+    // Baseline: OpenCV warpPerspective onto the virtual view for a plane, 30 frames, averaged.
+    let plane = FocalSurface::Plane(world.dem.height(0.0, 0.0).unwrap_or(0.0));
+    let pview = VirtualView::new(vpose, pin, &plane);
+    let plane_ms = median_ms(|| drop(integrate(&pview, &pairs, &pin)), 15);
+    let dir = std::env::temp_dir().join("aos-bench-opencv");
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut raw = Vec::with_capacity(30 * 512 * 512 * 4);
+    for f in &frames[..30] {
+        for v in &f.data {
+            raw.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::write(dir.join("frames.f32"), raw).expect("write frames");
+    let hs: Vec<[[f64; 3]; 3]> =
+        poses[..30].iter().map(|p| agent::integrate::plane_homography(&vpose, p, &pin, &plane)).collect();
+    std::fs::write(dir.join("homographies.json"), serde_json::to_string(&hs).expect("json")).expect("write");
+    let python = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv-bench/bin/python");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/bench-opencv.py");
+    let out =
+        std::process::Command::new(&python).arg(&script).arg(&dir).env("OMP_NUM_THREADS", threads.to_string()).output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let s = String::from_utf8_lossy(&o.stdout);
+            let cv_ms: f64 = s.trim().parse().unwrap_or(f64::NAN);
+            println!(
+                "  plane, ours: {plane_ms:.2} ms; OpenCV warpPerspective x30 + mean: {cv_ms:.2} ms; ratio {:.1}x",
+                cv_ms / plane_ms
+            );
+            println!(
+                "  DEM, ours (full): {:.2} ms; ratio to the OpenCV plane baseline {:.1}x",
+                view_ms + accum_ms,
+                cv_ms / (view_ms + accum_ms)
+            );
+        }
+        Ok(o) => println!("  OpenCV baseline failed: {}", String::from_utf8_lossy(&o.stderr).trim()),
+        Err(e) => println!("  OpenCV baseline not run ({e}); run scripts/bench.sh to install it"),
+    }
+}
