@@ -22,9 +22,9 @@ for c in rustfmt clippy; do
   fi
 done
 
-# --- Debian packages (none needed by the current crates beyond the base image; later features
-# add theirs here: mesa-vulkan-drivers for wgpu on lavapipe, chromium for browser tests).
-APT_PACKAGES=(pkg-config)
+# --- Debian packages: Mesa's lavapipe software Vulkan for the wgpu integration path (tested in
+# CI without a GPU). Later features add theirs here (chromium for browser tests).
+APT_PACKAGES=(pkg-config mesa-vulkan-drivers libvulkan1)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -6,6 +6,8 @@ cd "$(dirname "$0")/.."
 scripts/setup.sh
 # shellcheck source=/dev/null
 source target/aos-env.sh
+# lavapipe is installed by setup.sh: the wgpu tests must find an adapter, not skip.
+export AOS_REQUIRE_GPU=1
 set -x
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings

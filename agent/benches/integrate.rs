@@ -86,6 +86,15 @@ fn main() {
         println!("  preprocessing: SKIPPED, ../shared/data is absent");
     }
 
+    #[cfg(feature = "gpu")]
+    match agent::gpu::GpuIntegrator::new() {
+        Ok(g) => {
+            let gpu_ms = median_ms(|| drop(g.integrate(&view, &pairs, &pin).expect("gpu")), 9);
+            println!("  wgpu path on {}: 30 frames {gpu_ms:.2} ms (upload + dispatch + readback)", g.adapter);
+        }
+        Err(e) => println!("  wgpu path: {e}"),
+    }
+
     // Baseline: OpenCV warpPerspective onto the virtual view for a plane, 30 frames, averaged.
     let plane = FocalSurface::Plane(world.dem.height(0.0, 0.0).unwrap_or(0.0));
     let pview = VirtualView::new(vpose, pin, &plane);

@@ -52,7 +52,7 @@ impl FocalSurface {
 
     pub fn describe(&self) -> String {
         match self {
-            FocalSurface::Plane(z) => format!("plane z = {z} m"),
+            FocalSurface::Plane(z) => format!("plane at height {} m", z + 0.0),
             FocalSurface::Dem(d) => format!("DEM {}x{} at {} m", d.cols, d.rows, d.res),
         }
     }

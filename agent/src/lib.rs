@@ -6,6 +6,8 @@
 //! issues (see the workspace README).
 
 pub mod dem;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod integrate;
 pub mod pose;
 pub mod preprocess;

@@ -74,6 +74,10 @@ struct ReplayArgs {
     /// Per-frame normalisation before integrating.
     #[arg(long, value_enum, default_value_t = Norm::None)]
     normalise: Norm,
+    /// Integrate on a GPU through wgpu (Vulkan or GL; lavapipe works); falls back to the CPU
+    /// path, saying so, when no adapter is found.
+    #[arg(long)]
+    gpu: bool,
     /// Output folder for integral-<K>.png and integral-<K>.json.
     #[arg(long)]
     out: std::path::PathBuf,
@@ -207,6 +211,7 @@ fn replay(a: &ReplayArgs) -> Result<()> {
     let surface = surface_from_args(a.plane, a.dem.as_deref(), None)?;
     let pre = Preprocessor::new(model, agent::pose::Pinhole { size: 512, f_factor }, normalise);
     let rec = Recording::load(&a.images, &a.poses, &pre)?;
+    let engine = if a.gpu { agent::replay::Engine::gpu_or_cpu() } else { agent::replay::Engine::Cpu };
     let n = rec.frames.len();
     let w = a.window.unwrap_or(n);
     if w == 0 || w > n {
@@ -217,7 +222,7 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         indicatif::ProgressStyle::with_template("integrating [{bar:40}] {pos}/{len} windows").expect("template"),
     );
     for end in w..=n {
-        let (integral, report) = rec.integrate(end - w..end, choice, &surface)?;
+        let (integral, report) = rec.integrate_with(end - w..end, choice, &surface, &engine)?;
         let png = a.out.join(format!("integral-{end}.png"));
         image::GrayImage::from_raw(512, 512, integral.to_u8())
             .context("integral size")?

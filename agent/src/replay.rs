@@ -104,6 +104,31 @@ pub enum VirtualChoice {
     Index(usize),
 }
 
+/// Where integrals are computed.
+#[derive(Debug)]
+pub enum Engine {
+    Cpu,
+    #[cfg(feature = "gpu")]
+    Gpu(crate::gpu::GpuIntegrator),
+}
+
+impl Engine {
+    /// The GPU engine if an adapter is found, else the CPU one, saying why on stderr.
+    pub fn gpu_or_cpu() -> Engine {
+        #[cfg(feature = "gpu")]
+        match crate::gpu::GpuIntegrator::new() {
+            Ok(g) => {
+                eprintln!("integrating on the GPU: {}", g.adapter);
+                return Engine::Gpu(g);
+            }
+            Err(e) => eprintln!("{e}; using the CPU path"),
+        }
+        #[cfg(not(feature = "gpu"))]
+        eprintln!("built without the `gpu` feature; using the CPU path");
+        Engine::Cpu
+    }
+}
+
 /// Metadata written next to each integral.
 #[derive(Debug, Serialize)]
 pub struct WindowReport {
@@ -146,12 +171,23 @@ impl Recording {
         })
     }
 
-    /// Integrates frames `range` with the chosen virtual camera on `surface`.
+    /// Integrates frames `range` with the chosen virtual camera on `surface` (CPU path).
     pub fn integrate(
         &self,
         range: std::ops::Range<usize>,
         choice: VirtualChoice,
         surface: &FocalSurface,
+    ) -> Result<(Integral, WindowReport)> {
+        self.integrate_with(range, choice, surface, &Engine::Cpu)
+    }
+
+    /// As [`Recording::integrate`], on the given engine.
+    pub fn integrate_with(
+        &self,
+        range: std::ops::Range<usize>,
+        choice: VirtualChoice,
+        surface: &FocalSurface,
+        engine: &Engine,
     ) -> Result<(Integral, WindowReport)> {
         let n = range.len();
         let v = match choice {
@@ -162,7 +198,11 @@ impl Recording {
         let vpose = self.poses[range.start + v];
         let view = VirtualView::new(vpose, self.pin, surface);
         let pairs: Vec<(&Frame, &CameraPose)> = range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
-        let integral = integrate(&view, &pairs, &self.pin);
+        let integral = match engine {
+            Engine::Cpu => integrate(&view, &pairs, &self.pin),
+            #[cfg(feature = "gpu")]
+            Engine::Gpu(g) => g.integrate(&view, &pairs, &self.pin)?,
+        };
         let report = WindowReport {
             window: range.end,
             frames: n,
