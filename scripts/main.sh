@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
-# The main job, as far as the project goes today: the drone-ground wire path end to end.
-# A fresh mission key; the agent seals a detection (weak sighting, thumbnail, status, confirming
-# re-sample, evidence); the ground opens and decodes every packet, then a copy with a forged and
-# a replayed packet to show they are rejected; finally the size of every message kind.
+# The main job, as far as the project goes today:
+#  1. a simulated search flight: a forest scene with hidden persons rendered by the thermal
+#     camera simulator along a 30 m line at 35 m, with the drone's GPS/IMU/compass errors;
+#  2. airborne optical sectioning: the 30 frames integrated over the terrain with the poses the
+#     drone knew (the occlusion-suppressed integral image the detector will look at);
+#  3. the drone-ground wire path: the agent seals a detection (alert, thumbnail, status,
+#     confirming re-sample, evidence), the ground opens and decodes it and rejects a forged and
+#     a replayed packet; then the size of every message kind.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -12,8 +16,17 @@ cargo build -q --release --locked -p aos-agent -p aos-ground
 bin=target/release
 out=target/main-job
 mkdir -p "$out"
+
+echo "== 1. simulated flight"
+"$bin/aos-agent" sim example-scene > "$out/scene.toml"
+"$bin/aos-agent" sim render --scene "$out/scene.toml" --out "$out/flight"
+echo "== 2. integral image over the DEM"
+"$bin/aos-agent" replay --images "$out/flight/images" --poses "$out/flight/poses/poses.json" \
+  --camera undistorted --dem "$out/flight/dem.tif" --normalise mean --out "$out/integral"
+echo "single frame: $out/flight/images/0015.tiff  integral: $out/integral/integral-30.png"
+
+echo "== 3. wire path"
 key=$("$bin/aos-agent" keygen)
-echo "mission key: $key"
 "$bin/aos-agent" packets --key "$key" > "$out/packets.hex"
 echo "agent sealed $(wc -l < "$out/packets.hex") downlink packets -> $out/packets.hex"
 "$bin/aos-ground" inspect --key "$key" --input "$out/packets.hex" > "$out/decoded.jsonl"
@@ -24,5 +37,5 @@ head -n1 "$out/decoded.jsonl"
   awk 'NR==1 { c = substr($0, 21, 1); print substr($0, 1, 20) (c == "0" ? "1" : "0") substr($0, 22) }' "$out/packets.hex"
   sed -n 2p "$out/packets.hex"
 } > "$out/hostile.hex"
-{ cat "$out/packets.hex" "$out/hostile.hex"; } | "$bin/aos-ground" inspect --key "$key" > /dev/null
+cat "$out/packets.hex" "$out/hostile.hex" | "$bin/aos-ground" inspect --key "$key" > /dev/null
 cargo run -q --release --locked -p aos-proto --example wire-sizes

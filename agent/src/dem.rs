@@ -169,6 +169,29 @@ impl Dem {
         Ok(dem)
     }
 
+    /// Writes the raster as a single-band float GeoTIFF (ModelPixelScale + ModelTiepoint,
+    /// PixelIsArea, nodata NaN) in mission coordinates, and an AOS-style `dem_info.json` beside
+    /// it whose centre (0, 0) makes [`Dem::from_geotiff`] place it back exactly.
+    pub fn write_geotiff(&self, path: &Path) -> Result<(), DemError> {
+        let p = path.display().to_string();
+        let io = |e: std::io::Error| DemError::Io { path: p.clone(), source: e };
+        let bad = |e: tiff::TiffError| DemError::GeoTiff { path: p.clone(), why: e.to_string() };
+        let file = std::fs::File::create(path).map_err(io)?;
+        let mut enc = tiff::encoder::TiffEncoder::new(std::io::BufWriter::new(file)).map_err(bad)?;
+        let mut img =
+            enc.new_image::<tiff::encoder::colortype::Gray32Float>(self.cols as u32, self.rows as u32).map_err(bad)?;
+        use tiff::tags::Tag;
+        img.encoder().write_tag(Tag::ModelPixelScaleTag, &[self.res, self.res, 0.0][..]).map_err(bad)?;
+        // Tie raster corner (0, 0) to the north-west corner of sample (0, 0)'s pixel.
+        let tie = [0.0, 0.0, 0.0, self.x0 - self.res / 2.0, self.y0 + self.res / 2.0, 0.0];
+        img.encoder().write_tag(Tag::ModelTiepointTag, &tie[..]).map_err(bad)?;
+        img.encoder().write_tag(Tag::GdalNodata, "nan").map_err(bad)?;
+        img.write_data(&self.heights).map_err(bad)?;
+        let info = serde_json::json!({ "centerGKM31": [0.0, 0.0], "note": "mission-frame DEM written by aos-agent" });
+        std::fs::write(path.with_file_name("dem_info.json"), info.to_string()).map_err(io)?;
+        Ok(())
+    }
+
     /// Mission-frame position of sample (col, row).
     pub fn position(&self, col: usize, row: usize) -> (f64, f64) {
         (self.x0 + col as f64 * self.res, self.y0 - row as f64 * self.res)
@@ -261,6 +284,21 @@ impl Dem {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn geotiff_round_trip() {
+        let d = Dem::fractal(40.0, 0.5, 5.0, 30.0, 3).unwrap();
+        let dir = std::env::temp_dir().join(format!("aos-dem-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("dem.tif");
+        d.write_geotiff(&path).unwrap();
+        let back = Dem::from_geotiff(&path, (0.0, 0.0)).unwrap();
+        assert_eq!((back.cols, back.rows), (d.cols, d.rows));
+        assert!((back.x0 - d.x0).abs() < 1e-9 && (back.y0 - d.y0).abs() < 1e-9);
+        assert_eq!(back.heights, d.heights);
+        assert!(dir.join("dem_info.json").exists());
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 
     #[test]
     fn bilinear_heights_and_bounds() {

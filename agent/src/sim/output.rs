@@ -7,6 +7,7 @@
 //! OUT/poses/true_poses.json    the poses the frames were rendered from
 //! OUT/ground_truth.json        objects, per-frame visibility, per-frame occlusion
 //! OUT/scene.toml               the scene, to regenerate terrain and world
+//! OUT/dem.tif, dem_info.json   the terrain as a GeoTIFF in mission coordinates
 //! ```
 
 use super::flight::{FlightFrame, fly};
@@ -68,6 +69,8 @@ pub struct Flight {
     /// Sensor output in kelvin-equivalent, one image per frame.
     pub images: Vec<Vec<f32>>,
     pub truth: GroundTruth,
+    /// The terrain, written as `dem.tif` for integration.
+    pub dem: crate::dem::Dem,
 }
 
 /// Renders every frame of the scene's flight (in parallel over frames), calling `tick` after each.
@@ -97,7 +100,12 @@ pub fn render_flight(cfg: &SceneConfig, world: &World, tick: &(dyn Fn() + Sync))
         })
         .collect();
     let (images, truths) = rendered.into_iter().unzip();
-    Flight { frames, images, truth: GroundTruth { seed: cfg.seed, objects: world.objects.clone(), frames: truths } }
+    Flight {
+        frames,
+        images,
+        truth: GroundTruth { seed: cfg.seed, objects: world.objects.clone(), frames: truths },
+        dem: world.dem.clone(),
+    }
 }
 
 fn frame_truth(world: &World, fr: &FlightFrame, pin: &Pinhole, rad: &Radiance) -> FrameTruth {
@@ -171,6 +179,7 @@ pub fn write_flight(cfg: &SceneConfig, flight: &mut Flight, out: &Path) -> Resul
     write_json(&poses_dir.join("poses.json"), &pose_file(&names, flight.frames.iter().map(|f| f.known_pose)))?;
     write_json(&poses_dir.join("true_poses.json"), &pose_file(&names, flight.frames.iter().map(|f| f.true_pose)))?;
     write_json(&out.join("ground_truth.json"), &flight.truth)?;
+    flight.dem.write_geotiff(&out.join("dem.tif"))?;
     let scene = toml::to_string_pretty(cfg).context("serialising the scene")?;
     std::fs::write(out.join("scene.toml"), scene)
         .with_context(|| format!("cannot write {}", out.join("scene.toml").display()))?;
