@@ -135,3 +135,18 @@ fn f6_persons_stand_out_in_the_integral_more_than_in_the_centre_frame() {
     assert!(median >= 4.0, "median ratio {median} (measured 8.5 when written)");
     assert!(integral_c.iter().all(|c| *c > 1.5), "every person stands out in the integral: {integral_c:?}");
 }
+
+#[test]
+fn f0_layout_with_string_numbers_and_png_frames_replays() {
+    let Some(d) = data() else { return };
+    let f0 = d.join("aos-f0-first30");
+    let pre = Preprocessor::new(CameraModel::Undistorted, Pinhole::FLIR_VUE_PRO, Normalise::Mean);
+    // The pose file names .tiff frames that exist as .png, with numbers written as strings.
+    let rec = Recording::load(&f0.join("images_ldr"), &f0.join("poses/poses_first30.json"), &pre).unwrap();
+    assert_eq!(rec.frames.len(), 30);
+    assert!(rec.poses.iter().all(|p| p.position().z > 20.0), "cameras above the ground plane");
+    let (integral, report) = rec.integrate(0..30, VirtualChoice::Centre, &FocalSurface::Plane(0.0)).unwrap();
+    assert_eq!(report.virtual_image, rec.names[14]);
+    assert!(integral.valid_fraction() > 0.9, "{}", integral.valid_fraction());
+    assert!(integral.count.iter().any(|c| *c >= 20), "most frames overlap the centre view");
+}
