@@ -94,6 +94,9 @@ pub struct VirtualView {
     pub pose: CameraPose,
     pub pin: Pinhole,
     pub points: Vec<Vector3<f32>>,
+    /// Height of a plane focal surface: frames then map by a homography, with no per-pixel
+    /// point to load.
+    pub plane: Option<f64>,
 }
 
 impl VirtualView {
@@ -143,7 +146,36 @@ impl VirtualView {
                 });
             }
         }
-        VirtualView { pose, pin, points }
+        let plane = match surface {
+            FocalSurface::Plane(z) => Some(*z),
+            FocalSurface::Dem(_) => None,
+        };
+        VirtualView { pose, pin, points, plane }
+    }
+
+    /// For a plane view: the 3x3 matrix taking (u, v, 1) of a virtual pixel to a vector
+    /// parallel to the frame-camera coordinates of its plane point (same sign of z in front of
+    /// the frame). `None` when the virtual camera sits on the plane.
+    fn homography(&self, frame: &CameraPose, z: f64) -> Option<Matrix3<f64>> {
+        let c = self.pose.position();
+        let dz = c.z - z;
+        if dz.abs() < 1e-6 {
+            return None;
+        }
+        let f = self.pin.focal();
+        let half = f64::from(self.pin.size) / 2.0;
+        // d(u, v) = R_v K^-1 (u, v, 1): world ray of a virtual pixel.
+        let k_inv = Matrix3::new(1.0 / f, 0.0, -half / f, 0.0, 1.0 / f, -half / f, 0.0, 0.0, 1.0);
+        let d = self.pose.0.rotation.to_rotation_matrix().into_inner() * k_inv;
+        let inv = frame.0.inverse();
+        let r_f = inv.rotation.to_rotation_matrix().into_inner();
+        // Plane point p = c + d t with t = (z - c.z) / d_z, so q = R_f p + t_f = o + R_f d t.
+        // Multiplying by -d_z (dz) keeps the sign for rays that go down (up) onto the plane:
+        // q * (-d_z) * sign = R_f d (c.z - z) - o d_z.
+        let o = r_f * c + inv.translation.vector;
+        let dz_row = d.row(2);
+        let m = r_f * d * dz - o * dz_row;
+        Some(if dz > 0.0 { m } else { -m })
     }
 }
 
@@ -189,6 +221,18 @@ impl Accumulator {
 
     /// Adds one frame (no allocation).
     pub fn add(&mut self, view: &VirtualView, frame: &Frame, pose: &CameraPose, pin: &Pinhole) {
+        let same_size = frame.size == view.pin.size && pin.size == view.pin.size;
+        if let Some(h) = view.plane.filter(|_| same_size).and_then(|z| view.homography(pose, z)) {
+            let h = h.cast::<f32>();
+            let n = view.pin.size as usize;
+            let (f, c) = (pin.focal() as f32, pin.size as f32 / 2.0);
+            self.sum
+                .par_chunks_mut(n)
+                .zip(self.count.par_chunks_mut(n))
+                .enumerate()
+                .for_each(|(j, (sum, count))| sample_row_homography(&h, f, c, j, frame, sum, count));
+            return;
+        }
         let pr = Projector::new(pose, pin);
         let chunk = view.pin.size as usize * BAND;
         self.sum
@@ -252,6 +296,38 @@ fn sample_into(pr: &Projector, frame: &Frame, pts: &[Vector3<f32>], sum: &mut [f
                 if v.is_finite() {
                     *s += v;
                     *c += 1;
+                }
+            }
+        }
+    }
+}
+
+/// One virtual row through a plane homography: the frame-camera vector advances by a constant
+/// per pixel, so nothing per pixel is loaded but the frame samples.
+#[inline]
+fn sample_row_homography(h: &Matrix3<f32>, f: f32, c: f32, j: usize, frame: &Frame, sum: &mut [f32], cnt: &mut [u16]) {
+    let n = frame.size as usize;
+    let lim = (n - 1) as f32 - 1e-3;
+    let d = &frame.data;
+    let v = j as f32 + 0.5;
+    let step = h.column(0).into_owned();
+    let q0 = h * Vector3::new(0.5, v, 1.0);
+    for (i, (s, k)) in sum.iter_mut().zip(cnt.iter_mut()).enumerate() {
+        // From the row start each time, not accumulated, so f32 error does not build up.
+        let q = q0 + step * i as f32;
+        if q.z > 1e-6 {
+            let iz = f / q.z;
+            let x = c + q.x * iz - 0.5;
+            let y = c + q.y * iz - 0.5;
+            if x >= 0.0 && y >= 0.0 && x <= lim && y <= lim {
+                let (x0, y0) = (x as usize, y as usize);
+                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+                let i = y0 * n + x0;
+                let top = d[i] + (d[i + 1] - d[i]) * fx;
+                let val = top + (d[i + n] + (d[i + n + 1] - d[i + n]) * fx - top) * fy;
+                if val.is_finite() {
+                    *s += val;
+                    *k += 1;
                 }
             }
         }
@@ -504,7 +580,12 @@ mod tests {
         cfg.flight.length_m = 9.0;
         let world = crate::sim::World::generate(&cfg).unwrap();
         let pin = Pinhole { size: 128, f_factor: 0.95 };
-        let frames = crate::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut rand::rng());
+        let frames = crate::sim::flight::fly(
+            &cfg.flight,
+            &cfg.pose_errors,
+            &world.dem,
+            &mut <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1),
+        );
         let imgs: Vec<Frame> =
             frames.iter().map(|f| Frame { size: 128, data: render(&world, &f.true_pose, &pin).temp_k }).collect();
         let surface = FocalSurface::Dem(Arc::new(world.dem.clone()));
