@@ -286,17 +286,7 @@ fn sample_into(pr: &Projector, frame: &Frame, pts: &[Vector3<f32>], sum: &mut [f
         for (((x, y), s), c) in xs.iter().zip(&ys).zip(sum.iter_mut()).zip(cnt.iter_mut()) {
             // NaN points fail these comparisons too.
             if *x >= 0.0 && *y >= 0.0 && *x <= lim && *y <= lim {
-                let (x0, y0) = (*x as usize, *y as usize);
-                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-                let i = y0 * n + x0;
-                let (a, b) = (d[i], d[i + 1]);
-                let (cc, dd) = (d[i + n], d[i + n + 1]);
-                let top = a + (b - a) * fx;
-                let v = top + (cc + (dd - cc) * fx - top) * fy;
-                if v.is_finite() {
-                    *s += v;
-                    *c += 1;
-                }
+                accumulate(d, n, *x, *y, s, c);
             }
         }
     }
@@ -320,15 +310,7 @@ fn sample_row_homography(h: &Matrix3<f32>, f: f32, c: f32, j: usize, frame: &Fra
             let x = c + q.x * iz - 0.5;
             let y = c + q.y * iz - 0.5;
             if x >= 0.0 && y >= 0.0 && x <= lim && y <= lim {
-                let (x0, y0) = (x as usize, y as usize);
-                let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-                let i = y0 * n + x0;
-                let top = d[i] + (d[i + 1] - d[i]) * fx;
-                let val = top + (d[i + n] + (d[i + n + 1] - d[i + n]) * fx - top) * fy;
-                if val.is_finite() {
-                    *s += val;
-                    *k += 1;
-                }
+                accumulate(d, n, x, y, s, k);
             }
         }
     }
@@ -375,22 +357,10 @@ impl SurfaceAccumulator {
 
     /// Raster rows and columns a frame can see (its footprint on the surface's height range).
     fn footprint(&self, pose: &CameraPose, pin: &Pinhole, z_range: (f64, f64)) -> Option<(usize, usize, usize, usize)> {
-        let c = pose.position();
-        let s = f64::from(pin.size);
-        let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
-        for (u, v) in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)] {
-            let d = pose.0.rotation * pin.ray(u, v);
-            if d.z >= -1e-6 {
-                return Some((0, 0, self.cols - 1, self.rows - 1));
-            }
-            for z in [z_range.0, z_range.1] {
-                let p = c + d * ((z - c.z) / d.z);
-                x0 = x0.min(p.x);
-                y0 = y0.min(p.y);
-                x1 = x1.max(p.x);
-                y1 = y1.max(p.y);
-            }
-        }
+        let Some((x0, y0, x1, y1)) = pin.footprint(pose, z_range.0, z_range.1) else {
+            // Reaches the horizon: every node may be in view.
+            return Some((0, 0, self.cols - 1, self.rows - 1));
+        };
         let c0 = ((x0 - self.x0) / self.res).floor().max(0.0) as usize;
         let r0 = ((y0 - self.y0) / self.res).floor().max(0.0) as usize;
         let c1 = ((x1 - self.x0) / self.res).ceil();
@@ -510,12 +480,6 @@ impl SlidingWindow {
         self.frames.is_empty()
     }
 
-    /// Pose of the frame in the middle of the window in time (the AOS onboard choice:
-    /// index (N - 1) / 2 of N).
-    pub fn centre_pose(&self) -> Option<CameraPose> {
-        self.frames.get((self.frames.len().max(1) - 1) / 2).map(|f| f.1)
-    }
-
     pub fn render(&self, view: &VirtualView) -> Integral {
         self.acc.render(view)
     }
@@ -544,6 +508,21 @@ pub fn plane_homography(virt: &CameraPose, frame: &CameraPose, pin: &Pinhole, su
     }
     let h = a.lu().solve(&b).unwrap_or_else(nalgebra::SVector::<f64, 8>::zeros);
     [[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6], h[7], 1.0]]
+}
+
+/// Bilinear sample of `d` (an `n`-wide frame) at (x, y), already checked to lie in
+/// [0, n - 1 - 1e-3], added to the pixel's sum and count when finite.
+#[inline(always)]
+fn accumulate(d: &[f32], n: usize, x: f32, y: f32, s: &mut f32, c: &mut u16) {
+    let (x0, y0) = (x as usize, y as usize);
+    let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+    let i = y0 * n + x0;
+    let top = d[i] + (d[i + 1] - d[i]) * fx;
+    let v = top + (d[i + n] + (d[i + n + 1] - d[i + n]) * fx - top) * fy;
+    if v.is_finite() {
+        *s += v;
+        *c += 1;
+    }
 }
 
 /// Pearson correlation over the pixels where `mask` holds.

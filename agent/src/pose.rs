@@ -100,6 +100,29 @@ impl Pinhole {
         Some((c + f * p.x / p.z, c + f * p.y / p.z))
     }
 
+    /// Horizontal box `(x0, y0, x1, y1)` holding everything this view sees between heights
+    /// `z_a` and `z_b`: its four corner rays met at both heights. `None` when a corner ray does
+    /// not point down (the view reaches the horizon).
+    pub fn footprint(&self, pose: &CameraPose, z_a: f64, z_b: f64) -> Option<(f64, f64, f64, f64)> {
+        let c = pose.position();
+        let s = f64::from(self.size);
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for (u, v) in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)] {
+            let d = pose.0.rotation * self.ray(u, v);
+            if d.z >= -1e-3 {
+                return None;
+            }
+            for z in [z_a, z_b] {
+                let p = c + d * ((z - c.z) / d.z);
+                x0 = x0.min(p.x);
+                y0 = y0.min(p.y);
+                x1 = x1.max(p.x);
+                y1 = y1.max(p.y);
+            }
+        }
+        Some((x0, y0, x1, y1))
+    }
+
     /// Camera-frame direction (unnormalised, z = 1) through pixel coordinates (u, v).
     #[inline]
     pub fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
@@ -111,6 +134,18 @@ impl Pinhole {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn footprint_of_a_nadir_view() {
+        let cam = CameraPose::nadir(Vector3::new(10.0, 20.0, 35.0), 0.0, 0.0, 0.0);
+        let pin = Pinhole::FLIR_VUE_PRO;
+        let (x0, y0, x1, y1) = pin.footprint(&cam, 0.0, 35.0).unwrap();
+        // Half-width at the ground: 35 m * tan(fov / 2) = 35 * 0.475.
+        assert!((x1 - x0 - 2.0 * 35.0 * 0.475).abs() < 1e-9 && (y1 - y0 - (x1 - x0)).abs() < 1e-9);
+        assert!((x0 + x1) / 2.0 - 10.0 < 1e-9 && ((y0 + y1) / 2.0 - 20.0).abs() < 1e-9);
+        let sideways = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), 0.0, 1.4, 0.0);
+        assert!(pin.footprint(&sideways, 0.0, 0.0).is_none(), "a view reaching the horizon has no box");
+    }
 
     #[test]
     fn fov_matches_the_data_readme() {

@@ -48,8 +48,6 @@ pub struct FrameTruth {
     pub time_s: f64,
     /// Fraction of pixels whose line of sight ends in foliage or trunks.
     pub occlusion: f64,
-    /// Fraction of pixels that see the ground (or an object on it).
-    pub ground_visible: f64,
     pub true_heading_deg: f64,
     pub known_heading_deg: f64,
     pub objects: Vec<Sighting>,
@@ -119,7 +117,6 @@ fn frame_truth(world: &World, fr: &FlightFrame, pin: &Pinhole, rad: &Radiance) -
         imagefile: String::new(),
         time_s: fr.time_s,
         occlusion,
-        ground_visible: 1.0 - occlusion,
         true_heading_deg: fr.true_heading_deg,
         known_heading_deg: fr.known_heading_deg,
         objects,
@@ -173,9 +170,6 @@ pub fn write_flight(cfg: &SceneConfig, flight: &mut Flight, out: &Path) -> Resul
     for (t, n) in flight.truth.frames.iter_mut().zip(&names) {
         t.imagefile = n.clone();
     }
-    let write_json = |path: &Path, v: &dyn erased::Json| -> Result<()> {
-        std::fs::write(path, v.to_json()?).with_context(|| format!("cannot write {}", path.display()))
-    };
     write_json(&poses_dir.join("poses.json"), &pose_file(&names, flight.frames.iter().map(|f| f.known_pose)))?;
     write_json(&poses_dir.join("true_poses.json"), &pose_file(&names, flight.frames.iter().map(|f| f.true_pose)))?;
     write_json(&out.join("ground_truth.json"), &flight.truth)?;
@@ -186,14 +180,6 @@ pub fn write_flight(cfg: &SceneConfig, flight: &mut Flight, out: &Path) -> Resul
     Ok(())
 }
 
-mod erased {
-    /// Lets one closure write any serialisable value as pretty JSON.
-    pub trait Json {
-        fn to_json(&self) -> anyhow::Result<String>;
-    }
-    impl<T: serde::Serialize> Json for T {
-        fn to_json(&self) -> anyhow::Result<String> {
-            Ok(serde_json::to_string_pretty(self)?)
-        }
-    }
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(v)?).with_context(|| format!("cannot write {}", path.display()))
 }

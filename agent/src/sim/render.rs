@@ -24,30 +24,18 @@ impl Radiance {
     }
 }
 
-/// Ground footprint of the view (conservative box around the four corner rays on the lowest
-/// terrain), so only splat bins under it are visited.
+/// Box under the view from the lowest terrain up to the camera, so only splat bins under it
+/// are visited; a view reaching the horizon gets a generous square.
 fn footprint(world: &World, cam: &CameraPose, pin: &Pinhole) -> (f64, f64, f64, f64) {
     let c = cam.position();
-    let z_low = world.dem.heights.iter().copied().filter(|h| h.is_finite()).fold(f32::INFINITY, f32::min);
-    let z_low = if z_low.is_finite() { f64::from(z_low) } else { 0.0 };
-    let s = f64::from(pin.size);
-    let (mut x0, mut y0, mut x1, mut y1) = (c.x, c.y, c.x, c.y);
-    for (u, v) in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)] {
-        let d = cam.0.rotation * pin.ray(u, v);
-        if d.z >= -1e-3 {
-            // Looking at the horizon: fall back to a generous square.
-            let r = 4.0 * (c.z - z_low).abs();
-            return (c.x - r, c.y - r, c.x + r, c.y + r);
-        }
-        let t = (z_low - c.z) / d.z;
-        let p = c + d * t;
-        x0 = x0.min(p.x);
-        y0 = y0.min(p.y);
-        x1 = x1.max(p.x);
-        y1 = y1.max(p.y);
-    }
     let m = 1.0; // splat radius margin
-    (x0 - m, y0 - m, x1 + m, y1 + m)
+    match pin.footprint(cam, world.z_min, c.z) {
+        Some((x0, y0, x1, y1)) => (x0 - m, y0 - m, x1 + m, y1 + m),
+        None => {
+            let r = 4.0 * (c.z - world.z_min).abs();
+            (c.x - r, c.y - r, c.x + r, c.y + r)
+        }
+    }
 }
 
 /// Renders the scene temperature seen through `cam`.

@@ -459,6 +459,8 @@ pub struct World {
     pub splats: SplatGrid,
     pub objects: Vec<Object>,
     pub sky_k: f32,
+    /// Lowest terrain height (metres), the bottom of every view's footprint.
+    pub z_min: f64,
     /// Splats of each object (indices into `object_splats`), for visibility ground truth.
     pub object_points: Vec<Vec<[f32; 3]>>,
 }
@@ -724,6 +726,8 @@ impl World {
             }
         }
         let splats = SplatGrid::build(splats, bounds, 4.0);
-        Ok(World { dem, ground, splats, objects, sky_k: (t.sky_c + KELVIN) as f32, object_points })
+        let z_min = dem.heights.iter().copied().filter(|h| h.is_finite()).fold(f32::INFINITY, f32::min);
+        let z_min = if z_min.is_finite() { f64::from(z_min) } else { 0.0 };
+        Ok(World { dem, ground, splats, objects, sky_k: (t.sky_c + KELVIN) as f32, z_min, object_points })
     }
 }
