@@ -3,7 +3,8 @@
 #  1. a simulated search flight: a forest scene with hidden persons rendered by the thermal
 #     camera simulator along a 30 m line at 35 m, with the drone's GPS/IMU/compass errors;
 #  2. airborne optical sectioning: the 30 frames integrated over the terrain with the poses the
-#     drone knew (the occlusion-suppressed integral image the detector will look at);
+#     drone knew (the occlusion-suppressed integral image), then the shipped ONNX person detector
+#     on it, each detection geolocated through the DEM and compared with the scene's truth;
 #  3. the drone-ground wire path: the agent seals a detection (alert, thumbnail, status,
 #     confirming re-sample, evidence), the ground opens and decodes it and rejects a forged and
 #     a replayed packet; then the size of every message kind.
@@ -20,10 +21,23 @@ mkdir -p "$out"
 echo "== 1. simulated flight"
 "$bin/aos-agent" sim example-scene > "$out/scene.toml"
 "$bin/aos-agent" sim render --scene "$out/scene.toml" --out "$out/flight"
-echo "== 2. integral image over the DEM"
+echo "== 2. integral image over the DEM, person detection"
 "$bin/aos-agent" replay --images "$out/flight/images" --poses "$out/flight/poses/poses.json" \
-  --camera undistorted --dem "$out/flight/dem.tif" --normalise mean --out "$out/integral"
+  --camera undistorted --dem "$out/flight/dem.tif" --normalise mean --out "$out/integral" --detect
 echo "single frame: $out/flight/images/0015.tiff  integral: $out/integral/integral-30.png"
+python3 - "$out" <<'PY'
+import json, math, sys
+out = sys.argv[1]
+persons = [o for o in json.load(open(f"{out}/flight/ground_truth.json"))["objects"] if o["kind"] == "person"]
+for d in json.load(open(f"{out}/integral/detections.json")):
+    if not d["alert"] or d["world"] is None:
+        continue
+    x, y, _ = d["world"]
+    near = min(persons, key=lambda p: math.hypot(p["position"][0] - x, p["position"][1] - y))
+    dist = math.hypot(near["position"][0] - x, near["position"][1] - y)
+    print(f"alert {d['confidence']:.0%} at east {x:.1f} m, north {y:.1f} m: nearest person ({near['pose']}) {dist:.1f} m away")
+print(f"{len(persons)} persons hidden in the scene")
+PY
 
 echo "== 3. wire path"
 key=$("$bin/aos-agent" keygen)

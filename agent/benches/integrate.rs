@@ -5,25 +5,15 @@
 //!
 //! `scripts/bench.sh integrate` (installs opencv-python-headless into .venv first).
 
+mod common;
+use common::median_ms;
+
 use agent::integrate::{Accumulator, FocalSurface, SlidingWindow, VirtualView, integrate};
 use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
 use agent::sim::render::render;
 use agent::sim::{EXAMPLE_SCENE, SceneConfig, World};
 use std::sync::Arc;
-use std::time::Instant;
-
-fn median_ms(mut f: impl FnMut(), runs: usize) -> f64 {
-    let mut t: Vec<f64> = (0..runs)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[runs / 2]
-}
 
 fn main() {
     let threads = rayon::current_num_threads();

@@ -1,14 +1,23 @@
 //! The onboard agent of aos-sar.
 //!
+//! - [`preprocess`], [`pose`], [`dem`]: frames, camera poses and terrain.
+//! - [`integrate`] (and [`gpu`]): airborne optical sectioning into integral images.
+//! - [`replay`]: recorded flights in the AOS folder layouts.
+//! - [`detect`]: the person detector (ONNX Runtime) and geolocation.
+//! - [`eval`]: AP at IoU 0.25 per window size, the way the paper reports it.
+//! - [`dataset`]: labelled detector training sets from the simulator.
+//! - [`plan`]: where to fly next (potential field, lawnmower, re-sampling, Bayesian search).
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
-//!
-//! Integration, detection, planning, the autopilot link and the simulator arrive with their
-//! issues (see the workspace README).
+//! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
 
+pub mod dataset;
 pub mod dem;
+pub mod detect;
+pub mod eval;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod integrate;
+pub mod plan;
 pub mod pose;
 pub mod preprocess;
 pub mod replay;

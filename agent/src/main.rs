@@ -78,9 +78,53 @@ struct ReplayArgs {
     /// path, saying so, when no adapter is found.
     #[arg(long)]
     gpu: bool,
-    /// Output folder for integral-<K>.png and integral-<K>.json.
+    /// Output folder for integral-<K>.png and integral-<K>.json (and detections.json).
     #[arg(long)]
     out: std::path::PathBuf,
+    /// Run the person detector on every integral and write OUT/detections.json (every
+    /// detection from 5 % confidence, marked `alert` at or above --threshold).
+    #[arg(long)]
+    detect: bool,
+    #[command(flatten)]
+    det: DetectArgs,
+    /// Confidence at or above which a detection is an alert.
+    #[arg(long, default_value_t = 0.10)]
+    threshold: f32,
+    /// Mission origin `LAT,LON,ALT` (degrees, metres) of the pose frame: adds WGS84 positions.
+    #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
+    origin: Option<Vec<f64>>,
+}
+
+#[derive(clap::Args)]
+struct DetectArgs {
+    /// ONNX model (default: the shipped models/person-centernet.onnx).
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
+    /// Output layout of the model: the shipped CenterNet-style model, or YOLO exports.
+    #[arg(long, value_enum, default_value_t = agent::detect::Decoder::Centernet)]
+    decoder: agent::detect::Decoder,
+    /// Index of the person class in the model's outputs.
+    #[arg(long, default_value_t = 0)]
+    class: usize,
+    /// Inference threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Non-maximum suppression: boxes overlapping a better one by more than this IoU (or lying
+    /// mostly inside it) are dropped.
+    #[arg(long, default_value_t = agent::detect::DetectorConfig::default().nms_iou)]
+    nms_iou: f32,
+}
+
+impl DetectArgs {
+    fn load(&self) -> Result<agent::detect::OrtDetector> {
+        agent::detect::OrtDetector::load(agent::detect::DetectorConfig {
+            model: self.model.clone().unwrap_or_else(agent::detect::default_model),
+            decoder: self.decoder,
+            class: self.class,
+            threads: self.threads,
+            nms_iou: self.nms_iou,
+        })
+    }
 }
 
 #[derive(Subcommand)]
@@ -92,6 +136,55 @@ enum Command {
     Sim {
         #[command(subcommand)]
         command: SimCommand,
+    },
+    /// Build a labelled detector training or test set from simulated scenes (see
+    /// `agent::dataset`): integral images, YOLO label files and a JSON manifest. Deterministic
+    /// from --seed; an interrupted run resumes (finished scenes are kept).
+    Dataset {
+        /// Number of scenes to render.
+        #[arg(long)]
+        scenes: usize,
+        /// Output folder.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Window sizes, one sample each per scene (e.g. `1,5,10,15,20,25,30` for a test set).
+        /// Default: --samples-per-scene sizes drawn from 1..=30.
+        #[arg(long, value_delimiter = ',')]
+        windows: Vec<usize>,
+        #[arg(long, default_value_t = 6)]
+        samples_per_scene: usize,
+        /// No rotation or DEM-offset augmentation (for test sets).
+        #[arg(long)]
+        no_augment: bool,
+        /// Recompute the labels of an existing set (same options) without writing images.
+        #[arg(long)]
+        relabel: bool,
+    },
+    /// Evaluate the detector as the paper does: AP at IoU 0.25 and TP/FP at the threshold, per
+    /// window size N, on a simulated test set or a real labelled F6 line.
+    Eval {
+        /// A test set from `aos-agent dataset` (e.g. `--windows 1,5,10,15,20,25,30 --no-augment`).
+        #[arg(long, conflicts_with = "f6", required_unless_present = "f6")]
+        dataset: Option<std::path::PathBuf>,
+        /// A cvlab F6 folder (Images/L, Poses/L.json, Labels/LabelL.json): windows of each N
+        /// centred on the labelled frame, plane z = 0, that frame as virtual camera.
+        #[arg(long)]
+        f6: Option<std::path::PathBuf>,
+        /// Line number L within the F6 folder.
+        #[arg(long, default_value_t = 1)]
+        line: u32,
+        /// Window sizes for --f6.
+        #[arg(long, value_delimiter = ',', default_value = "1,5,10,15,20,25,30")]
+        windows: Vec<usize>,
+        #[command(flatten)]
+        det: DetectArgs,
+        #[arg(long, default_value_t = 0.10)]
+        threshold: f32,
+        /// Write the full report (per N, per scene) as JSON here.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
     },
     /// Print a fresh random 256-bit mission key (64 hex digits) for the agent and the ground.
     Keygen,
@@ -134,6 +227,59 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => replay(&args)?,
         Command::Sim { command: SimCommand::ExampleScene } => print!("{}", agent::sim::EXAMPLE_SCENE),
         Command::Sim { command: SimCommand::Render { scene, out } } => sim_render(&scene, &out)?,
+        Command::Dataset { scenes, out, seed, windows, samples_per_scene, no_augment, relabel } => {
+            if windows.iter().any(|w| !(1..=30).contains(w)) {
+                anyhow::bail!("--windows: every size must be 1..=30 (a simulated line has 30 frames)");
+            }
+            if scenes == 0 || (windows.is_empty() && samples_per_scene == 0) {
+                anyhow::bail!("nothing to do: --scenes and --samples-per-scene must be > 0");
+            }
+            let cfg = agent::dataset::DatasetConfig {
+                seed,
+                scenes,
+                windows,
+                samples_per_scene,
+                augment: !no_augment,
+                relabel,
+            };
+            let bar = indicatif::ProgressBar::new(scenes as u64).with_style(
+                indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scenes ({per_sec}, eta {eta})")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            );
+            bar.set_message("rendering");
+            let resumed = std::sync::atomic::AtomicUsize::new(0);
+            let m = agent::dataset::build(&cfg, &out, &|was_done| {
+                if was_done {
+                    resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                bar.inc(1);
+            })?;
+            bar.finish_and_clear();
+            let persons: usize = m.samples.iter().map(|s| s.persons.len()).sum();
+            println!(
+                "{} samples ({} labelled persons) from {scenes} scenes ({} already done) -> {}",
+                m.samples.len(),
+                persons,
+                resumed.into_inner(),
+                out.display()
+            );
+        }
+        Command::Eval { dataset, f6, line, windows, det, threshold, out } => {
+            let mut detector = det.load()?;
+            let images = match (dataset, f6) {
+                (Some(d), _) => agent::eval::on_dataset(&d, &mut detector)?,
+                (None, Some(f)) => agent::eval::on_f6(&f, line, &windows, &mut detector)?,
+                (None, None) => anyhow::bail!("give --dataset or --f6"),
+            };
+            let report = agent::eval::report(&images, threshold);
+            print!("{}", report.table());
+            if let Some(out) = out {
+                std::fs::write(&out, serde_json::to_string_pretty(&report)?)
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                println!("report -> {}", out.display());
+            }
+        }
         Command::Keygen => {
             let key: [u8; 32] = rand::random();
             println!("{}", MissionKey::from_bytes(key).to_hex());
@@ -221,8 +367,42 @@ fn replay(a: &ReplayArgs) -> Result<()> {
     let bar = indicatif::ProgressBar::new((n - w + 1) as u64).with_style(
         indicatif::ProgressStyle::with_template("integrating [{bar:40}] {pos}/{len} windows").expect("template"),
     );
+    let mut detector = if a.detect { Some(a.det.load()?) } else { None };
+    let frame = match a.origin.as_deref() {
+        Some([lat, lon, alt]) => {
+            let o = proto::geo::Wgs84::new(*lat, *lon, *alt);
+            if !o.is_valid() {
+                anyhow::bail!("--origin {lat},{lon},{alt} is not a valid position");
+            }
+            Some(proto::geo::MissionFrame::new(o))
+        }
+        _ => None,
+    };
+    let mut found = Vec::new();
     for end in w..=n {
         let (integral, report) = rec.integrate_with(end - w..end, choice, &surface, &engine)?;
+        if let Some(d) = detector.as_mut() {
+            use agent::detect::Detector;
+            let view = agent::pose::CameraPose::from_aos_m3x4(&report.virtual_m3x4);
+            for det in d.detect(&integral.normalised(), integral.size, 0.05)? {
+                let world = agent::detect::geolocate(&det, &view, &pre.out, &surface);
+                let wgs84 = world.zip(frame.as_ref()).map(|(p, f)| {
+                    let g = f.to_wgs84(&proto::geo::Enu::new(p.x, p.y, p.z));
+                    [g.lat_deg, g.lon_deg, g.alt_m]
+                });
+                found.push(agent::detect::WindowDetection {
+                    window: end,
+                    x: det.x,
+                    y: det.y,
+                    w: det.w,
+                    h: det.h,
+                    confidence: det.confidence,
+                    alert: det.confidence >= a.threshold,
+                    world: world.map(|p| [p.x, p.y, p.z]),
+                    wgs84,
+                });
+            }
+        }
         let png = a.out.join(format!("integral-{end}.png"));
         image::GrayImage::from_raw(512, 512, integral.to_u8())
             .context("integral size")?
@@ -235,5 +415,12 @@ fn replay(a: &ReplayArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     println!("{} window(s) of {w} frames -> {} ({})", n - w + 1, a.out.display(), surface.describe());
+    if a.detect {
+        let path = a.out.join("detections.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&found)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let alerts = found.iter().filter(|d| d.alert).count();
+        println!("{} detections ({alerts} at >= {:.0} %) -> {}", found.len(), a.threshold * 100.0, path.display());
+    }
     Ok(())
 }

@@ -251,3 +251,39 @@ fn dem_centre_from_info(dem: &Path) -> Result<(f64, f64)> {
     let c = v["centerGKM31"].as_array().filter(|a| a.len() >= 2).context("dem_info.json has no centerGKM31")?;
     Ok((c[0].as_f64().context("centerGKM31")?, c[1].as_f64().context("centerGKM31")?))
 }
+
+/// Person labels of a cvlab F6 line (`Labels/LabelK.json`), as boxes in the 512x512 view of
+/// f_factor 0.95: the labels are drawn in an undistorted 640x512 frame that keeps the raw
+/// principal point, mapped as the data README says. `Labels` may be a list or one object.
+pub fn read_f6_labels(path: &Path) -> Result<Vec<crate::detect::Detection>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read labels {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let labels = match &v["Labels"] {
+        serde_json::Value::Array(a) => a.clone(),
+        serde_json::Value::Object(_) => vec![v["Labels"].clone()],
+        _ => bail!("{} has no `Labels`", path.display()),
+    };
+    let f = 512.0 / 0.95;
+    labels
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            let pts =
+                l["poly"].as_array().filter(|p| !p.is_empty()).with_context(|| format!("label {i} has no poly"))?;
+            let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+            for p in pts {
+                let (Some(x), Some(y)) = (p[0].as_f64(), p[1].as_f64()) else { bail!("label {i}: bad point {p}") };
+                let (x, y) = ((x - 316.598) * (f / 533.637) + 256.0, (y - 259.632) * (f / 534.383) + 256.0);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            }
+            Ok(crate::detect::Detection {
+                x: x0 as f32,
+                y: y0 as f32,
+                w: (x1 - x0) as f32,
+                h: (y1 - y0) as f32,
+                confidence: 1.0,
+            })
+        })
+        .collect()
+}

@@ -65,30 +65,10 @@ fn open_field_matches_the_authors_onboard_integrals_on_the_dem() {
 
 /// Labelled person boxes of F6 line 1 in the 512x512 view (data README's mapping).
 fn f6_boxes(d: &std::path::Path) -> Vec<(f64, f64, f64, f64)> {
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("cvlab-f6-line1/Labels/Label1.json")).unwrap()).unwrap();
-    let labels = match &v["Labels"] {
-        serde_json::Value::Array(a) => a.clone(),
-        o => vec![o.clone()],
-    };
-    labels
+    agent::replay::read_f6_labels(&d.join("cvlab-f6-line1/Labels/Label1.json"))
+        .unwrap()
         .iter()
-        .map(|l| {
-            let pts: Vec<(f64, f64)> = l["poly"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|p| {
-                    let (x, y) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
-                    ((x - 316.598) * (538.95 / 533.637) + 256.0, (y - 259.632) * (538.95 / 534.383) + 256.0)
-                })
-                .collect();
-            let x0 = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
-            let x1 = pts.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
-            let y0 = pts.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-            let y1 = pts.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
-            (x0, y0, x1, y1)
-        })
+        .map(|b| (f64::from(b.x), f64::from(b.y), f64::from(b.x + b.w), f64::from(b.y + b.h)))
         .collect()
 }
 

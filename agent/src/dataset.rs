@@ -1,0 +1,360 @@
+//! Training and test sets for the person detector: simulated scenes integrated into labelled
+//! 512x512 integral images, with the paper's augmentations (rotations, DEM altitude offsets of
+//! -3..+3 m, window sizes from a pinhole N = 1 to 30, the drone's pose errors) and mixed forest
+//! types, seasons, densities and distractors.
+//!
+//! ```text
+//! DIR/images/s00012-3.png     8-bit integral, min-max normalised over valid pixels
+//! DIR/labels/s00012-3.txt     YOLO labels: `0 cx cy w h`, normalised to the image size
+//! DIR/scenes/s00012.json      the scene's samples (written last: a scene with it is done)
+//! DIR/manifest.json           every sample, in scene order (rewritten at the end of each run)
+//! ```
+//! Scene `i` draws everything from `seed` and `i` alone, so a run is deterministic and an
+//! interrupted run resumes where it stopped, giving the same files.
+
+use crate::dem::Dem;
+use crate::integrate::{FocalSurface, VirtualView, integrate};
+use crate::pose::{CameraPose, Pinhole};
+use crate::preprocess::{Frame, Normalise, normalise};
+use crate::sim::output::{render_flight, to_counts16};
+use crate::sim::scene::{ForestType, ObjectKind, Season, TerrainConfig};
+use crate::sim::{EXAMPLE_SCENE, SceneConfig, World};
+use anyhow::{Context, Result, bail};
+use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// How samples are drawn from each scene.
+#[derive(Debug, Clone)]
+pub struct DatasetConfig {
+    pub seed: u64,
+    pub scenes: usize,
+    /// Window sizes: one sample per entry per scene. Empty: `samples_per_scene` random sizes.
+    pub windows: Vec<usize>,
+    pub samples_per_scene: usize,
+    /// Apply the rotation and DEM-offset augmentations (off for test sets that should measure
+    /// the plain pipeline).
+    pub augment: bool,
+    /// Rewrite labels, scene records and the manifest of an existing set without integrating
+    /// or writing images again (same seed, same samples).
+    pub relabel: bool,
+}
+
+/// One labelled person in a sample.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LabelBox {
+    /// COCO box in integral-image pixels: top-left corner and size.
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+    /// Mean fraction of the person the window's frames saw (0 = hidden in every frame).
+    pub visibility: f64,
+    pub pose: String,
+}
+
+/// One integral image of the set.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Sample {
+    pub image: String,
+    pub label: String,
+    pub scene: usize,
+    pub scene_seed: u64,
+    pub frames: usize,
+    pub rotation_deg: f64,
+    pub dem_offset_m: f64,
+    pub forest: String,
+    pub density_per_ha: f64,
+    pub occlusion: f64,
+    pub valid_fraction: f64,
+    pub persons: Vec<LabelBox>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+pub struct Manifest {
+    pub seed: u64,
+    pub scenes: usize,
+    pub samples: Vec<Sample>,
+}
+
+/// A random scene: forest type, season, density, temperatures, terrain, flight heading and
+/// altitude, pose-error scale all drawn from `rng`.
+pub fn random_scene(seed: u64, rng: &mut impl Rng) -> SceneConfig {
+    let mut c = SceneConfig::from_toml(EXAMPLE_SCENE).expect("the example scene parses");
+    c.seed = seed;
+    c.terrain = TerrainConfig::Fractal {
+        size_m: 90.0,
+        resolution_m: 0.5,
+        relief_m: rng.random_range(0.0..8.0),
+        max_slope_deg: 30.0,
+    };
+    c.forest.kind = [ForestType::Conifer, ForestType::Broadleaf, ForestType::Mixed][rng.random_range(0..3)];
+    c.forest.season = if rng.random_bool(0.3) { Season::LeafOff } else { Season::LeafOn };
+    c.forest.density_per_ha = rng.random_range(250.0..1000.0);
+    c.forest.foliage = rng.random_range(0.6..1.4);
+    let h = rng.random_range(12.0..20.0);
+    c.forest.height_m = [h, h + rng.random_range(3.0..10.0)];
+    c.persons.random = rng.random_range(0..=6);
+    c.persons.spread_m = 13.0;
+    let skin = rng.random_range(30.0..37.0);
+    c.persons.surface_c = [rng.random_range(18.0..skin - 4.0), skin];
+    c.distractors.warm_rocks = rng.random_range(0..=6);
+    c.distractors.sunlit_patches = rng.random_range(0..=8);
+    c.distractors.stumps = rng.random_range(0..=8);
+    c.distractors.animals = rng.random_range(0..=2);
+    let t = &mut c.temperatures;
+    t.ground_c = rng.random_range(-3.0..18.0);
+    t.ground_variation_c = rng.random_range(0.5..4.5);
+    t.canopy_c = t.ground_c + rng.random_range(-5.0..2.0);
+    t.canopy_variation_c = rng.random_range(0.5..3.0);
+    t.trunk_c = t.ground_c + rng.random_range(-2.0..2.0);
+    c.camera.netd_k = rng.random_range(0.03..0.08);
+    c.camera.drift_k = rng.random_range(0.0..0.1);
+    c.camera.vignetting = rng.random_range(0.0..0.1);
+    let heading: f64 = rng.random_range(0.0..360.0);
+    let (s, co) = heading.to_radians().sin_cos();
+    c.flight.heading_deg = heading;
+    c.flight.start = [-s * 14.5, -co * 14.5];
+    c.flight.altitude_agl_m = rng.random_range(30.0..40.0);
+    let e = rng.random_range(0.5..1.5);
+    let p = &mut c.pose_errors;
+    for v in [&mut p.gps_bias_m, &mut p.gps_walk_m, &mut p.height_m, &mut p.imu_noise_deg, &mut p.compass_bias_deg] {
+        *v *= e;
+    }
+    c
+}
+
+fn forest_name(c: &SceneConfig) -> String {
+    let kind = match c.forest.kind {
+        ForestType::Conifer => "conifer",
+        ForestType::Broadleaf => "broadleaf",
+        ForestType::Mixed => "mixed",
+    };
+    let season = match c.forest.season {
+        Season::LeafOn => "leaf_on",
+        Season::LeafOff => "leaf_off",
+    };
+    format!("{kind}/{season}")
+}
+
+/// The camera rotated by `angle` about its optical axis: the image turns about its centre.
+fn roll_about_axis(p: &CameraPose, angle: f64) -> CameraPose {
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_axis_angle(&Vector3::z_axis(), angle));
+    CameraPose(p.0 * nalgebra::Isometry3::from_parts(Vector3::zeros().into(), r))
+}
+
+/// Where a person appears in the integral: every frame of the window saw its surface points
+/// at their true pixels, and the integral put each such pixel where the frame's *known* pose
+/// meets the focal surface, seen from the virtual camera. The label spans those placements
+/// (the 20th..80th percentile of the per-frame box edges, so one badly placed frame does not
+/// stretch it), so it includes the defocus of pose errors and DEM offsets, as the paper's
+/// labels do. Clipped to the image; `None` when less than half of it is inside.
+fn label_box(
+    points: &[[f32; 3]],
+    window: &[&crate::sim::flight::FlightFrame],
+    vpose: &CameraPose,
+    surface: &FocalSurface,
+    pin: &Pinhole,
+) -> Option<(f64, f64, f64, f64)> {
+    let s = f64::from(pin.size);
+    let step = (points.len() / 48).max(1);
+    let mut edges: [Vec<f64>; 4] = Default::default();
+    for f in window {
+        let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for p in points.iter().step_by(step) {
+            let q = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let Some((u, v)) = pin.project(&f.true_pose.to_camera(&q)) else { continue };
+            if !(0.0..s).contains(&u) || !(0.0..s).contains(&v) {
+                continue;
+            }
+            let dir = f.known_pose.0.rotation * pin.ray(u, v);
+            let Some(g) = surface.intersect(&f.known_pose.position(), &dir) else { continue };
+            let Some((a, b)) = pin.project(&vpose.to_camera(&Point3::from(g))) else { continue };
+            (x0, y0, x1, y1) = (x0.min(a), y0.min(b), x1.max(a), y1.max(b));
+        }
+        if x1 >= x0 {
+            for (e, v) in edges.iter_mut().zip([x0, y0, x1, y1]) {
+                e.push(v);
+            }
+        }
+    }
+    if edges[0].is_empty() {
+        return None;
+    }
+    let q = |v: &mut Vec<f64>, at: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * at).round() as usize]
+    };
+    let [e0, e1, e2, e3] = &mut edges;
+    // A pixel of margin for the splat radius.
+    let (x0, y0, x1, y1) = (q(e0, 0.2) - 1.5, q(e1, 0.2) - 1.5, q(e2, 0.8) + 1.5, q(e3, 0.8) + 1.5);
+    let (cx0, cy0, cx1, cy1) = (x0.max(0.0), y0.max(0.0), x1.min(s), y1.min(s));
+    if cx1 <= cx0 || cy1 <= cy0 || (cx1 - cx0) * (cy1 - cy0) < 0.5 * (x1 - x0) * (y1 - y0) {
+        return None;
+    }
+    Some((cx0, cy0, cx1 - cx0, cy1 - cy0))
+}
+
+/// Renders scene `index` and writes its samples; returns them.
+pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<Sample>> {
+    let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
+    let scene_seed: u64 = rng.random();
+    let scene = random_scene(scene_seed, &mut rng);
+    let world = World::generate(&scene).with_context(|| format!("scene {index}"))?;
+    let flight = render_flight(&scene, &world, &|| {});
+    let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
+    // The replay pipeline: 16-bit counts, per-frame mean subtracted.
+    let frames: Vec<Frame> = flight
+        .images
+        .iter()
+        .map(|im| {
+            let mut d: Vec<f32> = to_counts16(im, &scene).into_iter().map(f32::from).collect();
+            normalise(&mut d, Normalise::Mean);
+            Frame { size: pin.size, data: d }
+        })
+        .collect();
+    let total = frames.len();
+    let sizes: Vec<usize> = if cfg.windows.is_empty() {
+        (0..cfg.samples_per_scene).map(|_| rng.random_range(1..=30usize)).collect()
+    } else {
+        cfg.windows.clone()
+    };
+    let persons: Vec<(usize, &crate::sim::scene::Object)> =
+        world.objects.iter().enumerate().filter(|(_, o)| o.kind == ObjectKind::Person).collect();
+    let mut samples = Vec::new();
+    for (k, &n) in sizes.iter().enumerate() {
+        let n = n.clamp(1, total);
+        let start = rng.random_range(0..=total - n);
+        let centre = start + (n - 1) / 2;
+        let (rotation, offset) = if cfg.augment {
+            let rot = if rng.random_bool(0.3) { 0.0 } else { rng.random_range(0.0..360.0f64) };
+            let off = if rng.random_bool(0.4) { 0.0 } else { rng.random_range(-3.0..3.0f64) };
+            (rot, off)
+        } else {
+            (0.0, 0.0)
+        };
+        let mut dem: Dem = world.dem.clone();
+        dem.heights.iter_mut().for_each(|h| *h += offset as f32);
+        let surface = FocalSurface::Dem(Arc::new(dem));
+        let vpose = roll_about_axis(&flight.frames[centre].known_pose, rotation.to_radians());
+        let view = VirtualView::new(vpose, pin, &surface);
+        let pairs: Vec<(&Frame, &CameraPose)> =
+            (start..start + n).map(|i| (&frames[i], &flight.frames[i].known_pose)).collect();
+        let integral = if cfg.relabel { None } else { Some(integrate(&view, &pairs, &pin)) };
+        let window: Vec<_> = flight.frames[start..start + n].iter().collect();
+        let mut boxes = Vec::new();
+        for (oi, o) in &persons {
+            let Some((x, y, w, h)) = label_box(&world.object_points[*oi], &window, &vpose, &surface, &pin) else {
+                continue;
+            };
+            let vis: f64 = flight.truth.frames[start..start + n]
+                .iter()
+                .map(|f| f.objects.iter().find(|s| s.id == o.id).map_or(0.0, |s| s.visibility))
+                .sum::<f64>()
+                / n as f64;
+            let pose = o.pose.map_or_else(|| "unknown".into(), |p| format!("{p:?}").to_lowercase());
+            boxes.push(LabelBox { x, y, w, h, visibility: vis, pose });
+        }
+        let name = format!("s{index:05}-{k}");
+        let image = format!("images/{name}.png");
+        let label = format!("labels/{name}.txt");
+        let png = out.join(&image);
+        let valid_fraction = match &integral {
+            Some(integral) => {
+                image::GrayImage::from_raw(pin.size, pin.size, integral.to_u8())
+                    .context("integral size")?
+                    .save(&png)
+                    .with_context(|| format!("cannot write {}", png.display()))?;
+                integral.valid_fraction()
+            }
+            None if png.is_file() => f64::NAN,
+            None => bail!("--relabel: {} is missing; build the set first", png.display()),
+        };
+        let s = f64::from(pin.size);
+        let yolo: String = boxes
+            .iter()
+            .map(|b| {
+                format!("0 {:.6} {:.6} {:.6} {:.6}\n", (b.x + b.w / 2.0) / s, (b.y + b.h / 2.0) / s, b.w / s, b.h / s)
+            })
+            .collect();
+        std::fs::write(out.join(&label), yolo).with_context(|| format!("cannot write {label}"))?;
+        let occlusion = flight.truth.frames[start..start + n].iter().map(|f| f.occlusion).sum::<f64>() / n as f64;
+        samples.push(Sample {
+            image,
+            label,
+            scene: index,
+            scene_seed,
+            frames: n,
+            rotation_deg: rotation,
+            dem_offset_m: offset,
+            forest: forest_name(&scene),
+            density_per_ha: scene.forest.density_per_ha,
+            occlusion,
+            valid_fraction,
+            persons: boxes,
+        });
+    }
+    Ok(samples)
+}
+
+fn scene_file(out: &Path, index: usize) -> PathBuf {
+    out.join("scenes").join(format!("s{index:05}.json"))
+}
+
+/// Builds the whole set, skipping scenes already done; `tick` is called after each scene.
+pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> Result<Manifest> {
+    use rayon::prelude::*;
+    for d in ["images", "labels", "scenes"] {
+        let p = out.join(d);
+        std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))?;
+    }
+    let per_scene: Vec<Vec<Sample>> = (0..cfg.scenes)
+        .into_par_iter()
+        .map(|i| -> Result<Vec<Sample>> {
+            let done = scene_file(out, i);
+            if let Ok(text) = std::fs::read_to_string(&done)
+                && let Ok(s) = serde_json::from_str::<Vec<Sample>>(&text)
+            {
+                if cfg.relabel {
+                    // Keep the recorded valid fraction; everything else is recomputed.
+                    let mut new = build_scene(cfg, i, out)?;
+                    for (n, o) in new.iter_mut().zip(&s) {
+                        n.valid_fraction = o.valid_fraction;
+                    }
+                    let tmp = done.with_extension("json.tmp");
+                    std::fs::write(&tmp, serde_json::to_string(&new)?)
+                        .with_context(|| format!("cannot write {}", tmp.display()))?;
+                    std::fs::rename(&tmp, &done).with_context(|| format!("cannot write {}", done.display()))?;
+                    tick(true);
+                    return Ok(new);
+                }
+                tick(true);
+                return Ok(s);
+            }
+            let s = build_scene(cfg, i, out)?;
+            // Written to a temporary name and renamed, so a killed run never leaves a scene
+            // that looks done but is not.
+            let tmp = done.with_extension("json.tmp");
+            std::fs::write(&tmp, serde_json::to_string(&s)?)
+                .with_context(|| format!("cannot write {}", tmp.display()))?;
+            std::fs::rename(&tmp, &done).with_context(|| format!("cannot write {}", done.display()))?;
+            tick(false);
+            Ok(s)
+        })
+        .collect::<Result<_>>()?;
+    let manifest = Manifest { seed: cfg.seed, scenes: cfg.scenes, samples: per_scene.into_iter().flatten().collect() };
+    let path = out.join("manifest.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&manifest)?)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(manifest)
+}
+
+/// Reads a set's manifest.
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let path = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not a dataset manifest", path.display()))
+}

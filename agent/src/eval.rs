@@ -1,0 +1,287 @@
+//! Detector evaluation the way the paper reports it: average precision at IoU 0.25
+//! (all-point interpolated, as in PASCAL VOC 2010+), and true/false positives at the 10 %
+//! confidence threshold, per window size N, per scene and overall.
+
+use crate::detect::{Detection, Detector};
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// IoU at which a detection counts as finding a person (the paper's choice).
+pub const IOU: f32 = 0.25;
+
+/// One evaluated image: its ground-truth boxes and what the detector said.
+#[derive(Debug, Clone)]
+pub struct Evaluated {
+    pub frames: usize,
+    pub scene: String,
+    pub truth: Vec<Detection>,
+    pub found: Vec<Detection>,
+}
+
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct Score {
+    pub images: usize,
+    pub persons: usize,
+    /// All-point interpolated average precision at IoU 0.25 (NaN-free: 0 with no persons).
+    pub ap: f64,
+    /// At the confidence threshold.
+    pub tp: usize,
+    pub fp: usize,
+}
+
+/// Matches detections to persons greedily, best confidence first, each person at most once;
+/// returns for every detection (sorted by confidence, descending) whether it is a true positive.
+fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
+    let mut found = img.found.clone();
+    found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+    let mut used = vec![false; img.truth.len()];
+    found
+        .iter()
+        .map(|d| {
+            let best = img
+                .truth
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !used[*i])
+                .map(|(i, t)| (i, d.iou(t)))
+                .filter(|(_, iou)| *iou >= IOU)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            match best {
+                Some((i, _)) => {
+                    used[i] = true;
+                    (d.confidence, true)
+                }
+                None => (d.confidence, false),
+            }
+        })
+        .collect()
+}
+
+/// Scores a set of images together.
+pub fn score(images: &[&Evaluated], threshold: f32) -> Score {
+    let persons: usize = images.iter().map(|i| i.truth.len()).sum();
+    let mut all: Vec<(f32, bool)> = images.iter().flat_map(|i| matches(i)).collect();
+    let tp = all.iter().filter(|(c, t)| *c >= threshold && *t).count();
+    let fp = all.iter().filter(|(c, t)| *c >= threshold && !*t).count();
+    all.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let ap = if persons == 0 { 0.0 } else { average_precision(&all, persons) };
+    Score { images: images.len(), persons, ap, tp, fp }
+}
+
+/// All-point interpolation: precision made monotone from the right, summed over recall steps.
+fn average_precision(ranked: &[(f32, bool)], persons: usize) -> f64 {
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut curve: Vec<(f64, f64)> = Vec::with_capacity(ranked.len());
+    for (_, t) in ranked {
+        if *t {
+            tp += 1
+        } else {
+            fp += 1
+        }
+        curve.push((tp as f64 / persons as f64, tp as f64 / (tp + fp) as f64));
+    }
+    for i in (0..curve.len().saturating_sub(1)).rev() {
+        curve[i].1 = curve[i].1.max(curve[i + 1].1);
+    }
+    let mut ap = 0.0;
+    let mut prev_recall = 0.0;
+    for (r, p) in curve {
+        ap += (r - prev_recall) * p;
+        prev_recall = r;
+    }
+    ap
+}
+
+/// The report: overall, per N, per scene, per (scene, N).
+#[derive(Debug, Serialize)]
+pub struct Report {
+    pub threshold: f32,
+    pub iou: f32,
+    pub overall: Score,
+    pub by_frames: BTreeMap<usize, Score>,
+    pub by_scene: BTreeMap<String, Score>,
+    pub by_scene_frames: BTreeMap<String, BTreeMap<usize, Score>>,
+}
+
+pub fn report(images: &[Evaluated], threshold: f32) -> Report {
+    let all: Vec<&Evaluated> = images.iter().collect();
+    let group = |key: &dyn Fn(&Evaluated) -> bool| -> Score {
+        score(&images.iter().filter(|i| key(i)).collect::<Vec<_>>(), threshold)
+    };
+    let ns: std::collections::BTreeSet<usize> = images.iter().map(|i| i.frames).collect();
+    let scenes: std::collections::BTreeSet<String> = images.iter().map(|i| i.scene.clone()).collect();
+    Report {
+        threshold,
+        iou: IOU,
+        overall: score(&all, threshold),
+        by_frames: ns.iter().map(|n| (*n, group(&|i| i.frames == *n))).collect(),
+        by_scene: scenes.iter().map(|s| (s.clone(), group(&|i| &i.scene == s))).collect(),
+        by_scene_frames: scenes
+            .iter()
+            .map(|s| (s.clone(), ns.iter().map(|n| (*n, group(&|i| &i.scene == s && i.frames == *n))).collect()))
+            .collect(),
+    }
+}
+
+/// The paper's fit of AP over N (Fig. 3): AP(N) = 0.943 N / (0.516 + N).
+pub fn paper_ap(n: usize) -> f64 {
+    0.943 * n as f64 / (0.516 + n as f64)
+}
+
+impl Report {
+    /// A table like the paper's Table 1: one row per N, then overall.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{:>4} {:>7} {:>8} {:>7} {:>6} {:>6} {:>9}\n",
+            "N",
+            "images",
+            "persons",
+            "AP",
+            format!("TP@{:.0}%", self.threshold * 100.0),
+            "FP",
+            "paper fit"
+        );
+        let row = |n: String, sc: &Score, fit: String| {
+            format!(
+                "{n:>4} {:>7} {:>8} {:>6.1}% {:>6} {:>6} {fit:>9}\n",
+                sc.images,
+                sc.persons,
+                sc.ap * 100.0,
+                sc.tp,
+                sc.fp
+            )
+        };
+        for (n, sc) in &self.by_frames {
+            s += &row(n.to_string(), sc, format!("{:.1}%", paper_ap(*n) * 100.0));
+        }
+        s += &row("all".into(), &self.overall, String::new());
+        s
+    }
+}
+
+/// Lowest confidence kept for the precision-recall curve.
+const CURVE_MIN: f32 = 0.01;
+
+/// Runs the detector over a test set from `aos-agent dataset`.
+pub fn on_dataset(dir: &Path, det: &mut dyn Detector) -> Result<Vec<Evaluated>> {
+    let m = crate::dataset::read_manifest(dir)?;
+    let bar = indicatif::ProgressBar::new(m.samples.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),
+    );
+    let mut out = Vec::with_capacity(m.samples.len());
+    for s in &m.samples {
+        let path = dir.join(&s.image);
+        let img = image::open(&path).with_context(|| format!("cannot read {}", path.display()))?.into_luma8();
+        if img.width() != img.height() {
+            bail!("{} is {}x{}, not square", path.display(), img.width(), img.height());
+        }
+        let v: Vec<f32> = img.as_raw().iter().map(|p| f32::from(*p) / 255.0).collect();
+        let found = det.detect(&v, img.width(), CURVE_MIN)?;
+        let truth = s
+            .persons
+            .iter()
+            .map(|b| Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
+            .collect();
+        out.push(Evaluated { frames: s.frames, scene: format!("s{:05} {}", s.scene, s.forest), truth, found });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// Runs the detector over a real labelled F6 line: for each N a window centred on the
+/// labelled frame (the authors' refId = round(N/2) + 1 of the line), integrated on the plane
+/// z = 0 with that frame as virtual camera, frames mean-normalised as in training.
+pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -> Result<Vec<Evaluated>> {
+    use crate::integrate::FocalSurface;
+    use crate::pose::Pinhole;
+    use crate::preprocess::{CameraModel, Normalise, Preprocessor};
+    use crate::replay::{Recording, VirtualChoice, read_f6_labels};
+    let pre = Preprocessor::new(CameraModel::FlirVuePro, Pinhole::FLIR_VUE_PRO, Normalise::Mean);
+    let rec = Recording::load(&dir.join(format!("Images/{line}")), &dir.join(format!("Poses/{line}.json")), &pre)?;
+    let truth = read_f6_labels(&dir.join(format!("Labels/Label{line}.json")))?;
+    let n = rec.frames.len();
+    // MATLAB's round(n / 2) + 1, 1-based.
+    let labelled = ((n as f64 / 2.0) + 0.5).floor() as usize;
+    let mut out = Vec::new();
+    for &w in windows {
+        if w == 0 || w > n {
+            bail!("window {w}: line {line} has {n} frames");
+        }
+        let start = labelled.saturating_sub(w / 2).min(n - w);
+        let (integral, _) =
+            rec.integrate(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
+        let found = det.detect(&integral.normalised(), integral.size, CURVE_MIN)?;
+        out.push(Evaluated { frames: w, scene: format!("F6 line {line}"), truth: truth.clone(), found });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn b(x: f32, y: f32, c: f32) -> Detection {
+        Detection { x, y, w: 20.0, h: 20.0, confidence: c }
+    }
+
+    #[test]
+    fn perfect_detections_score_one_and_misses_lower_it() {
+        let img = Evaluated {
+            frames: 30,
+            scene: "a".into(),
+            truth: vec![b(0.0, 0.0, 1.0), b(100.0, 100.0, 1.0)],
+            found: vec![b(1.0, 1.0, 0.9), b(101.0, 99.0, 0.8)],
+        };
+        let s = score(&[&img], 0.1);
+        assert_eq!((s.ap, s.tp, s.fp), (1.0, 2, 0));
+        // A confident false positive ranked first: precision 1/2 at recall 1/2, 2/3 at recall 1,
+        // so the interpolated precision is 2/3 over the whole recall range.
+        let img2 =
+            Evaluated { found: vec![b(300.0, 300.0, 0.95), b(1.0, 1.0, 0.9), b(101.0, 99.0, 0.8)], ..img.clone() };
+        let s = score(&[&img2], 0.1);
+        assert!((s.ap - 2.0 / 3.0).abs() < 1e-12, "{s:?}");
+        assert_eq!((s.tp, s.fp), (2, 1));
+        // One person never found: recall stops at 1/2.
+        let img3 = Evaluated { found: vec![b(1.0, 1.0, 0.9)], ..img.clone() };
+        assert!((score(&[&img3], 0.1).ap - 0.5).abs() < 1e-12);
+        // Below the threshold: counts for AP, not for TP/FP.
+        let img4 = Evaluated { found: vec![b(1.0, 1.0, 0.05), b(101.0, 99.0, 0.05)], ..img };
+        let s = score(&[&img4], 0.1);
+        assert_eq!((s.ap, s.tp, s.fp), (1.0, 0, 0));
+    }
+
+    #[test]
+    fn a_person_is_matched_once_and_iou_below_a_quarter_misses() {
+        let img = Evaluated {
+            frames: 1,
+            scene: "a".into(),
+            truth: vec![b(0.0, 0.0, 1.0)],
+            // Two on the same person: the second is a false positive. One shifted by 15 px:
+            // IoU = 5*20 / (800 - 100) = 0.14 < 0.25.
+            found: vec![b(0.0, 0.0, 0.9), b(1.0, 0.0, 0.8), b(15.0, 0.0, 0.7)],
+        };
+        let s = score(&[&img], 0.1);
+        assert_eq!((s.tp, s.fp), (1, 2));
+        assert_eq!(s.ap, 1.0);
+    }
+
+    #[test]
+    fn report_groups_by_n_and_scene() {
+        let mk = |n, scene: &str, hit: bool| Evaluated {
+            frames: n,
+            scene: scene.into(),
+            truth: vec![b(0.0, 0.0, 1.0)],
+            found: if hit { vec![b(0.0, 0.0, 0.5)] } else { vec![] },
+        };
+        let r = report(&[mk(1, "a", false), mk(30, "a", true), mk(30, "b", true)], 0.1);
+        assert_eq!(r.by_frames[&1].ap, 0.0);
+        assert_eq!(r.by_frames[&30].ap, 1.0);
+        assert_eq!(r.by_scene["a"].persons, 2);
+        assert!((r.overall.ap - 2.0 / 3.0).abs() < 1e-12);
+        assert!(r.table().contains("all"));
+        assert!((paper_ap(30) - 0.927).abs() < 1e-3);
+    }
+}

@@ -1,0 +1,112 @@
+//! The shipped detector through ONNX Runtime: on simulated integrals (persons found where the
+//! labels are), on the real F6 line (the target: >= 9 of 10 persons at 10 % with at most
+//! one false positive; skips loudly without `../shared/data`), the CLI's error without ONNX
+//! Runtime, and the training set's determinism and resumption.
+
+use agent::dataset::{DatasetConfig, build, read_manifest};
+use agent::detect::{DetectorConfig, OrtDetector, default_model};
+use agent::eval::{on_dataset, on_f6, score};
+use std::path::PathBuf;
+
+fn data() -> Option<PathBuf> {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    if d.join("cvlab-f6-line1").is_dir() {
+        Some(d)
+    } else {
+        eprintln!("SKIPPED: ../shared/data/cvlab-f6-line1 is absent; the real-data detector test did not run");
+        None
+    }
+}
+
+fn detector() -> OrtDetector {
+    OrtDetector::load(DetectorConfig::default())
+        .expect("the shipped model loads (run scripts/setup.sh for ONNX Runtime)")
+}
+
+#[test]
+fn shipped_model_finds_the_real_f6_persons() {
+    let Some(d) = data() else { return };
+    let mut det = detector();
+    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det).unwrap();
+    let s = score(&images.iter().collect::<Vec<_>>(), 0.10);
+    eprintln!("F6 line 1, N = 30: {s:?}");
+    assert_eq!(s.persons, 10);
+    assert!(s.tp >= 9 && s.fp <= 1, "found {} of 10 with {} false positives at 10 %", s.tp, s.fp);
+}
+
+#[test]
+fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
+    let cfg = DatasetConfig {
+        seed: 77,
+        scenes: 2,
+        windows: vec![1, 30],
+        samples_per_scene: 0,
+        augment: false,
+        relabel: false,
+    };
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    let ma = build(&cfg, a.path(), &|_| {}).unwrap();
+    build(&cfg, b.path(), &|_| {}).unwrap();
+    assert_eq!(ma.samples.len(), 4);
+    for s in &ma.samples {
+        let (x, y) = (std::fs::read(a.path().join(&s.image)).unwrap(), std::fs::read(b.path().join(&s.image)).unwrap());
+        assert!(x == y, "{} differs between two runs with one seed", s.image);
+        let labels = std::fs::read_to_string(a.path().join(&s.label)).unwrap();
+        assert_eq!(labels.lines().count(), s.persons.len());
+    }
+    // Resume: a scene whose record is gone is rebuilt identically, the other is kept.
+    let first = a.path().join("scenes/s00000.json");
+    let kept = std::fs::read(&first).unwrap();
+    std::fs::remove_file(&first).unwrap();
+    std::fs::remove_file(a.path().join(&ma.samples[0].image)).unwrap();
+    let resumed = std::sync::atomic::AtomicUsize::new(0);
+    build(&cfg, a.path(), &|done| {
+        if done {
+            resumed.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert_eq!(resumed.into_inner(), 1);
+    assert_eq!(std::fs::read(&first).unwrap(), kept);
+    assert_eq!(
+        std::fs::read(a.path().join(&ma.samples[0].image)).unwrap(),
+        std::fs::read(b.path().join(&ma.samples[0].image)).unwrap()
+    );
+    assert_eq!(read_manifest(a.path()).unwrap().samples.len(), 4);
+
+    // The shipped model on these (unseen) scenes: at N = 30 it finds most labelled persons.
+    let mut det = detector();
+    let images = on_dataset(a.path(), &mut det).unwrap();
+    let n30: Vec<_> = images.iter().filter(|i| i.frames == 30).collect();
+    let s = score(&n30, 0.10);
+    eprintln!("simulated N = 30: {s:?}");
+    assert!(s.persons > 0, "the seed should place persons in view");
+    assert!(s.tp * 2 >= s.persons, "found {} of {} persons", s.tp, s.persons);
+}
+
+#[test]
+fn cli_names_the_missing_onnx_runtime_and_the_fix() {
+    let f6 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/cvlab-f6-line1");
+    let out = tempfile::tempdir().unwrap();
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_aos-agent"))
+        .args(["eval", "--f6"])
+        .arg(&f6)
+        .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
+        .current_dir(out.path())
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("ORT_DYLIB_PATH") && err.contains("onnxruntime"), "{err}");
+    // And a missing model is named too.
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_aos-agent"))
+        .args(["eval", "--f6"])
+        .arg(&f6)
+        .args(["--model", "/nonexistent/model.onnx"])
+        .output()
+        .unwrap();
+    assert_eq!(run.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&run.stderr).contains("/nonexistent/model.onnx"));
+    assert!(default_model().is_file(), "the shipped model is committed at {}", default_model().display());
+}

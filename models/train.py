@@ -1,0 +1,306 @@
+#!/usr/bin/env python3
+"""Trains the shipped person detector on simulated integral images and exports it to ONNX.
+
+A CenterNet-style single-class detector (heatmap + box size + centre offset at stride 4) with a
+small encoder-decoder, about 0.2 M parameters. Input: the 8-bit integral image as float in
+[0, 1], shape [1, 1, H, W] (H, W multiples of 16); the graph standardises it itself over valid
+(non-zero) pixels, so the absolute grey levels of min-max normalisation do not matter.
+Output `det` [1, 5, H/4, W/4]: confidence (sigmoid), box width and height in input pixels,
+centre offset x and y within the stride-4 cell (in cells). `agent::detect` decodes it.
+
+    python models/train.py --train DIR --val-fraction 0.08 --out models/person-centernet.onnx
+
+Datasets come from `aos-agent dataset` (see agent/src/dataset.rs). CPU only; about an hour on
+two cores with the defaults. Deterministic for a given seed and thread count.
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from PIL import Image
+
+STRIDE = 4
+
+
+def conv_bn(cin, cout, k=3, s=1, groups=1):
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, s, k // 2, groups=groups, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class DwBlock(nn.Module):
+    """Depthwise-separable residual block: cheap spatial context at each scale."""
+
+    def __init__(self, c):
+        super().__init__()
+        self.dw = conv_bn(c, c, 3, 1, groups=c)
+        self.pw = nn.Sequential(nn.Conv2d(c, c, 1, bias=False), nn.BatchNorm2d(c))
+
+    def forward(self, x):
+        return F.relu(x + self.pw(self.dw(x)))
+
+
+def down(cin, cout):
+    return nn.Sequential(conv_bn(cin, cin, 3, 2, groups=cin), conv_bn(cin, cout, 1))
+
+
+class Detector(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.stem = nn.Sequential(conv_bn(1, 16, 3, 2), conv_bn(16, 24, 3, 2))  # stride 4
+        self.b4 = DwBlock(24)
+        self.d8 = nn.Sequential(down(24, 48), DwBlock(48))  # stride 8
+        self.d16 = nn.Sequential(down(48, 64), DwBlock(64), DwBlock(64))  # stride 16
+        self.d32 = nn.Sequential(down(64, 96), DwBlock(96), DwBlock(96))  # stride 32: context
+        self.l16 = conv_bn(96, 64, 1)
+        self.u16 = DwBlock(64)
+        self.l8 = conv_bn(64, 48, 1)
+        self.u8 = DwBlock(48)
+        self.l4 = conv_bn(48, 24, 1)
+        self.u4 = DwBlock(24)
+        self.head = conv_bn(24, 32, 3)
+        self.out = nn.Conv2d(32, 5, 1)
+        nn.init.constant_(self.out.bias, 0.0)
+        with torch.no_grad():
+            self.out.bias[0] = -2.19  # prior 0.1, as CenterNet starts its heatmap
+            self.out.bias[1:3] = math.log(20.0)
+
+    def standardise(self, x):
+        valid = (x > 0).float()
+        n = valid.sum(dim=(2, 3), keepdim=True).clamp(min=1.0)
+        mean = (x * valid).sum(dim=(2, 3), keepdim=True) / n
+        var = (((x - mean) * valid) ** 2).sum(dim=(2, 3), keepdim=True) / n
+        return (x - mean) / torch.sqrt(var + 1e-4) * valid
+
+    def forward(self, x):
+        x = self.standardise(x)
+        f4 = self.b4(self.stem(x))
+        f8 = self.d8(f4)
+        f16 = self.d16(f8)
+        f32 = self.d32(f16)
+        y = self.u16(self.l16(f32).repeat_interleave(2, 2).repeat_interleave(2, 3) + f16)
+        y = self.u8(self.l8(y).repeat_interleave(2, 2).repeat_interleave(2, 3) + f8)
+        y = self.u4(self.l4(y).repeat_interleave(2, 2).repeat_interleave(2, 3) + f4)
+        r = self.out(self.head(y))
+        return r  # raw: logit, log w, log h, dx, dy
+
+
+class Exported(nn.Module):
+    """What ships: confidence as a probability, sizes in pixels."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x):
+        r = self.net(x)
+        conf = torch.sigmoid(r[:, 0:1])
+        wh = torch.exp(r[:, 1:3].clamp(max=6.0))
+        off = torch.sigmoid(r[:, 3:5])
+        return torch.cat([conf, wh, off], dim=1)
+
+
+def load_set(root, min_scene=None, max_scene=None):
+    manifest = json.load(open(os.path.join(root, "manifest.json")))
+    images, boxes, meta = [], [], []
+    for s in manifest["samples"]:
+        if min_scene is not None and s["scene"] < min_scene:
+            continue
+        if max_scene is not None and s["scene"] >= max_scene:
+            continue
+        images.append(np.asarray(Image.open(os.path.join(root, s["image"])).convert("L"), dtype=np.uint8))
+        boxes.append(np.array([[b["x"], b["y"], b["w"], b["h"]] for b in s["persons"]], dtype=np.float32).reshape(-1, 4))
+        meta.append(s)
+    return images, boxes, meta
+
+
+def augment(img, bx, rng, crop):
+    """Random crop, flips, 90-degree turns and intensity changes (gamma, contrast, blur, noise)."""
+    h, w = img.shape
+    y0 = rng.randint(0, h - crop)
+    x0 = rng.randint(0, w - crop)
+    im = img[y0 : y0 + crop, x0 : x0 + crop].astype(np.float32) / 255.0
+    b = bx.copy()
+    b[:, 0] -= x0
+    b[:, 1] -= y0
+    cx = b[:, 0] + b[:, 2] / 2
+    cy = b[:, 1] + b[:, 3] / 2
+    b = b[(cx >= 0) & (cx < crop) & (cy >= 0) & (cy < crop)]
+    if rng.random() < 0.5:
+        im = im[:, ::-1]
+        b[:, 0] = crop - b[:, 0] - b[:, 2]
+    if rng.random() < 0.5:
+        im = im[::-1, :]
+        b[:, 1] = crop - b[:, 1] - b[:, 3]
+    if rng.random() < 0.5:  # transpose = 90-degree turn with a flip
+        im = im.T
+        b = b[:, [1, 0, 3, 2]]
+    im = np.ascontiguousarray(im)
+    valid = im > 0
+    if rng.random() < 0.8:
+        g = math.exp(rng.uniform(-0.6, 0.6))
+        lo, hi = rng.uniform(0.0, 0.15), rng.uniform(0.85, 1.0)
+        im = np.clip(lo + (hi - lo) * np.power(im, g), 0, 1)
+    if rng.random() < 0.3:
+        k = np.array([1, 2, 1], np.float32) / 4
+        im = np.apply_along_axis(lambda r: np.convolve(r, k, "same"), 1, im)
+        im = np.apply_along_axis(lambda r: np.convolve(r, k, "same"), 0, im)
+    if rng.random() < 0.3:
+        im = im + np.float32(rng.uniform(0.0, 0.03)) * np.random.default_rng(rng.randint(0, 1 << 30)).standard_normal(im.shape).astype(np.float32)
+    im = np.where(valid, np.clip(im, 1.0 / 255, 1.0), 0.0).astype(np.float32)
+    return im, b
+
+
+def targets(b, size):
+    """CenterNet targets: Gaussian heatmap peaks, and size/offset at each centre cell."""
+    s = size // STRIDE
+    heat = np.zeros((s, s), np.float32)
+    reg = np.zeros((4, s, s), np.float32)
+    mask = np.zeros((s, s), np.float32)
+    ys, xs = np.mgrid[0:s, 0:s]
+    for x, y, w, h in b:
+        cx, cy = (x + w / 2) / STRIDE, (y + h / 2) / STRIDE
+        ix, iy = min(int(cx), s - 1), min(int(cy), s - 1)
+        sigma = max(0.8, max(w, h) / STRIDE / 5.0)
+        g = np.exp(-((xs - ix) ** 2 + (ys - iy) ** 2) / (2 * sigma * sigma))
+        heat = np.maximum(heat, g)
+        heat[iy, ix] = 1.0
+        reg[:, iy, ix] = [math.log(max(w, 1.0)), math.log(max(h, 1.0)), cx - ix, cy - iy]
+        mask[iy, ix] = 1.0
+    return heat, reg, mask
+
+
+def focal_loss(logit, heat):
+    p = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
+    pos = heat.eq(1).float()
+    neg = 1 - pos
+    pos_loss = torch.log(p) * (1 - p) ** 2 * pos
+    neg_loss = torch.log(1 - p) * p**2 * (1 - heat) ** 4 * neg
+    n = pos.sum().clamp(min=1.0)
+    return -(pos_loss.sum() + neg_loss.sum()) / n
+
+
+def batch(images, boxes, idx, rng, crop):
+    xs, hs, rs, ms = [], [], [], []
+    for i in idx:
+        im, b = augment(images[i], boxes[i], rng, crop)
+        heat, reg, mask = targets(b, crop)
+        xs.append(im[None])
+        hs.append(heat[None])
+        rs.append(reg)
+        ms.append(mask[None])
+    t = lambda a: torch.from_numpy(np.stack(a))
+    return t(xs), t(hs), t(rs), t(ms)
+
+
+def loss_fn(net, x, heat, reg, mask):
+    r = net(x)
+    lh = focal_loss(r[:, 0:1], heat)
+    n = mask.sum().clamp(min=1.0)
+    lwh = (F.l1_loss(r[:, 1:3], reg[:, 0:2], reduction="none") * mask).sum() / n
+    loff = (F.l1_loss(torch.sigmoid(r[:, 3:5]), reg[:, 2:4], reduction="none") * mask).sum() / n
+    return lh + 0.5 * lwh + loff, (lh.item(), lwh.item(), loff.item())
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--train", required=True, help="dataset folder from `aos-agent dataset`")
+    ap.add_argument("--val-scenes", type=int, default=80, help="last scenes of the set kept for validation")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--minutes", type=float, default=60.0, help="training time budget")
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--crop", type=int, default=256)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--init", help="start from this checkpoint (.pt) instead of random weights")
+    a = ap.parse_args()
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(a.threads)
+    rng = random.Random(a.seed)
+    manifest = json.load(open(os.path.join(a.train, "manifest.json")))
+    split = manifest["scenes"] - a.val_scenes
+    images, boxes, _ = load_set(a.train, max_scene=split)
+    vimages, vboxes, _ = load_set(a.train, min_scene=split)
+    print(f"train {len(images)} images ({sum(len(b) for b in boxes)} persons), val {len(vimages)}", flush=True)
+    net = Detector()
+    if a.init:
+        net.load_state_dict(torch.load(a.init, weights_only=True))
+        print(f"initialised from {a.init}", flush=True)
+    print(f"parameters: {sum(p.numel() for p in net.parameters())}", flush=True)
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    # Time-budgeted cosine schedule: measure the step time first, then fix the step count.
+    t0 = time.time()
+    warm = 20
+    for step in range(warm):
+        x, h, r, m = batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
+        loss, _ = loss_fn(net, x, h, r, m)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    per_step = (time.time() - t0) / warm
+    steps = max(warm + 1, int(a.minutes * 60 / per_step))
+    print(f"{per_step:.2f} s/step -> {steps} steps", flush=True)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps - warm, pct_start=0.05)
+    vrng = random.Random(1)
+    vb = [batch(vimages, vboxes, list(range(i, min(i + a.batch, len(vimages)))), vrng, a.crop) for i in range(0, min(len(vimages), 256), a.batch)]
+    best = None
+    for step in range(warm, steps):
+        net.train()
+        x, h, r, m = batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
+        loss, parts = loss_fn(net, x, h, r, m)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 200 == 0 or step == steps - 1:
+            net.eval()
+            with torch.no_grad():
+                vl = sum(loss_fn(net, *b)[0].item() for b in vb) / len(vb)
+            print(f"step {step}/{steps} loss {loss.item():.3f} (heat {parts[0]:.3f} wh {parts[1]:.3f} off {parts[2]:.3f}) val {vl:.3f} [{(time.time() - t0) / 60:.1f} min]", flush=True)
+            if best is None or vl < best:
+                best = vl
+                torch.save(net.state_dict(), a.out + ".pt")
+    net.load_state_dict(torch.load(a.out + ".pt", weights_only=True))
+    export(net, a.out)
+
+
+def export(net, out):
+    net.eval()
+    model = Exported(net)
+    x = torch.zeros(1, 1, 512, 512)
+    torch.onnx.export(
+        model,
+        x,
+        out,
+        opset_version=17,
+        input_names=["image"],
+        output_names=["det"],
+        dynamic_axes={"image": {2: "height", 3: "width"}, "det": {2: "rows", 3: "cols"}},
+        dynamo=False,
+    )
+    print(f"exported {out} ({os.path.getsize(out)} bytes)", flush=True)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--export-random":
+        # A randomly initialised model, to time inference before training.
+        export(Detector(), sys.argv[2])
+    elif len(sys.argv) > 1 and sys.argv[1] == "--export-checkpoint":
+        # `--export-checkpoint CKPT.pt OUT.onnx`: a checkpoint saved during training.
+        net = Detector()
+        net.load_state_dict(torch.load(sys.argv[2], weights_only=True))
+        export(net, sys.argv[3])
+    else:
+        main()
