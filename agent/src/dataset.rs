@@ -304,6 +304,14 @@ fn scene_file(out: &Path, index: usize) -> PathBuf {
     out.join("scenes").join(format!("s{index:05}.json"))
 }
 
+/// Writes a scene record to a temporary name and renames it, so a killed run never leaves a
+/// scene that looks done but is not.
+fn write_record(done: &Path, samples: &[Sample]) -> Result<()> {
+    let tmp = done.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string(samples)?).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, done).with_context(|| format!("cannot write {}", done.display()))
+}
+
 /// Builds the whole set, skipping scenes already done; `tick` is called after each scene.
 pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> Result<Manifest> {
     use rayon::prelude::*;
@@ -324,10 +332,7 @@ pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> R
                     for (n, o) in new.iter_mut().zip(&s) {
                         n.valid_fraction = o.valid_fraction;
                     }
-                    let tmp = done.with_extension("json.tmp");
-                    std::fs::write(&tmp, serde_json::to_string(&new)?)
-                        .with_context(|| format!("cannot write {}", tmp.display()))?;
-                    std::fs::rename(&tmp, &done).with_context(|| format!("cannot write {}", done.display()))?;
+                    write_record(&done, &new)?;
                     tick(true);
                     return Ok(new);
                 }
@@ -335,12 +340,7 @@ pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> R
                 return Ok(s);
             }
             let s = build_scene(cfg, i, out)?;
-            // Written to a temporary name and renamed, so a killed run never leaves a scene
-            // that looks done but is not.
-            let tmp = done.with_extension("json.tmp");
-            std::fs::write(&tmp, serde_json::to_string(&s)?)
-                .with_context(|| format!("cannot write {}", tmp.display()))?;
-            std::fs::rename(&tmp, &done).with_context(|| format!("cannot write {}", done.display()))?;
+            write_record(&done, &s)?;
             tick(false);
             Ok(s)
         })

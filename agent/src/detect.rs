@@ -32,10 +32,15 @@ impl Detection {
         (self.x + self.w / 2.0, self.y + self.h / 2.0)
     }
 
-    pub fn iou(&self, o: &Detection) -> f32 {
+    /// Area shared with `o`.
+    fn intersection(&self, o: &Detection) -> f32 {
         let ix = ((self.x + self.w).min(o.x + o.w) - self.x.max(o.x)).max(0.0);
         let iy = ((self.y + self.h).min(o.y + o.h) - self.y.max(o.y)).max(0.0);
-        let inter = ix * iy;
+        ix * iy
+    }
+
+    pub fn iou(&self, o: &Detection) -> f32 {
+        let inter = self.intersection(o);
         let union = self.w * self.h + o.w * o.h - inter;
         if union > 0.0 { inter / union } else { 0.0 }
     }
@@ -82,10 +87,8 @@ pub enum Decoder {
 
 /// Intersection over the smaller box: near 1 when one box lies inside the other.
 fn io_min(a: &Detection, b: &Detection) -> f32 {
-    let ix = ((a.x + a.w).min(b.x + b.w) - a.x.max(b.x)).max(0.0);
-    let iy = ((a.y + a.h).min(b.y + b.h) - a.y.max(b.y)).max(0.0);
     let small = (a.w * a.h).min(b.w * b.h);
-    if small > 0.0 { ix * iy / small } else { 0.0 }
+    if small > 0.0 { a.intersection(b) / small } else { 0.0 }
 }
 
 /// Box mostly inside a better one: a second peak on one elongated person.

@@ -138,6 +138,9 @@ pub struct WindowReport {
     pub virtual_image: String,
     #[serde(rename = "virtual_M3x4")]
     pub virtual_m3x4: [[f64; 4]; 3],
+    /// The virtual camera itself (what `virtual_M3x4` writes), for geolocating detections.
+    #[serde(skip)]
+    pub virtual_pose: CameraPose,
     pub focal_surface: String,
     pub valid_fraction: f64,
 }
@@ -209,6 +212,7 @@ impl Recording {
             images: self.names[range.clone()].to_vec(),
             virtual_image: self.names[range.start + v].clone(),
             virtual_m3x4: vpose.to_aos_m3x4(),
+            virtual_pose: vpose,
             focal_surface: surface.describe(),
             valid_fraction: integral.valid_fraction(),
         };
