@@ -46,6 +46,12 @@ if [ -z "$(ort_lib)" ]; then
   "$venv/bin/pip" install -q --disable-pip-version-check "onnxruntime==$ORT_VERSION"
 fi
 ORT_DYLIB_PATH=$(ort_lib)
+# pymavlink: the third-party MAVLink implementation the autopilot interop test talks to.
+PYMAVLINK_VERSION=2.4.50
+if ! "$venv/bin/python" -c "import pymavlink" 2>/dev/null; then
+  log "installing pymavlink==$PYMAVLINK_VERSION into .venv"
+  "$venv/bin/pip" install -q --disable-pip-version-check "pymavlink==$PYMAVLINK_VERSION"
+fi
 [ -n "$ORT_DYLIB_PATH" ] || { echo "setup: onnxruntime wheel has no libonnxruntime.so" >&2; exit 1; }
 
 # --- Leaflet from the npm registry, bundled by the ground server (no CDN).
@@ -66,6 +72,7 @@ cat > target/aos-env.sh <<ENV
 # Written by scripts/setup.sh
 export ORT_DYLIB_PATH="$ORT_DYLIB_PATH"
 export AOS_LEAFLET_DIR="$vendor"
+export AOS_PYTHON="$venv/bin/python"
 export XDG_RUNTIME_DIR="\${XDG_RUNTIME_DIR:-/tmp}"
 ENV
 log "ready (ORT_DYLIB_PATH=$ORT_DYLIB_PATH)"

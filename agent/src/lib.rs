@@ -7,19 +7,30 @@
 //! - [`eval`]: AP at IoU 0.25 per window size, the way the paper reports it.
 //! - [`dataset`]: labelled detector training sets from the simulator.
 //! - [`plan`]: where to fly next (potential field, lawnmower, re-sampling, Bayesian search).
+//! - [`mission`]: the search as a state machine (candidates, re-samples, stop rules).
+//! - [`autopilot`]: MAVLink 2 to ArduPilot or PX4, with failsafes; [`camera`]: frames per capture.
+//! - [`fly`]: the flight loop joining them; [`config`]: its mission file.
+//! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
 //! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
 
+pub mod autopilot;
+pub mod camera;
+pub mod config;
 pub mod dataset;
 pub mod dem;
+pub mod demo;
 pub mod detect;
 pub mod eval;
+pub mod fly;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod integrate;
+pub mod mission;
 pub mod plan;
 pub mod pose;
 pub mod preprocess;
 pub mod replay;
 pub mod report;
 pub mod sim;
+pub mod study;

@@ -27,6 +27,32 @@ enum SimCommand {
     },
     /// Print a documented example scene to stdout.
     ExampleScene,
+    /// Run a simulated multicopter speaking MAVLink 2 over UDP (see `agent::sim::vehicle`) until
+    /// interrupted: connect `aos-agent fly` (or any ground station) to it with `udpout:ADDR`.
+    Vehicle {
+        /// UDP address to listen on.
+        #[arg(long, default_value = "127.0.0.1:14551")]
+        listen: String,
+        /// Mission origin: latitude, longitude, altitude (m AMSL).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = [48.3328, 14.3302, 300.0])]
+        origin: Vec<f64>,
+        /// Start position: east, north, up (m, mission frame).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = [-50.0, -50.0, 35.0])]
+        start: Vec<f64>,
+        #[arg(long, value_enum, default_value_t = agent::autopilot::Flavour::ArduPilot)]
+        flavour: agent::autopilot::Flavour,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Append each capture's true pose here (for `fly` with a simulated camera).
+        #[arg(long)]
+        truth: Option<std::path::PathBuf>,
+        /// Stop after this many wall seconds (default: run until interrupted).
+        #[arg(long)]
+        duration: Option<f64>,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -186,6 +212,90 @@ enum Command {
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
+    /// Fly a mission from a mission file against a MAVLink autopilot with a camera source: plan,
+    /// fly, integrate, detect, re-sample, report (`--example` prints a documented file).
+    Fly {
+        #[arg(long, required_unless_present = "example")]
+        config: Option<std::path::PathBuf>,
+        /// Print an example mission file and exit.
+        #[arg(long)]
+        example: bool,
+    },
+    /// A whole simulated mission: forest with hidden persons, simulated MAVLink vehicle and
+    /// thermal camera, the real agent searching; writes a report (map, integrals, packets,
+    /// summary) to --out.
+    Demo {
+        #[arg(long, default_value = "target/demo")]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        #[arg(long, default_value_t = 3)]
+        rows: u16,
+        #[arg(long, default_value_t = 3)]
+        cols: u16,
+        /// Persons hidden (drawn from the priors).
+        #[arg(long, default_value_t = 2)]
+        persons: usize,
+        #[arg(long, value_enum, default_value_t = agent::study::PriorKind::Smooth)]
+        priors: agent::study::PriorKind,
+        #[arg(long, value_enum, default_value_t = agent::plan::Mode::Adaptive)]
+        mode: agent::plan::Mode,
+        /// Stop after this many confirmed persons (0: search every cell).
+        #[arg(long, default_value_t = 0)]
+        stop_after: usize,
+        #[arg(long, value_enum, default_value_t = agent::autopilot::Flavour::ArduPilot)]
+        flavour: agent::autopilot::Flavour,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
+        /// End the mission after this much simulated time, seconds.
+        #[arg(long)]
+        time_limit: Option<f64>,
+        /// Warm distractors (rocks, stumps, sunlit patches, animals) relative to the example
+        /// scene's density.
+        #[arg(long, default_value_t = 1.0)]
+        distractors: f64,
+        #[command(flatten)]
+        det: DetectArgs,
+    },
+    /// Compare predefined, adaptive (the paper) and Bayesian search over random scenarios and
+    /// priors (uniform, smooth, cluttered): distance and time to find the person, persons found,
+    /// false alerts. Flying and detecting are modelled (see `agent::study`); the decisions are
+    /// the agent's own.
+    Study {
+        /// Scenarios per kind of priors.
+        #[arg(long, default_value_t = 200)]
+        scenarios: usize,
+        #[arg(long, default_value_t = 8)]
+        rows: u16,
+        #[arg(long, default_value_t = 8)]
+        cols: u16,
+        #[arg(long, default_value_t = 30.0)]
+        cell_size: f64,
+        #[arg(long, value_enum, value_delimiter = ',', default_values_t = [agent::study::PriorKind::Uniform, agent::study::PriorKind::Smooth, agent::study::PriorKind::Cluttered])]
+        priors: Vec<agent::study::PriorKind>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Path budget per mission, metres.
+        #[arg(long, default_value_t = 5000.0)]
+        budget: f64,
+        /// Sensor model: probability that an object in view is detected at all.
+        #[arg(long, default_value_t = agent::study::SensorModel::default().recall)]
+        recall: f64,
+        /// Sensor model: warm distractors (rocks, animals) per cell.
+        #[arg(long, default_value_t = agent::study::SensorModel::default().distractors_per_cell)]
+        distractors: f64,
+        /// Sensor model: spurious weak detections per integral.
+        #[arg(long, default_value_t = agent::study::SensorModel::default().clutter_per_look)]
+        clutter: f64,
+        /// Re-sampling rule: how far the re-sample may fall below the first look and still
+        /// confirm (0 = the paper: any drop rejects).
+        #[arg(long, default_value_t = agent::mission::SearchConfig::default().drop_tolerance)]
+        drop_tolerance: f32,
+        /// Write the rows as JSON here.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
     /// Print a fresh random 256-bit mission key (64 hex digits) for the agent and the ground.
     Keygen,
     /// Print the sealed downlink packets of a scripted detection (first sighting, thumbnail,
@@ -220,6 +330,113 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::from(2)
         }
     }
+}
+
+fn mission_bar(cells: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(cells).with_style(
+        indicatif::ProgressStyle::with_template("{msg}\n[{bar:40}] {pos}/{len} cells scanned ({elapsed})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message("taking off");
+    bar
+}
+
+fn mission_progress(bar: &indicatif::ProgressBar, s: &agent::mission::Search, l: &agent::fly::FlightLog) {
+    bar.set_position(s.planner.scanned.iter().filter(|n| **n > 0).count() as u64);
+    bar.set_message(format!(
+        "aperture {}: {} candidates, {} confirmed; {:.0} m flown, {:.0} s mission time",
+        l.windows.len(),
+        s.candidates.len(),
+        s.confirmed(),
+        l.distance_m,
+        l.time_s
+    ));
+}
+
+fn fly(path: &std::path::Path) -> Result<()> {
+    use agent::config::{CameraSection, MissionFile};
+    let m = MissionFile::load(path)?;
+    let origin = m.origin();
+    let surface = match (&m.terrain.dem, m.terrain.plane) {
+        (Some(dem), _) => {
+            agent::replay::surface_from_args(None, Some(&m.path(dem)), m.terrain.centre.map(|c| (c[0], c[1])))?
+        }
+        (None, Some(z)) => agent::integrate::FocalSurface::Plane(z),
+        (None, None) => unreachable!("validated"),
+    };
+    let key_hex = match &m.mission.key {
+        Some(k) => k.clone(),
+        None => {
+            std::env::var("AOS_MISSION_KEY").context("no [mission] key and no AOS_MISSION_KEY in the environment")?
+        }
+    };
+    let key = MissionKey::from_hex(&key_hex).map_err(anyhow::Error::msg).context("mission key")?;
+    let mut detector = agent::detect::OrtDetector::load(agent::detect::DetectorConfig {
+        model: m.detector.model.as_ref().map_or_else(agent::detect::default_model, |p| m.path(p)),
+        threads: m.detector.threads.max(1),
+        ..Default::default()
+    })?;
+    let mut camera: Box<dyn agent::camera::Camera> = match &m.camera {
+        CameraSection::Folder { dir, model, normalise } => Box::new(agent::camera::FolderCamera {
+            dir: m.path(dir),
+            pre: agent::preprocess::Preprocessor::new(
+                *model,
+                agent::pose::Pinhole { size: 512, f_factor: model.default_f_factor() },
+                *normalise,
+            ),
+            timeout: std::time::Duration::from_secs(10),
+        }),
+        CameraSection::Sim { scene, truth } => {
+            let text =
+                std::fs::read_to_string(m.path(scene)).with_context(|| format!("cannot read {}", scene.display()))?;
+            let cfg = agent::sim::SceneConfig::from_toml(&text).map_err(anyhow::Error::msg)?;
+            let world = agent::sim::World::generate(&cfg)?;
+            Box::new(agent::camera::SimCamera::with_truth_file(
+                std::sync::Arc::new(world),
+                std::sync::Arc::new(cfg),
+                m.path(truth),
+            ))
+        }
+    };
+    let mut ap_cfg = agent::autopilot::AutopilotConfig::new(&m.autopilot.address);
+    ap_cfg.heartbeat_timeout = std::time::Duration::from_secs_f64(m.autopilot.heartbeat_timeout_s);
+    let ap = agent::autopilot::Autopilot::connect(ap_cfg)?;
+    println!("waiting for the autopilot on {} (heartbeat, position, guided mode)", m.autopilot.address);
+    let out = m.path(&m.mission.out);
+    let mut setup = agent::fly::FlightSetup::new(proto::geo::MissionFrame::new(origin), surface);
+    setup.altitude_agl_m = m.flight.altitude_agl_m;
+    setup.frame_spacing_m = m.flight.frame_spacing_m;
+    setup.time_limit_s = m.flight.time_limit_s;
+    setup.out = Some(out.join("windows"));
+    let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut sealer = Sealer::new(&key, DroneId(m.mission.drone), Direction::Downlink, 1);
+    let mut packets = std::io::BufWriter::new(std::fs::File::create(out.join("packets.hex"))?);
+    let mut emit = |msg: proto::wire::Message| -> Result<()> {
+        writeln!(packets, "{}", hex::encode(&sealer.seal(&msg)?.bytes))?;
+        Ok(())
+    };
+    let bar = mission_bar(m.grid()?.cell_count() as u64);
+    let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
+        mission_progress(&bar, s, l)
+    })?;
+    packets.flush()?;
+    bar.finish_and_clear();
+    std::fs::write(out.join("flight.json"), serde_json::to_string_pretty(&log)?)?;
+    std::fs::write(out.join("candidates.json"), serde_json::to_string_pretty(&search.candidates)?)?;
+    println!(
+        "stop: {:?}; {} candidates, {} confirmed; {:.0} m in {:.0} s; {} frames ({} rejected); report -> {}",
+        log.stop,
+        search.candidates.len(),
+        search.confirmed(),
+        log.distance_m,
+        log.time_s,
+        log.frames,
+        log.frames_rejected,
+        out.display()
+    );
+    Ok(())
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -278,6 +495,152 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&out, serde_json::to_string_pretty(&report)?)
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 println!("report -> {}", out.display());
+            }
+        }
+        Command::Sim {
+            command: SimCommand::Vehicle { listen, origin, start, flavour, speed, seed, truth, duration },
+        } => {
+            anyhow::ensure!(speed > 0.0, "--speed must be > 0");
+            anyhow::ensure!(origin.len() == 3, "--origin takes LAT,LON,ALT");
+            anyhow::ensure!(start.len() == 3, "--start takes EAST,NORTH,UP");
+            let mut cfg = agent::sim::vehicle::VehicleConfig::new(
+                proto::geo::Wgs84::new(origin[0], origin[1], origin[2]),
+                [start[0], start[1], start[2]],
+            );
+            (cfg.flavour, cfg.speed, cfg.seed, cfg.truth_file) = (flavour, speed, seed, truth);
+            let v = agent::sim::vehicle::SimVehicle::spawn(cfg, &listen)?;
+            println!("simulated {flavour:?} vehicle on udp {} (connect with udpout:{})", v.addr, v.addr);
+            let t0 = std::time::Instant::now();
+            while duration.is_none_or(|d| t0.elapsed().as_secs_f64() < d) {
+                std::thread::sleep(std::time::Duration::from_millis(200));
+            }
+        }
+        Command::Fly { example: true, .. } => print!("{}", agent::config::EXAMPLE),
+        Command::Fly { config, .. } => fly(&config.context("--config")?)?,
+        Command::Demo {
+            out,
+            seed,
+            rows,
+            cols,
+            persons,
+            priors,
+            mode,
+            stop_after,
+            flavour,
+            speed,
+            time_limit,
+            distractors,
+            det,
+        } => {
+            anyhow::ensure!(speed > 0.0, "--speed must be > 0");
+            anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
+            let mut detector = det.load()?;
+            let cfg = agent::demo::DemoConfig {
+                seed,
+                rows,
+                cols,
+                persons,
+                priors,
+                search: agent::mission::SearchConfig {
+                    mode,
+                    stop_after_confirmed: stop_after,
+                    ..agent::mission::SearchConfig::default()
+                },
+                flavour,
+                speed,
+                time_limit_s: time_limit,
+                distractors,
+                out: out.clone(),
+                ..agent::demo::DemoConfig::default()
+            };
+            let bar = mission_bar(u64::from(rows) * u64::from(cols));
+            let summary = agent::demo::run(&cfg, &mut detector, &mut |s, l| mission_progress(&bar, s, l))?;
+            bar.finish_and_clear();
+            println!(
+                "persons: {} hidden, {} found, {} missed; false alerts: {}; candidates: {} ({} rejected)",
+                summary.persons.len(),
+                summary.found,
+                summary.missed,
+                summary.false_alerts,
+                summary.candidates,
+                summary.rejected
+            );
+            for p in &summary.persons {
+                let err = p.error_m.map_or(String::new(), |e| format!(", nearest confirmed alert {e:.1} m away"));
+                println!(
+                    "  person ({:?}) at east {:.1} m, north {:.1} m: {}{err}",
+                    p.pose,
+                    p.position[0],
+                    p.position[1],
+                    if p.found { "found" } else { "missed" }
+                );
+            }
+            println!(
+                "flight: {:.0} m in {:.0} s of mission time ({:.0} s wall), {} apertures, {} frames, stop: {:?}, battery {}%",
+                summary.distance_m,
+                summary.time_s,
+                summary.wall_s,
+                summary.apertures,
+                summary.frames,
+                summary.stop,
+                summary.battery_pct.map_or("?".into(), |b| b.to_string())
+            );
+            println!(
+                "link: {} messages, {} bytes sealed -> {}",
+                summary.messages,
+                summary.packet_bytes,
+                out.join("packets.hex").display()
+            );
+            println!(
+                "report: {} (map), {} (integrals), {}",
+                out.join("map.png").display(),
+                out.join("windows").display(),
+                out.join("summary.json").display()
+            );
+        }
+        Command::Study {
+            scenarios,
+            rows,
+            cols,
+            cell_size,
+            priors,
+            seed,
+            budget,
+            recall,
+            distractors,
+            clutter,
+            drop_tolerance,
+            out,
+        } => {
+            let grid = proto::grid::GridSpec::new(0.0, 0.0, cell_size, rows, cols)
+                .map_err(|e| anyhow::anyhow!("grid: {e}"))?;
+            anyhow::ensure!(scenarios > 0, "--scenarios must be > 0");
+            anyhow::ensure!((0.0..=1.0).contains(&recall), "--recall must be within 0..1");
+            anyhow::ensure!(distractors >= 0.0 && clutter >= 0.0, "--distractors and --clutter must be >= 0");
+            let model = agent::study::SensorModel {
+                recall,
+                distractors_per_cell: distractors,
+                clutter_per_look: clutter,
+                ..Default::default()
+            };
+            anyhow::ensure!((0.0..=1.0).contains(&drop_tolerance), "--drop-tolerance must be within 0..1");
+            let cfg = agent::mission::SearchConfig { budget_m: budget, drop_tolerance, ..Default::default() };
+            let bar = indicatif::ProgressBar::new((scenarios * priors.len()) as u64).with_style(
+                indicatif::ProgressStyle::with_template(
+                    "{msg} [{bar:40}] {pos}/{len} scenarios ({per_sec}, eta {eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_message("searching");
+            let rows = agent::study::run(scenarios, grid, &priors, &cfg, &model, seed, &|| bar.inc(1));
+            bar.finish_and_clear();
+            print!("{}", agent::study::table(&rows));
+            if let Some(out) = out {
+                let doc = serde_json::json!({ "grid": grid, "sensor_model": model, "search": cfg, "rows": rows });
+                std::fs::write(&out, serde_json::to_string_pretty(&doc)?)
+                    .with_context(|| format!("cannot write {}", out.display()))?;
+                println!("rows -> {}", out.display());
             }
         }
         Command::Keygen => {

@@ -252,23 +252,31 @@ pub enum Verdict {
 }
 
 /// Thresholds of the re-sampling rule: the paper's 5 % weak detection and 10 % confirmation.
+///
+/// `drop_tolerance` is the fraction by which a re-sample may fall below the first look and still
+/// count as "held" rather than "dropped". The paper uses 0 (any drop rejects); detector
+/// confidence is noisy, so a well-centred first look at a person is as likely to be followed by a
+/// slightly lower one as by a higher one, and `aos-agent study` shows the paper's rule then
+/// rejects persons it saw clearly twice (e.g. 64 % then 49 %).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Thresholds {
     pub weak: f32,
     pub confirm: f32,
+    pub drop_tolerance: f32,
 }
 
 impl Default for Thresholds {
     fn default() -> Self {
-        Thresholds { weak: 0.05, confirm: 0.10 }
+        Thresholds { weak: 0.05, confirm: 0.10, drop_tolerance: 0.0 }
     }
 }
 
 impl Thresholds {
     pub fn verdict(&self, first: f32, after: f32) -> Verdict {
-        if after >= self.confirm && after >= first {
+        let floor = first * (1.0 - self.drop_tolerance.clamp(0.0, 1.0));
+        if after >= self.confirm && after >= floor {
             Verdict::Confirmed
-        } else if after < first || after < self.weak {
+        } else if after < floor || after < self.weak {
             Verdict::Rejected
         } else {
             Verdict::Undecided
@@ -378,5 +386,10 @@ mod tests {
         assert_eq!(t.verdict(0.11, 0.0), Verdict::Rejected); // F21, false alarm
         assert_eq!(t.verdict(0.07, 0.0), Verdict::Rejected); // F20
         assert_eq!(t.verdict(0.05, 0.08), Verdict::Undecided);
+        assert_eq!(t.verdict(0.64, 0.49), Verdict::Rejected, "the paper's rule: any drop rejects");
+        let tolerant = Thresholds { drop_tolerance: 0.5, ..t };
+        assert_eq!(tolerant.verdict(0.64, 0.49), Verdict::Confirmed);
+        assert_eq!(tolerant.verdict(0.64, 0.20), Verdict::Rejected);
+        assert_eq!(tolerant.verdict(0.11, 0.0), Verdict::Rejected);
     }
 }

@@ -20,7 +20,8 @@ pub struct Lens {
 }
 
 /// The cameras of the recordings in `../shared/data`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum CameraModel {
     /// FLIR Vue Pro 640x512 16-bit TIFF (F0, F6); f_factor 0.95.
     FlirVuePro,
@@ -72,7 +73,8 @@ impl CameraModel {
 }
 
 /// Per-frame normalisation before integration.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Normalise {
     None,
     /// Subtract the frame mean (the authors' "adjusting the mean").

@@ -6,11 +6,13 @@
 //! - [`render`]: the thermal camera (z-buffered splats over ray-cast terrain) and its sensor.
 //! - [`flight`]: the flight line and GPS/IMU/compass errors.
 //! - [`output`]: AOS-format frames and poses, ground truth.
+//! - [`vehicle`]: a multicopter speaking MAVLink over UDP, for the mission loop.
 
 pub mod flight;
 pub mod output;
 pub mod render;
 pub mod scene;
+pub mod vehicle;
 
 pub use scene::{SceneConfig, World};
 

@@ -1,0 +1,564 @@
+//! The autopilot over MAVLink 2 (`mavlink` crate, ardupilotmega dialect): heartbeats both ways,
+//! telemetry in, guided position targets, speed changes and camera triggers out, and the
+//! failsafes that make the agent stop commanding when it should.
+//!
+//! What each autopilot needs (the agent detects which from the HEARTBEAT's `autopilot` field):
+//!
+//! | | ArduPilot (Copter) | PX4 |
+//! |---|---|---|
+//! | guided mode | `custom_mode` 4 (GUIDED) | main mode 6 (OFFBOARD), or 4/3 (AUTO.LOITER) for repositions |
+//! | position target | SET_POSITION_TARGET_GLOBAL_INT (frame GLOBAL_INT, AMSL) | MAV_CMD_DO_REPOSITION (COMMAND_INT, param1 = speed) |
+//! | speed | MAV_CMD_DO_CHANGE_SPEED (param1 1 = ground speed) | param1 of DO_REPOSITION |
+//! | setpoint stream | resent at 4 Hz (harmless) | resent at 4 Hz (OFFBOARD drops out below 2 Hz) |
+//! | camera | MAV_CMD_IMAGE_START_CAPTURE, one image, param4 = sequence; CAMERA_IMAGE_CAPTURED back | same |
+//! | telemetry used | HEARTBEAT, GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS | same |
+//!
+//! Failsafes: no HEARTBEAT for `heartbeat_timeout` stops the setpoint stream and makes
+//! [`Autopilot::health`] report it; a mode other than guided means the pilot took over and the
+//! agent yields (sends nothing until guided again); a GPS fix worse than 3D marks captures as
+//! unusable.
+
+use anyhow::{Context, Result, bail};
+use mavlink::dialects::ardupilotmega::{
+    COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavMessage,
+    MavModeFlag, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+};
+use mavlink::{MavConnection, MavHeader, MavlinkVersion};
+use proto::geo::Wgs84;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// ArduCopter's GUIDED `custom_mode`.
+pub const ARDUPILOT_GUIDED: u32 = 4;
+/// PX4 main modes live in bits 16..24 of `custom_mode`, sub modes in 24..32.
+pub const PX4_MAIN_AUTO: u32 = 4;
+pub const PX4_MAIN_OFFBOARD: u32 = 6;
+pub const PX4_SUB_AUTO_LOITER: u32 = 3;
+
+/// The autopilot firmware family, from its heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Flavour {
+    ArduPilot,
+    Px4,
+}
+
+impl Flavour {
+    pub fn autopilot(self) -> MavAutopilot {
+        match self {
+            Flavour::ArduPilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            Flavour::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+        }
+    }
+
+    fn from_autopilot(a: MavAutopilot) -> Option<Flavour> {
+        match a {
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA => Some(Flavour::ArduPilot),
+            MavAutopilot::MAV_AUTOPILOT_PX4 => Some(Flavour::Px4),
+            _ => None,
+        }
+    }
+
+    /// The `custom_mode` the agent commands in.
+    pub fn guided_mode(self) -> u32 {
+        match self {
+            Flavour::ArduPilot => ARDUPILOT_GUIDED,
+            Flavour::Px4 => PX4_MAIN_OFFBOARD << 16,
+        }
+    }
+
+    /// Whether `custom_mode` lets a companion computer command positions.
+    pub fn is_guided(self, custom_mode: u32) -> bool {
+        match self {
+            Flavour::ArduPilot => custom_mode == ARDUPILOT_GUIDED,
+            Flavour::Px4 => {
+                let (main, sub) = ((custom_mode >> 16) & 0xff, (custom_mode >> 24) & 0xff);
+                main == PX4_MAIN_OFFBOARD || (main == PX4_MAIN_AUTO && sub == PX4_SUB_AUTO_LOITER)
+            }
+        }
+    }
+}
+
+/// Position and velocity as GLOBAL_POSITION_INT gives them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Position {
+    pub time_boot_ms: u32,
+    /// Altitude above mean sea level.
+    pub wgs84: Wgs84,
+    pub relative_alt_m: f64,
+    /// North, east, down, m/s.
+    pub velocity_ned: [f64; 3],
+}
+
+/// One camera capture the autopilot reported (CAMERA_IMAGE_CAPTURED).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Capture {
+    pub image_index: i32,
+    pub time_boot_ms: u32,
+    pub wgs84: Wgs84,
+    /// Camera attitude quaternion (w, x, y, z), NED.
+    pub q: [f32; 4],
+    /// The GPS fix was 3D or better when it was taken.
+    pub fix_ok: bool,
+    pub ok: bool,
+}
+
+impl Capture {
+    /// Roll, pitch, yaw (radians, yaw clockwise from north) of the quaternion.
+    pub fn euler(&self) -> (f64, f64, f64) {
+        let [w, x, y, z] = self.q.map(f64::from);
+        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        (roll, pitch, yaw)
+    }
+}
+
+/// The quaternion (w, x, y, z) of roll, pitch, yaw (ZYX order, NED).
+pub fn quaternion(roll: f64, pitch: f64, yaw: f64) -> [f32; 4] {
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (yaw / 2.0).sin_cos();
+    [
+        (cr * cp * cy + sr * sp * sy) as f32,
+        (sr * cp * cy - cr * sp * sy) as f32,
+        (cr * sp * cy + sr * cp * sy) as f32,
+        (cr * cp * sy - sr * sp * cy) as f32,
+    ]
+}
+
+/// What the agent knows of the vehicle.
+#[derive(Debug, Clone, Default)]
+pub struct VehicleState {
+    pub last_heartbeat: Option<Instant>,
+    pub flavour: Option<Flavour>,
+    pub system_id: u8,
+    pub component_id: u8,
+    pub custom_mode: u32,
+    pub armed: bool,
+    pub position: Option<Position>,
+    /// Roll, pitch, yaw in radians.
+    pub attitude: Option<[f64; 3]>,
+    /// GPS_RAW_INT fix type (3 = 3D).
+    pub fix_type: u8,
+    pub battery_pct: Option<u8>,
+    pub captures: Vec<Capture>,
+    /// (command id, MAV_RESULT) of each COMMAND_ACK.
+    pub acks: Vec<(u32, u8)>,
+    pub messages: u64,
+}
+
+/// Whether the agent may command the vehicle now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Health {
+    Ok,
+    /// No heartbeat yet.
+    Waiting,
+    /// The last heartbeat is this old: stop commanding and report.
+    HeartbeatLost(Duration),
+    /// The pilot (or a failsafe of the autopilot) took the vehicle out of guided mode.
+    NotGuided {
+        custom_mode: u32,
+    },
+    /// GPS fix worse than 3D: frames are not used.
+    NoFix,
+}
+
+/// How to reach the autopilot.
+#[derive(Debug, Clone)]
+pub struct AutopilotConfig {
+    /// A MAVLink address: `udpin:0.0.0.0:14550`, `udpout:127.0.0.1:14551`, `tcpout:127.0.0.1:5760`,
+    /// or `serial:/dev/ttyACM0:57600`.
+    pub address: String,
+    pub heartbeat_timeout: Duration,
+    /// Our system and component ids (the autopilot's system, MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+impl AutopilotConfig {
+    pub fn new(address: &str) -> AutopilotConfig {
+        AutopilotConfig {
+            address: address.to_string(),
+            heartbeat_timeout: Duration::from_secs(3),
+            system_id: 1,
+            component_id: MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8,
+        }
+    }
+}
+
+type Conn = mavlink::Connection<MavMessage>;
+
+/// A target the agent wants the vehicle at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Setpoint {
+    target: Wgs84,
+    speed_mps: f64,
+    yaw: f64,
+}
+
+/// A live MAVLink session with the autopilot; threads receive telemetry and send heartbeats and
+/// the setpoint stream until dropped.
+pub struct Autopilot {
+    conn: Arc<Conn>,
+    state: Arc<Mutex<VehicleState>>,
+    setpoint: Arc<Mutex<Option<Setpoint>>>,
+    stop: Arc<AtomicBool>,
+    capture_seq: AtomicU32,
+    cfg: AutopilotConfig,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Autopilot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Autopilot").field("address", &self.cfg.address).finish_non_exhaustive()
+    }
+}
+
+/// Opens a MAVLink 2 connection with a read timeout, so receive threads can stop.
+pub fn open(address: &str, read_timeout: Duration) -> Result<Conn> {
+    let mut conn: Conn = match address.strip_prefix("udpin:") {
+        Some(addr) => {
+            let sock = std::net::UdpSocket::bind(addr).with_context(|| format!("cannot bind MAVLink {address}"))?;
+            sock.set_read_timeout(Some(read_timeout))?;
+            mavlink::Connectable::connect(&mavlink::UdpConfig::from_socket(sock, mavlink::UdpMode::Udpin)?)?
+        }
+        None => match address.strip_prefix("udpout:") {
+            Some(addr) => {
+                let sock = std::net::UdpSocket::bind("0.0.0.0:0")?;
+                sock.connect(addr).with_context(|| format!("cannot reach MAVLink {address}"))?;
+                sock.set_read_timeout(Some(read_timeout))?;
+                mavlink::Connectable::connect(&mavlink::UdpConfig::from_socket(sock, mavlink::UdpMode::Udpout)?)?
+            }
+            None => mavlink::connect::<MavMessage>(address).with_context(|| {
+                format!("cannot open MAVLink {address} (expected udpin:, udpout:, tcpout:, tcpin: or serial:)")
+            })?,
+        },
+    };
+    conn.set_protocol_version(MavlinkVersion::V2);
+    Ok(conn)
+}
+
+/// The address a `udpin:` connection bound (port 0 picks one).
+pub fn bind_udp(addr: &str, read_timeout: Duration) -> Result<(Conn, std::net::SocketAddr)> {
+    let sock = std::net::UdpSocket::bind(addr).with_context(|| format!("cannot bind {addr}"))?;
+    sock.set_read_timeout(Some(read_timeout))?;
+    let local = sock.local_addr()?;
+    let mut conn: Conn =
+        mavlink::Connectable::connect(&mavlink::UdpConfig::from_socket(sock, mavlink::UdpMode::Udpin)?)?;
+    conn.set_protocol_version(MavlinkVersion::V2);
+    Ok((conn, local))
+}
+
+fn is_timeout(e: &mavlink::error::MessageReadError) -> bool {
+    matches!(e, mavlink::error::MessageReadError::Io(io)
+        if matches!(io.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut))
+}
+
+impl Autopilot {
+    pub fn connect(cfg: AutopilotConfig) -> Result<Autopilot> {
+        let conn = Arc::new(open(&cfg.address, Duration::from_millis(100))?);
+        let state = Arc::new(Mutex::new(VehicleState::default()));
+        let setpoint = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let header = MavHeader { system_id: u32::from(cfg.system_id), component_id: cfg.component_id, sequence: 0 };
+        let rx = {
+            let (conn, state, stop) = (conn.clone(), state.clone(), stop.clone());
+            std::thread::Builder::new().name("mavlink-rx".into()).spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    match conn.recv() {
+                        Ok((h, msg)) => absorb(&mut state.lock().expect("state lock"), h, msg),
+                        Err(e) if is_timeout(&e) => {}
+                        // A malformed datagram or an unknown message: keep listening.
+                        Err(e) => tracing::debug!("mavlink receive: {e}"),
+                    }
+                }
+            })?
+        };
+        let tx = {
+            let (conn, state, setpoint, stop) = (conn.clone(), state.clone(), setpoint.clone(), stop.clone());
+            let timeout = cfg.heartbeat_timeout;
+            std::thread::Builder::new().name("mavlink-tx".into()).spawn(move || {
+                let mut tick = 0u64;
+                while !stop.load(Ordering::Relaxed) {
+                    if tick.is_multiple_of(4) {
+                        let _ = conn.send(&header, &MavMessage::HEARTBEAT(companion_heartbeat()));
+                    }
+                    let st = state.lock().expect("state lock").clone();
+                    if matches!(health_of(&st, timeout), Health::Ok | Health::NoFix)
+                        && let Some(sp) = *setpoint.lock().expect("setpoint lock")
+                    {
+                        let _ = send_setpoint(&conn, &header, &st, &sp);
+                    }
+                    tick += 1;
+                    std::thread::sleep(Duration::from_millis(250));
+                }
+            })?
+        };
+        Ok(Autopilot { conn, state, setpoint, stop, capture_seq: AtomicU32::new(0), cfg, threads: vec![rx, tx] })
+    }
+
+    fn header(&self) -> MavHeader {
+        MavHeader { system_id: u32::from(self.cfg.system_id), component_id: self.cfg.component_id, sequence: 0 }
+    }
+
+    pub fn state(&self) -> VehicleState {
+        self.state.lock().expect("state lock").clone()
+    }
+
+    pub fn health(&self) -> Health {
+        health_of(&self.state.lock().expect("state lock"), self.cfg.heartbeat_timeout)
+    }
+
+    /// Waits (wall time) for a heartbeat, a position, guided mode and a 3D fix.
+    pub fn wait_ready(&self, timeout: Duration) -> Result<()> {
+        self.wait_health(timeout, |h| h == Health::Ok)
+    }
+
+    /// Waits (wall time) for a heartbeat, a position and guided mode; a missing GPS fix does not
+    /// hold the mission back (its frames are simply not used).
+    pub fn wait_connected(&self, timeout: Duration) -> Result<()> {
+        self.wait_health(timeout, |h| matches!(h, Health::Ok | Health::NoFix))
+    }
+
+    fn wait_health(&self, timeout: Duration, good: impl Fn(Health) -> bool) -> Result<()> {
+        let t0 = Instant::now();
+        loop {
+            let h = self.health();
+            if good(h) && self.state().position.is_some() {
+                return Ok(());
+            }
+            if t0.elapsed() > timeout {
+                bail!("autopilot at {} not ready after {:?}: {h:?}", self.cfg.address, timeout);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Asks for guided mode (MAV_CMD_DO_SET_MODE: ArduPilot's custom mode in param2; PX4's
+    /// main mode in param2 and sub mode in param3).
+    pub fn request_guided(&self) -> Result<()> {
+        let st = self.state();
+        let flavour = st.flavour.context("no autopilot heartbeat yet")?;
+        let mode = flavour.guided_mode();
+        let (p2, p3) = match flavour {
+            Flavour::ArduPilot => (mode as f32, 0.0),
+            Flavour::Px4 => (((mode >> 16) & 0xff) as f32, ((mode >> 24) & 0xff) as f32),
+        };
+        let custom = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32;
+        self.command_long(&st, MavCmd::MAV_CMD_DO_SET_MODE, [custom, p2, p3, 0.0, 0.0, 0.0, 0.0])
+    }
+
+    /// Flies to `target` (AMSL) at `speed_mps`; the setpoint is resent at 4 Hz while healthy.
+    /// Refuses (and sends nothing) without a heartbeat or outside guided mode.
+    pub fn goto(&self, target: Wgs84, speed_mps: f64) -> Result<()> {
+        let st = self.state();
+        let h = health_of(&st, self.cfg.heartbeat_timeout);
+        // Without a 3D fix the autopilot still navigates on its estimate (and runs its own
+        // failsafe); only the frames are unusable.
+        if !matches!(h, Health::Ok | Health::NoFix) {
+            bail!("not commanding the vehicle: {h:?}");
+        }
+        let sp = Setpoint { target, speed_mps, yaw: 0.0 };
+        if st.flavour == Some(Flavour::ArduPilot) {
+            self.command_long(&st, MavCmd::MAV_CMD_DO_CHANGE_SPEED, [1.0, speed_mps as f32, -1.0, 0.0, 0.0, 0.0, 0.0])?;
+        }
+        send_setpoint(&self.conn, &self.header(), &st, &sp)?;
+        *self.setpoint.lock().expect("setpoint lock") = Some(sp);
+        Ok(())
+    }
+
+    /// Stops the setpoint stream (the autopilot holds where it is).
+    pub fn release(&self) {
+        *self.setpoint.lock().expect("setpoint lock") = None;
+    }
+
+    /// Triggers one image; returns the sequence number CAMERA_IMAGE_CAPTURED will carry.
+    pub fn trigger(&self) -> Result<i32> {
+        let st = self.state();
+        let seq = self.capture_seq.fetch_add(1, Ordering::Relaxed) + 1;
+        self.command_long(&st, MavCmd::MAV_CMD_IMAGE_START_CAPTURE, [0.0, 0.0, 1.0, seq as f32, 0.0, 0.0, 0.0])?;
+        Ok(seq as i32)
+    }
+
+    /// Takes the captures received so far.
+    pub fn take_captures(&self) -> Vec<Capture> {
+        std::mem::take(&mut self.state.lock().expect("state lock").captures)
+    }
+
+    fn command_long(&self, st: &VehicleState, command: MavCmd, p: [f32; 7]) -> Result<()> {
+        let msg = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: st.system_id,
+            target_component: st.component_id,
+            confirmation: 0,
+        });
+        self.conn.send(&self.header(), &msg)?;
+        Ok(())
+    }
+}
+
+impl Drop for Autopilot {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+fn companion_heartbeat() -> HEARTBEAT_DATA {
+    HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    }
+}
+
+fn health_of(st: &VehicleState, timeout: Duration) -> Health {
+    let Some(hb) = st.last_heartbeat else { return Health::Waiting };
+    let age = hb.elapsed();
+    if age > timeout {
+        return Health::HeartbeatLost(age);
+    }
+    match st.flavour {
+        Some(f) if f.is_guided(st.custom_mode) => {}
+        _ => return Health::NotGuided { custom_mode: st.custom_mode },
+    }
+    if st.fix_type < 3 {
+        return Health::NoFix;
+    }
+    Health::Ok
+}
+
+fn send_setpoint(conn: &Conn, header: &MavHeader, st: &VehicleState, sp: &Setpoint) -> Result<()> {
+    let lat = (sp.target.lat_deg * 1e7).round() as i32;
+    let lon = (sp.target.lon_deg * 1e7).round() as i32;
+    let msg = match st.flavour {
+        Some(Flavour::Px4) => MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            param1: sp.speed_mps as f32,
+            param2: 0.0,
+            param3: 0.0,
+            param4: sp.yaw as f32,
+            x: lat,
+            y: lon,
+            z: sp.target.alt_m as f32,
+            command: MavCmd::MAV_CMD_DO_REPOSITION,
+            target_system: st.system_id,
+            target_component: st.component_id,
+            frame: MavFrame::MAV_FRAME_GLOBAL,
+            current: 0,
+            autocontinue: 0,
+        }),
+        _ => MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
+            time_boot_ms: st.position.map_or(0, |p| p.time_boot_ms),
+            lat_int: lat,
+            lon_int: lon,
+            alt: sp.target.alt_m as f32,
+            yaw: sp.yaw as f32,
+            type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+            target_system: st.system_id,
+            target_component: st.component_id,
+            coordinate_frame: MavFrame::MAV_FRAME_GLOBAL,
+            ..Default::default()
+        }),
+    };
+    conn.send(header, &msg)?;
+    Ok(())
+}
+
+/// Folds one received message into the state.
+fn absorb(st: &mut VehicleState, h: MavHeader, msg: MavMessage) {
+    st.messages += 1;
+    match msg {
+        MavMessage::HEARTBEAT(hb) => {
+            // Only the autopilot's heartbeat counts (cameras, gimbals and GCSs send theirs too).
+            let Some(flavour) = Flavour::from_autopilot(hb.autopilot) else { return };
+            st.last_heartbeat = Some(Instant::now());
+            st.flavour = Some(flavour);
+            st.system_id = h.system_id as u8;
+            st.component_id = h.component_id;
+            st.custom_mode = hb.custom_mode;
+            st.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+        }
+        MavMessage::GLOBAL_POSITION_INT(p) => {
+            st.position = Some(Position {
+                time_boot_ms: p.time_boot_ms,
+                wgs84: Wgs84::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7, f64::from(p.alt) / 1e3),
+                relative_alt_m: f64::from(p.relative_alt) / 1e3,
+                velocity_ned: [f64::from(p.vx) / 100.0, f64::from(p.vy) / 100.0, f64::from(p.vz) / 100.0],
+            });
+        }
+        MavMessage::ATTITUDE(a) => st.attitude = Some([f64::from(a.roll), f64::from(a.pitch), f64::from(a.yaw)]),
+        MavMessage::GPS_RAW_INT(g) => st.fix_type = g.fix_type as u8,
+        MavMessage::SYS_STATUS(s) => st.battery_pct = u8::try_from(s.battery_remaining).ok(),
+        MavMessage::COMMAND_ACK(a) => st.acks.push((a.command as u32, a.result as u8)),
+        MavMessage::CAMERA_IMAGE_CAPTURED(c) => st.captures.push(Capture {
+            image_index: c.image_index,
+            time_boot_ms: c.time_boot_ms,
+            wgs84: Wgs84::new(f64::from(c.lat) / 1e7, f64::from(c.lon) / 1e7, f64::from(c.alt) / 1e3),
+            q: c.q,
+            fix_ok: st.fix_type >= 3,
+            ok: c.capture_result == mavlink::dialects::ardupilotmega::MavBool::MAV_BOOL_TRUE,
+        }),
+        _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn guided_modes_per_flavour() {
+        assert!(Flavour::ArduPilot.is_guided(4));
+        assert!(!Flavour::ArduPilot.is_guided(5)); // LOITER: the pilot has it
+        assert!(Flavour::Px4.is_guided(Flavour::Px4.guided_mode()));
+        assert!(Flavour::Px4.is_guided((PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LOITER << 24)));
+        assert!(!Flavour::Px4.is_guided(2 << 16)); // ALTCTL
+    }
+
+    #[test]
+    fn quaternion_round_trips_euler() {
+        let q = quaternion(0.01, -0.02, 2.5);
+        let c =
+            Capture { image_index: 1, time_boot_ms: 0, wgs84: Wgs84::new(0.0, 0.0, 0.0), q, fix_ok: true, ok: true };
+        let (r, p, y) = c.euler();
+        assert!((r - 0.01).abs() < 1e-5 && (p + 0.02).abs() < 1e-5 && (y - 2.5).abs() < 1e-5, "{r} {p} {y}");
+    }
+
+    #[test]
+    fn health_follows_heartbeat_mode_and_fix() {
+        let mut st = VehicleState::default();
+        let t = Duration::from_secs(3);
+        assert_eq!(health_of(&st, t), Health::Waiting);
+        st.last_heartbeat = Some(Instant::now());
+        st.flavour = Some(Flavour::ArduPilot);
+        st.custom_mode = 5;
+        assert!(matches!(health_of(&st, t), Health::NotGuided { custom_mode: 5 }));
+        st.custom_mode = 4;
+        assert_eq!(health_of(&st, t), Health::NoFix);
+        st.fix_type = 3;
+        assert_eq!(health_of(&st, t), Health::Ok);
+        st.last_heartbeat = Instant::now().checked_sub(Duration::from_secs(4));
+        assert!(matches!(health_of(&st, t), Health::HeartbeatLost(_)));
+    }
+}

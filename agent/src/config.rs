@@ -1,0 +1,251 @@
+//! The mission file of `aos-agent fly` (TOML). Unknown keys are errors, so a typo never falls
+//! back to a default silently. `aos-agent fly --example` prints a documented one.
+
+use crate::mission::SearchConfig;
+use crate::preprocess::{CameraModel, Normalise};
+use anyhow::{Context, Result, bail};
+use proto::geo::Wgs84;
+use proto::grid::{CellPriors, GridSpec};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+pub const EXAMPLE: &str = r#"# aos-agent mission file. Units: metres, degrees, seconds.
+[mission]
+origin = [48.3328, 14.3302, 300.0]   # latitude, longitude, altitude (m AMSL) of the mission frame
+drone = 1                            # this drone's id within the mission
+out = "flight"                       # integrals, windows.json, flight.json, packets.hex
+# key = "..."                        # 64 hex digits, else the AOS_MISSION_KEY environment variable
+
+[grid]
+origin = [-45.0, -45.0]              # south-west corner, mission east/north metres
+cell_size = 30.0
+rows = 3
+cols = 3
+# priors = [1, 1, 1, 1, 5, 1, 1, 1, 1]  # one weight per cell, row by row from the south-west
+
+[search]                             # the planner (defaults: the paper)
+mode = "adaptive"                    # predefined | adaptive | bayesian
+weak = 0.05
+confirm = 0.10
+stop_after_confirmed = 1             # 0 = search on until covered or out of path
+budget_m = 5000.0
+scan_speed_mps = 1.0
+transit_speed_mps = 3.0
+
+[flight]
+altitude_agl_m = 35.0
+frame_spacing_m = 1.0
+# time_limit_s = 1200.0
+
+[autopilot]
+address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600
+heartbeat_timeout_s = 3.0
+
+[camera]
+kind = "folder"                      # folder: <dir>/<index>.tiff per capture; sim: simulated
+dir = "captures"
+model = "flir-vue-pro"               # flir-vue-pro | hdmi-grabber | undistorted
+normalise = "mean"
+# kind = "sim", scene = "scene.toml", truth = "truth.jsonl"   # with `aos-agent sim vehicle --truth`
+
+[terrain]
+dem = "dem.tif"                      # GeoTIFF; centre = [x, y] in its CRS is the mission origin
+# centre = [73674.8, 355747.6]
+# plane = 0.0                        # or a flat focal plane at this height
+
+[detector]
+# model = "models/person-centernet.onnx"
+threads = 2
+"#;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionSection {
+    pub origin: [f64; 3],
+    #[serde(default = "one")]
+    pub drone: u16,
+    pub out: PathBuf,
+    pub key: Option<String>,
+}
+
+fn one() -> u16 {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSection {
+    pub origin: [f64; 2],
+    pub cell_size: f64,
+    pub rows: u16,
+    pub cols: u16,
+    pub priors: Option<Vec<f32>>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlightSection {
+    pub altitude_agl_m: f64,
+    pub frame_spacing_m: f64,
+    pub time_limit_s: Option<f64>,
+}
+
+impl Default for FlightSection {
+    fn default() -> Self {
+        FlightSection { altitude_agl_m: 35.0, frame_spacing_m: 1.0, time_limit_s: None }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutopilotSection {
+    pub address: String,
+    #[serde(default = "three")]
+    pub heartbeat_timeout_s: f64,
+}
+
+fn three() -> f64 {
+    3.0
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum CameraSection {
+    Folder {
+        dir: PathBuf,
+        model: CameraModel,
+        #[serde(default = "mean")]
+        normalise: Normalise,
+    },
+    Sim {
+        scene: PathBuf,
+        truth: PathBuf,
+    },
+}
+
+fn mean() -> Normalise {
+    Normalise::Mean
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TerrainSection {
+    pub dem: Option<PathBuf>,
+    pub centre: Option<[f64; 2]>,
+    pub plane: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorSection {
+    pub model: Option<PathBuf>,
+    pub threads: usize,
+}
+
+impl Default for DetectorSection {
+    fn default() -> Self {
+        DetectorSection { model: None, threads: 2 }
+    }
+}
+
+/// A whole mission file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionFile {
+    pub mission: MissionSection,
+    pub grid: GridSection,
+    #[serde(default)]
+    pub search: SearchConfig,
+    #[serde(default)]
+    pub flight: FlightSection,
+    pub autopilot: AutopilotSection,
+    pub camera: CameraSection,
+    pub terrain: TerrainSection,
+    #[serde(default)]
+    pub detector: DetectorSection,
+    /// The file's folder: relative paths inside are relative to it.
+    #[serde(skip)]
+    pub base: PathBuf,
+}
+
+impl MissionFile {
+    pub fn load(path: &Path) -> Result<MissionFile> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut m: MissionFile =
+            toml::from_str(&text).with_context(|| format!("{} is not a valid mission file", path.display()))?;
+        m.base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        m.validate()?;
+        Ok(m)
+    }
+
+    /// A path from the file, relative to the file's folder.
+    pub fn path(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() { p.to_path_buf() } else { self.base.join(p) }
+    }
+
+    pub fn origin(&self) -> Wgs84 {
+        let [lat, lon, alt] = self.mission.origin;
+        Wgs84::new(lat, lon, alt)
+    }
+
+    pub fn grid(&self) -> Result<GridSpec> {
+        let g = &self.grid;
+        GridSpec::new(g.origin[0], g.origin[1], g.cell_size, g.rows, g.cols).map_err(|e| anyhow::anyhow!("[grid]: {e}"))
+    }
+
+    pub fn priors(&self) -> Result<CellPriors> {
+        let grid = self.grid()?;
+        match &self.grid.priors {
+            None => Ok(CellPriors::uniform(grid)),
+            Some(v) => CellPriors::new(grid, 1, v.clone()).map_err(|e| anyhow::anyhow!("[grid] priors: {e}")),
+        }
+    }
+
+    fn validate(&self) -> Result<()> {
+        if !self.origin().is_valid() {
+            bail!("[mission] origin {:?} is not a valid latitude, longitude, altitude", self.mission.origin);
+        }
+        self.priors()?;
+        let s = &self.search;
+        if !(0.0..=1.0).contains(&s.weak) || !(0.0..=1.0).contains(&s.confirm) || s.weak > s.confirm {
+            bail!("[search] weak {} and confirm {} must be within 0..1 with weak <= confirm", s.weak, s.confirm);
+        }
+        if s.scan_speed_mps <= 0.0 || s.transit_speed_mps <= 0.0 || s.budget_m <= 0.0 {
+            bail!("[search] speeds and budget_m must be > 0");
+        }
+        let f = &self.flight;
+        if !(5.0..=120.0).contains(&f.altitude_agl_m) {
+            bail!("[flight] altitude_agl_m {} must be 5..120", f.altitude_agl_m);
+        }
+        if f.frame_spacing_m <= 0.0 || f.frame_spacing_m > self.grid.cell_size / 2.0 {
+            bail!("[flight] frame_spacing_m {} must be > 0 and at most half a cell", f.frame_spacing_m);
+        }
+        if self.autopilot.heartbeat_timeout_s <= 0.0 {
+            bail!("[autopilot] heartbeat_timeout_s must be > 0");
+        }
+        match (&self.terrain.dem, self.terrain.plane) {
+            (Some(_), Some(_)) => bail!("[terrain]: give dem or plane, not both"),
+            (None, None) => bail!("[terrain]: give dem (a GeoTIFF) or plane (a height)"),
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_example_parses_and_typos_are_errors() {
+        let m: MissionFile = toml::from_str(EXAMPLE).unwrap();
+        m.validate().unwrap();
+        assert_eq!(m.grid().unwrap().cell_count(), 9);
+        assert!(matches!(m.camera, CameraSection::Folder { model: CameraModel::FlirVuePro, .. }));
+        let typo = EXAMPLE.replace("cell_size", "cellsize");
+        assert!(toml::from_str::<MissionFile>(&typo).is_err());
+        let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
+        let m: MissionFile = toml::from_str(&bad).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
+    }
+}

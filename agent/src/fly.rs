@@ -1,0 +1,576 @@
+//! The flight loop: the [`Search`] decides, the [`Autopilot`] flies, the [`Camera`] gives frames,
+//! the integrator and the [`Detector`] look, and everything the ground should know leaves as
+//! `proto` messages. One aperture at a time, as the paper's drone does:
+//!
+//! 1. transit at 3 m/s to the aperture's start, at the focal surface's height + AGL;
+//! 2. scan at 1 m/s to its end, triggering one frame per metre (CAMERA_IMAGE_CAPTURED gives each
+//!    frame's pose: the autopilot's GPS/IMU/compass estimate, errors included);
+//! 3. integrate the frames over the DEM (virtual camera at the middle frame), detect, geolocate;
+//! 4. tell the search, send alerts (with a thumbnail for a new candidate and the evidence bundle
+//!    for a confirmed one) and a status.
+//!
+//! Failsafes come from [`Autopilot::health`]: a lost heartbeat ends the flight (nothing more is
+//! commanded); leaving guided mode makes the agent release its setpoint and wait for guided mode
+//! to come back (`yield_timeout`), else it ends; frames taken without a 3D fix are not used.
+
+use crate::autopilot::{Autopilot, Capture, Health};
+use crate::camera::Camera;
+use crate::detect::{Detection, Detector, geolocate};
+use crate::integrate::{FocalSurface, Integral, VirtualView, integrate};
+use crate::mission::{GeoDetection, Search, StopReason};
+use crate::plan::Axis;
+use crate::pose::{CameraPose, Pinhole};
+use crate::preprocess::Frame;
+use anyhow::{Context, Result};
+use nalgebra::{Point3, Vector3};
+use proto::geo::{Enu, MissionFrame};
+use proto::wire::{
+    Alert, AlertThumb, CoverageChunk, EvidenceBundle, EvidenceFrame, FlightMode, Message, Status, Verdict, quant,
+};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// How the flight is flown.
+#[derive(Debug, Clone)]
+pub struct FlightSetup {
+    pub mission: MissionFrame,
+    /// The focal surface (the DEM of the search area).
+    pub surface: FocalSurface,
+    pub altitude_agl_m: f64,
+    /// One frame per this many metres of scan (the paper: 1 m, 30 frames per 30 m cell).
+    pub frame_spacing_m: f64,
+    /// Fewer usable frames than this and the aperture yields no detections.
+    pub min_frames: usize,
+    /// Arrival radius at waypoints, metres.
+    pub arrive_m: f64,
+    /// How long (wall) to wait for guided mode after the pilot took over.
+    pub yield_timeout: Duration,
+    /// End the flight after this much mission time, seconds.
+    pub time_limit_s: Option<f64>,
+    /// Where to write each window's integral (PNG with boxes) and `windows.json`.
+    pub out: Option<PathBuf>,
+    /// Battery percentage at which the search ends and the vehicle flies home.
+    pub battery_reserve_pct: u8,
+    /// Fly back to where the flight started when the search ends (not after a failsafe).
+    pub return_home: bool,
+}
+
+impl FlightSetup {
+    pub fn new(mission: MissionFrame, surface: FocalSurface) -> FlightSetup {
+        FlightSetup {
+            mission,
+            surface,
+            altitude_agl_m: 35.0,
+            frame_spacing_m: 1.0,
+            min_frames: 10,
+            arrive_m: 1.0,
+            yield_timeout: Duration::from_secs(30),
+            time_limit_s: None,
+            out: None,
+            battery_reserve_pct: 20,
+            return_home: true,
+        }
+    }
+}
+
+/// One detection of a window, as `windows.json` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowDetection {
+    #[serde(flatten)]
+    pub image_box: Detection,
+    pub world: Option<[f64; 3]>,
+}
+
+/// One integrated aperture.
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowLog {
+    pub index: usize,
+    pub resample: bool,
+    pub cell: Option<u16>,
+    pub axis: Axis,
+    pub start: [f64; 2],
+    pub end: [f64; 2],
+    pub time_s: f64,
+    pub frames: usize,
+    pub valid_fraction: f64,
+    pub detections: Vec<WindowDetection>,
+    pub image: Option<String>,
+}
+
+/// What a flight did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FlightLog {
+    /// The reported (GPS) path, mission ENU, one point per half metre.
+    pub path: Vec<[f64; 3]>,
+    pub windows: Vec<WindowLog>,
+    pub stop: Option<StopReason>,
+    /// Mission time from the autopilot's clock, seconds.
+    pub time_s: f64,
+    pub distance_m: f64,
+    pub frames: usize,
+    pub frames_rejected: usize,
+    pub messages: usize,
+    pub battery_pct: Option<u8>,
+}
+
+enum Interrupt {
+    Lost,
+    PilotTookOver,
+    TimeLimit,
+    Stalled(String),
+}
+
+struct Driver<'a> {
+    ap: &'a Autopilot,
+    setup: &'a FlightSetup,
+    t0_ms: u32,
+    log: FlightLog,
+    last: Option<[f64; 3]>,
+}
+
+impl Driver<'_> {
+    fn position(&self) -> Option<([f64; 3], u32)> {
+        let st = self.ap.state();
+        let p = st.position?;
+        let e = self.setup.mission.to_enu(&p.wgs84);
+        Some(([e.e, e.n, e.u], p.time_boot_ms))
+    }
+
+    fn now_s(&self) -> f64 {
+        self.ap.state().position.map_or(0.0, |p| f64::from(p.time_boot_ms.saturating_sub(self.t0_ms)) / 1e3)
+    }
+
+    fn track(&mut self, p: [f64; 3]) {
+        match self.last {
+            Some(l) if (p[0] - l[0]).hypot(p[1] - l[1]) < 0.5 => {}
+            Some(l) => {
+                self.log.distance_m += (p[0] - l[0]).hypot(p[1] - l[1]);
+                self.log.path.push(p);
+                self.last = Some(p);
+            }
+            None => {
+                self.log.path.push(p);
+                self.last = Some(p);
+            }
+        }
+    }
+
+    /// Flies to `target` (mission ENU) at `speed`, calling `each` with every new position.
+    fn fly_to(
+        &mut self,
+        target: [f64; 3],
+        speed: f64,
+        arrive_m: f64,
+        each: &mut dyn FnMut(&Driver, [f64; 3]),
+    ) -> Result<(), Interrupt> {
+        let wgs = self.setup.mission.to_wgs84(&Enu::new(target[0], target[1], target[2]));
+        self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
+        let start = self.position().map_or(target, |p| p.0);
+        let dist = (start[0] - target[0]).hypot(start[1] - target[1]) + (start[2] - target[2]).abs();
+        let budget_s = dist / speed.max(0.1) * 2.0 + 60.0;
+        let t_start = self.now_s();
+        let wall_start = Instant::now();
+        let mut last_ms = 0;
+        loop {
+            std::thread::sleep(Duration::from_millis(2));
+            match self.ap.health() {
+                Health::Ok | Health::NoFix => {}
+                Health::HeartbeatLost(_) | Health::Waiting => {
+                    self.ap.release();
+                    return Err(Interrupt::Lost);
+                }
+                Health::NotGuided { custom_mode } => {
+                    tracing::warn!("vehicle left guided mode (custom_mode {custom_mode}): yielding to the pilot");
+                    self.ap.release();
+                    let t = Instant::now();
+                    loop {
+                        std::thread::sleep(Duration::from_millis(20));
+                        match self.ap.health() {
+                            Health::Ok | Health::NoFix => break,
+                            Health::HeartbeatLost(_) => return Err(Interrupt::Lost),
+                            _ if t.elapsed() > self.setup.yield_timeout => return Err(Interrupt::PilotTookOver),
+                            _ => {}
+                        }
+                    }
+                    tracing::info!("guided mode is back: resuming");
+                    self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
+                }
+            }
+            let Some((p, ms)) = self.position() else { continue };
+            if ms == last_ms {
+                continue;
+            }
+            last_ms = ms;
+            self.track(p);
+            each(self, p);
+            if (p[0] - target[0]).hypot(p[1] - target[1]) <= arrive_m && (p[2] - target[2]).abs() <= 1.5 {
+                return Ok(());
+            }
+            let now = self.now_s();
+            if self.setup.time_limit_s.is_some_and(|l| now >= l) {
+                return Err(Interrupt::TimeLimit);
+            }
+            if now - t_start > budget_s || wall_start.elapsed() > Duration::from_secs(1800) {
+                return Err(Interrupt::Stalled(format!("did not reach {target:?} within {budget_s:.0} s")));
+            }
+        }
+    }
+}
+
+/// The known pose of a capture in the mission frame.
+pub fn capture_pose(mission: &MissionFrame, c: &Capture) -> CameraPose {
+    let e = mission.to_enu(&c.wgs84);
+    let (roll, pitch, yaw) = c.euler();
+    CameraPose::nadir(Vector3::new(e.e, e.n, e.u), yaw, roll, pitch)
+}
+
+/// Flies the search until it stops; `emit` receives every message for the ground in order,
+/// `hook` runs after every aperture (uplinked priors and commands act there).
+pub fn run(
+    ap: &Autopilot,
+    camera: &mut dyn Camera,
+    detector: &mut dyn Detector,
+    search: &mut Search,
+    setup: &FlightSetup,
+    emit: &mut dyn FnMut(Message) -> Result<()>,
+    hook: &mut dyn FnMut(&mut Search, &FlightLog),
+) -> Result<FlightLog> {
+    ap.wait_connected(Duration::from_secs(30))?;
+    if ap.health() == Health::NoFix {
+        tracing::warn!("no 3D GPS fix: frames are not used until there is one");
+    }
+    if let Some(dir) = &setup.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
+    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None };
+    let pin = camera.pinhole();
+    let home = d.position().map(|p| p.0);
+    loop {
+        let Some((here, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
+        if ap.state().battery_pct.is_some_and(|b| b <= setup.battery_reserve_pct) {
+            tracing::warn!("battery at the reserve: ending the search");
+            search.halt(StopReason::LowBattery);
+        }
+        d.track(here);
+        search.distance_m = d.log.distance_m;
+        let Some(task) = search.next_task([here[0], here[1]]) else { break };
+        let ap_ = *task.aperture();
+        let centre = ap_.centre();
+        let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
+        let z = ground + setup.altitude_agl_m;
+        let outcome = d
+            .fly_to([ap_.start[0], ap_.start[1], z], search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {})
+            .and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
+        let captures = match outcome {
+            Ok(c) => c,
+            Err(i) => {
+                search.halt(match i {
+                    Interrupt::Lost => StopReason::AutopilotLost,
+                    Interrupt::PilotTookOver => StopReason::PilotTookOver,
+                    Interrupt::TimeLimit => StopReason::Operator,
+                    Interrupt::Stalled(why) => {
+                        tracing::error!("{why}");
+                        StopReason::AutopilotLost
+                    }
+                });
+                break;
+            }
+        };
+        // Frames with their known poses; a capture without a 3D fix is not used.
+        let mut frames: Vec<(Frame, CameraPose)> = Vec::new();
+        for c in &captures {
+            if !(c.ok && c.fix_ok) {
+                d.log.frames_rejected += 1;
+                continue;
+            }
+            match camera.frame(c) {
+                Ok(f) => frames.push((f, capture_pose(&setup.mission, c))),
+                Err(e) => {
+                    tracing::warn!("capture {}: {e:#}", c.image_index);
+                    d.log.frames_rejected += 1;
+                }
+            }
+        }
+        d.log.frames += frames.len();
+        let time_s = d.now_s();
+        let index = d.log.windows.len() + 1;
+        let mut window = WindowLog {
+            index,
+            resample: ap_.resample,
+            cell: ap_.cell.map(|c| c.0),
+            axis: ap_.axis,
+            start: ap_.start,
+            end: ap_.end,
+            time_s,
+            frames: frames.len(),
+            valid_fraction: 0.0,
+            detections: Vec::new(),
+            image: None,
+        };
+        let mut geo = Vec::new();
+        let mut integral = None;
+        if frames.len() >= setup.min_frames {
+            let vpose = frames[(frames.len() - 1) / 2].1;
+            let view = VirtualView::new(vpose, pin, &setup.surface);
+            let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().map(|(f, p)| (f, p)).collect();
+            let img = integrate(&view, &pairs, &pin);
+            window.valid_fraction = img.valid_fraction();
+            let dets = detector.detect(&img.normalised(), img.size, search.cfg.weak)?;
+            for det in dets {
+                let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);
+                if let Some(p) = w {
+                    geo.push((
+                        det,
+                        GeoDetection { position: p, confidence: det.confidence, box_w: det.w, box_h: det.h },
+                    ));
+                }
+                window.detections.push(WindowDetection { image_box: det, world: w });
+            }
+            integral = Some((img, vpose));
+        } else {
+            tracing::warn!("aperture {index}: only {} usable frames; no detections from it", frames.len());
+        }
+        let n_frames = frames.len().min(255) as u8;
+        let pod = (frames.len() >= setup.min_frames).then_some(search.cfg.pod).or(Some(0.0));
+        let updates = search.complete(&task, &geo.iter().map(|g| g.1).collect::<Vec<_>>(), time_s, n_frames, pod);
+        if let (Some(dir), Some((img, _))) = (&setup.out, &integral) {
+            let name = format!("window-{index:03}.png");
+            write_window_png(&dir.join(&name), img, &window.detections)?;
+            window.image = Some(name);
+        }
+        for u in &updates {
+            let info = search.alert(u);
+            emit(Message::Alert(Alert::new(&info)?))?;
+            d.log.messages += 1;
+            let cand = &search.candidates[u.candidate];
+            if let Some((img, vpose)) = &integral {
+                if u.sample == 0
+                    && let Some(t) = thumbnail(img, vpose, &pin, &setup.surface, cand.position, cand.id, 0)
+                {
+                    emit(Message::AlertThumb(t))?;
+                    d.log.messages += 1;
+                }
+                if cand.state == Verdict::Confirmed {
+                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s);
+                    for f in bundle.fragments()? {
+                        emit(Message::Evidence(f))?;
+                        d.log.messages += 1;
+                    }
+                }
+            }
+        }
+        let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
+        for s in status(&d, search, mode) {
+            emit(Message::Status(s))?;
+            d.log.messages += 1;
+        }
+        d.log.windows.push(window);
+        d.log.time_s = time_s;
+        d.log.stop = search.stop;
+        hook(search, &d.log);
+    }
+    let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
+    if let (true, false, Some(h)) = (setup.return_home, failsafe, home)
+        && d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err()
+    {
+        tracing::warn!("could not fly home; the autopilot holds position");
+    }
+    ap.release();
+    d.log.time_s = d.now_s();
+    d.log.stop = search.stop;
+    d.log.battery_pct = ap.state().battery_pct;
+    if let Some(dir) = &setup.out {
+        let text = serde_json::to_string_pretty(&d.log.windows)?;
+        std::fs::write(dir.join("windows.json"), text)?;
+    }
+    Ok(d.log)
+}
+
+/// Flies one aperture, triggering a frame every `frame_spacing_m`; returns its captures.
+fn scan(
+    d: &mut Driver,
+    camera: &mut dyn Camera,
+    ap_: &crate::plan::Aperture,
+    z: f64,
+    speed: f64,
+) -> Result<Vec<Capture>, Interrupt> {
+    let len = ap_.length();
+    let dir = [(ap_.end[0] - ap_.start[0]) / len, (ap_.end[1] - ap_.start[1]) / len];
+    let spacing = d.setup.frame_spacing_m;
+    let count = (len / spacing + 1e-9).floor() as usize;
+    let marks: Vec<f64> = (0..count).map(|k| spacing / 2.0 + k as f64 * spacing).collect();
+    let mut next = 0;
+    let mut triggered: Vec<i32> = Vec::new();
+    let mut captures: Vec<Capture> = Vec::new();
+    let mut failed = None;
+    // Fly the end exactly (the controller settles on it), so the last frame is taken.
+    d.fly_to([ap_.end[0], ap_.end[1], z], speed, 0.25, &mut |drv, p| {
+        let s = (p[0] - ap_.start[0]) * dir[0] + (p[1] - ap_.start[1]) * dir[1];
+        while next < marks.len() && s >= marks[next] {
+            match drv.ap.trigger() {
+                Ok(seq) => triggered.push(seq),
+                Err(e) => failed = Some(e.to_string()),
+            }
+            next += 1;
+        }
+        for c in drv.ap.take_captures() {
+            camera.captured(&c);
+            captures.push(c);
+        }
+    })?;
+    if let Some(e) = failed {
+        tracing::warn!("camera trigger failed: {e}");
+    }
+    // The last CAMERA_IMAGE_CAPTURED may still be on its way.
+    let t = Instant::now();
+    while captures.len() < triggered.len() && t.elapsed() < Duration::from_secs(3) {
+        for c in d.ap.take_captures() {
+            camera.captured(&c);
+            captures.push(c);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    captures.retain(|c| triggered.contains(&c.image_index));
+    captures.sort_by_key(|c| c.image_index);
+    captures.dedup_by_key(|c| c.image_index);
+    if captures.len() < triggered.len() {
+        tracing::warn!("{} of {} captures were not reported", triggered.len() - captures.len(), triggered.len());
+    }
+    Ok(captures)
+}
+
+fn status(d: &Driver, search: &Search, mode: FlightMode) -> Vec<Status> {
+    let st = d.ap.state();
+    let (p, _) = d.position().unwrap_or(([0.0; 3], 0));
+    let ground = d.setup.surface.height(p[0], p[1]).unwrap_or(0.0);
+    let heading = st.attitude.map_or(0.0, |a| a[2]);
+    let cell = search.planner.grid.cell_at(p[0], p[1]).map_or(proto::CellId::NONE, |c| c.0);
+    let s = Status {
+        time_ds: quant::deciseconds(d.now_s()),
+        east_dm: quant::dm24(p[0]).unwrap_or(0),
+        north_dm: quant::dm24(p[1]).unwrap_or(0),
+        up_dm: quant::dm16(p[2]).unwrap_or(0),
+        agl_dm: quant::udm16(p[2] - ground).unwrap_or(0),
+        heading: quant::heading(heading),
+        battery_pct: st.battery_pct.unwrap_or(0),
+        mode,
+        cell,
+        distance_dm: (d.log.distance_m * 10.0).round() as u32,
+        frames: d.log.frames as u32,
+        detections: search.candidates.len().min(usize::from(u16::MAX)) as u16,
+        confirmed: search.confirmed().min(usize::from(u16::MAX)) as u16,
+        coverage: CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+    };
+    let scanned: Vec<bool> = search.planner.scanned.iter().map(|n| *n > 0).collect();
+    Status::with_coverage(&s, &scanned)
+}
+
+/// A 24 x 24 thumbnail (48 x 48 pixels of the integral, 2 x 2 averaged) around `at`.
+fn thumbnail(
+    img: &Integral,
+    vpose: &CameraPose,
+    pin: &Pinhole,
+    _surface: &FocalSurface,
+    at: [f64; 3],
+    id: proto::DetectionId,
+    sample: u8,
+) -> Option<AlertThumb> {
+    let (u, v) = pin.project(&vpose.to_camera(&Point3::from(at)))?;
+    let vals = img.normalised();
+    let n = img.size as i64;
+    let (x0, y0) = ((u as i64 - 24).clamp(0, n - 48), (v as i64 - 24).clamp(0, n - 48));
+    let mut out = Vec::with_capacity(576);
+    for ty in 0..24 {
+        for tx in 0..24 {
+            let mut s = 0.0;
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (x, y) = (x0 + 2 * tx + dx, y0 + 2 * ty + dy);
+                s += vals[(y * n + x) as usize];
+            }
+            out.push(s / 4.0);
+        }
+    }
+    AlertThumb::quantise(id, sample, 24, 24, &out).ok()
+}
+
+/// The evidence bundle of a detection: a 32 x 32 crop around its projection in every frame,
+/// with the pose used, for registration enhancement on the ground.
+fn evidence(
+    frames: &[(Frame, CameraPose)],
+    pin: &Pinhole,
+    at: [f64; 3],
+    id: u16,
+    sample: u8,
+    time_s: f64,
+) -> EvidenceBundle {
+    const R: i64 = 32;
+    let n = i64::from(pin.size);
+    let target = Point3::from(at);
+    let list = frames
+        .iter()
+        .enumerate()
+        .filter_map(|(k, (f, pose))| {
+            let (u, v) = pin.project(&pose.to_camera(&target))?;
+            let (x0, y0) = ((u as i64 - R / 2).clamp(0, n - R), (v as i64 - R / 2).clamp(0, n - R));
+            let crop: Vec<f32> =
+                (0..R).flat_map(|y| (0..R).map(move |x| ((y0 + y) * n + x0 + x) as usize)).map(|i| f.data[i]).collect();
+            let lo = crop.iter().copied().filter(|v| v.is_finite()).fold(f32::INFINITY, f32::min);
+            let hi = crop.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max);
+            let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (0.0, 1.0) };
+            let pixels = crop.iter().map(|v| (((v - lo) / (hi - lo)).clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+            let q = pose.0.rotation.into_inner();
+            let c = pose.position();
+            let cm = |m: f64| (m * 100.0).round() as i32;
+            Some(EvidenceFrame {
+                time_ds: quant::deciseconds((time_s - (frames.len() - k) as f64).max(0.0)),
+                position_cm: [cm(c.x), cm(c.y), cm(c.z)],
+                rotation: [q.w, q.i, q.j, q.k].map(|x| (x * 32767.0).round() as i16),
+                crop_x: x0 as i16,
+                crop_y: y0 as i16,
+                lo,
+                hi,
+                pixels,
+            })
+        })
+        .take(proto::wire::evidence::BUNDLE_MAX_FRAMES)
+        .collect();
+    let cm = |m: f64| (m * 100.0).round() as i32;
+    EvidenceBundle {
+        detection: id,
+        sample,
+        target_cm: [cm(at[0]), cm(at[1]), cm(at[2])],
+        image_size: pin.size as u16,
+        f_factor_milli: (pin.f_factor * 1000.0).round() as u16,
+        roi_w: R as u8,
+        roi_h: R as u8,
+        frames: list,
+    }
+}
+
+/// The integral as an 8-bit PNG with each detection's box drawn (green at >= 10 %, amber below).
+/// Drawn by hand: four lines per box do not justify a drawing crate.
+pub fn write_window_png(path: &std::path::Path, img: &Integral, dets: &[WindowDetection]) -> Result<()> {
+    let n = img.size;
+    let gray = img.to_u8();
+    let mut rgb = image::RgbImage::from_fn(n, n, |x, y| {
+        let g = gray[(y * n + x) as usize];
+        image::Rgb([g, g, g])
+    });
+    for d in dets {
+        let b = &d.image_box;
+        let colour = if b.confidence >= 0.10 { image::Rgb([40, 220, 60]) } else { image::Rgb([240, 170, 0]) };
+        let (x0, y0) = (b.x.max(0.0) as u32, b.y.max(0.0) as u32);
+        let (x1, y1) = (((b.x + b.w) as u32).min(n - 1), ((b.y + b.h) as u32).min(n - 1));
+        for x in x0..=x1 {
+            rgb.put_pixel(x, y0.min(n - 1), colour);
+            rgb.put_pixel(x, y1, colour);
+        }
+        for y in y0..=y1 {
+            rgb.put_pixel(x0.min(n - 1), y, colour);
+            rgb.put_pixel(x1, y, colour);
+        }
+    }
+    rgb.save(path).with_context(|| format!("cannot write {}", path.display()))
+}

@@ -1,0 +1,463 @@
+//! The search as a state machine, free of I/O: which aperture to fly next (a cell scan from the
+//! planner or a re-sample of a weak detection), what each finished aperture's detections mean
+//! (new candidates, confirmations, rejections), and when to stop. The flight loop
+//! ([`crate::fly`]) drives it with real frames over MAVLink; the study ([`crate::study`]) drives
+//! it with a sensor model in virtual time. Both therefore test the same decisions.
+
+use crate::plan::{Aperture, Axis, Mode, Planner, Thresholds, Verdict};
+use proto::grid::CellPriors;
+use proto::ids::{CellId, DetectionId};
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+
+/// The search rules (the paper's values by default).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SearchConfig {
+    pub mode: Mode,
+    /// Weak detection: triggers a re-sample (paper: 5 %).
+    pub weak: f32,
+    /// Confirmation after a re-sample (paper: 10 %).
+    pub confirm: f32,
+    /// How far a re-sample may fall below the first look and still confirm (paper: 0; default
+    /// 0.5, see [`Thresholds`] and the study in the issue note).
+    pub drop_tolerance: f32,
+    /// Stop after this many confirmed persons (0 = search on until covered or out of path).
+    /// Not in predefined mode: a fixed flight plan is flown to its end.
+    pub stop_after_confirmed: usize,
+    /// Path budget, metres (transit and scans).
+    pub budget_m: f64,
+    /// Re-samples of one candidate before it is left undecided.
+    pub max_resamples: u8,
+    /// Re-samples queued from one aperture (the strongest detections first).
+    pub max_resamples_per_scan: usize,
+    /// Detections closer than this to a known candidate are the same object, metres (two looks
+    /// each geolocated within a few metres, through GPS and compass errors).
+    pub merge_radius_m: f64,
+    /// Probability of detection per scan in Bayesian mode.
+    pub pod: f64,
+    pub scan_speed_mps: f64,
+    pub transit_speed_mps: f64,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        SearchConfig {
+            mode: Mode::Adaptive,
+            weak: 0.05,
+            confirm: 0.10,
+            drop_tolerance: 0.5,
+            stop_after_confirmed: 1,
+            budget_m: 5000.0,
+            max_resamples: 2,
+            max_resamples_per_scan: 3,
+            merge_radius_m: 6.0,
+            pod: 0.7,
+            scan_speed_mps: 1.0,
+            transit_speed_mps: 3.0,
+        }
+    }
+}
+
+/// A detection of one aperture, geolocated.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GeoDetection {
+    /// Mission ENU metres on the focal surface.
+    pub position: [f64; 3],
+    pub confidence: f32,
+    pub box_w: f32,
+    pub box_h: f32,
+}
+
+/// One look at a candidate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Look {
+    pub time_s: f64,
+    pub confidence: f32,
+    pub axis: Axis,
+    pub frames: u8,
+}
+
+/// A detection the search follows up.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Candidate {
+    pub id: DetectionId,
+    pub position: [f64; 3],
+    pub cell: Option<CellId>,
+    pub box_w: f32,
+    pub box_h: f32,
+    pub looks: Vec<Look>,
+    pub state: proto::wire::Verdict,
+}
+
+impl Candidate {
+    pub fn last_confidence(&self) -> f32 {
+        self.looks.last().map_or(0.0, |l| l.confidence)
+    }
+}
+
+/// What the next aperture is for.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Task {
+    Scan(Aperture),
+    /// A re-sample of candidate `candidate` (index into [`Search::candidates`]).
+    Resample {
+        candidate: usize,
+        aperture: Aperture,
+    },
+}
+
+impl Task {
+    pub fn aperture(&self) -> &Aperture {
+        match self {
+            Task::Scan(a) | Task::Resample { aperture: a, .. } => a,
+        }
+    }
+}
+
+/// Why a search ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    Confirmed,
+    Budget,
+    Covered,
+    /// The autopilot link was lost (heartbeats stopped).
+    AutopilotLost,
+    /// The pilot took the vehicle out of guided mode and kept it.
+    PilotTookOver,
+    /// The operator ended it (command or time limit).
+    Operator,
+    /// The battery reached the reserve needed to fly home.
+    LowBattery,
+}
+
+/// What changed after an aperture: each entry is a candidate index and the look just added
+/// (sample number = looks - 1), ready to become an `Alert`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Update {
+    pub candidate: usize,
+    pub sample: u8,
+}
+
+/// The search's whole state.
+#[derive(Debug, Clone)]
+pub struct Search {
+    pub cfg: SearchConfig,
+    pub planner: Planner,
+    pub thresholds: Thresholds,
+    pub candidates: Vec<Candidate>,
+    queue: VecDeque<Task>,
+    pub stop: Option<StopReason>,
+    /// Path flown so far, metres (the driver adds to it).
+    pub distance_m: f64,
+    pub apertures: usize,
+}
+
+impl Search {
+    pub fn new(priors: &CellPriors, cfg: SearchConfig) -> Search {
+        Search {
+            planner: Planner::new(priors, cfg.mode, cfg.pod),
+            thresholds: Thresholds { weak: cfg.weak, confirm: cfg.confirm, drop_tolerance: cfg.drop_tolerance },
+            cfg,
+            candidates: Vec::new(),
+            queue: VecDeque::new(),
+            stop: None,
+            distance_m: 0.0,
+            apertures: 0,
+        }
+    }
+
+    pub fn confirmed(&self) -> usize {
+        self.candidates.iter().filter(|c| c.state == proto::wire::Verdict::Confirmed).count()
+    }
+
+    /// New operator priors: the planner restarts from them, keeping which cells were scanned
+    /// (their probability is applied again as if scanned, so the plan changes only where the
+    /// operator changed it).
+    pub fn set_priors(&mut self, priors: &CellPriors) {
+        let scanned = self.planner.scanned.clone();
+        let mut planner = Planner::new(priors, self.cfg.mode, self.cfg.pod);
+        if planner.grid == self.planner.grid {
+            for (i, n) in scanned.iter().enumerate() {
+                for _ in 0..*n {
+                    planner.record_scan(CellId(i as u16), None);
+                }
+            }
+        }
+        self.planner = planner;
+    }
+
+    /// The next aperture from `at` (mission east, north), or `None` with [`Search::stop`] set.
+    pub fn next_task(&mut self, at: [f64; 2]) -> Option<Task> {
+        if self.stop.is_some() {
+            return None;
+        }
+        if self.distance_m >= self.cfg.budget_m {
+            self.stop = Some(StopReason::Budget);
+            return None;
+        }
+        // Re-samples first, nearest first (the paper flies them right after the scan).
+        if !self.queue.is_empty() {
+            let d = |t: &Task| {
+                let a = t.aperture();
+                (a.start[0] - at[0]).hypot(a.start[1] - at[1])
+            };
+            let best = (0..self.queue.len())
+                .min_by(|i, j| d(&self.queue[*i]).total_cmp(&d(&self.queue[*j])))
+                .expect("queue is not empty");
+            return self.queue.remove(best);
+        }
+        match self.planner.next_scan(at) {
+            Some(a) => Some(Task::Scan(a)),
+            None => {
+                self.stop = Some(StopReason::Covered);
+                None
+            }
+        }
+    }
+
+    /// Ends the search early.
+    pub fn halt(&mut self, why: StopReason) {
+        self.queue.clear();
+        self.stop.get_or_insert(why);
+    }
+
+    fn near(&self, p: &[f64; 3]) -> Option<usize> {
+        self.candidates
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| (c.position[0] - p[0]).hypot(c.position[1] - p[1]) <= self.cfg.merge_radius_m)
+            .min_by(|a, b| {
+                let d = |c: &Candidate| (c.position[0] - p[0]).hypot(c.position[1] - p[1]);
+                d(a.1).total_cmp(&d(b.1))
+            })
+            .map(|(i, _)| i)
+    }
+
+    /// Records a finished aperture and what was detected in it.
+    pub fn complete(
+        &mut self,
+        task: &Task,
+        dets: &[GeoDetection],
+        time_s: f64,
+        frames: u8,
+        pod: Option<f64>,
+    ) -> Vec<Update> {
+        self.apertures += 1;
+        let mut updates = Vec::new();
+        let mut dets: Vec<GeoDetection> = dets.iter().copied().filter(|d| d.confidence >= self.cfg.weak).collect();
+        dets.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        let ap = *task.aperture();
+        if let Task::Resample { candidate, .. } = task {
+            let c = *candidate;
+            let p = self.candidates[c].position;
+            let r = self.cfg.merge_radius_m;
+            // The strongest detection at the candidate: its look; absence is confidence 0.
+            let hit = dets.iter().position(|d| (d.position[0] - p[0]).hypot(d.position[1] - p[1]) <= r);
+            let conf = hit.map_or(0.0, |i| dets[i].confidence);
+            let first = self.candidates[c].last_confidence();
+            let verdict = self.thresholds.verdict(first, conf);
+            let cand = &mut self.candidates[c];
+            cand.looks.push(Look { time_s, confidence: conf, axis: ap.axis, frames });
+            if let Some(i) = hit {
+                // Average the positions of the looks that saw it (orthogonal apertures: the
+                // along-track errors of the two cancel).
+                let d = dets.remove(i);
+                for k in 0..3 {
+                    cand.position[k] = (cand.position[k] + d.position[k]) / 2.0;
+                }
+                (cand.box_w, cand.box_h) = (d.box_w, d.box_h);
+            }
+            cand.state = match verdict {
+                Verdict::Confirmed => proto::wire::Verdict::Confirmed,
+                Verdict::Rejected => proto::wire::Verdict::Rejected,
+                Verdict::Undecided => proto::wire::Verdict::Candidate,
+            };
+            let resamples = cand.looks.len() as u8 - 1;
+            updates.push(Update { candidate: c, sample: resamples });
+            if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
+                let at = cand.position;
+                let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end);
+                self.queue.push_back(Task::Resample { candidate: c, aperture: a });
+            }
+        } else if let Some(cell) = ap.cell {
+            self.planner.record_scan(cell, pod);
+        }
+        // New objects: only from a cell scan, and only inside the scanned cell (the view
+        // overlaps the neighbours, which get their own scan). A re-sample answers for its
+        // candidate alone, or every re-sample would breed more.
+        let Task::Scan(_) = task else { return self.finish(updates) };
+        let mut queued = 0;
+        for d in dets {
+            if ap.cell.is_some() && self.planner.grid.cell_at(d.position[0], d.position[1]) != ap.cell {
+                continue;
+            }
+            if self.near(&d.position).is_some() {
+                continue;
+            }
+            let predefined = self.cfg.mode == Mode::Predefined;
+            // The lawnmower does not double-check (the paper's Tab. 2 flights): only detections
+            // at the confirmation threshold count, and they count at once.
+            if predefined && d.confidence < self.cfg.confirm {
+                continue;
+            }
+            let state = if predefined { proto::wire::Verdict::Confirmed } else { proto::wire::Verdict::Candidate };
+            let id = DetectionId(self.candidates.len() as u16 + 1);
+            self.candidates.push(Candidate {
+                id,
+                position: d.position,
+                cell: self.planner.grid.cell_at(d.position[0], d.position[1]),
+                box_w: d.box_w,
+                box_h: d.box_h,
+                looks: vec![Look { time_s, confidence: d.confidence, axis: ap.axis, frames }],
+                state,
+            });
+            let c = self.candidates.len() - 1;
+            updates.push(Update { candidate: c, sample: 0 });
+            if !predefined && queued < self.cfg.max_resamples_per_scan {
+                let a = self.planner.resample([d.position[0], d.position[1]], ap.axis, ap.end);
+                self.queue.push_back(Task::Resample { candidate: c, aperture: a });
+                queued += 1;
+            }
+        }
+        self.finish(updates)
+    }
+
+    fn finish(&mut self, updates: Vec<Update>) -> Vec<Update> {
+        // A predefined flight plan is flown to its end; its alerts go to the ground as they come.
+        if self.cfg.mode != Mode::Predefined
+            && self.cfg.stop_after_confirmed > 0
+            && self.confirmed() >= self.cfg.stop_after_confirmed
+        {
+            self.halt(StopReason::Confirmed);
+        }
+        updates
+    }
+
+    /// The `Alert` of an update.
+    pub fn alert(&self, u: &Update) -> proto::wire::messages::AlertInfo {
+        let c = &self.candidates[u.candidate];
+        let look = c.looks[usize::from(u.sample)];
+        proto::wire::messages::AlertInfo {
+            detection: c.id,
+            sample: u.sample,
+            verdict: if usize::from(u.sample) + 1 == c.looks.len() { c.state } else { proto::wire::Verdict::Candidate },
+            time_s: look.time_s,
+            position: proto::Enu::new(c.position[0], c.position[1], c.position[2]),
+            confidence: look.confidence,
+            box_w: c.box_w,
+            box_h: c.box_h,
+            frames: look.frames,
+            cell: c.cell,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::grid::GridSpec;
+
+    fn search(mode: Mode) -> Search {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 2, 2).unwrap();
+        Search::new(&CellPriors::uniform(g), SearchConfig { mode, ..SearchConfig::default() })
+    }
+
+    fn det(e: f64, n: f64, c: f32) -> GeoDetection {
+        GeoDetection { position: [e, n, 0.0], confidence: c, box_w: 20.0, box_h: 30.0 }
+    }
+
+    #[test]
+    fn weak_detection_is_resampled_orthogonally_then_confirmed() {
+        let mut s = search(Mode::Adaptive);
+        let t = s.next_task([0.0, 0.0]).unwrap();
+        let ap = *t.aperture();
+        let u = s.complete(&t, &[det(10.0, 12.0, 0.27), det(20.0, 5.0, 0.02)], 30.0, 30, None);
+        assert_eq!(u, vec![Update { candidate: 0, sample: 0 }], "only the >= 5 % detection is a candidate");
+        let r = s.next_task(ap.end).unwrap();
+        let Task::Resample { candidate: 0, aperture } = r else { panic!("{r:?}") };
+        assert_eq!(aperture.axis, ap.axis.orthogonal());
+        assert_eq!(aperture.centre(), [10.0, 12.0]);
+        // The re-sample sees it stronger: confirmed, and the search stops (one person wanted).
+        let u = s.complete(&r, &[det(11.0, 12.5, 0.51)], 70.0, 30, None);
+        assert_eq!(u, vec![Update { candidate: 0, sample: 1 }]);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Confirmed);
+        assert_eq!(s.stop, Some(StopReason::Confirmed));
+        assert_eq!(s.alert(&u[0]).verdict, proto::wire::Verdict::Confirmed);
+        assert!((s.candidates[0].position[0] - 10.5).abs() < 1e-9);
+        assert_eq!(s.next_task([0.0, 0.0]), None);
+    }
+
+    #[test]
+    fn drop_rejects_and_the_search_goes_on() {
+        let mut s = search(Mode::Adaptive);
+        let t = s.next_task([0.0, 0.0]).unwrap();
+        s.complete(&t, &[det(10.0, 12.0, 0.11)], 30.0, 30, None);
+        let r = s.next_task([0.0, 0.0]).unwrap();
+        s.complete(&r, &[], 60.0, 30, None);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Rejected);
+        assert_eq!(s.stop, None);
+        assert!(matches!(s.next_task([0.0, 0.0]), Some(Task::Scan(_))));
+    }
+
+    #[test]
+    fn several_detections_give_several_resamples_and_duplicates_merge() {
+        let mut s = search(Mode::Adaptive);
+        let t = s.next_task([0.0, 0.0]).unwrap();
+        let u = s.complete(&t, &[det(5.0, 5.0, 0.2), det(25.0, 20.0, 0.08), det(6.0, 6.0, 0.07)], 30.0, 30, None);
+        assert_eq!(u.len(), 2, "the third is within the merge radius of the first");
+        let mut kinds = Vec::new();
+        for _ in 0..2 {
+            match s.next_task([0.0, 0.0]).unwrap() {
+                Task::Resample { candidate, .. } => kinds.push(candidate),
+                other => panic!("{other:?}"),
+            }
+        }
+        kinds.sort();
+        assert_eq!(kinds, vec![0, 1]);
+    }
+
+    #[test]
+    fn predefined_confirms_strong_detections_without_resampling() {
+        let mut s = search(Mode::Predefined);
+        let t = s.next_task([0.0, 0.0]).unwrap();
+        s.complete(&t, &[det(10.0, 12.0, 0.07)], 30.0, 30, None);
+        assert!(s.candidates.is_empty());
+        let t = s.next_task([0.0, 0.0]).unwrap();
+        assert!(matches!(t, Task::Scan(_)));
+        s.complete(&t, &[det(40.0, 12.0, 0.3)], 60.0, 30, None);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Confirmed);
+        assert_eq!(s.stop, None, "the lawnmower is flown to its end");
+        assert!(matches!(s.next_task([60.0, 15.0]), Some(Task::Scan(_))));
+    }
+
+    #[test]
+    fn budget_and_coverage_stop_the_search() {
+        let mut s = search(Mode::Adaptive);
+        s.distance_m = 1e9;
+        assert_eq!(s.next_task([0.0, 0.0]), None);
+        assert_eq!(s.stop, Some(StopReason::Budget));
+        let mut s = search(Mode::Adaptive);
+        for _ in 0..4 {
+            let t = s.next_task([0.0, 0.0]).unwrap();
+            s.complete(&t, &[], 0.0, 30, None);
+        }
+        assert_eq!(s.next_task([0.0, 0.0]), None);
+        assert_eq!(s.stop, Some(StopReason::Covered));
+    }
+
+    #[test]
+    fn new_priors_redirect_the_next_cell() {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 1, 4).unwrap();
+        let mut s = Search::new(&CellPriors::uniform(g), SearchConfig::default());
+        let t = s.next_task([0.0, 15.0]).unwrap();
+        assert_eq!(t.aperture().cell, Some(CellId(0)));
+        s.complete(&t, &[], 30.0, 30, None);
+        // The operator says: the far cell.
+        s.set_priors(&CellPriors::new(g, 2, vec![1.0, 1.0, 1.0, 500.0]).unwrap());
+        let t = s.next_task([30.0, 15.0]).unwrap();
+        assert_eq!(t.aperture().cell, Some(CellId(3)));
+        assert_eq!(s.planner.scanned[0], 1, "scanned cells stay scanned");
+    }
+}

@@ -1,0 +1,375 @@
+//! The planning study (`aos-agent study`): predefined, adaptive (the paper) and Bayesian search
+//! over many random scenarios and operator priors, as the paper's Movie S4 compares them.
+//!
+//! The search decisions are the real ones ([`Search`], [`crate::plan::Planner`]); flying and
+//! looking are modelled so that thousands of missions take seconds: straight-line transit at
+//! 3 m/s and scans at 1 m/s, and a *sensor model* in place of render + integrate + detect (the
+//! full pipeline runs in `aos-agent demo`). The sensor model, with its parameters on the command
+//! line:
+//! - an integral covers the cell-sized square under the aperture's centre (the virtual view at
+//!   35 m AGL spans about 33 m);
+//! - an object at normalised offset r = max(|dx|, |dy|) / (cell / 2) from the view centre is
+//!   detected with probability `recall * (1 - 0.3 r^2)`, with confidence
+//!   `visibility * (1 - 0.7 r^2)` times log-normal noise (sigma 0.2): off-centre it is seen by
+//!   fewer frames of the aperture and near the view's edge, so it looks weaker; a re-sample
+//!   centred on it looks stronger (the effect the paper's re-sampling exploits);
+//! - persons have a visibility drawn from `person_visibility`; warm distractors (rocks, animals)
+//!   are persistent but weak (`distractor_visibility`), and each look adds Poisson clutter of weak
+//!   spurious detections;
+//! - detections are displaced by Gaussian geolocation error.
+//!
+//! Every mode flies until the *person* is confirmed (or coverage, or the path budget): a
+//! confirmed false alarm is checked by the operator on its thumbnail and the search goes on, so
+//! false alerts cost the team's attention (counted) rather than ending the mission.
+
+use crate::mission::{GeoDetection, Search, SearchConfig, StopReason};
+use crate::plan::Mode;
+use proto::grid::{CellPriors, GridSpec};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, LogNormal, Normal, Poisson};
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// Kinds of operator priors, as in the paper's Movie S4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PriorKind {
+    /// No knowledge: every cell alike.
+    Uniform,
+    /// One to three smooth likely regions (a trail, a last known position, a valley).
+    Smooth,
+    /// Smooth regions plus cell-to-cell noise and isolated spikes.
+    Cluttered,
+}
+
+/// Random priors of `kind` over `grid`.
+pub fn random_priors(kind: PriorKind, grid: GridSpec, rng: &mut impl Rng) -> CellPriors {
+    let (rows, cols) = (f64::from(grid.rows), f64::from(grid.cols));
+    let mut v = vec![1.0f32; grid.cell_count()];
+    if kind != PriorKind::Uniform {
+        let blobs: Vec<(f64, f64, f64, f64)> = (0..rng.random_range(1..=3))
+            .map(|_| {
+                (
+                    rng.random_range(0.0..cols),
+                    rng.random_range(0.0..rows),
+                    rng.random_range(1.0..(rows.max(cols) / 3.0).max(1.5)),
+                    rng.random_range(0.5..1.0),
+                )
+            })
+            .collect();
+        let noise = LogNormal::new(0.0, 0.6).expect("sigma > 0");
+        for id in grid.cells() {
+            let (r, c) = grid.row_col(id).expect("cell of the grid");
+            let (x, y) = (f64::from(c) + 0.5, f64::from(r) + 0.5);
+            let mut p = 0.02;
+            for (bx, by, s, w) in &blobs {
+                p += w * (-((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * s * s)).exp();
+            }
+            if kind == PriorKind::Cluttered {
+                p *= noise.sample(rng);
+                if rng.random_bool(0.05) {
+                    p += rng.random_range(0.3..1.0);
+                }
+            }
+            v[usize::from(id.0)] = p as f32;
+        }
+    }
+    CellPriors::new(grid, 1, v).expect("finite non-negative priors")
+}
+
+/// A point drawn from the priors: a cell with probability proportional to its prior, then
+/// uniformly inside it (`margin` metres from its edges).
+pub fn sample_from_priors(priors: &CellPriors, margin: f64, rng: &mut impl Rng) -> [f64; 2] {
+    let p = priors.normalised();
+    let mut u: f32 = rng.random();
+    let mut cell = p.len() - 1;
+    for (i, pi) in p.iter().enumerate() {
+        if u < *pi {
+            cell = i;
+            break;
+        }
+        u -= pi;
+    }
+    let g = priors.grid;
+    let c = g.center(proto::CellId(cell as u16)).expect("cell of the grid");
+    let h = (g.cell_size / 2.0 - margin).max(0.0);
+    [c.e + rng.random_range(-h..=h), c.n + rng.random_range(-h..=h)]
+}
+
+/// The sensor model's parameters.
+#[derive(Debug, Clone, Serialize)]
+pub struct SensorModel {
+    pub recall: f64,
+    pub person_visibility: [f64; 2],
+    pub distractors_per_cell: f64,
+    pub distractor_visibility: [f64; 2],
+    pub clutter_per_look: f64,
+    pub geolocation_sigma_m: f64,
+}
+
+impl Default for SensorModel {
+    fn default() -> Self {
+        SensorModel {
+            recall: 0.9,
+            person_visibility: [0.15, 0.8],
+            distractors_per_cell: 0.15,
+            distractor_visibility: [0.04, 0.2],
+            clutter_per_look: 0.3,
+            geolocation_sigma_m: 1.5,
+        }
+    }
+}
+
+/// One scenario: a grid, priors, the person and the distractors.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    pub priors: CellPriors,
+    pub kind: PriorKind,
+    pub person: [f64; 2],
+    pub person_visibility: f64,
+    pub distractors: Vec<([f64; 2], f64)>,
+    pub seed: u64,
+}
+
+impl Scenario {
+    pub fn random(kind: PriorKind, grid: GridSpec, model: &SensorModel, seed: u64) -> Scenario {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let priors = random_priors(kind, grid, &mut rng);
+        let person = sample_from_priors(&priors, 1.0, &mut rng);
+        let [lo, hi] = model.person_visibility;
+        let person_visibility = rng.random_range(lo..=hi);
+        let n = Poisson::new((model.distractors_per_cell * grid.cell_count() as f64).max(1e-9))
+            .expect("rate > 0")
+            .sample(&mut rng) as usize;
+        let (ext_e, ext_n) = grid.extent();
+        let [dlo, dhi] = model.distractor_visibility;
+        let distractors = (0..n)
+            .map(|_| {
+                let at = [grid.origin_e + rng.random_range(0.0..ext_e), grid.origin_n + rng.random_range(0.0..ext_n)];
+                (at, rng.random_range(dlo..=dhi))
+            })
+            .collect();
+        Scenario { priors, kind, person, person_visibility, distractors, seed }
+    }
+}
+
+/// What one mission in one mode did.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub mode: Mode,
+    pub found: bool,
+    /// Distance and time until the person was confirmed (or the whole mission if not).
+    pub distance_m: f64,
+    pub time_s: f64,
+    pub false_alerts: usize,
+    pub apertures: usize,
+    pub stop: Option<StopReason>,
+}
+
+/// Flies one scenario in `mode` with the sensor model.
+pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorModel) -> Outcome {
+    let mut rng = StdRng::seed_from_u64(s.seed ^ 0x5ca1_ab1e ^ (mode as u64) << 32);
+    let mut search = Search::new(&s.priors, SearchConfig { mode, stop_after_confirmed: 0, ..cfg.clone() });
+    let g = s.priors.grid;
+    let mut at = [g.origin_e, g.origin_n];
+    let mut time = 0.0;
+    let mut found_at = None;
+    let noise = LogNormal::new(0.0, 0.2).expect("sigma > 0");
+    let geo = Normal::new(0.0, model.geolocation_sigma_m.max(1e-9)).expect("sigma > 0");
+    let clutter = Poisson::new(model.clutter_per_look.max(1e-9)).expect("rate > 0");
+    while let Some(task) = search.next_task(at) {
+        let a = *task.aperture();
+        let transit = (a.start[0] - at[0]).hypot(a.start[1] - at[1]);
+        search.distance_m += transit + a.length();
+        time += transit / cfg.transit_speed_mps + a.length() / cfg.scan_speed_mps + 2.0;
+        at = a.end;
+        let c = a.centre();
+        let half = g.cell_size / 2.0;
+        let mut dets = Vec::new();
+        let mut look = |p: [f64; 2], vis: f64, rng: &mut StdRng| {
+            let r = ((p[0] - c[0]).abs().max((p[1] - c[1]).abs())) / half;
+            if r > 1.0 || !rng.random_bool((model.recall * (1.0 - 0.3 * r * r)).clamp(0.0, 1.0)) {
+                return;
+            }
+            let conf = (vis * (1.0 - 0.7 * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
+            dets.push(GeoDetection {
+                position: [p[0] + geo.sample(rng), p[1] + geo.sample(rng), 0.0],
+                confidence: conf,
+                box_w: 20.0,
+                box_h: 30.0,
+            });
+        };
+        look(s.person, s.person_visibility, &mut rng);
+        for (p, v) in &s.distractors {
+            look(*p, *v, &mut rng);
+        }
+        for _ in 0..clutter.sample(&mut rng) as usize {
+            let p = [c[0] + rng.random_range(-half..half), c[1] + rng.random_range(-half..half)];
+            let conf = rng.random_range(0.05..0.12);
+            dets.push(GeoDetection { position: [p[0], p[1], 0.0], confidence: conf, box_w: 20.0, box_h: 30.0 });
+        }
+        search.complete(&task, &dets, time, 30, None);
+        if person_confirmed(&search, s.person, 5.0) {
+            found_at = Some((search.distance_m, time));
+            break;
+        }
+    }
+    let false_alerts = search
+        .candidates
+        .iter()
+        .filter(|c| c.state == proto::wire::Verdict::Confirmed)
+        .filter(|c| (c.position[0] - s.person[0]).hypot(c.position[1] - s.person[1]) > 5.0)
+        .count();
+    let (distance_m, time_s) = found_at.unwrap_or((search.distance_m, time));
+    Outcome {
+        mode,
+        found: found_at.is_some(),
+        distance_m,
+        time_s,
+        false_alerts,
+        apertures: search.apertures,
+        stop: search.stop,
+    }
+}
+
+fn person_confirmed(s: &Search, p: [f64; 2], radius: f64) -> bool {
+    s.candidates.iter().any(|c| {
+        c.state == proto::wire::Verdict::Confirmed && (c.position[0] - p[0]).hypot(c.position[1] - p[1]) <= radius
+    })
+}
+
+/// One row of the study's table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub priors: PriorKind,
+    pub mode: Mode,
+    pub missions: usize,
+    pub found_pct: f64,
+    /// Medians over the missions that found the person.
+    pub median_distance_m: f64,
+    pub median_time_s: f64,
+    pub false_alerts_per_mission: f64,
+    /// Median distance to find over all missions, a miss counting as never found (infinite):
+    /// `None` when half or more missed. Fair across modes that find different numbers.
+    pub median_distance_all_m: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+}
+
+/// Runs `scenarios` random scenarios per prior kind in every mode (in parallel).
+pub fn run(
+    scenarios: usize,
+    grid: GridSpec,
+    kinds: &[PriorKind],
+    cfg: &SearchConfig,
+    model: &SensorModel,
+    seed: u64,
+    tick: &(dyn Fn() + Sync),
+) -> Vec<Row> {
+    let modes = [Mode::Predefined, Mode::Adaptive, Mode::Bayesian];
+    let mut rows = Vec::new();
+    for (k, kind) in kinds.iter().enumerate() {
+        let outcomes: Vec<Vec<Outcome>> = (0..scenarios)
+            .into_par_iter()
+            .map(|i| {
+                let s = Scenario::random(*kind, grid, model, seed ^ ((k as u64) << 40) ^ (i as u64 * 0x9e37_79b9));
+                let o = modes.iter().map(|m| run_mission(&s, *m, cfg, model)).collect();
+                tick();
+                o
+            })
+            .collect();
+        for (mi, mode) in modes.iter().enumerate() {
+            let os: Vec<&Outcome> = outcomes.iter().map(|o| &o[mi]).collect();
+            let found: Vec<&&Outcome> = os.iter().filter(|o| o.found).collect();
+            rows.push(Row {
+                priors: *kind,
+                mode: *mode,
+                missions: os.len(),
+                found_pct: 100.0 * found.len() as f64 / os.len().max(1) as f64,
+                median_distance_m: median(found.iter().map(|o| o.distance_m).collect()),
+                median_time_s: median(found.iter().map(|o| o.time_s).collect()),
+                false_alerts_per_mission: os.iter().map(|o| o.false_alerts as f64).sum::<f64>()
+                    / os.len().max(1) as f64,
+                median_distance_all_m: Some(median(
+                    os.iter().map(|o| if o.found { o.distance_m } else { f64::INFINITY }).collect(),
+                ))
+                .filter(|d| d.is_finite()),
+            });
+        }
+    }
+    rows
+}
+
+/// The table as Markdown, with each mode's median distance relative to predefined.
+pub fn table(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| priors | mode | found | median distance to find (all, misses = never) | vs predefined | median distance (found only) | median time (found only) | false alerts / mission |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let fmt = |d: Option<f64>| d.map_or("not reached".to_string(), |d| format!("{d:.0} m"));
+    for r in rows {
+        let base = rows
+            .iter()
+            .find(|b| b.priors == r.priors && b.mode == Mode::Predefined)
+            .and_then(|b| b.median_distance_all_m);
+        let rel = match (base, r.median_distance_all_m) {
+            (Some(b), Some(d)) => format!("{:+.0} %", (d / b - 1.0) * 100.0),
+            _ => "-".into(),
+        };
+        s += &format!(
+            "| {:?} | {:?} | {:.1} % of {} | {} | {} | {:.0} m | {:.0} s | {:.2} |\n",
+            r.priors,
+            r.mode,
+            r.found_pct,
+            r.missions,
+            fmt(r.median_distance_all_m),
+            rel,
+            r.median_distance_m,
+            r.median_time_s,
+            r.false_alerts_per_mission
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn priors_place_persons_where_they_are_likely() {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 4, 4).unwrap();
+        let mut v = vec![0.0f32; 16];
+        v[5] = 1.0;
+        let p = CellPriors::new(g, 1, v).unwrap();
+        let mut rng = StdRng::seed_from_u64(1);
+        for _ in 0..50 {
+            let at = sample_from_priors(&p, 1.0, &mut rng);
+            assert_eq!(g.cell_at(at[0], at[1]), Some(proto::CellId(5)));
+        }
+        let smooth = random_priors(PriorKind::Smooth, g, &mut rng);
+        assert!(smooth.values.iter().any(|x| (*x - smooth.values[0]).abs() > 1e-3), "smooth priors vary");
+    }
+
+    #[test]
+    fn informative_priors_make_the_adaptive_search_shorter() {
+        // A clean sensor (no distractors, no clutter): the planner's own effect.
+        let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
+        let model = SensorModel { distractors_per_cell: 0.0, clutter_per_look: 0.0, ..SensorModel::default() };
+        let rows = run(100, g, &[PriorKind::Cluttered], &SearchConfig::default(), &model, 7, &|| {});
+        let get = |m: Mode| rows.iter().find(|r| r.mode == m).unwrap();
+        let (pre, ada) = (get(Mode::Predefined), get(Mode::Adaptive));
+        let (p, a) = (pre.median_distance_all_m.unwrap(), ada.median_distance_all_m.unwrap());
+        assert!(a < 0.85 * p, "{}", table(&rows));
+        assert!(ada.found_pct >= pre.found_pct - 10.0, "{}", table(&rows));
+        // Bayesian revisits cells: it finds more than the paper's zeroing.
+        assert!(get(Mode::Bayesian).found_pct > ada.found_pct, "{}", table(&rows));
+    }
+}

@@ -1,0 +1,324 @@
+//! The mission loop end to end on 127.0.0.1: the agent's planner, autopilot link, camera,
+//! integrator and detector against the simulated MAVLink vehicle; failsafes mid-mission; the
+//! whole simulated search with the shipped detector; `fly` and `sim vehicle` as processes.
+
+use agent::autopilot::{Autopilot, AutopilotConfig, Capture};
+use agent::camera::Camera;
+use agent::detect::{Detection, Detector};
+use agent::fly::{FlightSetup, run};
+use agent::integrate::FocalSurface;
+use agent::mission::{Search, SearchConfig, StopReason};
+use agent::pose::Pinhole;
+use agent::preprocess::Frame;
+use agent::sim::vehicle::{SimVehicle, VehicleConfig};
+use proto::geo::{MissionFrame, Wgs84};
+use proto::grid::{CellPriors, GridSpec};
+use std::time::Duration;
+
+const ORIGIN: Wgs84 = Wgs84 { lat_deg: 48.3328, lon_deg: 14.3302, alt_m: 300.0 };
+
+/// A camera that returns flat frames: the loop's control flow without rendering.
+struct FlatCamera;
+
+impl Camera for FlatCamera {
+    fn frame(&mut self, _c: &Capture) -> anyhow::Result<Frame> {
+        Ok(Frame { size: 64, data: vec![0.0; 64 * 64] })
+    }
+    fn pinhole(&self) -> Pinhole {
+        Pinhole { size: 64, f_factor: 0.95 }
+    }
+}
+
+/// Sees a "person" at the centre of every integral, at the given confidence.
+struct FixedDetector(f32);
+
+impl Detector for FixedDetector {
+    fn detect(&mut self, _image: &[f32], size: u32, min: f32) -> anyhow::Result<Vec<Detection>> {
+        let c = size as f32 / 2.0;
+        Ok(if self.0 >= min {
+            vec![Detection { x: c - 4.0, y: c - 6.0, w: 8.0, h: 12.0, confidence: self.0 }]
+        } else {
+            vec![]
+        })
+    }
+}
+
+fn flight(cols: u16, speed: f64) -> (SimVehicle, Autopilot, FlightSetup, Search) {
+    flight_with(cols, speed, 1800.0)
+}
+
+fn flight_with(cols: u16, speed: f64, endurance_s: f64) -> (SimVehicle, Autopilot, FlightSetup, Search) {
+    let grid = GridSpec::new(0.0, 0.0, 30.0, 1, cols).unwrap();
+    let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
+    v.speed = speed;
+    v.endurance_s = endurance_s;
+    let v = SimVehicle::spawn(v, "127.0.0.1:0").unwrap();
+    let mut cfg = AutopilotConfig::new(&format!("udpout:{}", v.addr));
+    cfg.heartbeat_timeout = Duration::from_millis(1500);
+    let ap = Autopilot::connect(cfg).unwrap();
+    let mut setup = FlightSetup::new(MissionFrame::new(ORIGIN), FocalSurface::Plane(0.0));
+    setup.yield_timeout = Duration::from_secs(2);
+    let search =
+        Search::new(&CellPriors::uniform(grid), SearchConfig { stop_after_confirmed: 0, ..Default::default() });
+    (v, ap, setup, search)
+}
+
+#[test]
+fn the_loop_scans_every_cell_and_reports() {
+    let (v, ap, setup, mut search) = flight(2, 40.0);
+    let mut messages = Vec::new();
+    let log = run(
+        &ap,
+        &mut FlatCamera,
+        &mut FixedDetector(0.0),
+        &mut search,
+        &setup,
+        &mut |m| {
+            messages.push(m);
+            Ok(())
+        },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(log.stop, Some(StopReason::Covered));
+    assert_eq!(log.windows.len(), 2);
+    // 30 frames per 30 m scan, one per metre, each with the pose CAMERA_IMAGE_CAPTURED gave.
+    assert!(
+        log.windows.iter().all(|w| w.frames == 30),
+        "{:?}",
+        log.windows.iter().map(|w| w.frames).collect::<Vec<_>>()
+    );
+    assert_eq!(v.captures.lock().unwrap().len(), 60);
+    // Two scans of 30 m at 1 m/s, 21 m of transit there and 68 m home; the GPS path adds the
+    // gust corrections.
+    let truth = v.truth.lock().unwrap().distance_m;
+    assert!((145.0..195.0).contains(&log.distance_m), "{} m (truth {truth} m)", log.distance_m);
+    let home = v.truth.lock().unwrap().position;
+    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 2.5, "returned to the start: {home:?}");
+    assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
+    assert!((60.0..130.0).contains(&log.time_s), "{} s", log.time_s);
+    assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");
+    assert_eq!(messages.len(), 2);
+}
+
+#[test]
+fn weak_detections_are_resampled_and_confirmed() {
+    // The fixed detector sees 30 % at the integral's centre every time: each scan's look is a
+    // candidate in its cell, the orthogonal re-sample holds it, so it is confirmed.
+    let (_v, ap, setup, mut search) = flight(1, 40.0);
+    let mut alerts = Vec::new();
+    let log = run(
+        &ap,
+        &mut FlatCamera,
+        &mut FixedDetector(0.3),
+        &mut search,
+        &setup,
+        &mut |m| {
+            if let proto::wire::Message::Alert(a) = m {
+                alerts.push(a);
+            }
+            Ok(())
+        },
+        &mut |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(log.windows.len(), 2, "a scan and its re-sample");
+    assert!(log.windows[1].resample);
+    assert_ne!(log.windows[0].axis, log.windows[1].axis, "orthogonal");
+    assert_eq!(search.candidates.len(), 1);
+    assert_eq!(search.candidates[0].state, proto::wire::Verdict::Confirmed);
+    assert_eq!(alerts.len(), 2);
+    assert_eq!((alerts[0].sample, alerts[0].verdict), (0, proto::wire::Verdict::Candidate));
+    assert_eq!((alerts[1].sample, alerts[1].verdict), (1, proto::wire::Verdict::Confirmed));
+}
+
+#[test]
+fn pilot_takeover_yields_then_ends_the_flight() {
+    let (v, ap, setup, mut search) = flight(3, 40.0);
+    let faults = v.faults.clone();
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, l| {
+        if l.windows.len() == 1 {
+            faults.lock().unwrap().pilot_mode = Some(5); // LOITER
+        }
+    })
+    .unwrap();
+    assert_eq!(log.stop, Some(StopReason::PilotTookOver));
+    assert_eq!(log.windows.len(), 1);
+    // The vehicle held position: nothing moved it after the pilot took over.
+    assert!(v.truth.lock().unwrap().velocity.iter().all(|x| x.abs() < 0.2));
+}
+
+#[test]
+fn pilot_takeover_then_release_resumes() {
+    let (v, ap, setup, mut search) = flight(2, 40.0);
+    let faults = v.faults.clone();
+    let t = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(800));
+        faults.lock().unwrap().pilot_mode = Some(5);
+        std::thread::sleep(Duration::from_millis(700));
+        faults.lock().unwrap().pilot_mode = None;
+    });
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
+        .unwrap();
+    t.join().unwrap();
+    assert_eq!(log.stop, Some(StopReason::Covered), "resumed after the pilot gave it back");
+}
+
+#[test]
+fn lost_heartbeat_ends_the_flight() {
+    let (v, ap, setup, mut search) = flight(3, 40.0);
+    let faults = v.faults.clone();
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, l| {
+        if l.windows.len() == 1 {
+            faults.lock().unwrap().silent = true;
+        }
+    })
+    .unwrap();
+    assert_eq!(log.stop, Some(StopReason::AutopilotLost));
+    assert_eq!(log.windows.len(), 1);
+}
+
+#[test]
+fn low_battery_ends_the_search_and_flies_home() {
+    // 120 s of battery: the 20 % reserve is reached during the second scan.
+    let (v, ap, setup, mut search) = flight_with(4, 40.0, 120.0);
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
+        .unwrap();
+    assert_eq!(log.stop, Some(StopReason::LowBattery));
+    assert!(log.windows.len() < 4, "{} apertures", log.windows.len());
+    let home = v.truth.lock().unwrap().position;
+    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 2.5, "flew home: {home:?}");
+}
+
+#[test]
+fn frames_without_a_fix_are_not_used() {
+    let (v, ap, setup, mut search) = flight(1, 40.0);
+    ap.wait_connected(Duration::from_secs(10)).unwrap();
+    v.faults.lock().unwrap().fix_type = Some(2);
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.3), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
+        .unwrap();
+    assert_eq!(log.frames, 0);
+    assert_eq!(log.frames_rejected, 30);
+    assert!(search.candidates.is_empty(), "no frames, no detections");
+    assert_eq!(log.windows[0].frames, 0);
+}
+
+fn require_ort() -> bool {
+    match agent::detect::onnxruntime_path() {
+        Ok(_) => true,
+        Err(e) if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() => {
+            panic!("ONNX Runtime is required here: {e:#}")
+        }
+        Err(e) => {
+            eprintln!("SKIPPED: {e:#}");
+            false
+        }
+    }
+}
+
+/// The whole simulated search with the shipped detector: rendered frames, integration over the
+/// DEM, ONNX inference, re-sampling, sealed packets.
+#[test]
+fn demo_finds_the_hidden_person() {
+    if !require_ort() {
+        return;
+    }
+    let out = tempfile::tempdir().unwrap();
+    let cfg = agent::demo::DemoConfig {
+        rows: 1,
+        cols: 2,
+        persons: 1,
+        seed: 3,
+        speed: 30.0,
+        // Without distractors: this checks the pipeline finds and places a person; the false
+        // alerts distractors cause are the demo's and the detector's business.
+        distractors: 0.0,
+        search: SearchConfig { stop_after_confirmed: 0, ..SearchConfig::default() },
+        out: out.path().to_path_buf(),
+        ..Default::default()
+    };
+    let mut det = agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()).unwrap();
+    let s = agent::demo::run(&cfg, &mut det, &mut |_, _| {}).unwrap();
+    assert_eq!(s.found, 1, "{s:#?}");
+    assert!(s.persons[0].error_m.unwrap() < 5.0, "geolocated within 5 m: {s:#?}");
+    assert_eq!(s.stop, Some(StopReason::Covered));
+    for f in ["map.png", "summary.json", "flight.json", "windows/windows.json", "windows/window-001.png"] {
+        assert!(out.path().join(f).exists(), "{f}");
+    }
+    // Every packet opens with the mission key, and the alerts say what the search found.
+    let key =
+        proto::wire::MissionKey::from_hex(&std::fs::read_to_string(out.path().join("mission.key")).unwrap()).unwrap();
+    let mut opener = proto::wire::Opener::new(&key, proto::Direction::Downlink);
+    let mut confirmed = 0;
+    let packets = std::fs::read_to_string(out.path().join("packets.hex")).unwrap();
+    for line in packets.lines() {
+        let opened = opener.open(&hex::decode(line).unwrap()).unwrap();
+        if let proto::wire::Message::Alert(a) = opened.message
+            && a.verdict == proto::wire::Verdict::Confirmed
+        {
+            confirmed += 1;
+        }
+    }
+    assert_eq!(packets.lines().count(), s.messages);
+    assert!(confirmed >= 1);
+}
+
+/// `aos-agent sim vehicle` and `aos-agent fly` as separate processes, the way a user runs them:
+/// the vehicle writes its true poses to a file, the agent's simulated camera renders from them.
+#[test]
+fn fly_command_against_the_vehicle_command() {
+    if !require_ort() {
+        return;
+    }
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_aos-agent");
+    let truth = dir.path().join("truth.jsonl");
+    let mut vehicle = std::process::Command::new(bin)
+        .args(["sim", "vehicle", "--listen", "127.0.0.1:0", "--start=-20,-20,35", "--speed", "30", "--duration", "120"])
+        .arg("--truth")
+        .arg(&truth)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(vehicle.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.split_whitespace().find(|w| w.starts_with("udpout:")).unwrap().trim_end_matches(')').to_string();
+    std::fs::write(
+        dir.path().join("scene.toml"),
+        "seed = 5\n[terrain]\nkind = \"flat\"\nsize_m = 110.0\n[persons]\nrandom = 0\n[[persons.placed]]\nat = [3.0, 2.0]\npose = \"lying\"\n",
+    )
+    .unwrap();
+    let key = proto::wire::MissionKey::from_bytes([9; 32]).to_hex();
+    let mission = format!(
+        "[mission]\norigin = [48.3328, 14.3302, 300.0]\nout = \"flight\"\nkey = \"{key}\"\n\
+         [grid]\norigin = [-15.0, -15.0]\ncell_size = 30.0\nrows = 1\ncols = 1\n\
+         [search]\nstop_after_confirmed = 0\n\
+         [autopilot]\naddress = \"{addr}\"\n\
+         [camera]\nkind = \"sim\"\nscene = \"scene.toml\"\ntruth = \"truth.jsonl\"\n\
+         [terrain]\nplane = 0.0\n"
+    );
+    let cfg = dir.path().join("mission.toml");
+    std::fs::write(&cfg, mission).unwrap();
+    let out = std::process::Command::new(bin).arg("fly").arg("--config").arg(&cfg).output().unwrap();
+    let _ = vehicle.kill();
+    let _ = vehicle.wait();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("stop: Some(Covered)"), "{text}");
+    let cands: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("flight/candidates.json")).unwrap()).unwrap();
+    let near = cands.as_array().unwrap().iter().any(|c| {
+        let p = &c["position"];
+        (p[0].as_f64().unwrap() - 3.0).hypot(p[1].as_f64().unwrap() - 2.0) < 5.0 && c["state"] == "confirmed"
+    });
+    assert!(near, "the person at (3, 2) is confirmed: {cands}");
+    assert!(std::fs::read_to_string(dir.path().join("flight/packets.hex")).unwrap().lines().count() >= 3);
+
+    // A typo in the mission file is a clear error, not a default.
+    std::fs::write(&cfg, std::fs::read_to_string(&cfg).unwrap().replace("cell_size", "cellsize")).unwrap();
+    let out = std::process::Command::new(bin).arg("fly").arg("--config").arg(&cfg).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cellsize") || err.contains("cell_size"), "{err}");
+}
