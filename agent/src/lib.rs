@@ -11,6 +11,7 @@
 //! - [`autopilot`]: MAVLink 2 to ArduPilot or PX4, with failsafes; [`camera`]: frames per capture.
 //! - [`fly`]: the flight loop joining them; [`config`]: its mission file.
 //! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
+//! - [`outbox`]: the persistent outbox of the link; [`linksim`]: a lossy link emulator.
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
 //! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
 
@@ -26,7 +27,9 @@ pub mod fly;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 pub mod integrate;
+pub mod linksim;
 pub mod mission;
+pub mod outbox;
 pub mod plan;
 pub mod pose;
 pub mod preprocess;

@@ -258,6 +258,46 @@ enum Command {
         #[command(flatten)]
         det: DetectArgs,
     },
+    /// Run the drone-to-ground delivery (persistent outbox, priorities, retransmission, acks,
+    /// evidence reassembly) over an emulated lossy link in virtual time and print one summary
+    /// line.
+    LinkSim {
+        #[arg(long, default_value_t = 0.3)]
+        loss: f64,
+        #[arg(long, default_value_t = 0.1)]
+        dup: f64,
+        /// Deliver out of order (within the jitter).
+        #[arg(long)]
+        reorder: bool,
+        /// An outage of this many seconds (virtual time) ...
+        #[arg(long, default_value_t = 0.0)]
+        outage: f64,
+        /// ... starting at this time.
+        #[arg(long, default_value_t = 100.0)]
+        outage_at: f64,
+        #[arg(long, default_value_t = 1000)]
+        alerts: usize,
+        #[arg(long, default_value_t = 20)]
+        bundles: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Link budget in bytes per second.
+        #[arg(long, default_value_t = 4000.0)]
+        rate: f64,
+        #[arg(long, default_value_t = 1200)]
+        mtu: usize,
+        /// One-way delay and jitter, seconds.
+        #[arg(long, default_value_t = 0.5)]
+        delay: f64,
+        #[arg(long, default_value_t = 0.5)]
+        jitter: f64,
+        /// Kill and restart the drone's sender from its outbox file at this time.
+        #[arg(long)]
+        restart_at: Option<f64>,
+        /// The outbox file (default: a temporary one).
+        #[arg(long)]
+        outbox: Option<std::path::PathBuf>,
+    },
     /// Compare predefined, adaptive (the paper) and Bayesian search over random scenarios and
     /// priors (uniform, smooth, cluttered): distance and time to find the person, persons found,
     /// false alerts. Flying and detecting are modelled (see `agent::study`); the decisions are
@@ -596,6 +636,65 @@ fn run(cli: Cli) -> Result<()> {
                 out.join("map.png").display(),
                 out.join("windows").display(),
                 out.join("summary.json").display()
+            );
+        }
+        Command::LinkSim {
+            loss,
+            dup,
+            reorder,
+            outage,
+            outage_at,
+            alerts,
+            bundles,
+            seed,
+            rate,
+            mtu,
+            delay,
+            jitter,
+            restart_at,
+            outbox,
+        } => {
+            anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be within 0..1");
+            anyhow::ensure!((0.0..=1.0).contains(&dup), "--dup must be within 0..1");
+            anyhow::ensure!(rate > 0.0 && mtu >= 64, "--rate must be > 0 and --mtu >= 64");
+            let tmp = std::env::temp_dir().join(format!("aos-link-sim-{}.outbox", std::process::id()));
+            let outbox_path = outbox.unwrap_or(tmp.clone());
+            let _ = std::fs::remove_file(&outbox_path);
+            let cfg = agent::linksim::LinkSimConfig {
+                seed,
+                alerts,
+                bundles,
+                model: agent::linksim::LinkModel {
+                    loss,
+                    dup,
+                    reorder,
+                    delay_s: delay,
+                    jitter_s: jitter,
+                    rate_bytes_per_s: rate,
+                    mtu,
+                    outages: if outage > 0.0 { vec![(outage_at, outage_at + outage)] } else { vec![] },
+                },
+                link: proto::link::LinkConfig {
+                    mtu,
+                    rate_bytes_per_s: rate,
+                    burst_bytes: rate.max(mtu as f64),
+                    ..proto::link::LinkConfig::lte()
+                },
+                alert_interval_s: 1.0,
+                restart_at_s: restart_at,
+                outbox: Some(outbox_path.clone()),
+                max_time_s: 10.0 * 86400.0,
+            };
+            let s = agent::linksim::run(&cfg)?;
+            if outbox_path == tmp {
+                let _ = std::fs::remove_file(&tmp);
+            }
+            println!("{}", s.line());
+            tracing::info!(
+                time_s = s.time_s,
+                alert_size = s.alert_size,
+                duplicates_received = s.duplicates_received,
+                "link-sim"
             );
         }
         Command::Study {

@@ -9,10 +9,12 @@
 //! - [`mission`]: detections, commands and search modes as the REST API and the UI see them.
 //! - [`wire`]: the binary messages of the drone<->ground link, sized for Iridium SBD, and
 //!   their authenticated sealing ([`wire::seal`]).
+//! - [`link`]: reliable, prioritised delivery over lossy links (sans-IO sender and inbox).
 
 pub mod geo;
 pub mod grid;
 pub mod ids;
+pub mod link;
 pub mod mission;
 pub mod wire;
 

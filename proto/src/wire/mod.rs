@@ -26,7 +26,7 @@ pub mod seal;
 
 use crate::ids::{Direction, DroneId};
 use crate::mission::MissionCommand;
-pub use ack::{Ack, AckRange};
+pub use ack::{Ack, AckRange, MAX_ACK_RANGES};
 pub use evidence::{EvidenceBundle, EvidenceFragment, EvidenceFrame, Reassembler};
 pub use messages::{Alert, AlertThumb, CoverageChunk, FlightMode, Status, ThumbDepth, Verdict};
 pub use priors::{PriorsAssembler, PriorsChunk, WireGrid};

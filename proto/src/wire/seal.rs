@@ -309,6 +309,10 @@ impl Opener {
         Opener { cipher: key.cipher(), direction, window, windows: BTreeMap::new(), counts: RejectCounts::default() }
     }
 
+    pub fn direction(&self) -> Direction {
+        self.direction
+    }
+
     pub fn counts(&self) -> RejectCounts {
         self.counts
     }
