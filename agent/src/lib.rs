@@ -11,7 +11,8 @@
 //! - [`autopilot`]: MAVLink 2 to ArduPilot or PX4, with failsafes; [`camera`]: frames per capture.
 //! - [`fly`]: the flight loop joining them; [`config`]: its mission file.
 //! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
-//! - [`outbox`]: the persistent outbox of the link; [`linksim`]: a lossy link emulator.
+//! - [`outbox`]: the persistent outbox of the link; [`transport`]: UDP to the ground;
+//!   [`linksim`]: a lossy link emulator.
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
 //! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
 
@@ -37,3 +38,4 @@ pub mod replay;
 pub mod report;
 pub mod sim;
 pub mod study;
+pub mod transport;

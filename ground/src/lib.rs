@@ -2,7 +2,11 @@
 //!
 //! - [`inspect`]: opens packets from the link with the mission key and reports what they hold
 //!   or why they were rejected.
-//!
-//! The server (store, REST API, live events, tiles, web UI) arrives with its issue.
+//! - [`store`]: the SQLite database (packets, detections, evidence, status, counters).
+//! - [`link`]: the ground's end of the link (inbox, commit-then-ack, uplink sealing, RockBLOCK).
+//! - [`server`]: the axum server with the link transports and the first REST routes.
 
 pub mod inspect;
+pub mod link;
+pub mod server;
+pub mod store;

@@ -36,6 +36,37 @@ enum Command {
         #[arg(long)]
         input: Option<std::path::PathBuf>,
     },
+    /// Run the ground server: the link (UDP, RockBLOCK webhook at /link/rockblock), the store,
+    /// and the REST routes (/healthz, /api/link, /api/detections). Stops on Ctrl-C.
+    Serve {
+        /// The SQLite database (created, migrated).
+        #[arg(long)]
+        db: std::path::PathBuf,
+        /// HTTP address.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: std::net::SocketAddr,
+        /// UDP address for the link (direct radio or LTE).
+        #[arg(long)]
+        udp: Option<std::net::SocketAddr>,
+        /// Mission key, 64 hex digits.
+        #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
+        key: String,
+        /// RockBLOCK mobile-terminated API endpoint (acks over Iridium), e.g.
+        /// https://rockblock.rock7.com/rockblock/MT
+        #[arg(long)]
+        rockblock_mt: Option<String>,
+        #[arg(long, env = "AOS_ROCKBLOCK_USER", default_value = "")]
+        rockblock_user: String,
+        #[arg(long, env = "AOS_ROCKBLOCK_PASSWORD", hide_env_values = true, default_value = "")]
+        rockblock_password: String,
+    },
+    /// Make a consistent copy of the database, also while the server runs.
+    Backup {
+        #[arg(long)]
+        db: std::path::PathBuf,
+        #[arg(long)]
+        to: std::path::PathBuf,
+    },
 }
 
 fn main() -> std::process::ExitCode {
@@ -57,6 +88,32 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password } => {
+            let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
+            let rockblock_mt = rockblock_mt.map(|endpoint| ground::link::RockBlockMt {
+                endpoint,
+                username: rockblock_user,
+                password: rockblock_password,
+            });
+            let rt = tokio::runtime::Runtime::new()?;
+            rt.block_on(async {
+                let server =
+                    ground::server::start(ground::server::ServerConfig { db, listen, udp, key, rockblock_mt }).await?;
+                println!("aos-ground on http://{}", server.http);
+                if let Some(u) = server.udp {
+                    println!("link on udp {u}");
+                }
+                tokio::signal::ctrl_c().await?;
+                server.stop().await;
+                anyhow::Ok(())
+            })?;
+        }
+        Command::Backup { db, to } => {
+            anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            let store = ground::store::Store::open(&db)?;
+            store.backup(&to)?;
+            println!("{} -> {}", db.display(), to.display());
+        }
         Command::Inspect { key, direction, input } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             let direction = match direction {

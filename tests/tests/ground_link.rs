@@ -1,0 +1,207 @@
+//! The drone's outbox against the real ground server on 127.0.0.1: over UDP with loss both
+//! ways and a restart of the ground on the same database; over Iridium SBD the RockBLOCK way
+//! (delivery webhook in; acknowledgements out through a local server implementing the
+//! RockBLOCK mobile-terminated API); hostile packets counted in the link statistics.
+
+use agent::outbox::FileOutbox;
+use agent::transport::UdpTransport;
+use ground::server::{ServerConfig, start};
+use proto::link::{LinkConfig, Sender};
+use proto::wire::{Alert, Message, MissionKey, Opener, Sealer, Verdict};
+use proto::{DetectionId, Direction, DroneId, Enu};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+fn alert(i: u16) -> Message {
+    Message::Alert(
+        Alert::new(&proto::wire::messages::AlertInfo {
+            detection: DetectionId(i),
+            sample: 0,
+            verdict: Verdict::Candidate,
+            time_s: f64::from(i),
+            position: Enu::new(f64::from(i), 2.0, 0.0),
+            confidence: 0.2,
+            box_w: 10.0,
+            box_h: 10.0,
+            frames: 30,
+            cell: None,
+        })
+        .unwrap(),
+    )
+}
+
+fn get_json(url: &str) -> serde_json::Value {
+    let body = ureq::get(url).call().unwrap().into_body().read_to_string().unwrap();
+    serde_json::from_str(&body).unwrap()
+}
+
+#[test]
+fn udp_delivery_survives_loss_and_a_ground_restart() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let key = MissionKey::from_bytes([4; 32]);
+    let cfg = |udp| ServerConfig {
+        db: dir.path().join("ground.db"),
+        listen: "127.0.0.1:0".parse().unwrap(),
+        udp: Some(udp),
+        key: key.clone(),
+        rockblock_mt: None,
+    };
+    let server = rt.block_on(start(cfg("127.0.0.1:0".parse().unwrap()))).unwrap();
+    let udp = server.udp.unwrap();
+
+    let (mut outbox, held, next) = FileOutbox::open(&dir.path().join("outbox.log")).unwrap();
+    assert!(held.is_empty());
+    let link = LinkConfig { rto_s: 0.5, rto_max_s: 2.0, ..LinkConfig::lte() };
+    let mut sender = Sender::new(Sealer::new(&key, DroneId(3), Direction::Downlink, next), link);
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(5);
+    for i in 1..=150 {
+        sender.push(&alert(i), &mut outbox).unwrap();
+    }
+    for f in agent::linksim::bundle(151, &mut rng).fragments().unwrap() {
+        sender.push(&Message::Evidence(f), &mut outbox).unwrap();
+    }
+    let mut t = UdpTransport::connect(udp, &key).unwrap().with_loss(0.3, 0.3, 9);
+    let t0 = Instant::now();
+    let mut server = Some(server);
+    let mut restarted = false;
+    while sender.pending() > 0 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{} messages never acknowledged", sender.pending());
+        t.pump(DroneId(3), &mut sender, &mut outbox, t0.elapsed().as_secs_f64()).unwrap();
+        if !restarted && sender.pending() < 150 {
+            // The ground goes down mid-stream and comes back on the same database and port.
+            drop(server.take());
+            std::thread::sleep(Duration::from_millis(300));
+            server = Some(rt.block_on(start(cfg(udp))).unwrap());
+            restarted = true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(restarted);
+    assert!(outbox.is_empty());
+    let http = server.as_ref().unwrap().http;
+    let dets = get_json(&format!("http://{http}/api/detections"));
+    let dets = dets.as_array().unwrap();
+    assert_eq!(dets.len(), 150, "every alert once");
+    let stats = get_json(&format!("http://{http}/api/link"));
+    assert_eq!(stats["evidence_bundles"], 1, "{stats}");
+
+    // Hostile packets: a forged one and one sealed under another mission key.
+    let sock = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut forged = Sealer::new(&key, DroneId(3), Direction::Downlink, 90_000).seal(&alert(9)).unwrap().bytes;
+    let n = forged.len();
+    forged[n - 1] ^= 0x55;
+    sock.send_to(&forged, udp).unwrap();
+    let other = MissionKey::from_bytes([5; 32]);
+    sock.send_to(&Sealer::new(&other, DroneId(3), Direction::Downlink, 90_001).seal(&alert(9)).unwrap().bytes, udp)
+        .unwrap();
+    let t1 = Instant::now();
+    loop {
+        let s = get_json(&format!("http://{http}/api/link"));
+        if s["rejected"]["forged"] == 2 {
+            break;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(5), "{s}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(get_json(&format!("http://{http}/api/detections")).as_array().unwrap().len(), 150);
+    rt.block_on(server.take().unwrap().stop());
+}
+
+#[test]
+fn rockblock_webhook_in_and_mt_api_out() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    // A local stand-in for the RockBLOCK MT API: records the form fields, answers OK,<id>.
+    let posted: Arc<Mutex<Vec<String>>> = Arc::default();
+    let p2 = posted.clone();
+    let mt = rt.block_on(async move {
+        let app = axum::Router::new().route(
+            "/rockblock/MT",
+            axum::routing::post(move |body: String| {
+                let p = p2.clone();
+                async move {
+                    let mut v = p.lock().unwrap();
+                    v.push(body);
+                    format!("OK,{}", 1000 + v.len())
+                }
+            }),
+        );
+        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let a = l.local_addr().unwrap();
+        tokio::spawn(async move { axum::serve(l, app).await.unwrap() });
+        a
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let key = MissionKey::from_bytes([6; 32]);
+    let server = rt
+        .block_on(start(ServerConfig {
+            db: dir.path().join("g.db"),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            udp: None,
+            key: key.clone(),
+            rockblock_mt: Some(ground::link::RockBlockMt {
+                endpoint: format!("http://{mt}/rockblock/MT"),
+                username: "team".into(),
+                password: "secret".into(),
+            }),
+        }))
+        .unwrap();
+    let hook = format!("http://{}/link/rockblock", server.http);
+    let mut drone = Sealer::new(&key, DroneId(2), Direction::Downlink, 1);
+    // Form-encoded, as RockBLOCK posts it ...
+    let p1 = drone.seal(&alert(1)).unwrap().bytes;
+    let r = ureq::post(&hook)
+        .send_form([
+            ("imei", "300234010753370"),
+            ("serial", "12345"),
+            ("momsn", "7"),
+            ("transmit_time", "26-12-14 05:40:00"),
+            ("iridium_latitude", "48.3328"),
+            ("iridium_longitude", "14.3302"),
+            ("iridium_cep", "3"),
+            ("data", &hex::encode(&p1)),
+        ])
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    // ... or JSON.
+    let p2 = drone.seal(&alert(2)).unwrap().bytes;
+    let body = serde_json::json!({"imei": "300234010753370", "momsn": "8", "data": hex::encode(&p2)}).to_string();
+    let r = ureq::post(&hook).header("Content-Type", "application/json").send(&body).unwrap();
+    assert_eq!(r.status(), 200);
+    // Not a delivery: refused with 400.
+    let bad = ureq::post(&hook)
+        .config()
+        .http_status_as_error(false)
+        .build()
+        .send_form([("imei", "1"), ("data", "zz")])
+        .unwrap();
+    assert_eq!(bad.status(), 400);
+
+    // The acknowledgement goes up as a mobile-terminated message to the drone's IMEI.
+    let mut opener = Opener::new(&key, Direction::Uplink);
+    let t0 = Instant::now();
+    let acked = loop {
+        let forms = posted.lock().unwrap().clone();
+        let mut acked = std::collections::BTreeSet::new();
+        for f in &forms {
+            let kv: std::collections::HashMap<String, String> =
+                f.split('&').filter_map(|p| p.split_once('=')).map(|(k, v)| (k.to_string(), v.to_string())).collect();
+            assert_eq!(kv["imei"], "300234010753370");
+            assert_eq!((kv["username"].as_str(), kv["password"].as_str()), ("team", "secret"));
+            if let Ok(o) = opener.open(&hex::decode(&kv["data"]).unwrap())
+                && let Message::Ack(a) = o.message
+            {
+                acked.extend([1u32, 2].into_iter().filter(|s| a.acks(*s)));
+            }
+        }
+        if acked.len() == 2 {
+            break acked;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(10), "no MT ack for both packets: {forms:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(acked.len(), 2);
+    let dets = get_json(&format!("http://{}/api/detections", server.http));
+    assert_eq!(dets.as_array().unwrap().len(), 2);
+    rt.block_on(server.stop());
+}
