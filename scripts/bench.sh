@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Benchmarks (not part of the tests). `scripts/bench.sh [NAME]`: all of agent's, or one of
-# sim | integrate | detect | plan. Installs the OpenCV baseline into .venv first.
+# sim | integrate | detect | plan | link. Installs the OpenCV baseline into .venv first.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh

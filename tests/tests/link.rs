@@ -133,3 +133,73 @@ fn hostile_packets_are_counted_and_refused() {
     assert_eq!((r.forged, r.truncated, r.replayed), (2, 1, 1), "{r:?}");
     assert_eq!(inbox.accepted, 1);
 }
+
+/// The uplink the same way: operator commands reach the drone exactly once and in order,
+/// priors revisions in any order with the newest winning, through 30 % loss, duplication and
+/// reordering (the drone acknowledges over the lossy downlink).
+#[test]
+fn uplink_commands_in_order_exactly_once_and_newest_priors_win() {
+    use agent::linksim::Channel;
+    use proto::link::Inbox;
+    use proto::wire::{PriorsAssembler, priors};
+    let key = MissionKey::from_bytes([8; 32]);
+    let drone = DroneId(4);
+    let model = LinkModel { loss: 0.3, dup: 0.1, reorder: true, jitter_s: 2.0, ..LinkModel::default() };
+    let (mut up, mut down) = (Channel::new(model.clone(), 21), Channel::new(model, 22));
+    let mut ground = Sender::new(Sealer::new(&key, drone, Direction::Uplink, 1), LinkConfig::lte());
+    let mut drone_ack = Sender::new(Sealer::new(&key, drone, Direction::Downlink, 1), LinkConfig::lte());
+    let mut drone_in = Inbox::new(Opener::new(&key, Direction::Uplink));
+    let mut ground_open = Opener::new(&key, Direction::Downlink);
+    let mut store = MemoryStore;
+    let commands = [
+        proto::MissionCommand::Pause,
+        proto::MissionCommand::Resume,
+        proto::MissionCommand::SetMode { mode: proto::SearchMode::Bayesian },
+        proto::MissionCommand::Pause,
+        proto::MissionCommand::ReturnHome,
+    ];
+    let grid = proto::GridSpec::new(0.0, 0.0, 30.0, 20, 20).unwrap();
+    for (i, c) in commands.iter().enumerate() {
+        ground.push(&Message::Command(c.clone()), &mut store).unwrap();
+        // A priors revision after each command: 400 cells, several chunks each.
+        let p =
+            proto::CellPriors::new(grid, i as u32 + 1, (0..400).map(|k| ((k * (i + 1)) % 7) as f32).collect()).unwrap();
+        for chunk in priors::split(&p).unwrap() {
+            ground.push(&Message::Priors(chunk), &mut store).unwrap();
+        }
+    }
+    let mut got: Vec<proto::MissionCommand> = Vec::new();
+    let mut assembler = PriorsAssembler::new();
+    let mut now = 0.0;
+    while ground.pending() > 0 {
+        assert!(now < 3600.0, "{} uplink messages never acknowledged", ground.pending());
+        while let Some(p) = ground.poll_transmit(now) {
+            up.send(now, &p);
+        }
+        for p in up.recv(now) {
+            if let Received::New(o) = drone_in.receive(&p, now) {
+                match &o.message {
+                    Message::Command(c) => got.push(c.clone()),
+                    Message::Priors(c) => {
+                        let _ = assembler.add(c).unwrap();
+                    }
+                    _ => {}
+                }
+                drone_in.commit(o.header.drone, o.header.seq, now);
+            }
+        }
+        for (_, a) in drone_in.poll_acks(now) {
+            down.send(now, &drone_ack.seal_unreliable(&Message::Ack(a)).unwrap());
+        }
+        for p in down.recv(now) {
+            if let Ok(o) = ground_open.open(&p)
+                && let Message::Ack(a) = &o.message
+            {
+                ground.on_ack(a, &mut store).unwrap();
+            }
+        }
+        now += 0.05;
+    }
+    assert_eq!(got, commands.to_vec(), "every command once, in order");
+    assert_eq!(assembler.current_revision(), Some(commands.len() as u32), "the newest priors revision wins");
+}
