@@ -160,7 +160,7 @@ fn uplink_commands_in_order_exactly_once_and_newest_priors_win() {
     ];
     let grid = proto::GridSpec::new(0.0, 0.0, 30.0, 20, 20).unwrap();
     for (i, c) in commands.iter().enumerate() {
-        ground.push(&Message::Command(c.clone()), &mut store).unwrap();
+        ground.push(&Message::Command(*c), &mut store).unwrap();
         // A priors revision after each command: 400 cells, several chunks each.
         let p =
             proto::CellPriors::new(grid, i as u32 + 1, (0..400).map(|k| ((k * (i + 1)) % 7) as f32).collect()).unwrap();
@@ -179,7 +179,7 @@ fn uplink_commands_in_order_exactly_once_and_newest_priors_win() {
         for p in up.recv(now) {
             if let Received::New(o) = drone_in.receive(&p, now) {
                 match &o.message {
-                    Message::Command(c) => got.push(c.clone()),
+                    Message::Command(c) => got.push(*c),
                     Message::Priors(c) => {
                         let _ = assembler.add(c).unwrap();
                     }
