@@ -22,6 +22,22 @@ enum Dir {
 }
 
 #[derive(Subcommand)]
+enum UserCommand {
+    /// Add a user; the password is read from stdin (one line).
+    Add {
+        #[arg(long)]
+        db: std::path::PathBuf,
+        #[arg(long)]
+        name: String,
+        #[arg(long, value_enum)]
+        role: ground::store::Role,
+        /// Read the password from stdin (required: passwords never go on the command line).
+        #[arg(long, required = true)]
+        password_stdin: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Open hex packets (one per line, from --input or stdin) with the mission key and print one
     /// JSON line each: the decoded message, or why it was rejected; a summary goes to stderr.
@@ -59,6 +75,11 @@ enum Command {
         rockblock_user: String,
         #[arg(long, env = "AOS_ROCKBLOCK_PASSWORD", hide_env_values = true, default_value = "")]
         rockblock_password: String,
+    },
+    /// Manage users (`user add` creates the first operator; there is no default password).
+    User {
+        #[command(subcommand)]
+        command: UserCommand,
     },
     /// Make a consistent copy of the database, also while the server runs.
     Backup {
@@ -107,6 +128,14 @@ fn run(cli: Cli) -> Result<()> {
                 server.stop().await;
                 anyhow::Ok(())
             })?;
+        }
+        Command::User { command: UserCommand::Add { db, name, role, password_stdin: _ } } => {
+            let mut password = String::new();
+            std::io::stdin().read_line(&mut password).context("reading the password from stdin")?;
+            let password = password.trim_end_matches(['\r', '\n']);
+            let store = ground::store::Store::open(&db)?;
+            store.add_user(&name, role, password)?;
+            println!("user {name} ({role:?}) added to {}", db.display());
         }
         Command::Backup { db, to } => {
             anyhow::ensure!(db.exists(), "no database at {}", db.display());

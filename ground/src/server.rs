@@ -1,9 +1,12 @@
 //! The ground server (axum + tokio): link transports in (UDP, RockBLOCK webhook), acks out over
 //! the route each drone last used (UDP reply, RockBLOCK mobile-terminated API), and the first
-//! REST routes: `/healthz`, `/api/link` (statistics), `/api/detections`.
+//! REST routes: `/healthz`, `/api/login` (argon2 passwords, `HttpOnly; SameSite=Strict` session
+//! cookie, 5 failures per name per minute), `/api/me`, `/api/link` (statistics) and
+//! `/api/detections`, which need a session. The link routes need none: packets carry their own
+//! authentication (the mission key).
 
 use crate::link::{LinkState, RockBlockDelivery, RockBlockMt};
-use crate::store::Store;
+use crate::store::{Role, Store};
 use anyhow::{Context, Result};
 use axum::Router;
 use axum::body::Bytes;
@@ -43,7 +46,15 @@ struct AppState {
     routes: Mutex<HashMap<DroneId, Route>>,
     udp: Option<Arc<tokio::net::UdpSocket>>,
     mt: Option<RockBlockMt>,
+    /// Failed logins per name in the last minute (rate limit).
+    failures: Mutex<HashMap<String, Vec<Instant>>>,
 }
+
+/// Sessions last a day.
+const SESSION_TTL_S: f64 = 86_400.0;
+const COOKIE: &str = "aos_session";
+/// Failed logins per name per minute before the server answers 429.
+const MAX_FAILURES: usize = 5;
 
 impl AppState {
     fn now(&self) -> f64 {
@@ -153,9 +164,12 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
         routes: Mutex::new(HashMap::new()),
         udp: udp.clone(),
         mt: cfg.rockblock_mt.clone(),
+        failures: Mutex::new(HashMap::new()),
     });
     let app = Router::new()
         .route("/healthz", get(|| async { "ok" }))
+        .route("/api/login", post(login))
+        .route("/api/me", get(me))
         .route("/api/link", get(link_stats))
         .route("/api/detections", get(detections))
         .route("/link/rockblock", post(rockblock))
@@ -223,7 +237,77 @@ fn internal(e: impl std::fmt::Display) -> Response {
     (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response()
 }
 
-async fn link_stats(State(st): State<Arc<AppState>>) -> Response {
+/// The session's user, from the `aos_session` cookie (the only cookie the server sets, so a
+/// split on `;` is all the parsing it needs).
+fn user(st: &AppState, headers: &HeaderMap) -> Result<(String, Role), Response> {
+    let token = headers
+        .get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|c| c.trim().strip_prefix("aos_session="))
+        .next();
+    let unauthorised = || (StatusCode::UNAUTHORIZED, "log in first (POST /api/login)").into_response();
+    let Some(token) = token else { return Err(unauthorised()) };
+    match st.link.lock().expect("link").store.session(token) {
+        Ok(Some(u)) => Ok(u),
+        Ok(None) => Err(unauthorised()),
+        Err(e) => Err(internal(e)),
+    }
+}
+
+#[derive(serde::Deserialize)]
+struct Login {
+    name: String,
+    password: String,
+}
+
+async fn login(State(st): State<Arc<AppState>>, Json(l): Json<Login>) -> Response {
+    {
+        let mut f = st.failures.lock().expect("failures");
+        let list = f.entry(l.name.clone()).or_default();
+        list.retain(|t| t.elapsed() < std::time::Duration::from_secs(60));
+        if list.len() >= MAX_FAILURES {
+            return (StatusCode::TOO_MANY_REQUESTS, "too many failed logins; wait a minute").into_response();
+        }
+    }
+    // argon2 is deliberately slow: off the async threads.
+    let st2 = st.clone();
+    let name = l.name.clone();
+    let checked = tokio::task::spawn_blocking(move || -> Result<Option<(Role, String)>, crate::store::StoreError> {
+        let link = st2.link.lock().expect("link");
+        match link.store.check_password(&name, &l.password)? {
+            Some(role) => Ok(Some((role, link.store.create_session(&name, SESSION_TTL_S)?))),
+            None => Ok(None),
+        }
+    })
+    .await;
+    match checked {
+        Ok(Ok(Some((role, token)))) => {
+            let cookie =
+                format!("{COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/; Max-Age={}", SESSION_TTL_S as u64);
+            ([(header::SET_COOKIE, cookie)], Json(serde_json::json!({ "name": l.name, "role": role }))).into_response()
+        }
+        Ok(Ok(None)) => {
+            st.failures.lock().expect("failures").entry(l.name).or_default().push(Instant::now());
+            (StatusCode::UNAUTHORIZED, "wrong name or password").into_response()
+        }
+        Ok(Err(e)) => internal(e),
+        Err(e) => internal(e),
+    }
+}
+
+async fn me(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    match user(&st, &headers) {
+        Ok((name, role)) => Json(serde_json::json!({ "name": name, "role": role })).into_response(),
+        Err(r) => r,
+    }
+}
+
+async fn link_stats(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Err(r) = user(&st, &headers) {
+        return r;
+    }
     let now = st.now();
     match st.link.lock().expect("link").stats(now) {
         Ok(s) => Json(s).into_response(),
@@ -231,7 +315,10 @@ async fn link_stats(State(st): State<Arc<AppState>>) -> Response {
     }
 }
 
-async fn detections(State(st): State<Arc<AppState>>) -> Response {
+async fn detections(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Err(r) = user(&st, &headers) {
+        return r;
+    }
     match st.link.lock().expect("link").store.detections() {
         Ok(d) => Json(d).into_response(),
         Err(e) => internal(e),

@@ -11,7 +11,8 @@ use serde::Serialize;
 use std::path::Path;
 
 /// Schema migrations, applied in order; `PRAGMA user_version` records how many ran.
-const MIGRATIONS: &[&str] = &[r#"
+const MIGRATIONS: &[&str] = &[
+    r#"
 CREATE TABLE packets (
     id INTEGER PRIMARY KEY,
     drone INTEGER NOT NULL,
@@ -72,7 +73,56 @@ CREATE TABLE status (
     body TEXT NOT NULL
 );
 CREATE TABLE counters (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
-"#];
+"#,
+    r#"
+CREATE TABLE users (
+    name TEXT PRIMARY KEY,
+    role TEXT NOT NULL CHECK (role IN ('operator', 'team')),
+    hash TEXT NOT NULL,
+    created_at REAL NOT NULL
+);
+CREATE TABLE sessions (
+    token_hash BLOB PRIMARY KEY,
+    name TEXT NOT NULL REFERENCES users (name) ON DELETE CASCADE,
+    expires_at REAL NOT NULL
+);
+"#,
+];
+
+/// Who may do what: operators edit priors, send commands and manage users; team members read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    Operator,
+    Team,
+}
+
+impl Role {
+    fn as_str(self) -> &'static str {
+        match self {
+            Role::Operator => "operator",
+            Role::Team => "team",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Role> {
+        match s {
+            "operator" => Some(Role::Operator),
+            "team" => Some(Role::Team),
+            _ => None,
+        }
+    }
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Session tokens are stored hashed, so a copy of the database opens no session.
+fn token_hash(token: &str) -> Vec<u8> {
+    use blake2::Digest;
+    blake2::Blake2s256::digest(token.as_bytes()).to_vec()
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -84,6 +134,8 @@ pub enum StoreError {
     Json(#[from] serde_json::Error),
     #[error("cannot seal: {0}")]
     Seal(String),
+    #[error("{0}")]
+    User(String),
 }
 
 /// What committing a packet did.
@@ -308,6 +360,75 @@ impl Store {
         )?;
         tx.commit()?;
         Ok(first)
+    }
+
+    /// Adds a user with an argon2id password hash. Names are unique.
+    pub fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), StoreError> {
+        use argon2::PasswordHasher;
+        if name.trim().is_empty() || name.len() > 64 {
+            return Err(StoreError::User("a user name must be 1 to 64 characters".into()));
+        }
+        if password.chars().count() < 10 {
+            return Err(StoreError::User("a password must have at least 10 characters".into()));
+        }
+        let salt = argon2::password_hash::SaltString::encode_b64(&rand::random::<[u8; 16]>())
+            .map_err(|e| StoreError::User(e.to_string()))?;
+        let hash = argon2::Argon2::default()
+            .hash_password(password.as_bytes(), &salt)
+            .map_err(|e| StoreError::User(e.to_string()))?
+            .to_string();
+        let n = self.conn.execute(
+            "INSERT OR IGNORE INTO users VALUES (?1, ?2, ?3, ?4)",
+            params![name, role.as_str(), hash, unix_now()],
+        )?;
+        if n == 0 {
+            return Err(StoreError::User(format!("a user named {name:?} exists")));
+        }
+        Ok(())
+    }
+
+    /// The role of `name` if `password` is right (constant-time comparison inside argon2).
+    pub fn check_password(&self, name: &str, password: &str) -> Result<Option<Role>, StoreError> {
+        use argon2::PasswordVerifier;
+        let row: Option<(String, String)> = self
+            .conn
+            .query_row("SELECT role, hash FROM users WHERE name = ?1", [name], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?;
+        let Some((role, hash)) = row else { return Ok(None) };
+        let Ok(parsed) = argon2::PasswordHash::new(&hash) else { return Ok(None) };
+        Ok(argon2::Argon2::default()
+            .verify_password(password.as_bytes(), &parsed)
+            .is_ok()
+            .then(|| Role::parse(&role))
+            .flatten())
+    }
+
+    pub fn has_users(&self) -> Result<bool, StoreError> {
+        Ok(self.conn.query_row("SELECT EXISTS (SELECT 1 FROM users)", [], |r| r.get(0))?)
+    }
+
+    /// A new session for `name`; returns its token (random, 256 bits).
+    pub fn create_session(&self, name: &str, ttl_s: f64) -> Result<String, StoreError> {
+        let token = hex::encode(rand::random::<[u8; 32]>());
+        self.conn.execute("DELETE FROM sessions WHERE expires_at < ?1", [unix_now()])?;
+        self.conn.execute(
+            "INSERT INTO sessions VALUES (?1, ?2, ?3)",
+            params![token_hash(&token), name, unix_now() + ttl_s],
+        )?;
+        Ok(token)
+    }
+
+    /// The user and role of a live session.
+    pub fn session(&self, token: &str) -> Result<Option<(String, Role)>, StoreError> {
+        let row: Option<(String, String)> = self
+            .conn
+            .query_row(
+                "SELECT u.name, u.role FROM sessions s JOIN users u ON u.name = s.name WHERE s.token_hash = ?1 AND s.expires_at > ?2",
+                params![token_hash(token), unix_now()],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?;
+        Ok(row.and_then(|(n, r)| Role::parse(&r).map(|r| (n, r))))
     }
 
     /// A consistent copy of the database while it is in use (SQLite's online backup).

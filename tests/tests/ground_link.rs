@@ -30,8 +30,28 @@ fn alert(i: u16) -> Message {
     )
 }
 
-fn get_json(url: &str) -> serde_json::Value {
-    let body = ureq::get(url).call().unwrap().into_body().read_to_string().unwrap();
+fn post_json(url: &str, v: serde_json::Value) -> Result<ureq::http::Response<ureq::Body>, ureq::Error> {
+    ureq::post(url).header("Content-Type", "application/json").send(&v.to_string())
+}
+
+/// An operator account in `db` and a session cookie for it.
+fn login(http: std::net::SocketAddr, db: &std::path::Path) -> String {
+    let store = ground::store::Store::open(db).unwrap();
+    if store.check_password("op", "correct horse battery").unwrap().is_none() {
+        store.add_user("op", ground::store::Role::Operator, "correct horse battery").unwrap();
+    }
+    let r = post_json(
+        &format!("http://{http}/api/login"),
+        serde_json::json!({"name": "op", "password": "correct horse battery"}),
+    )
+    .unwrap();
+    let cookie = r.headers().get("set-cookie").unwrap().to_str().unwrap().to_string();
+    assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
+    cookie.split(';').next().unwrap().to_string()
+}
+
+fn get_json(url: &str, cookie: &str) -> serde_json::Value {
+    let body = ureq::get(url).header("Cookie", cookie).call().unwrap().into_body().read_to_string().unwrap();
     serde_json::from_str(&body).unwrap()
 }
 
@@ -80,10 +100,11 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
     assert!(restarted);
     assert!(outbox.is_empty());
     let http = server.as_ref().unwrap().http;
-    let dets = get_json(&format!("http://{http}/api/detections"));
+    let c = login(http, &dir.path().join("ground.db"));
+    let dets = get_json(&format!("http://{http}/api/detections"), &c);
     let dets = dets.as_array().unwrap();
     assert_eq!(dets.len(), 150, "every alert once");
-    let stats = get_json(&format!("http://{http}/api/link"));
+    let stats = get_json(&format!("http://{http}/api/link"), &c);
     assert_eq!(stats["evidence_bundles"], 1, "{stats}");
 
     // Hostile packets: a forged one and one sealed under another mission key.
@@ -97,14 +118,14 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
         .unwrap();
     let t1 = Instant::now();
     loop {
-        let s = get_json(&format!("http://{http}/api/link"));
+        let s = get_json(&format!("http://{http}/api/link"), &c);
         if s["rejected"]["forged"] == 2 {
             break;
         }
         assert!(t1.elapsed() < Duration::from_secs(5), "{s}");
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert_eq!(get_json(&format!("http://{http}/api/detections")).as_array().unwrap().len(), 150);
+    assert_eq!(get_json(&format!("http://{http}/api/detections"), &c).as_array().unwrap().len(), 150);
     rt.block_on(server.take().unwrap().stop());
 }
 
@@ -201,7 +222,54 @@ fn rockblock_webhook_in_and_mt_api_out() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert_eq!(acked.len(), 2);
-    let dets = get_json(&format!("http://{}/api/detections", server.http));
+    let c = login(server.http, &dir.path().join("g.db"));
+    let dets = get_json(&format!("http://{}/api/detections", server.http), &c);
     assert_eq!(dets.as_array().unwrap().len(), 2);
+    rt.block_on(server.stop());
+}
+
+#[test]
+fn the_api_needs_a_session_and_logins_are_rate_limited() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("g.db");
+    let store = ground::store::Store::open(&db).unwrap();
+    assert!(store.add_user("op", ground::store::Role::Operator, "short").is_err(), "passwords of 10+ characters");
+    store.add_user("team1", ground::store::Role::Team, "team password 1").unwrap();
+    assert!(store.add_user("team1", ground::store::Role::Team, "team password 1").is_err(), "names are unique");
+    let server = rt
+        .block_on(start(ServerConfig {
+            db: db.clone(),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            udp: None,
+            key: MissionKey::from_bytes([1; 32]),
+            rockblock_mt: None,
+        }))
+        .unwrap();
+    let base = format!("http://{}", server.http);
+    let status = |r: Result<ureq::http::Response<ureq::Body>, ureq::Error>| match r {
+        Ok(r) => r.status().as_u16(),
+        Err(ureq::Error::StatusCode(c)) => c,
+        Err(e) => panic!("{e}"),
+    };
+    assert_eq!(status(ureq::get(&format!("{base}/healthz")).call()), 200);
+    assert_eq!(status(ureq::get(&format!("{base}/api/detections")).call()), 401, "nothing without a session");
+    assert_eq!(status(ureq::get(&format!("{base}/api/link")).header("Cookie", "aos_session=00").call()), 401);
+    // A team member logs in and reads.
+    let r =
+        post_json(&format!("{base}/api/login"), serde_json::json!({"name": "team1", "password": "team password 1"}))
+            .unwrap();
+    let cookie = r.headers().get("set-cookie").unwrap().to_str().unwrap().split(';').next().unwrap().to_string();
+    assert_eq!(get_json(&format!("{base}/api/me"), &cookie)["role"], "team");
+    assert_eq!(status(ureq::get(&format!("{base}/api/detections")).header("Cookie", &cookie).call()), 200);
+    // Five wrong passwords, then even the right one waits.
+    for _ in 0..5 {
+        let r =
+            post_json(&format!("{base}/api/login"), serde_json::json!({"name": "team1", "password": "guess guess"}));
+        assert_eq!(status(r), 401);
+    }
+    let r =
+        post_json(&format!("{base}/api/login"), serde_json::json!({"name": "team1", "password": "team password 1"}));
+    assert_eq!(status(r), 429);
     rt.block_on(server.stop());
 }
