@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# The main job, as far as the project goes today: a whole simulated search mission.
-#  1. `aos-agent demo`: a forest over a grid of 30 m cells with persons hidden where the
+# The main job, as far as the project goes today: a whole simulated search mission reporting to
+# the ground server.
+#  1. `aos-ground serve`: the ground station (SQLite store, UDP link port, REST API) on
+#     127.0.0.1, with an operator account whose password is printed once.
+#  2. `aos-agent demo`: a forest over 3 x 3 cells of 30 m with persons hidden where the
 #     operator's priors say they are likely; a simulated multicopter speaking MAVLink 2 over UDP
-#     on 127.0.0.1 and a simulated thermal camera; the real agent plans (potential field),
-#     flies, integrates 30 frames per aperture over the terrain, detects with the shipped ONNX
-#     model, re-samples weak detections orthogonally and reports. It prints persons found /
-#     missed / false alerts, time and distance, and writes a map, every integral and the sealed
-#     packets for the ground.
-#  2. The ground's side of the link: `aos-ground inspect` opens and decodes those packets.
+#     and a simulated thermal camera; the real agent plans (potential field), flies, integrates
+#     30 frames per aperture over the terrain, detects with the shipped ONNX model, re-samples
+#     weak detections orthogonally, and delivers every alert, thumbnail, status and evidence
+#     fragment to the ground over the link (outbox, priorities, retransmission, acks).
+#  3. The operator's view through the API: what the ground stored.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -18,16 +20,45 @@ bin=target/release
 out=target/main-job
 rm -rf "$out" && mkdir -p "$out"
 
-echo "== 1. simulated search mission (3 x 3 cells of 30 m, 2 hidden persons, adaptive search)"
-"$bin/aos-agent" demo --out "$out/demo" "$@"
+echo "== 1. ground server"
+key=$("$bin/aos-agent" keygen)
+password=$(python3 -c "import secrets; print(secrets.token_urlsafe(12))")
+echo "$password" | "$bin/aos-ground" user add --db "$out/ground.db" --name operator --role operator --password-stdin
+echo "operator: operator password: $password"
+"$bin/aos-ground" serve --db "$out/ground.db" --listen 127.0.0.1:0 --udp 127.0.0.1:0 --key "$key" > "$out/ground.log" 2>&1 &
+ground=$!
+trap 'kill $ground 2>/dev/null || true' EXIT
+for _ in $(seq 1 150); do
+  grep -q "^link on udp" "$out/ground.log" && break
+  sleep 0.2
+done
+http=$(sed -n 's/^aos-ground on //p' "$out/ground.log")
+udp=$(sed -n 's/^link on udp //p' "$out/ground.log")
+[ -n "$http" ] && [ -n "$udp" ] || { cat "$out/ground.log"; echo "the ground server did not start" >&2; exit 1; }
+echo "ground on $http, link on udp $udp"
 
-echo "== 2. the packets at the ground"
-"$bin/aos-ground" inspect --key "$(cat "$out/demo/mission.key")" --input "$out/demo/packets.hex" > "$out/decoded.jsonl"
-python3 - "$out/decoded.jsonl" <<'PY'
-import collections, json, sys
-kinds = collections.Counter()
-for line in open(sys.argv[1]):
-    kinds[json.loads(line).get("message", {}).get("kind", "rejected")] += 1
-print("ground decoded", sum(kinds.values()), "packets:", ", ".join(f"{n} {k}" for k, n in sorted(kinds.items())))
+echo "== 2. simulated search mission (3 x 3 cells of 30 m, 2 hidden persons, adaptive search)"
+"$bin/aos-agent" demo --out "$out/demo" --ground-udp "$udp" --key "$key" "$@"
+
+echo "== 3. what the ground stored (operator's view through the API)"
+python3 - "$http" "$password" <<'PY'
+import json, sys, urllib.request
+base, password = sys.argv[1], sys.argv[2]
+req = urllib.request.Request(f"{base}/api/login", data=json.dumps({"name": "operator", "password": password}).encode(),
+                             headers={"Content-Type": "application/json"})
+cookie = urllib.request.urlopen(req).headers["Set-Cookie"].split(";")[0]
+get = lambda p: json.load(urllib.request.urlopen(urllib.request.Request(base + p, headers={"Cookie": cookie})))
+dets = get("/api/detections")
+link = get("/api/link")
+states = {}
+for d in dets:
+    states[d["state"]] = states.get(d["state"], 0) + 1
+print("detections:", len(dets), ", ".join(f"{n} {s}" for s, n in sorted(states.items())))
+for d in dets:
+    if d["state"] == "confirmed":
+        print(f"  confirmed {d['confidence']:.0%} at east {d['east']:.1f} m, north {d['north']:.1f} m,"
+              f" {d['looks']} looks, evidence {'yes' if d['evidence'] else 'no'}")
+print("link:", link["accepted"], "packets accepted,", link["duplicates"], "duplicates,",
+      link["evidence_bundles"], "evidence bundles;", "packets by kind:", dict(link["packets"]))
 PY
 echo "map of the flight: $out/demo/map.png"

@@ -18,6 +18,7 @@ use crate::study::{PriorKind, random_priors, sample_from_priors};
 use anyhow::{Context, Result};
 use proto::geo::{MissionFrame, Wgs84};
 use proto::grid::{CellPriors, GridSpec};
+use proto::link::{LinkConfig, Sender};
 use proto::wire::{Message, MissionKey, Sealer, Verdict};
 use proto::{Direction, DroneId};
 use rand::rngs::StdRng;
@@ -46,6 +47,9 @@ pub struct DemoConfig {
     pub distractors: f64,
     pub origin: Wgs84,
     pub out: PathBuf,
+    /// Deliver every message to a ground server's UDP port with the link's reliable delivery
+    /// (outbox file `out/outbox.log`), under this mission key.
+    pub ground: Option<(std::net::SocketAddr, MissionKey)>,
 }
 
 impl Default for DemoConfig {
@@ -66,6 +70,7 @@ impl Default for DemoConfig {
             // A conifer forest near the paper's test sites (Upper Austria).
             origin: Wgs84::new(48.3328, 14.3302, 300.0),
             out: PathBuf::from("target/demo"),
+            ground: None,
         }
     }
 }
@@ -98,6 +103,9 @@ pub struct Summary {
     pub packet_bytes: usize,
     pub battery_pct: Option<u8>,
     pub wall_s: f64,
+    /// With a ground server: messages it acknowledged, and what was left unacknowledged.
+    pub acknowledged: Option<u64>,
+    pub outbox_left: Option<usize>,
 }
 
 /// Everything `run` builds before flying, for callers that fly it themselves (the ground demo).
@@ -167,20 +175,62 @@ pub fn run(
     setup.out = Some(cfg.out.join("windows"));
     let mut search = Search::new(&s.priors, cfg.search.clone());
 
-    // The ground gets sealed packets; the demo keeps them as hex lines with the key.
-    let key = MissionKey::from_bytes(rand::random());
+    // The ground gets sealed packets: logged as hex lines with the key, and with a ground
+    // server delivered over UDP by the link (outbox, priorities, retransmission, acks).
+    let key = cfg.ground.as_ref().map_or_else(|| MissionKey::from_bytes(rand::random()), |g| g.1.clone());
     std::fs::write(cfg.out.join("mission.key"), key.to_hex())?;
+    let mut link = match &cfg.ground {
+        Some((addr, _)) => {
+            let path = cfg.out.join("outbox.log");
+            let _ = std::fs::remove_file(&path);
+            let (outbox, _, next) = crate::outbox::FileOutbox::open(&path)?;
+            // Loopback: a fast link; the delivery logic is the same as over SBD.
+            let lc =
+                LinkConfig { rate_bytes_per_s: 200_000.0, burst_bytes: 200_000.0, rto_s: 3.0, ..LinkConfig::lte() };
+            let sender = Sender::new(Sealer::new(&key, DroneId(1), Direction::Downlink, next), lc);
+            Some((sender, outbox, crate::transport::UdpTransport::connect(*addr, &key)?))
+        }
+        None => None,
+    };
     let mut sealer = Sealer::new(&key, DroneId(1), Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(cfg.out.join("packets.hex"))?);
     let mut bytes = 0;
+    let t0 = std::time::Instant::now();
+    let link_cell = std::cell::RefCell::new(&mut link);
     let mut emit = |m: Message| -> Result<()> {
-        let sealed = sealer.seal(&m)?;
-        bytes += sealed.bytes.len();
-        writeln!(packets, "{}", hex::encode(&sealed.bytes))?;
+        let sealed = match link_cell.borrow_mut().as_mut() {
+            Some((sender, outbox, _)) => {
+                let seq = sender.push(&m, outbox)?;
+                sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
+            }
+            None => sealer.seal(&m)?.bytes,
+        };
+        bytes += sealed.len();
+        writeln!(packets, "{}", hex::encode(&sealed))?;
         Ok(())
     };
-    let log = crate::fly::run(&ap, &mut camera, detector, &mut search, &setup, &mut emit, &mut |s, l| progress(s, l))?;
+    let mut hook = |sr: &mut Search, l: &FlightLog| {
+        if let Some((sender, outbox, udp)) = link_cell.borrow_mut().as_mut()
+            && let Err(e) = udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64())
+        {
+            tracing::warn!("link: {e:#}");
+        }
+        progress(sr, l);
+    };
+    let log = crate::fly::run(&ap, &mut camera, detector, &mut search, &setup, &mut emit, &mut hook)?;
     packets.flush()?;
+    // Let the link finish: everything acknowledged, or 60 s.
+    let (acknowledged, outbox_left) = match link.as_mut() {
+        Some((sender, outbox, udp)) => {
+            let t = std::time::Instant::now();
+            while sender.pending() > 0 && t.elapsed() < std::time::Duration::from_secs(60) {
+                udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64())?;
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            (Some(sender.stats.acknowledged), Some(sender.pending()))
+        }
+        None => (None, None),
+    };
 
     let persons: Vec<(&crate::sim::scene::Object, PersonPose)> = s
         .world
@@ -223,6 +273,8 @@ pub fn run(
         packet_bytes: bytes,
         battery_pct: log.battery_pct,
         wall_s: wall.elapsed().as_secs_f64(),
+        acknowledged,
+        outbox_left,
     };
     draw_map(&cfg.out.join("map.png"), &s, &search, &log)?;
     std::fs::write(cfg.out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;

@@ -255,6 +255,13 @@ enum Command {
         /// scene's density.
         #[arg(long, default_value_t = 1.0)]
         distractors: f64,
+        /// Deliver everything to an `aos-ground serve --udp` port over the link (outbox,
+        /// retransmission, acks); needs --key.
+        #[arg(long, requires = "key")]
+        ground_udp: Option<std::net::SocketAddr>,
+        /// Mission key (64 hex digits) shared with the ground.
+        #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
+        key: Option<String>,
         #[command(flatten)]
         det: DetectArgs,
     },
@@ -570,8 +577,14 @@ fn run(cli: Cli) -> Result<()> {
             speed,
             time_limit,
             distractors,
+            ground_udp,
+            key,
             det,
         } => {
+            let ground = match (ground_udp, key) {
+                (Some(a), Some(k)) => Some((a, MissionKey::from_hex(&k).map_err(anyhow::Error::msg).context("--key")?)),
+                _ => None,
+            };
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
             let mut detector = det.load()?;
@@ -590,6 +603,7 @@ fn run(cli: Cli) -> Result<()> {
                 speed,
                 time_limit_s: time_limit,
                 distractors,
+                ground,
                 out: out.clone(),
                 ..agent::demo::DemoConfig::default()
             };

@@ -44,9 +44,11 @@ impl UdpTransport {
         self
     }
 
-    /// Transmits what the sender allows at `now_s`, then applies the acknowledgements that
-    /// arrived for `drone`; returns how many messages they settled.
+    /// Applies the acknowledgements that arrived for `drone`, transmits what the sender allows
+    /// at `now_s`, and applies what came back meanwhile; returns how many messages were settled.
+    /// Acks are read first, so nothing acknowledged since the last call is sent again.
     pub fn pump(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
+        let mut settled = self.read_acks(drone, sender, store)?;
         while let Some(pkt) = sender.poll_transmit(now_s) {
             self.sent += 1;
             if self.rng.random_bool(self.drop_out.clamp(0.0, 1.0)) {
@@ -57,6 +59,11 @@ impl UdpTransport {
                 tracing::debug!("udp send: {e}");
             }
         }
+        settled += self.read_acks(drone, sender, store)?;
+        Ok(settled)
+    }
+
+    fn read_acks(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store) -> Result<usize> {
         let mut settled = 0;
         let mut buf = [0u8; 2048];
         loop {

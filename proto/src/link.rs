@@ -191,6 +191,11 @@ impl Sender {
         self.pending.len()
     }
 
+    /// The sealed bytes of a message still waiting for its acknowledgement.
+    pub fn stored(&self, seq: u32) -> Option<&[u8]> {
+        self.pending.get(&seq).map(|p| p.stored.bytes.as_slice())
+    }
+
     pub fn pending_of(&self, kind: Kind) -> usize {
         self.pending.values().filter(|p| p.stored.kind == kind).count()
     }

@@ -273,3 +273,56 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
     assert_eq!(status(r), 429);
     rt.block_on(server.stop());
 }
+
+/// The simulated mission (the real agent with the shipped detector) reports to the real ground
+/// server over UDP: the confirmed person is in the ground's database, with its evidence, and the
+/// drone's outbox ends empty.
+#[test]
+fn the_simulated_mission_reports_to_the_ground() {
+    if let Err(e) = agent::detect::onnxruntime_path() {
+        if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() {
+            panic!("ONNX Runtime is required here: {e:#}");
+        }
+        eprintln!("SKIPPED: {e:#}");
+        return;
+    }
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let key = MissionKey::from_bytes(rand::random());
+    let db = dir.path().join("ground.db");
+    let server = rt
+        .block_on(start(ServerConfig {
+            db: db.clone(),
+            listen: "127.0.0.1:0".parse().unwrap(),
+            udp: Some("127.0.0.1:0".parse().unwrap()),
+            key: key.clone(),
+            rockblock_mt: None,
+        }))
+        .unwrap();
+    let cfg = agent::demo::DemoConfig {
+        rows: 1,
+        cols: 2,
+        persons: 1,
+        seed: 3,
+        speed: 30.0,
+        distractors: 0.0,
+        search: agent::mission::SearchConfig { stop_after_confirmed: 0, ..Default::default() },
+        out: dir.path().join("demo"),
+        ground: Some((server.udp.unwrap(), key)),
+        ..Default::default()
+    };
+    let mut det = agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()).unwrap();
+    let s = agent::demo::run(&cfg, &mut det, &mut |_, _| {}).unwrap();
+    assert_eq!(s.found, 1, "{s:#?}");
+    assert_eq!(s.outbox_left, Some(0), "{s:#?}");
+    let c = login(server.http, &db);
+    let dets = get_json(&format!("http://{}/api/detections", server.http), &c);
+    let p = s.persons[0].position;
+    let at_person = dets.as_array().unwrap().iter().find(|d| {
+        d["state"] == "confirmed"
+            && (d["east"].as_f64().unwrap() - p[0]).hypot(d["north"].as_f64().unwrap() - p[1]) < 5.0
+    });
+    let d = at_person.unwrap_or_else(|| panic!("no confirmed detection at {p:?}: {dets}"));
+    assert_eq!(d["evidence"], true, "its evidence bundle was reassembled: {d}");
+    rt.block_on(server.stop());
+}
