@@ -275,8 +275,9 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
 }
 
 /// The simulated mission (the real agent with the shipped detector) reports to the real ground
-/// server over UDP: the confirmed person is in the ground's database, with its evidence, and the
-/// drone's outbox ends empty.
+/// server over UDP: every candidate the agent reported is in the ground's database once, each
+/// confirmed one with its reassembled evidence, and the drone's outbox ends empty. (Whether the
+/// detector finds the hidden person is `agent/tests/mission.rs`'s business.)
 #[test]
 fn the_simulated_mission_reports_to_the_ground() {
     if let Err(e) = agent::detect::onnxruntime_path() {
@@ -305,7 +306,6 @@ fn the_simulated_mission_reports_to_the_ground() {
         persons: 1,
         seed: 3,
         speed: 30.0,
-        distractors: 0.0,
         search: agent::mission::SearchConfig { stop_after_confirmed: 0, ..Default::default() },
         out: dir.path().join("demo"),
         ground: Some((server.udp.unwrap(), key)),
@@ -313,16 +313,24 @@ fn the_simulated_mission_reports_to_the_ground() {
     };
     let mut det = agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()).unwrap();
     let s = agent::demo::run(&cfg, &mut det, &mut |_, _| {}).unwrap();
-    assert_eq!(s.found, 1, "{s:#?}");
     assert_eq!(s.outbox_left, Some(0), "{s:#?}");
+    assert!(s.acknowledged.unwrap() > 0, "{s:#?}");
+    assert!(s.candidates > 0, "the scene's distractors give the detector something to report");
     let c = login(server.http, &db);
     let dets = get_json(&format!("http://{}/api/detections", server.http), &c);
-    let p = s.persons[0].position;
-    let at_person = dets.as_array().unwrap().iter().find(|d| {
-        d["state"] == "confirmed"
-            && (d["east"].as_f64().unwrap() - p[0]).hypot(d["north"].as_f64().unwrap() - p[1]) < 5.0
-    });
-    let d = at_person.unwrap_or_else(|| panic!("no confirmed detection at {p:?}: {dets}"));
-    assert_eq!(d["evidence"], true, "its evidence bundle was reassembled: {d}");
+    let dets = dets.as_array().unwrap();
+    assert_eq!(dets.len(), s.candidates, "every candidate once");
+    let cands: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("demo/candidates.json")).unwrap()).unwrap();
+    for cand in cands.as_array().unwrap() {
+        let id = cand["id"].as_u64().unwrap();
+        let d = dets.iter().find(|d| d["detection"].as_u64() == Some(id)).unwrap_or_else(|| panic!("{id} missing"));
+        assert_eq!(d["state"], cand["state"], "{d} vs {cand}");
+        let (e, n) = (cand["position"][0].as_f64().unwrap(), cand["position"][1].as_f64().unwrap());
+        assert!((d["east"].as_f64().unwrap() - e).hypot(d["north"].as_f64().unwrap() - n) < 0.2, "{d} vs {cand}");
+        if d["state"] == "confirmed" {
+            assert_eq!(d["evidence"], true, "the evidence of a confirmed detection is reassembled: {d}");
+        }
+    }
     rt.block_on(server.stop());
 }
