@@ -163,7 +163,8 @@ impl LinkSimSummary {
     }
 }
 
-fn alert(i: usize) -> Message {
+/// Alert number `i` of a test stream (distinct detection ids, positions on a 300 m row grid).
+pub fn alert(i: usize) -> Message {
     let info = proto::wire::messages::AlertInfo {
         detection: DetectionId((i % 60000) as u16 + 1),
         sample: 0,

@@ -240,17 +240,6 @@ impl Sender {
         self.last_s = Some(now_s);
     }
 
-    /// Whether a packet of `len` bytes may go now (budget and send interval), spending it if so.
-    pub fn spend(&mut self, now_s: f64, len: usize) -> bool {
-        self.refill(now_s);
-        if now_s - self.last_send_s < self.cfg.min_interval_s || (len as f64) > self.tokens {
-            return false;
-        }
-        self.tokens -= len as f64;
-        self.last_send_s = now_s;
-        true
-    }
-
     /// Whether the peer has gone quiet: transmissions without an acknowledgement for twice
     /// the retransmission timeout (an outage, or the peer is down).
     pub fn link_down(&self, now_s: f64) -> bool {

@@ -7,27 +7,13 @@ use agent::outbox::FileOutbox;
 use agent::transport::UdpTransport;
 use ground::server::{ServerConfig, start};
 use proto::link::{LinkConfig, Sender};
-use proto::wire::{Alert, Message, MissionKey, Opener, Sealer, Verdict};
-use proto::{DetectionId, Direction, DroneId, Enu};
+use proto::wire::{Message, MissionKey, Opener, Sealer};
+use proto::{Direction, DroneId};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 fn alert(i: u16) -> Message {
-    Message::Alert(
-        Alert::new(&proto::wire::messages::AlertInfo {
-            detection: DetectionId(i),
-            sample: 0,
-            verdict: Verdict::Candidate,
-            time_s: f64::from(i),
-            position: Enu::new(f64::from(i), 2.0, 0.0),
-            confidence: 0.2,
-            box_w: 10.0,
-            box_h: 10.0,
-            frames: 30,
-            cell: None,
-        })
-        .unwrap(),
-    )
+    agent::linksim::alert(usize::from(i))
 }
 
 fn post_json(url: &str, v: serde_json::Value) -> Result<ureq::http::Response<ureq::Body>, ureq::Error> {

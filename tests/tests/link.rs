@@ -5,8 +5,8 @@
 
 use agent::linksim::{LinkModel, LinkSimConfig, run};
 use proto::link::{Inbox, LinkConfig, MemoryStore, Received, Sender};
-use proto::wire::{Alert, Message, MissionKey, Opener, Sealer, Verdict};
-use proto::{DetectionId, Direction, DroneId, Enu};
+use proto::wire::{Message, MissionKey, Opener, Sealer};
+use proto::{Direction, DroneId};
 
 fn hostile_link(seed: u64) -> LinkSimConfig {
     LinkSimConfig {
@@ -69,21 +69,7 @@ fn bytes_on_the_wire_per_alert() {
 }
 
 fn alert(i: u16) -> Message {
-    Message::Alert(
-        Alert::new(&proto::wire::messages::AlertInfo {
-            detection: DetectionId(i),
-            sample: 0,
-            verdict: Verdict::Candidate,
-            time_s: 1.0,
-            position: Enu::new(1.0, 2.0, 0.0),
-            confidence: 0.2,
-            box_w: 10.0,
-            box_h: 10.0,
-            frames: 30,
-            cell: None,
-        })
-        .unwrap(),
-    )
+    agent::linksim::alert(usize::from(i))
 }
 
 #[test]
