@@ -5,12 +5,12 @@
 //! reports. Writes a map of the flight, every integral with its detections, the sealed packets
 //! for the ground, and a summary of persons found / missed / false alerts.
 
-use crate::autopilot::{Autopilot, AutopilotConfig, Flavour};
+use crate::autopilot::{Autopilot, AutopilotConfig, Flavour, Health};
 use crate::camera::SimCamera;
 use crate::detect::Detector;
 use crate::fly::{FlightLog, FlightSetup};
 use crate::integrate::FocalSurface;
-use crate::mission::{Search, SearchConfig, StopReason};
+use crate::mission::{Applied, Search, SearchConfig, StopReason};
 use crate::plan::Mode;
 use crate::sim::scene::{ObjectKind, PersonPose, PlacedPerson, SceneConfig, TerrainConfig, World};
 use crate::sim::vehicle::{SimVehicle, VehicleConfig};
@@ -209,11 +209,30 @@ pub fn run(
         writeln!(packets, "{}", hex::encode(&sealed))?;
         Ok(())
     };
+    let reserve = setup.battery_reserve_pct;
     let mut hook = |sr: &mut Search, l: &FlightLog| {
-        if let Some((sender, outbox, udp)) = link_cell.borrow_mut().as_mut()
-            && let Err(e) = udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64())
-        {
-            tracing::warn!("link: {e:#}");
+        if let Some((sender, outbox, udp)) = link_cell.borrow_mut().as_mut() {
+            let mut paused = false;
+            // Bounded: a pause ends with a resume, a return home, the battery reserve or the
+            // autopilot's loss (the vehicle holds its last setpoint meanwhile).
+            loop {
+                if let Err(e) = udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64()) {
+                    tracing::warn!("link: {e:#}");
+                }
+                for order in udp.take_orders() {
+                    match crate::uplink::obey(sr, &order) {
+                        Applied::Pause => paused = true,
+                        Applied::Resume | Applied::ReturnHome => paused = false,
+                        Applied::Done | Applied::Refused(_) => {}
+                    }
+                }
+                let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve)
+                    || matches!(ap.health(), Health::HeartbeatLost(_));
+                if !paused || grounded {
+                    break;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
         }
         progress(sr, l);
     };

@@ -12,6 +12,7 @@
 //! - [`fly`]: the flight loop joining them; [`config`]: its mission file.
 //! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
 //! - [`outbox`]: the persistent outbox of the link; [`transport`]: UDP to the ground;
+//!   [`uplink`]: the operator's priors and commands, obeyed;
 //!   [`linksim`]: a lossy link emulator.
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
 //! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
@@ -39,3 +40,4 @@ pub mod report;
 pub mod sim;
 pub mod study;
 pub mod transport;
+pub mod uplink;

@@ -132,6 +132,19 @@ pub enum StopReason {
     LowBattery,
 }
 
+/// What an operator's command means for the flight loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Applied {
+    /// Applied to the search (a parameter, the mode).
+    Done,
+    /// Hold position until resumed.
+    Pause,
+    Resume,
+    /// The search has stopped; the loop flies home.
+    ReturnHome,
+    Refused(&'static str),
+}
+
 /// What changed after an aperture: each entry is a candidate index and the look just added
 /// (sample number = looks - 1), ready to become an `Alert`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -188,6 +201,27 @@ impl Search {
         self.planner = planner;
     }
 
+    /// Priors from the operator (the uplink): accepted if they are for this search's grid
+    /// (to the uplink's decimetre), applied as [`Search::set_priors`].
+    pub fn accept_priors(&mut self, priors: &CellPriors) -> Result<(), String> {
+        let (a, b) = (&self.planner.grid, &priors.grid);
+        let close = |x: f64, y: f64| (x - y).abs() < 0.06;
+        if !(a.rows == b.rows
+            && a.cols == b.cols
+            && close(a.origin_e, b.origin_e)
+            && close(a.origin_n, b.origin_n)
+            && close(a.cell_size, b.cell_size))
+        {
+            return Err(format!(
+                "priors for a {}x{} grid at ({:.1}, {:.1}) m do not fit this search's {}x{} grid at ({:.1}, {:.1}) m",
+                b.rows, b.cols, b.origin_e, b.origin_n, a.rows, a.cols, a.origin_e, a.origin_n
+            ));
+        }
+        let own = CellPriors { grid: *a, ..priors.clone() };
+        self.set_priors(&own);
+        Ok(())
+    }
+
     /// The next aperture from `at` (mission east, north), or `None` with [`Search::stop`] set.
     pub fn next_task(&mut self, at: [f64; 2]) -> Option<Task> {
         if self.stop.is_some() {
@@ -218,6 +252,45 @@ impl Search {
     }
 
     /// Ends the search early.
+    /// Applies an operator's command to the search; what needs the flight loop (pausing,
+    /// flying home) is returned for it to act on.
+    pub fn apply_command(&mut self, c: &proto::MissionCommand) -> Applied {
+        use proto::{MissionCommand as C, Param, SearchMode};
+        match *c {
+            C::Start | C::Resume => Applied::Resume,
+            C::Pause => Applied::Pause,
+            C::ReturnHome => {
+                self.halt(StopReason::Operator);
+                Applied::ReturnHome
+            }
+            C::SetMode { mode } => {
+                let m = match mode {
+                    SearchMode::Predefined => Mode::Predefined,
+                    SearchMode::Adaptive => Mode::Adaptive,
+                    SearchMode::Bayesian => Mode::Bayesian,
+                };
+                (self.cfg.mode, self.planner.mode) = (m, m);
+                Applied::Done
+            }
+            C::SetParam { param, value } => {
+                let v = f64::from(value);
+                let unit = (0.0..=1.0).contains(&value);
+                match param {
+                    Param::ConfirmThreshold if unit => (self.cfg.confirm, self.thresholds.confirm) = (value, value),
+                    Param::WeakThreshold if unit => (self.cfg.weak, self.thresholds.weak) = (value, value),
+                    Param::PathBudgetM if v > 0.0 => self.cfg.budget_m = v,
+                    Param::ScanSpeed if v > 0.0 && v <= 15.0 => self.cfg.scan_speed_mps = v,
+                    Param::TransitSpeed if v > 0.0 && v <= 15.0 => self.cfg.transit_speed_mps = v,
+                    Param::AltitudeAgl | Param::WindowFrames => {
+                        return Applied::Refused("altitude and window size are fixed for a flight");
+                    }
+                    _ => return Applied::Refused("value out of range"),
+                }
+                Applied::Done
+            }
+        }
+    }
+
     pub fn halt(&mut self, why: StopReason) {
         self.queue.clear();
         self.stop.get_or_insert(why);
@@ -459,5 +532,25 @@ mod tests {
         let t = s.next_task([30.0, 15.0]).unwrap();
         assert_eq!(t.aperture().cell, Some(CellId(3)));
         assert_eq!(s.planner.scanned[0], 1, "scanned cells stay scanned");
+    }
+
+    #[test]
+    fn operator_commands_change_the_search() {
+        use proto::{MissionCommand as C, Param, SearchMode};
+        let g = GridSpec::new(0.0, 0.0, 30.0, 2, 2).unwrap();
+        let mut s = Search::new(&CellPriors::uniform(g), SearchConfig::default());
+        let p = |param, value| C::SetParam { param, value };
+        assert_eq!(s.apply_command(&p(Param::ConfirmThreshold, 0.3)), Applied::Done);
+        assert_eq!((s.cfg.confirm, s.thresholds.confirm), (0.3, 0.3));
+        assert!(matches!(s.apply_command(&p(Param::ConfirmThreshold, 1.5)), Applied::Refused(_)));
+        assert_eq!(s.thresholds.confirm, 0.3);
+        assert!(matches!(s.apply_command(&p(Param::AltitudeAgl, 40.0)), Applied::Refused(_)));
+        assert_eq!(s.apply_command(&C::SetMode { mode: SearchMode::Bayesian }), Applied::Done);
+        assert_eq!(s.planner.mode, Mode::Bayesian);
+        assert_eq!(s.apply_command(&C::Pause), Applied::Pause);
+        assert!(s.next_task([0.0, 0.0]).is_some());
+        assert_eq!(s.apply_command(&C::ReturnHome), Applied::ReturnHome);
+        assert_eq!(s.next_task([0.0, 0.0]), None);
+        assert_eq!(s.stop, Some(StopReason::Operator));
     }
 }

@@ -2,10 +2,16 @@
 //! ([`proto::link::Sender`]) decides what goes when; this moves the bytes and feeds the ground's
 //! acknowledgements back. Iridium SBD goes through the modem's serial AT interface on the
 //! drone and arrives at the ground via the RockBLOCK webhook (see `ground::link`).
+//!
+//! The uplink comes back the same way: the ground's acknowledgements, and the operator's
+//! priors and commands, which the drone commits (exactly once, commands in order, the newest
+//! priors revision only) and acknowledges in turn; [`UdpTransport::take_orders`] hands them to
+//! the mission loop.
 
+use crate::uplink::Order;
 use anyhow::{Context, Result};
-use proto::link::{Sender, Store};
-use proto::wire::{Message, MissionKey, Opener};
+use proto::link::{Inbox, Received, Sender, Store};
+use proto::wire::{Message, MissionKey, Opener, PriorsAssembler};
 use proto::{Direction, DroneId};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -15,7 +21,9 @@ use std::net::{SocketAddr, UdpSocket};
 #[derive(Debug)]
 pub struct UdpTransport {
     sock: UdpSocket,
-    opener: Opener,
+    inbox: Inbox,
+    priors: PriorsAssembler,
+    orders: Vec<Order>,
     pub drop_out: f64,
     pub drop_in: f64,
     rng: StdRng,
@@ -30,7 +38,9 @@ impl UdpTransport {
         sock.set_nonblocking(true)?;
         Ok(UdpTransport {
             sock,
-            opener: Opener::new(key, Direction::Uplink),
+            inbox: Inbox::new(Opener::new(key, Direction::Uplink)),
+            priors: PriorsAssembler::new(),
+            orders: Vec::new(),
             drop_out: 0.0,
             drop_in: 0.0,
             rng: StdRng::seed_from_u64(0x11d),
@@ -48,7 +58,7 @@ impl UdpTransport {
     /// at `now_s`, and applies what came back meanwhile; returns how many messages were settled.
     /// Acks are read first, so nothing acknowledged since the last call is sent again.
     pub fn pump(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
-        let mut settled = self.read_acks(drone, sender, store)?;
+        let mut settled = self.read_acks(drone, sender, store, now_s)?;
         while let Some(pkt) = sender.poll_transmit(now_s) {
             self.sent += 1;
             if self.rng.random_bool(self.drop_out.clamp(0.0, 1.0)) {
@@ -59,11 +69,30 @@ impl UdpTransport {
                 tracing::debug!("udp send: {e}");
             }
         }
-        settled += self.read_acks(drone, sender, store)?;
+        settled += self.read_acks(drone, sender, store, now_s)?;
+        // Acknowledge the operator's orders (acks are not stored: a lost one is sent again
+        // when the ground retransmits).
+        for (_, a) in self.inbox.poll_acks(now_s) {
+            let pkt = sender.seal_unreliable(&Message::Ack(a))?;
+            self.sent += 1;
+            if !self.rng.random_bool(self.drop_out.clamp(0.0, 1.0)) {
+                let _ = self.sock.send(&pkt);
+            }
+        }
         Ok(settled)
     }
 
-    fn read_acks(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store) -> Result<usize> {
+    /// Priors and commands from the operator that arrived since the last call, in order.
+    pub fn take_orders(&mut self) -> Vec<Order> {
+        std::mem::take(&mut self.orders)
+    }
+
+    /// Uplink packets taken (authentic and new), duplicates, and rejections.
+    pub fn uplink_counts(&self) -> (u64, u64, u64) {
+        (self.inbox.accepted, self.inbox.duplicates, self.inbox.rejected().total())
+    }
+
+    fn read_acks(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
         let mut settled = 0;
         let mut buf = [0u8; 2048];
         loop {
@@ -72,12 +101,30 @@ impl UdpTransport {
                     if self.rng.random_bool(self.drop_in.clamp(0.0, 1.0)) {
                         continue;
                     }
-                    if let Ok(o) = self.opener.open(&buf[..n])
-                        && o.header.drone == drone
-                        && let Message::Ack(a) = &o.message
-                    {
-                        self.acks += 1;
-                        settled += sender.on_ack(a, store)?;
+                    let Received::New(o) = self.inbox.receive(&buf[..n], now_s) else { continue };
+                    if o.header.drone != drone {
+                        continue;
+                    }
+                    let seq = o.header.seq;
+                    match &o.message {
+                        Message::Ack(a) => {
+                            self.acks += 1;
+                            settled += sender.on_ack(a, store)?;
+                            self.inbox.commit_quiet(drone, seq);
+                        }
+                        Message::Priors(c) => {
+                            match self.priors.add(c) {
+                                Ok(Some(p)) => self.orders.push(Order::Priors(p)),
+                                Ok(None) => {}
+                                Err(e) => tracing::warn!("uplinked priors: {e}"),
+                            }
+                            self.inbox.commit(drone, seq, now_s);
+                        }
+                        Message::Command(c) => {
+                            self.orders.push(Order::Command(*c));
+                            self.inbox.commit(drone, seq, now_s);
+                        }
+                        other => tracing::warn!("unexpected {:?} on the uplink", other.kind()),
                     }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,

@@ -2,11 +2,17 @@
 //!
 //! - [`inspect`]: opens packets from the link with the mission key and reports what they hold
 //!   or why they were rejected.
-//! - [`store`]: the SQLite database (packets, detections, evidence, status, counters).
-//! - [`link`]: the ground's end of the link (inbox, commit-then-ack, uplink sealing, RockBLOCK).
-//! - [`server`]: the axum server with the link transports and the first REST routes.
+//! - [`store`]: the SQLite database (missions, priors, packets, detections, evidence, status,
+//!   uplink outbox, users, sessions, share links).
+//! - [`link`]: the ground's end of the link (inbox, commit-then-ack, uplink sender, RockBLOCK).
+//! - [`server`]: the axum server: link transports, logins, access; [`api`]: the REST routes
+//!   of missions, priors, detections, commands, share links and live events.
+//! - [`export`]: GeoJSON, KML and GPX of a mission; [`tiles`]: offline hillshade map tiles.
 
+pub mod api;
+pub mod export;
 pub mod inspect;
 pub mod link;
 pub mod server;
 pub mod store;
+pub mod tiles;

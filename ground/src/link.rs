@@ -2,16 +2,68 @@
 //! into the [`Store`]; acknowledgements (sealed for the uplink) are produced only after the
 //! packet's transaction committed. Transports: UDP datagrams, and Iridium SBD through the
 //! RockBLOCK web services (delivery webhook in, mobile-terminated HTTP API out).
+//!
+//! The uplink (operator priors and commands) goes through one [`proto::link::Sender`] per drone
+//! whose unacknowledged messages live in the database (`uplink_outbox`), so a restarted ground
+//! resends them; acknowledgements to the drone are sealed by the same sender, unstored. Uplink
+//! sequence numbers are reserved in blocks in the database before use, so none is ever reused.
 
 use crate::store::{Committed, Store, StoreError};
-use proto::link::{Inbox, Received};
-use proto::wire::{Message, MissionKey, Opener, Sealer};
+use proto::link::{Inbox, LinkConfig, Received, Sender, Stored};
+use proto::wire::{Kind, Message, MissionKey, Opener, Sealer};
 use proto::{Direction, DroneId};
 use serde::Serialize;
 use std::collections::HashMap;
 
 /// Uplink sequence numbers reserved in the database at a time.
-const UPLINK_BLOCK: u32 = 64;
+const UPLINK_BLOCK: u32 = 256;
+
+/// Where an uplink message (or a set of them, a priors revision) stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UplinkState {
+    /// Never meant for the drone (the default priors).
+    Local,
+    Queued,
+    /// Transmitted at least once, not yet acknowledged.
+    Sent,
+    Acknowledged,
+    /// Replaced by a newer revision before the drone acknowledged it.
+    Superseded,
+}
+
+/// A drone's uplink sender and the end of its reserved sequence block.
+#[derive(Debug)]
+struct Uplink {
+    sender: Sender,
+    limit: u32,
+}
+
+/// The uplink sender's persistence: the `uplink_outbox` table.
+struct SqlUplink<'a> {
+    store: &'a Store,
+    drone: DroneId,
+}
+
+impl proto::link::Store for SqlUplink<'_> {
+    fn put(&mut self, m: &Stored) -> Result<(), String> {
+        self.store.uplink_put(self.drone, m).map_err(|e| e.to_string())
+    }
+    fn remove(&mut self, seq: u32) -> Result<(), String> {
+        self.store.uplink_remove(self.drone, seq).map_err(|e| e.to_string())
+    }
+}
+
+/// What one received datagram did.
+#[derive(Debug, Default)]
+pub struct Outcome {
+    /// Sealed packets due to drones now.
+    pub out: Vec<(DroneId, Vec<u8>)>,
+    /// The message just committed (new, authentic), for live events.
+    pub committed: Option<(DroneId, Message)>,
+    /// Uplink messages the drone's acknowledgement settled.
+    pub settled: usize,
+}
 
 /// Link statistics, as `/api/link` serves them.
 #[derive(Debug, Clone, Serialize, Default)]
@@ -24,6 +76,9 @@ pub struct LinkStats {
     pub last_contact_s: HashMap<u16, f64>,
     pub packets: Vec<(String, u64)>,
     pub evidence_bundles: u64,
+    /// Uplink messages waiting for each drone's acknowledgement.
+    pub uplink_pending: HashMap<u16, usize>,
+    pub uplink_retransmissions: u64,
 }
 
 /// Inbox, store and uplink sealers of one mission.
@@ -32,14 +87,17 @@ pub struct LinkState {
     pub store: Store,
     inbox: Inbox,
     key: MissionKey,
-    uplink: HashMap<DroneId, (Sealer, u32)>,
+    uplink_cfg: LinkConfig,
+    uplink: HashMap<DroneId, Uplink>,
     last_contact: HashMap<DroneId, f64>,
     acks_sent: u64,
 }
 
 impl LinkState {
-    /// Opens the inbox over `store`, restoring what it committed before.
-    pub fn new(key: MissionKey, store: Store) -> Result<LinkState, StoreError> {
+    /// Opens the inbox over `store`, restoring what it committed before and the uplink
+    /// messages still unacknowledged. `uplink_cfg` paces the uplink (its MTU at most
+    /// [`proto::wire::UPLINK_MAX`]).
+    pub fn new(key: MissionKey, store: Store, uplink_cfg: LinkConfig) -> Result<LinkState, StoreError> {
         let mut inbox = Inbox::new(Opener::new(&key, Direction::Downlink));
         let mut by_drone: HashMap<DroneId, Vec<u32>> = HashMap::new();
         for (d, s) in store.committed()? {
@@ -48,31 +106,98 @@ impl LinkState {
         for (d, seqs) in by_drone {
             inbox.restore(d, seqs);
         }
-        Ok(LinkState { store, inbox, key, uplink: HashMap::new(), last_contact: HashMap::new(), acks_sent: 0 })
+        let mut st = LinkState {
+            store,
+            inbox,
+            key,
+            uplink_cfg,
+            uplink: HashMap::new(),
+            last_contact: HashMap::new(),
+            acks_sent: 0,
+        };
+        let mut pending: HashMap<DroneId, Vec<Stored>> = HashMap::new();
+        for (d, m) in st.store.uplink_pending()? {
+            pending.entry(d).or_default().push(m);
+        }
+        for (d, stored) in pending {
+            let first = st.store.reserve_uplink(d, UPLINK_BLOCK)?;
+            let sealer = Sealer::new(&st.key, d, Direction::Uplink, first);
+            let sender = Sender::restore(sealer, st.uplink_cfg.clone(), stored);
+            st.uplink.insert(d, Uplink { sender, limit: first + UPLINK_BLOCK });
+        }
+        Ok(st)
+    }
+
+    /// The drone's uplink sender, with sequence numbers reserved for its next message.
+    fn uplink_mut(&mut self, drone: DroneId) -> Result<&mut Uplink, StoreError> {
+        if !self.uplink.contains_key(&drone) {
+            let first = self.store.reserve_uplink(drone, UPLINK_BLOCK)?;
+            let sealer = Sealer::new(&self.key, drone, Direction::Uplink, first);
+            let sender = Sender::new(sealer, self.uplink_cfg.clone());
+            self.uplink.insert(drone, Uplink { sender, limit: first + UPLINK_BLOCK });
+        }
+        let u = self.uplink.get_mut(&drone).expect("inserted above");
+        if u.sender.next_seq() >= u.limit {
+            // The sealer counts on contiguously: the next block starts where this one ends.
+            let first = self.store.reserve_uplink(drone, UPLINK_BLOCK)?;
+            u.limit = first.max(u.sender.next_seq()) + UPLINK_BLOCK;
+        }
+        Ok(u)
     }
 
     fn seal_uplink(&mut self, drone: DroneId, msg: &Message) -> Result<Vec<u8>, StoreError> {
-        let needs = match self.uplink.get(&drone) {
-            Some((s, limit)) => s.next_seq() >= *limit,
-            None => true,
-        };
-        if needs {
-            let first = self.store.reserve_uplink(drone, UPLINK_BLOCK)?;
-            self.uplink.insert(drone, (Sealer::new(&self.key, drone, Direction::Uplink, first), first + UPLINK_BLOCK));
-        }
-        let (s, _) = self.uplink.get_mut(&drone).expect("inserted above");
-        let sealed = s.seal(msg).map_err(|e| StoreError::Seal(e.to_string()))?;
+        let u = self.uplink_mut(drone)?;
+        let bytes = u.sender.seal_unreliable(msg).map_err(|e| StoreError::Seal(e.to_string()))?;
         self.acks_sent += 1;
-        Ok(sealed.bytes)
+        Ok(bytes)
     }
 
-    /// Takes one datagram; returns acknowledgements due now (drone, sealed packet).
+    /// Queues a message for the drone (stored until it acknowledges); returns its sequence.
+    pub fn queue(&mut self, drone: DroneId, msg: &Message) -> Result<u32, StoreError> {
+        self.uplink_mut(drone)?;
+        let u = self.uplink.get_mut(&drone).expect("created above");
+        let mut db = SqlUplink { store: &self.store, drone };
+        u.sender.push(msg, &mut db).map_err(|e| StoreError::Seal(e.to_string()))
+    }
+
+    /// Drops the drone's unacknowledged uplink messages of `kind` (older priors).
+    pub fn drop_uplink(&mut self, drone: DroneId, kind: Kind) -> Result<usize, StoreError> {
+        let Some(u) = self.uplink.get_mut(&drone) else { return Ok(0) };
+        let mut db = SqlUplink { store: &self.store, drone };
+        u.sender.drop_pending(kind, &mut db).map_err(|e| StoreError::Seal(e.to_string()))
+    }
+
+    /// Where a set of uplink messages stands (all acknowledged, some not yet sent, ...).
+    pub fn uplink_state(&self, drone: DroneId, seqs: &[u32]) -> UplinkState {
+        if seqs.is_empty() {
+            return UplinkState::Local;
+        }
+        let Some(u) = self.uplink.get(&drone) else { return UplinkState::Acknowledged };
+        let sends: Vec<u32> = seqs.iter().filter_map(|s| u.sender.sends(*s)).collect();
+        if sends.is_empty() {
+            UplinkState::Acknowledged
+        } else if sends.contains(&0) {
+            UplinkState::Queued
+        } else {
+            UplinkState::Sent
+        }
+    }
+
+    /// Uplink messages waiting for the drone's acknowledgement.
+    pub fn uplink_pending(&self, drone: DroneId) -> usize {
+        self.uplink.get(&drone).map_or(0, |u| u.sender.pending())
+    }
+
+    /// Takes one datagram; returns what is due to drones now and what was committed.
+    /// `reachable` says which drones the caller has a route to.
     pub fn receive(
         &mut self,
         bytes: &[u8],
         transport: &str,
         now_s: f64,
-    ) -> Result<Vec<(DroneId, Vec<u8>)>, StoreError> {
+        reachable: &dyn Fn(DroneId) -> bool,
+    ) -> Result<Outcome, StoreError> {
+        let mut outcome = Outcome::default();
         match self.inbox.receive(bytes, now_s) {
             Received::New(o) => {
                 let (drone, seq) = (o.header.drone, o.header.seq);
@@ -81,7 +206,17 @@ impl LinkState {
                 if c == Committed::Duplicate {
                     tracing::debug!("packet {drone:?}/{seq} was already in the database");
                 }
-                self.inbox.commit(drone, seq, now_s);
+                if let Message::Ack(a) = &o.message {
+                    // An ack needs no ack of its own (that would never end).
+                    self.inbox.commit_quiet(drone, seq);
+                    if let Some(u) = self.uplink.get_mut(&drone) {
+                        let mut db = SqlUplink { store: &self.store, drone };
+                        outcome.settled = u.sender.on_ack(a, &mut db).map_err(|e| StoreError::Seal(e.to_string()))?;
+                    }
+                } else {
+                    self.inbox.commit(drone, seq, now_s);
+                }
+                outcome.committed = Some((drone, o.message));
             }
             Received::Duplicate { drone, .. } => {
                 self.last_contact.insert(drone, now_s);
@@ -91,15 +226,29 @@ impl LinkState {
                 self.store.count(&format!("rejected/{}", reject_name(&e)), 1)?;
             }
         }
-        self.poll(now_s)
+        outcome.out = self.poll(now_s, reachable)?;
+        Ok(outcome)
     }
 
-    /// Acknowledgements that fell due.
-    pub fn poll(&mut self, now_s: f64) -> Result<Vec<(DroneId, Vec<u8>)>, StoreError> {
+    /// Acknowledgements that fell due, then uplink messages the budget allows, for drones the
+    /// caller can reach (an unreachable drone's messages wait, unsent, for its first packet).
+    pub fn poll(
+        &mut self,
+        now_s: f64,
+        reachable: &dyn Fn(DroneId) -> bool,
+    ) -> Result<Vec<(DroneId, Vec<u8>)>, StoreError> {
         let acks = self.inbox.poll_acks(now_s);
         let mut out = Vec::new();
         for (d, a) in acks {
             out.push((d, self.seal_uplink(d, &Message::Ack(a))?));
+        }
+        for (d, u) in &mut self.uplink {
+            if !reachable(*d) {
+                continue;
+            }
+            while let Some(pkt) = u.sender.poll_transmit(now_s) {
+                out.push((*d, pkt));
+            }
         }
         Ok(out)
     }
@@ -117,6 +266,8 @@ impl LinkState {
             last_contact_s: self.last_contact.iter().map(|(d, t)| (d.0, now_s - t)).collect(),
             packets: self.store.packet_counts()?,
             evidence_bundles: self.store.evidence_count()?,
+            uplink_pending: self.uplink.iter().map(|(d, u)| (d.0, u.sender.pending())).collect(),
+            uplink_retransmissions: self.uplink.values().map(|u| u.sender.stats.retransmissions).sum(),
         })
     }
 }

@@ -38,6 +38,62 @@ enum UserCommand {
 }
 
 #[derive(Subcommand)]
+enum MissionCommand {
+    /// Create a mission: a grid of square cells over the mission frame at --origin.
+    Add {
+        #[arg(long)]
+        db: std::path::PathBuf,
+        #[arg(long)]
+        name: String,
+        /// Mission origin: LAT,LON,ALT (degrees, degrees, metres above the ellipsoid).
+        #[arg(long, value_parser = parse_origin)]
+        origin: proto::Wgs84,
+        /// Grid size, ROWSxCOLS.
+        #[arg(long, value_parser = parse_grid)]
+        grid: (u16, u16),
+        /// Cell edge, metres.
+        #[arg(long, default_value_t = 30.0)]
+        cell_size: f64,
+        /// Centre the grid on the origin (otherwise the origin is its south-west corner).
+        #[arg(long)]
+        centred: bool,
+        /// The drone that flies it (its id on the link).
+        #[arg(long, default_value_t = 1)]
+        drone: u16,
+        #[arg(long, value_enum, default_value_t = Mode::Adaptive)]
+        mode: Mode,
+    },
+    /// List missions as JSON lines.
+    List {
+        #[arg(long)]
+        db: std::path::PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Mode {
+    Predefined,
+    Adaptive,
+    Bayesian,
+}
+
+fn parse_origin(s: &str) -> Result<proto::Wgs84, String> {
+    let v: Vec<f64> =
+        s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let w = match v[..] {
+        [lat, lon] => proto::Wgs84::new(lat, lon, 0.0),
+        [lat, lon, alt] => proto::Wgs84::new(lat, lon, alt),
+        _ => return Err("expected LAT,LON[,ALT]".into()),
+    };
+    if w.is_valid() { Ok(w) } else { Err("latitude must be -90..90 and longitude -180..180".into()) }
+}
+
+fn parse_grid(s: &str) -> Result<(u16, u16), String> {
+    let (r, c) = s.split_once(['x', 'X']).ok_or("expected ROWSxCOLS, e.g. 8x8")?;
+    Ok((r.trim().parse().map_err(|e| format!("rows: {e}"))?, c.trim().parse().map_err(|e| format!("cols: {e}"))?))
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Open hex packets (one per line, from --input or stdin) with the mission key and print one
     /// JSON line each: the decoded message, or why it was rejected; a summary goes to stderr.
@@ -53,7 +109,8 @@ enum Command {
         input: Option<std::path::PathBuf>,
     },
     /// Run the ground server: the link (UDP, RockBLOCK webhook at /link/rockblock), the store,
-    /// and the REST routes (/healthz, /api/link, /api/detections). Stops on Ctrl-C.
+    /// the REST API (documented at /api/openapi.json), live events, share links and offline
+    /// map tiles. Stops on Ctrl-C.
     Serve {
         /// The SQLite database (created, migrated).
         #[arg(long)]
@@ -75,6 +132,15 @@ enum Command {
         rockblock_user: String,
         #[arg(long, env = "AOS_ROCKBLOCK_PASSWORD", hide_env_values = true, default_value = "")]
         rockblock_password: String,
+        /// Terrain for the map's hillshade tiles: a mission-frame GeoTIFF (as `aos-agent`
+        /// writes them), in the frame of the newest open mission.
+        #[arg(long)]
+        dem: Option<std::path::PathBuf>,
+    },
+    /// Manage missions (also possible through the API as an operator).
+    Mission {
+        #[command(subcommand)]
+        command: MissionCommand,
     },
     /// Manage users (`user add` creates the first operator; there is no default password).
     User {
@@ -109,7 +175,31 @@ fn main() -> std::process::ExitCode {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password } => {
+        Command::Mission {
+            command: MissionCommand::Add { db, name, origin, grid, cell_size, centred, drone, mode },
+        } => {
+            let (rows, cols) = grid;
+            let (w, h) = (f64::from(cols) * cell_size, f64::from(rows) * cell_size);
+            let (e0, n0) = if centred { (-w / 2.0, -h / 2.0) } else { (0.0, 0.0) };
+            let spec =
+                proto::GridSpec::new(e0, n0, cell_size, rows, cols).map_err(|e| anyhow::anyhow!("--grid: {e}"))?;
+            let mode = match mode {
+                Mode::Predefined => proto::SearchMode::Predefined,
+                Mode::Adaptive => proto::SearchMode::Adaptive,
+                Mode::Bayesian => proto::SearchMode::Bayesian,
+            };
+            let store = ground::store::Store::open(&db)?;
+            let m = store.create_mission(&name, drone, origin, spec, mode)?;
+            println!("{}", serde_json::to_string(&m)?);
+        }
+        Command::Mission { command: MissionCommand::List { db } } => {
+            anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            let store = ground::store::Store::open(&db)?;
+            for m in store.missions()? {
+                println!("{}", serde_json::to_string(&m)?);
+            }
+        }
+        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password, dem } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             let rockblock_mt = rockblock_mt.map(|endpoint| ground::link::RockBlockMt {
                 endpoint,
@@ -118,8 +208,14 @@ fn run(cli: Cli) -> Result<()> {
             });
             let rt = tokio::runtime::Runtime::new()?;
             rt.block_on(async {
-                let server =
-                    ground::server::start(ground::server::ServerConfig { db, listen, udp, key, rockblock_mt }).await?;
+                let mut cfg = ground::server::ServerConfig::new(db, listen, key);
+                (cfg.udp, cfg.rockblock_mt) = (udp, rockblock_mt);
+                if let Some(p) = &dem {
+                    let t = agent::dem::Dem::from_geotiff(p, (0.0, 0.0))
+                        .with_context(|| format!("--dem {}", p.display()))?;
+                    cfg.terrain = Some(std::sync::Arc::new(t));
+                }
+                let server = ground::server::start(cfg).await?;
                 println!("aos-ground on http://{}", server.http);
                 if let Some(u) = server.udp {
                     println!("link on udp {u}");

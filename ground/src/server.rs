@@ -1,9 +1,13 @@
-//! The ground server (axum + tokio): link transports in (UDP, RockBLOCK webhook), acks out over
-//! the route each drone last used (UDP reply, RockBLOCK mobile-terminated API), and the first
-//! REST routes: `/healthz`, `/api/login` (argon2 passwords, `HttpOnly; SameSite=Strict` session
-//! cookie, 5 failures per name per minute), `/api/me`, `/api/link` (statistics) and
-//! `/api/detections`, which need a session. The link routes need none: packets carry their own
-//! authentication (the mission key).
+//! The ground server (axum + tokio): link transports in (UDP, RockBLOCK webhook), acks and the
+//! operator's uplink out over the route each drone last used (UDP reply, RockBLOCK
+//! mobile-terminated API), logins, and the REST API of [`crate::api`] (routes listed in
+//! [`ROUTES`] and documented in `openapi.json`, served at `/api/openapi.json`).
+//!
+//! Access: a session (`/api/login`: argon2 passwords, `HttpOnly; SameSite=Strict` cookie, 5
+//! failures per name per minute) as an operator (everything) or a team member (read), or a
+//! share link (`/s/{token}`: read-only, one mission, until it expires, is revoked, or the
+//! mission closes). The link routes need none: packets carry their own authentication (the
+//! mission key).
 
 use crate::link::{LinkState, RockBlockDelivery, RockBlockMt};
 use crate::store::{Role, Store};
@@ -15,6 +19,7 @@ use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Json, Response};
 use axum::routing::{get, post};
 use proto::DroneId;
+use proto::link::LinkConfig;
 use proto::wire::MissionKey;
 use std::collections::HashMap;
 use std::net::SocketAddr;
@@ -32,6 +37,67 @@ pub struct ServerConfig {
     pub key: MissionKey,
     /// Where mobile-terminated messages go (acks over Iridium).
     pub rockblock_mt: Option<RockBlockMt>,
+    /// Pacing of the uplink (priors, commands).
+    pub uplink: LinkConfig,
+    /// The terrain for `/tiles` hillshading (in the frame of the newest open mission).
+    pub terrain: Option<Arc<agent::dem::Dem>>,
+}
+
+impl ServerConfig {
+    pub fn new(db: PathBuf, listen: SocketAddr, key: MissionKey) -> ServerConfig {
+        ServerConfig {
+            db,
+            listen,
+            udp: None,
+            key,
+            rockblock_mt: None,
+            uplink: LinkConfig { mtu: proto::wire::UPLINK_MAX, ..LinkConfig::lte() },
+            terrain: None,
+        }
+    }
+}
+
+/// Every route the server answers (method, path), as documented in `openapi.json`.
+pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/healthz"),
+    ("get", "/api/openapi.json"),
+    ("post", "/api/login"),
+    ("post", "/api/logout"),
+    ("get", "/api/me"),
+    ("get", "/api/link"),
+    ("get", "/api/events"),
+    ("get", "/api/missions"),
+    ("post", "/api/missions"),
+    ("get", "/api/missions/{id}"),
+    ("post", "/api/missions/{id}/close"),
+    ("get", "/api/missions/{id}/priors"),
+    ("put", "/api/missions/{id}/priors"),
+    ("get", "/api/missions/{id}/detections"),
+    ("get", "/api/missions/{id}/detections/{drone}/{detection}"),
+    ("get", "/api/missions/{id}/detections/{drone}/{detection}/thumbnail.png"),
+    ("get", "/api/missions/{id}/detections/{drone}/{detection}/waypoint.gpx"),
+    ("get", "/api/missions/{id}/track"),
+    ("get", "/api/missions/{id}/commands"),
+    ("post", "/api/missions/{id}/commands"),
+    ("get", "/api/missions/{id}/share"),
+    ("post", "/api/missions/{id}/share"),
+    ("delete", "/api/missions/{id}/share/{share}"),
+    ("get", "/api/missions/{id}/export.geojson"),
+    ("get", "/api/missions/{id}/export.kml"),
+    ("get", "/api/missions/{id}/export.gpx"),
+    ("get", "/tiles/{z}/{x}/{y}.png"),
+    ("get", "/s/{token}"),
+    ("post", "/link/rockblock"),
+];
+
+/// Something that changed, pushed to browsers over `/api/events`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Event {
+    /// The mission it belongs to (`None`: the server, e.g. link statistics).
+    pub mission: Option<i64>,
+    /// `detection`, `status`, `priors`, `command`, `link`, `mission`.
+    pub kind: &'static str,
+    pub data: serde_json::Value,
 }
 
 #[derive(Debug, Clone)]
@@ -40,25 +106,44 @@ enum Route {
     RockBlock(String),
 }
 
-struct AppState {
-    link: Mutex<LinkState>,
-    t0: Instant,
+pub(crate) struct AppState {
+    pub(crate) link: Mutex<LinkState>,
     routes: Mutex<HashMap<DroneId, Route>>,
     udp: Option<Arc<tokio::net::UdpSocket>>,
     mt: Option<RockBlockMt>,
     /// Failed logins per name in the last minute (rate limit).
     failures: Mutex<HashMap<String, Vec<Instant>>>,
+    pub(crate) events: tokio::sync::broadcast::Sender<Event>,
+    pub(crate) tiles: Option<crate::tiles::Tiles>,
+    /// Set when the server stops, so endless responses (live events) end and shutdown is quick.
+    pub(crate) stopping: tokio::sync::watch::Sender<bool>,
 }
 
 /// Sessions last a day.
 const SESSION_TTL_S: f64 = 86_400.0;
 const COOKIE: &str = "aos_session";
+pub(crate) const SHARE_COOKIE: &str = "aos_share";
 /// Failed logins per name per minute before the server answers 429.
 const MAX_FAILURES: usize = 5;
 
+/// Seconds since the Unix epoch: the link's clock and every stored time (restarts keep it).
+pub(crate) fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
 impl AppState {
-    fn now(&self) -> f64 {
-        self.t0.elapsed().as_secs_f64()
+    pub(crate) fn now(&self) -> f64 {
+        unix_now()
+    }
+
+    pub(crate) fn publish(&self, mission: Option<i64>, kind: &'static str, data: serde_json::Value) {
+        // No subscriber is not an error: nobody is looking.
+        let _ = self.events.send(Event { mission, kind, data });
+    }
+
+    pub(crate) fn reachable(&self) -> impl Fn(DroneId) -> bool + use<> {
+        let known: Vec<DroneId> = self.routes.lock().expect("routes").keys().copied().collect();
+        move |d| known.contains(&d)
     }
 
     /// Sends acknowledgements over each drone's last route.
@@ -96,19 +181,32 @@ impl AppState {
 
     fn receive(self: &Arc<Self>, bytes: &[u8], transport: &str, route: Route) -> Result<(), String> {
         let now = self.now();
-        let acks = {
+        // The route is learnt from authentic packets only (the header's drone is
+        // authenticated): a forger cannot redirect acks.
+        let reach = self.reachable();
+        let sender = proto::wire::Header::parse(bytes).ok().map(|h| h.drone);
+        let reach = move |d: DroneId| reach(d) || Some(d) == sender;
+        let (outcome, events) = {
             let mut link = self.link.lock().expect("link");
-            let r = link.receive(bytes, transport, now).map_err(|e| e.to_string())?;
-            // The route is learnt from authentic packets only (the header's drone is
-            // authenticated): a forger cannot redirect acks.
+            let o = link.receive(bytes, transport, now, &reach).map_err(|e| e.to_string())?;
             if let Ok(h) = proto::wire::Header::parse(bytes)
                 && link.is_committed(h.drone, h.seq)
             {
                 self.routes.lock().expect("routes").insert(h.drone, route);
             }
-            r
+            let events = match &o.committed {
+                Some((drone, m)) => crate::api::events_for(&link, *drone, m, o.settled).unwrap_or_else(|e| {
+                    tracing::warn!("events: {e}");
+                    Vec::new()
+                }),
+                None => Vec::new(),
+            };
+            (o, events)
         };
-        self.dispatch(acks);
+        for e in events {
+            let _ = self.events.send(e);
+        }
+        self.dispatch(outcome.out);
         Ok(())
     }
 }
@@ -147,7 +245,8 @@ impl Drop for Server {
 /// Starts the server (binding the ports given; port 0 picks one).
 pub async fn start(cfg: ServerConfig) -> Result<Server> {
     let store = Store::open(&cfg.db).with_context(|| format!("cannot open the database {}", cfg.db.display()))?;
-    let link = LinkState::new(cfg.key.clone(), store)?;
+    let tiles = cfg.terrain.clone().map(crate::tiles::Tiles::new);
+    let link = LinkState::new(cfg.key.clone(), store, cfg.uplink.clone())?;
     let udp = match cfg.udp {
         Some(a) => {
             Some(Arc::new(tokio::net::UdpSocket::bind(a).await.with_context(|| format!("cannot bind UDP {a}"))?))
@@ -160,19 +259,22 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
     };
     let state = Arc::new(AppState {
         link: Mutex::new(link),
-        t0: Instant::now(),
         routes: Mutex::new(HashMap::new()),
         udp: udp.clone(),
         mt: cfg.rockblock_mt.clone(),
         failures: Mutex::new(HashMap::new()),
+        events: tokio::sync::broadcast::channel(1024).0,
+        tiles,
+        stopping: tokio::sync::watch::channel(false).0,
     });
     let app = Router::new()
         .route("/healthz", get(|| async { "ok" }))
         .route("/api/login", post(login))
+        .route("/api/logout", post(logout))
         .route("/api/me", get(me))
         .route("/api/link", get(link_stats))
-        .route("/api/detections", get(detections))
         .route("/link/rockblock", post(rockblock))
+        .merge(crate::api::routes())
         .with_state(state.clone());
     let listener =
         tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;
@@ -205,22 +307,34 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
             let (st, mut rx) = (state.clone(), stop_all.subscribe());
             stops.push(tokio::spawn(async move {
                 let mut tick = tokio::time::interval(std::time::Duration::from_millis(200));
+                let mut n = 0u64;
                 loop {
                     tokio::select! {
                         _ = rx.recv() => break,
                         _ = tick.tick() => {
-                            let acks = st.link.lock().expect("link").poll(st.now());
-                            match acks {
+                            let reach = st.reachable();
+                            let out = st.link.lock().expect("link").poll(st.now(), &reach);
+                            match out {
                                 Ok(a) => st.dispatch(a),
                                 Err(e) => tracing::error!("link: {e}"),
+                            }
+                            n += 1;
+                            // Link state for the browsers every 2 s while anyone listens.
+                            if n.is_multiple_of(10) && st.events.receiver_count() > 0 {
+                                match st.link.lock().expect("link").stats(st.now()) {
+                                    Ok(s) => st.publish(None, "link", serde_json::to_value(s).unwrap_or_default()),
+                                    Err(e) => tracing::warn!("link stats: {e}"),
+                                }
                             }
                         }
                     }
                 }
             }));
         }
+        let st = state.clone();
         let serve = axum::serve(listener, app).with_graceful_shutdown(async move {
             let _ = stop_rx.await;
+            st.stopping.send_replace(true);
         });
         if let Err(e) = serve.await {
             tracing::error!("http server: {e}");
@@ -233,26 +347,73 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
     Ok(Server { http, udp: udp_addr, stop: Some(stop_tx), task: Some(task) })
 }
 
-fn internal(e: impl std::fmt::Display) -> Response {
+pub(crate) fn internal(e: impl std::fmt::Display) -> Response {
     (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response()
 }
 
-/// The session's user, from the `aos_session` cookie (the only cookie the server sets, so a
-/// split on `;` is all the parsing it needs).
-fn user(st: &AppState, headers: &HeaderMap) -> Result<(String, Role), Response> {
-    let token = headers
+/// Who is asking.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Access {
+    User {
+        name: String,
+        role: Role,
+    },
+    /// A share link: read-only, one mission.
+    Share {
+        mission: i64,
+    },
+}
+
+impl Access {
+    pub(crate) fn can_read(&self, mission: i64) -> bool {
+        match self {
+            Access::User { .. } => true,
+            Access::Share { mission: m } => *m == mission,
+        }
+    }
+}
+
+/// The value of cookie `name` (the server sets only its own two cookies, so a split on `;`
+/// is all the parsing it needs).
+fn cookie<'a>(headers: &'a HeaderMap, name: &str) -> Option<&'a str> {
+    headers
         .get_all(header::COOKIE)
         .iter()
         .filter_map(|v| v.to_str().ok())
         .flat_map(|v| v.split(';'))
-        .filter_map(|c| c.trim().strip_prefix("aos_session="))
-        .next();
-    let unauthorised = || (StatusCode::UNAUTHORIZED, "log in first (POST /api/login)").into_response();
-    let Some(token) = token else { return Err(unauthorised()) };
-    match st.link.lock().expect("link").store.session(token) {
-        Ok(Some(u)) => Ok(u),
-        Ok(None) => Err(unauthorised()),
-        Err(e) => Err(internal(e)),
+        .filter_map(|c| c.trim().strip_prefix(name)?.strip_prefix('='))
+        .next()
+}
+
+pub(crate) fn unauthorised() -> Response {
+    (StatusCode::UNAUTHORIZED, "log in first (POST /api/login) or open a share link").into_response()
+}
+
+/// The session's user or the share link, from the cookies.
+pub(crate) fn access(st: &AppState, headers: &HeaderMap) -> Result<Access, Response> {
+    let link = st.link.lock().expect("link");
+    if let Some(token) = cookie(headers, COOKIE) {
+        match link.store.session(token) {
+            Ok(Some((name, role))) => return Ok(Access::User { name, role }),
+            Ok(None) => {}
+            Err(e) => return Err(internal(e)),
+        }
+    }
+    if let Some(token) = cookie(headers, SHARE_COOKIE) {
+        match link.store.share(token) {
+            Ok(Some(mission)) => return Ok(Access::Share { mission }),
+            Ok(None) => {}
+            Err(e) => return Err(internal(e)),
+        }
+    }
+    Err(unauthorised())
+}
+
+/// An operator's name, for state-changing routes: 401 without a session, 403 for the team.
+pub(crate) fn operator(st: &AppState, headers: &HeaderMap) -> Result<String, Response> {
+    match access(st, headers)? {
+        Access::User { name, role: Role::Operator } => Ok(name),
+        _ => Err((StatusCode::FORBIDDEN, "only an operator may do this").into_response()),
     }
 }
 
@@ -298,29 +459,30 @@ async fn login(State(st): State<Arc<AppState>>, Json(l): Json<Login>) -> Respons
 }
 
 async fn me(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
-    match user(&st, &headers) {
-        Ok((name, role)) => Json(serde_json::json!({ "name": name, "role": role })).into_response(),
+    match access(&st, &headers) {
+        Ok(Access::User { name, role }) => Json(serde_json::json!({ "name": name, "role": role })).into_response(),
+        Ok(Access::Share { mission }) => Json(serde_json::json!({ "share": mission, "role": "team" })).into_response(),
         Err(r) => r,
     }
 }
 
+async fn logout(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
+    if let Some(token) = cookie(&headers, COOKIE)
+        && let Err(e) = st.link.lock().expect("link").store.end_session(token)
+    {
+        return internal(e);
+    }
+    let clear = format!("{COOKIE}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0");
+    ([(header::SET_COOKIE, clear)], StatusCode::NO_CONTENT).into_response()
+}
+
 async fn link_stats(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
-    if let Err(r) = user(&st, &headers) {
+    if let Err(r) = access(&st, &headers) {
         return r;
     }
     let now = st.now();
     match st.link.lock().expect("link").stats(now) {
         Ok(s) => Json(s).into_response(),
-        Err(e) => internal(e),
-    }
-}
-
-async fn detections(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
-    if let Err(r) = user(&st, &headers) {
-        return r;
-    }
-    match st.link.lock().expect("link").store.detections() {
-        Ok(d) => Json(d).into_response(),
         Err(e) => internal(e),
     }
 }

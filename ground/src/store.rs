@@ -87,7 +87,125 @@ CREATE TABLE sessions (
     expires_at REAL NOT NULL
 );
 "#,
+    r#"
+CREATE TABLE missions (
+    id INTEGER PRIMARY KEY,
+    name TEXT NOT NULL,
+    drone INTEGER NOT NULL,
+    origin_lat REAL NOT NULL, origin_lon REAL NOT NULL, origin_alt REAL NOT NULL,
+    grid TEXT NOT NULL,
+    mode TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    closed_at REAL
+);
+CREATE TABLE priors (
+    mission INTEGER NOT NULL REFERENCES missions (id),
+    revision INTEGER NOT NULL,
+    cell_values TEXT NOT NULL,
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    uplink_seqs TEXT NOT NULL,
+    superseded INTEGER NOT NULL DEFAULT 0,
+    PRIMARY KEY (mission, revision)
+);
+CREATE TABLE commands (
+    id INTEGER PRIMARY KEY,
+    mission INTEGER NOT NULL REFERENCES missions (id),
+    command TEXT NOT NULL,
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    seq INTEGER NOT NULL
+);
+CREATE TABLE uplink_outbox (
+    drone INTEGER NOT NULL, seq INTEGER NOT NULL, kind TEXT NOT NULL, bytes BLOB NOT NULL,
+    PRIMARY KEY (drone, seq)
+);
+CREATE TABLE share_links (
+    id INTEGER PRIMARY KEY,
+    token_hash BLOB NOT NULL UNIQUE,
+    mission INTEGER NOT NULL REFERENCES missions (id),
+    created_by TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    expires_at REAL NOT NULL,
+    revoked INTEGER NOT NULL DEFAULT 0
+);
+"#,
 ];
+
+/// A search mission: its area (grid over the mission frame at `origin`) and its drone.
+#[derive(Debug, Clone, Serialize, serde::Deserialize, PartialEq)]
+pub struct Mission {
+    pub id: i64,
+    pub name: String,
+    pub drone: u16,
+    pub origin: proto::Wgs84,
+    pub grid: proto::GridSpec,
+    pub mode: proto::SearchMode,
+    pub created_at: f64,
+    pub closed_at: Option<f64>,
+}
+
+/// A priors revision as stored, with the uplink sequence numbers of its chunks.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct PriorsRow {
+    pub revision: u32,
+    pub values: Vec<f32>,
+    pub author: String,
+    pub created_at: f64,
+    pub uplink_seqs: Vec<u32>,
+    pub superseded: bool,
+}
+
+/// An operator command as stored.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct CommandRow {
+    pub id: i64,
+    pub command: proto::MissionCommand,
+    pub author: String,
+    pub created_at: f64,
+    pub seq: u32,
+}
+
+/// A share link (the token itself is shown once, at creation).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ShareRow {
+    pub id: i64,
+    pub mission: i64,
+    pub created_by: String,
+    pub created_at: f64,
+    pub expires_at: f64,
+    pub revoked: bool,
+}
+
+/// One look at a detection.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SampleRow {
+    pub sample: u8,
+    pub verdict: String,
+    pub time_s: f64,
+    pub confidence: f64,
+    pub east: f64,
+    pub north: f64,
+    pub box_w: f64,
+    pub box_h: f64,
+    pub frames: u8,
+    pub thumbnail: bool,
+    pub evidence: bool,
+}
+
+/// A drone's status report, as the path and the map use it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StatusRow {
+    pub time_s: f64,
+    pub east: f64,
+    pub north: f64,
+    pub up: f64,
+    pub battery_pct: Option<u8>,
+    pub mode: String,
+    pub heading_deg: f64,
+    pub cell: Option<u16>,
+    pub distance_m: f64,
+}
 
 /// Who may do what: operators edit priors, send commands and manage users; team members read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -158,6 +276,9 @@ pub struct DetectionRow {
     pub confidence: f64,
     pub looks: usize,
     pub evidence: bool,
+    pub cell: Option<u16>,
+    pub first_time_s: f64,
+    pub last_time_s: f64,
 }
 
 #[derive(Debug)]
@@ -297,14 +418,16 @@ impl Store {
         Ok(Committed::New)
     }
 
-    pub fn detections(&self) -> Result<Vec<DetectionRow>, StoreError> {
+    /// Detections of one drone (or every drone: `None`), oldest first.
+    pub fn detections(&self, drone: Option<u16>) -> Result<Vec<DetectionRow>, StoreError> {
         let mut st = self.conn.prepare(
             "SELECT d.drone, d.detection, d.state, d.east, d.north, d.up, d.confidence,
                     (SELECT COUNT(*) FROM detection_samples s WHERE s.drone = d.drone AND s.detection = d.detection),
-                    EXISTS (SELECT 1 FROM evidence e WHERE e.drone = d.drone AND e.detection = d.detection)
-             FROM detections d ORDER BY d.first_time_s, d.drone, d.detection",
+                    EXISTS (SELECT 1 FROM evidence e WHERE e.drone = d.drone AND e.detection = d.detection),
+                    d.cell, d.first_time_s, d.last_time_s
+             FROM detections d WHERE ?1 IS NULL OR d.drone = ?1 ORDER BY d.first_time_s, d.drone, d.detection",
         )?;
-        let rows = st.query_map([], |r| {
+        let rows = st.query_map([drone], |r| {
             Ok(DetectionRow {
                 drone: r.get(0)?,
                 detection: r.get(1)?,
@@ -315,6 +438,9 @@ impl Store {
                 confidence: r.get(6)?,
                 looks: r.get::<_, i64>(7)? as usize,
                 evidence: r.get(8)?,
+                cell: r.get(9)?,
+                first_time_s: r.get(10)?,
+                last_time_s: r.get(11)?,
             })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)
@@ -418,6 +544,11 @@ impl Store {
         Ok(token)
     }
 
+    pub fn end_session(&self, token: &str) -> Result<(), StoreError> {
+        self.conn.execute("DELETE FROM sessions WHERE token_hash = ?1", [token_hash(token)])?;
+        Ok(())
+    }
+
     /// The user and role of a live session.
     pub fn session(&self, token: &str) -> Result<Option<(String, Role)>, StoreError> {
         let row: Option<(String, String)> = self
@@ -429,6 +560,350 @@ impl Store {
             )
             .optional()?;
         Ok(row.and_then(|(n, r)| Role::parse(&r).map(|r| (n, r))))
+    }
+
+    /// Creates a mission; its first priors revision is uniform (revision 1), queued for
+    /// nothing yet (the drone starts with its own, the operator sends a revision when ready).
+    pub fn create_mission(
+        &self,
+        name: &str,
+        drone: u16,
+        origin: proto::Wgs84,
+        grid: proto::GridSpec,
+        mode: proto::SearchMode,
+    ) -> Result<Mission, StoreError> {
+        if name.trim().is_empty() || name.len() > 200 {
+            return Err(StoreError::User("a mission name must be 1 to 200 characters".into()));
+        }
+        if !origin.is_valid() {
+            return Err(StoreError::User("the mission origin is not a valid WGS84 position".into()));
+        }
+        grid.validate().map_err(|e| StoreError::User(format!("grid: {e}")))?;
+        let now = unix_now();
+        let tx = self.conn.unchecked_transaction()?;
+        tx.execute(
+            "INSERT INTO missions (name, drone, origin_lat, origin_lon, origin_alt, grid, mode, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+            params![name, drone, origin.lat_deg, origin.lon_deg, origin.alt_m, serde_json::to_string(&grid)?, serde_json::to_value(mode)?.as_str().unwrap_or("adaptive"), now],
+        )?;
+        let id = tx.last_insert_rowid();
+        tx.execute(
+            "INSERT INTO priors VALUES (?1, 1, ?2, 'default', ?3, '[]', 0)",
+            params![id, serde_json::to_string(&vec![1.0f32; grid.cell_count()])?, now],
+        )?;
+        tx.commit()?;
+        self.mission(id)?.ok_or_else(|| StoreError::User("mission vanished".into()))
+    }
+
+    fn mission_from_row(r: &rusqlite::Row) -> rusqlite::Result<(Mission, String, String)> {
+        Ok((
+            Mission {
+                id: r.get(0)?,
+                name: r.get(1)?,
+                drone: r.get(2)?,
+                origin: proto::Wgs84::new(r.get(3)?, r.get(4)?, r.get(5)?),
+                grid: proto::GridSpec::new(0.0, 0.0, 1.0, 1, 1).expect("placeholder grid"),
+                mode: proto::SearchMode::Adaptive,
+                created_at: r.get(8)?,
+                closed_at: r.get(9)?,
+            },
+            r.get(6)?,
+            r.get(7)?,
+        ))
+    }
+
+    fn finish_mission((mut m, grid, mode): (Mission, String, String)) -> Result<Mission, StoreError> {
+        m.grid = serde_json::from_str(&grid)?;
+        m.mode = serde_json::from_value(serde_json::Value::String(mode))?;
+        Ok(m)
+    }
+
+    const MISSION_COLS: &str = "id, name, drone, origin_lat, origin_lon, origin_alt, grid, mode, created_at, closed_at";
+
+    pub fn missions(&self) -> Result<Vec<Mission>, StoreError> {
+        let mut st = self.conn.prepare(&format!("SELECT {} FROM missions ORDER BY id", Self::MISSION_COLS))?;
+        let rows = st.query_map([], Self::mission_from_row)?.collect::<Result<Vec<_>, _>>()?;
+        rows.into_iter().map(Self::finish_mission).collect()
+    }
+
+    pub fn mission(&self, id: i64) -> Result<Option<Mission>, StoreError> {
+        let row = self
+            .conn
+            .query_row(
+                &format!("SELECT {} FROM missions WHERE id = ?1", Self::MISSION_COLS),
+                [id],
+                Self::mission_from_row,
+            )
+            .optional()?;
+        row.map(Self::finish_mission).transpose()
+    }
+
+    /// The open mission a drone flies (the newest, if several).
+    pub fn mission_of_drone(&self, drone: DroneId) -> Result<Option<i64>, StoreError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT id FROM missions WHERE drone = ?1 AND closed_at IS NULL ORDER BY id DESC LIMIT 1",
+                [drone.0],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// Closes a mission: its share links stop working.
+    pub fn close_mission(&self, id: i64) -> Result<bool, StoreError> {
+        Ok(self.conn.execute(
+            "UPDATE missions SET closed_at = ?2 WHERE id = ?1 AND closed_at IS NULL",
+            params![id, unix_now()],
+        )? > 0)
+    }
+
+    pub fn priors_history(&self, mission: i64) -> Result<Vec<PriorsRow>, StoreError> {
+        let mut st = self.conn.prepare(
+            "SELECT revision, cell_values, author, created_at, uplink_seqs, superseded FROM priors WHERE mission = ?1 ORDER BY revision",
+        )?;
+        let rows = st
+            .query_map([mission], |r| {
+                Ok((
+                    r.get::<_, u32>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get(2)?,
+                    r.get(3)?,
+                    r.get::<_, String>(4)?,
+                    r.get(5)?,
+                ))
+            })?
+            .collect::<Result<Vec<_>, _>>()?;
+        rows.into_iter()
+            .map(|(revision, values, author, created_at, seqs, superseded)| {
+                Ok(PriorsRow {
+                    revision,
+                    values: serde_json::from_str(&values)?,
+                    author,
+                    created_at,
+                    uplink_seqs: serde_json::from_str(&seqs)?,
+                    superseded,
+                })
+            })
+            .collect()
+    }
+
+    pub fn next_priors_revision(&self, mission: i64) -> Result<u32, StoreError> {
+        Ok(self.conn.query_row(
+            "SELECT COALESCE(MAX(revision), 0) + 1 FROM priors WHERE mission = ?1",
+            [mission],
+            |r| r.get(0),
+        )?)
+    }
+
+    /// Records a priors revision and marks older ones superseded.
+    pub fn add_priors(&self, mission: i64, p: &PriorsRow) -> Result<(), StoreError> {
+        let tx = self.conn.unchecked_transaction()?;
+        tx.execute(
+            "UPDATE priors SET superseded = 1 WHERE mission = ?1 AND revision < ?2",
+            params![mission, p.revision],
+        )?;
+        tx.execute(
+            "INSERT INTO priors VALUES (?1, ?2, ?3, ?4, ?5, ?6, 0)",
+            params![
+                mission,
+                p.revision,
+                serde_json::to_string(&p.values)?,
+                p.author,
+                p.created_at,
+                serde_json::to_string(&p.uplink_seqs)?
+            ],
+        )?;
+        tx.commit()?;
+        Ok(())
+    }
+
+    pub fn add_command(
+        &self,
+        mission: i64,
+        c: &proto::MissionCommand,
+        author: &str,
+        seq: u32,
+    ) -> Result<i64, StoreError> {
+        self.conn.execute(
+            "INSERT INTO commands (mission, command, author, created_at, seq) VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![mission, serde_json::to_string(c)?, author, unix_now(), seq],
+        )?;
+        Ok(self.conn.last_insert_rowid())
+    }
+
+    pub fn commands(&self, mission: i64) -> Result<Vec<CommandRow>, StoreError> {
+        let mut st = self
+            .conn
+            .prepare("SELECT id, command, author, created_at, seq FROM commands WHERE mission = ?1 ORDER BY id")?;
+        let rows = st
+            .query_map([mission], |r| Ok((r.get(0)?, r.get::<_, String>(1)?, r.get(2)?, r.get(3)?, r.get(4)?)))?
+            .collect::<Result<Vec<_>, _>>()?;
+        rows.into_iter()
+            .map(|(id, c, author, created_at, seq)| {
+                Ok(CommandRow { id, command: serde_json::from_str(&c)?, author, created_at, seq })
+            })
+            .collect()
+    }
+
+    pub fn uplink_put(&self, drone: DroneId, m: &proto::link::Stored) -> Result<(), StoreError> {
+        self.conn.execute(
+            "INSERT OR REPLACE INTO uplink_outbox VALUES (?1, ?2, ?3, ?4)",
+            params![drone.0, m.seq, m.kind.name(), m.bytes],
+        )?;
+        Ok(())
+    }
+
+    pub fn uplink_remove(&self, drone: DroneId, seq: u32) -> Result<(), StoreError> {
+        self.conn.execute("DELETE FROM uplink_outbox WHERE drone = ?1 AND seq = ?2", params![drone.0, seq])?;
+        Ok(())
+    }
+
+    /// Unacknowledged uplink messages per drone, to restore the senders after a restart.
+    pub fn uplink_pending(&self) -> Result<Vec<(DroneId, proto::link::Stored)>, StoreError> {
+        let mut st = self.conn.prepare("SELECT drone, seq, kind, bytes FROM uplink_outbox ORDER BY drone, seq")?;
+        let rows = st
+            .query_map([], |r| {
+                Ok((r.get::<_, u16>(0)?, r.get::<_, u32>(1)?, r.get::<_, String>(2)?, r.get::<_, Vec<u8>>(3)?))
+            })?
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(rows
+            .into_iter()
+            .filter_map(|(d, seq, kind, bytes)| {
+                let kind = Kind::ALL.into_iter().find(|k| k.name() == kind)?;
+                Some((DroneId(d), proto::link::Stored { seq, kind, bytes }))
+            })
+            .collect())
+    }
+
+    /// A share link for `mission` valid for `ttl_s` (and only while the mission is open);
+    /// returns its id and token (random, 256 bits; stored hashed).
+    pub fn create_share(&self, mission: i64, by: &str, ttl_s: f64) -> Result<(i64, String), StoreError> {
+        let token = hex::encode(rand::random::<[u8; 32]>());
+        self.conn.execute(
+            "INSERT INTO share_links (token_hash, mission, created_by, created_at, expires_at) VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![token_hash(&token), mission, by, unix_now(), unix_now() + ttl_s],
+        )?;
+        Ok((self.conn.last_insert_rowid(), token))
+    }
+
+    pub fn shares(&self, mission: i64) -> Result<Vec<ShareRow>, StoreError> {
+        let mut st = self.conn.prepare(
+            "SELECT id, mission, created_by, created_at, expires_at, revoked FROM share_links WHERE mission = ?1 ORDER BY id",
+        )?;
+        let rows = st.query_map([mission], |r| {
+            Ok(ShareRow {
+                id: r.get(0)?,
+                mission: r.get(1)?,
+                created_by: r.get(2)?,
+                created_at: r.get(3)?,
+                expires_at: r.get(4)?,
+                revoked: r.get(5)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    pub fn revoke_share(&self, mission: i64, id: i64) -> Result<bool, StoreError> {
+        Ok(self
+            .conn
+            .execute("UPDATE share_links SET revoked = 1 WHERE mission = ?1 AND id = ?2", params![mission, id])?
+            > 0)
+    }
+
+    /// The mission a share token opens: not revoked, not expired, mission still open.
+    pub fn share(&self, token: &str) -> Result<Option<i64>, StoreError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT s.mission FROM share_links s JOIN missions m ON m.id = s.mission
+                 WHERE s.token_hash = ?1 AND s.revoked = 0 AND s.expires_at > ?2 AND m.closed_at IS NULL",
+                params![token_hash(token), unix_now()],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// Every look at one detection, oldest first.
+    pub fn samples(&self, drone: u16, detection: u16) -> Result<Vec<SampleRow>, StoreError> {
+        let mut st = self.conn.prepare(
+            "SELECT s.sample, s.verdict, s.time_s, s.confidence, s.east, s.north, s.box_w, s.box_h, s.frames,
+                    EXISTS (SELECT 1 FROM thumbnails t WHERE t.drone = s.drone AND t.detection = s.detection AND t.sample = s.sample),
+                    EXISTS (SELECT 1 FROM evidence e WHERE e.drone = s.drone AND e.detection = s.detection AND e.sample = s.sample)
+             FROM detection_samples s WHERE s.drone = ?1 AND s.detection = ?2 ORDER BY s.sample",
+        )?;
+        let rows = st.query_map(params![drone, detection], |r| {
+            Ok(SampleRow {
+                sample: r.get(0)?,
+                verdict: r.get(1)?,
+                time_s: r.get(2)?,
+                confidence: r.get(3)?,
+                east: r.get(4)?,
+                north: r.get(5)?,
+                box_w: r.get(6)?,
+                box_h: r.get(7)?,
+                frames: r.get(8)?,
+                thumbnail: r.get(9)?,
+                evidence: r.get(10)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// The newest thumbnail of a detection (any sample), decoded.
+    pub fn thumbnail(&self, drone: u16, detection: u16) -> Result<Option<proto::wire::AlertThumb>, StoreError> {
+        let body: Option<String> = self
+            .conn
+            .query_row(
+                "SELECT body FROM thumbnails WHERE drone = ?1 AND detection = ?2 ORDER BY sample DESC LIMIT 1",
+                params![drone, detection],
+                |r| r.get(0),
+            )
+            .optional()?;
+        body.map(|b| serde_json::from_str(&b).map_err(StoreError::from)).transpose()
+    }
+
+    /// The newest reassembled evidence bundle of a detection.
+    pub fn evidence(&self, drone: u16, detection: u16) -> Result<Option<(u8, Vec<u8>)>, StoreError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT sample, bundle FROM evidence WHERE drone = ?1 AND detection = ?2 ORDER BY sample DESC LIMIT 1",
+                params![drone, detection],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()?)
+    }
+
+    /// A drone's status reports in mission time order (the flight path), and the cells its
+    /// reports say are scanned (`cells` long).
+    pub fn track(&self, drone: u16, cells: usize) -> Result<(Vec<StatusRow>, Vec<bool>), StoreError> {
+        let mut st = self.conn.prepare("SELECT body FROM status WHERE drone = ?1 ORDER BY time_s, id")?;
+        let rows = st.query_map([drone], |r| r.get::<_, String>(0))?.collect::<Result<Vec<_>, _>>()?;
+        let mut scanned = vec![false; cells];
+        let mut path = Vec::with_capacity(rows.len());
+        for body in rows {
+            let s: proto::wire::Status = serde_json::from_str(&body)?;
+            if usize::from(s.coverage.total_cells) == cells {
+                s.coverage.apply(&mut scanned);
+            }
+            let p = s.position();
+            // Several statuses per report when the coverage needs more than one: keep one.
+            if path.last().is_some_and(|l: &StatusRow| l.time_s == proto::wire::quant::from_deciseconds(s.time_ds)) {
+                continue;
+            }
+            path.push(StatusRow {
+                time_s: proto::wire::quant::from_deciseconds(s.time_ds),
+                east: p.e,
+                north: p.n,
+                up: p.u,
+                battery_pct: (s.battery_pct != 255).then_some(s.battery_pct),
+                mode: serde_json::to_value(s.mode)?.as_str().unwrap_or("?").to_string(),
+                heading_deg: f64::from(s.heading) / 65536.0 * 360.0,
+                cell: (s.cell != proto::CellId::NONE).then_some(s.cell),
+                distance_m: f64::from(s.distance_dm) / 10.0,
+            });
+        }
+        Ok((path, scanned))
     }
 
     /// A consistent copy of the database while it is in use (SQLite's online backup).

@@ -228,6 +228,23 @@ impl Sender {
         Ok(seq)
     }
 
+    /// How often the message `seq` was transmitted, while it waits for its acknowledgement.
+    pub fn sends(&self, seq: u32) -> Option<u32> {
+        self.pending.get(&seq).map(|p| p.sends)
+    }
+
+    /// Drops every unacknowledged message of `kind` (newer priors replace older ones, sent or
+    /// not: the receiver keeps only the newest revision anyway). Returns how many went.
+    pub fn drop_pending(&mut self, kind: Kind, store: &mut dyn Store) -> Result<usize, LinkError> {
+        let gone: Vec<u32> = self.pending.iter().filter(|(_, p)| p.stored.kind == kind).map(|(s, _)| *s).collect();
+        for s in &gone {
+            self.pending.remove(s);
+            store.remove(*s).map_err(LinkError::Store)?;
+        }
+        self.stats.superseded += gone.len() as u64;
+        Ok(gone.len())
+    }
+
     /// Sends a message without storing or retransmitting it (acknowledgements).
     pub fn seal_unreliable(&mut self, msg: &Message) -> Result<Vec<u8>, LinkError> {
         Ok(self.sealer.seal(msg)?.bytes)
@@ -453,6 +470,13 @@ impl Inbox {
         self.ack_due.entry(drone).or_insert(now_s + self.ack_delay_s);
     }
 
+    /// Marks (`drone`, `seq`) as handled without scheduling an acknowledgement: for packets
+    /// that need none (acknowledgements themselves; acking them would ping-pong forever), so
+    /// they leave no gap in the acknowledgements of what follows.
+    pub fn commit_quiet(&mut self, drone: DroneId, seq: u32) {
+        self.committed.entry(drone).or_default().insert(seq);
+    }
+
     pub fn is_committed(&self, drone: DroneId, seq: u32) -> bool {
         self.committed.get(&drone).is_some_and(|c| c.contains(seq))
     }
@@ -556,5 +580,30 @@ mod tests {
         // The retransmitted copy is a duplicate, acknowledged again.
         assert_eq!(inbox.receive(&pkt, 3.0), Received::Duplicate { drone: DroneId(1), seq: 2 });
         assert_eq!(inbox.poll_acks(5.0).len(), 1);
+    }
+
+    #[test]
+    fn newer_priors_drop_older_and_acks_need_no_ack() {
+        let sealer = Sealer::new(&key(), DroneId(1), Direction::Uplink, 1);
+        let mut s = Sender::new(sealer, LinkConfig::lte());
+        let mut store = MemoryStore;
+        let a = s.push(&Message::Command(crate::MissionCommand::Pause), &mut store).unwrap();
+        let g = crate::GridSpec::new(0.0, 0.0, 30.0, 2, 2).unwrap();
+        for c in crate::wire::priors::split(&crate::CellPriors::uniform(g)).unwrap() {
+            s.push(&Message::Priors(c), &mut store).unwrap();
+        }
+        assert_eq!(s.sends(a), Some(0));
+        assert!(s.poll_transmit(0.0).is_some());
+        assert_eq!(s.sends(a), Some(1));
+        assert_eq!(s.drop_pending(Kind::Priors, &mut store).unwrap(), 1);
+        assert_eq!(s.pending(), 1);
+        assert_eq!(s.pending_of(Kind::Command), 1);
+        // A quietly committed packet leaves no gap and schedules no ack.
+        let mut inbox = Inbox::new(Opener::new(&key(), Direction::Downlink));
+        inbox.commit_quiet(DroneId(1), 1);
+        assert!(inbox.poll_acks(10.0).is_empty());
+        inbox.commit(DroneId(1), 2, 10.0);
+        let acks = inbox.poll_acks(20.0);
+        assert_eq!(acks[0].1.cumulative, 2);
     }
 }

@@ -36,6 +36,16 @@ fn login(http: std::net::SocketAddr, db: &std::path::Path) -> String {
     cookie.split(';').next().unwrap().to_string()
 }
 
+/// A mission flown by `drone`, created in the database before the server starts.
+fn mission_for(db: &std::path::Path, drone: u16) -> i64 {
+    let store = ground::store::Store::open(db).unwrap();
+    let grid = proto::GridSpec::new(-45.0, -45.0, 30.0, 3, 3).unwrap();
+    store
+        .create_mission("test", drone, proto::Wgs84::new(48.3, 14.3, 300.0), grid, proto::SearchMode::Adaptive)
+        .unwrap()
+        .id
+}
+
 fn get_json(url: &str, cookie: &str) -> serde_json::Value {
     let body = ureq::get(url).header("Cookie", cookie).call().unwrap().into_body().read_to_string().unwrap();
     serde_json::from_str(&body).unwrap()
@@ -46,12 +56,10 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let key = MissionKey::from_bytes([4; 32]);
+    let mission = mission_for(&dir.path().join("ground.db"), 3);
     let cfg = |udp| ServerConfig {
-        db: dir.path().join("ground.db"),
-        listen: "127.0.0.1:0".parse().unwrap(),
         udp: Some(udp),
-        key: key.clone(),
-        rockblock_mt: None,
+        ..ServerConfig::new(dir.path().join("ground.db"), "127.0.0.1:0".parse().unwrap(), key.clone())
     };
     let server = rt.block_on(start(cfg("127.0.0.1:0".parse().unwrap()))).unwrap();
     let udp = server.udp.unwrap();
@@ -87,7 +95,7 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
     assert!(outbox.is_empty());
     let http = server.as_ref().unwrap().http;
     let c = login(http, &dir.path().join("ground.db"));
-    let dets = get_json(&format!("http://{http}/api/detections"), &c);
+    let dets = get_json(&format!("http://{http}/api/missions/{mission}/detections"), &c);
     let dets = dets.as_array().unwrap();
     assert_eq!(dets.len(), 150, "every alert once");
     let stats = get_json(&format!("http://{http}/api/link"), &c);
@@ -111,7 +119,10 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
         assert!(t1.elapsed() < Duration::from_secs(5), "{s}");
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert_eq!(get_json(&format!("http://{http}/api/detections"), &c).as_array().unwrap().len(), 150);
+    assert_eq!(
+        get_json(&format!("http://{http}/api/missions/{mission}/detections"), &c).as_array().unwrap().len(),
+        150
+    );
     rt.block_on(server.take().unwrap().stop());
 }
 
@@ -140,17 +151,15 @@ fn rockblock_webhook_in_and_mt_api_out() {
     });
     let dir = tempfile::tempdir().unwrap();
     let key = MissionKey::from_bytes([6; 32]);
+    let mission = mission_for(&dir.path().join("g.db"), 2);
     let server = rt
         .block_on(start(ServerConfig {
-            db: dir.path().join("g.db"),
-            listen: "127.0.0.1:0".parse().unwrap(),
-            udp: None,
-            key: key.clone(),
             rockblock_mt: Some(ground::link::RockBlockMt {
                 endpoint: format!("http://{mt}/rockblock/MT"),
                 username: "team".into(),
                 password: "secret".into(),
             }),
+            ..ServerConfig::new(dir.path().join("g.db"), "127.0.0.1:0".parse().unwrap(), key.clone())
         }))
         .unwrap();
     let hook = format!("http://{}/link/rockblock", server.http);
@@ -209,7 +218,7 @@ fn rockblock_webhook_in_and_mt_api_out() {
     };
     assert_eq!(acked.len(), 2);
     let c = login(server.http, &dir.path().join("g.db"));
-    let dets = get_json(&format!("http://{}/api/detections", server.http), &c);
+    let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", server.http), &c);
     assert_eq!(dets.as_array().unwrap().len(), 2);
     rt.block_on(server.stop());
 }
@@ -224,13 +233,7 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
     store.add_user("team1", ground::store::Role::Team, "team password 1").unwrap();
     assert!(store.add_user("team1", ground::store::Role::Team, "team password 1").is_err(), "names are unique");
     let server = rt
-        .block_on(start(ServerConfig {
-            db: db.clone(),
-            listen: "127.0.0.1:0".parse().unwrap(),
-            udp: None,
-            key: MissionKey::from_bytes([1; 32]),
-            rockblock_mt: None,
-        }))
+        .block_on(start(ServerConfig::new(db.clone(), "127.0.0.1:0".parse().unwrap(), MissionKey::from_bytes([1; 32]))))
         .unwrap();
     let base = format!("http://{}", server.http);
     let status = |r: Result<ureq::http::Response<ureq::Body>, ureq::Error>| match r {
@@ -239,7 +242,7 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
         Err(e) => panic!("{e}"),
     };
     assert_eq!(status(ureq::get(&format!("{base}/healthz")).call()), 200);
-    assert_eq!(status(ureq::get(&format!("{base}/api/detections")).call()), 401, "nothing without a session");
+    assert_eq!(status(ureq::get(&format!("{base}/api/missions")).call()), 401, "nothing without a session");
     assert_eq!(status(ureq::get(&format!("{base}/api/link")).header("Cookie", "aos_session=00").call()), 401);
     // A team member logs in and reads.
     let r =
@@ -247,7 +250,7 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
             .unwrap();
     let cookie = r.headers().get("set-cookie").unwrap().to_str().unwrap().split(';').next().unwrap().to_string();
     assert_eq!(get_json(&format!("{base}/api/me"), &cookie)["role"], "team");
-    assert_eq!(status(ureq::get(&format!("{base}/api/detections")).header("Cookie", &cookie).call()), 200);
+    assert_eq!(status(ureq::get(&format!("{base}/api/missions")).header("Cookie", &cookie).call()), 200);
     // Five wrong passwords, then even the right one waits.
     for _ in 0..5 {
         let r =
@@ -277,13 +280,11 @@ fn the_simulated_mission_reports_to_the_ground() {
     let dir = tempfile::tempdir().unwrap();
     let key = MissionKey::from_bytes(rand::random());
     let db = dir.path().join("ground.db");
+    let mission = mission_for(&db, 1);
     let server = rt
         .block_on(start(ServerConfig {
-            db: db.clone(),
-            listen: "127.0.0.1:0".parse().unwrap(),
             udp: Some("127.0.0.1:0".parse().unwrap()),
-            key: key.clone(),
-            rockblock_mt: None,
+            ..ServerConfig::new(db.clone(), "127.0.0.1:0".parse().unwrap(), key.clone())
         }))
         .unwrap();
     let cfg = agent::demo::DemoConfig {
@@ -303,7 +304,7 @@ fn the_simulated_mission_reports_to_the_ground() {
     assert!(s.acknowledged.unwrap() > 0, "{s:#?}");
     assert!(s.candidates > 0, "the scene's distractors give the detector something to report");
     let c = login(server.http, &db);
-    let dets = get_json(&format!("http://{}/api/detections", server.http), &c);
+    let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", server.http), &c);
     let dets = dets.as_array().unwrap();
     assert_eq!(dets.len(), s.candidates, "every candidate once");
     let cands: serde_json::Value =
