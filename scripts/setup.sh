@@ -23,8 +23,8 @@ for c in rustfmt clippy; do
 done
 
 # --- Debian packages: Mesa's lavapipe software Vulkan for the wgpu integration path (tested in
-# CI without a GPU). Later features add theirs here (chromium for browser tests).
-APT_PACKAGES=(pkg-config mesa-vulkan-drivers libvulkan1)
+# CI without a GPU); Chromium and its WebDriver for the web UI's browser tests.
+APT_PACKAGES=(pkg-config mesa-vulkan-drivers libvulkan1 chromium chromium-driver)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -34,6 +34,15 @@ if [ ${#missing[@]} -gt 0 ] && [ -z "${AOS_SKIP_APT:-}" ]; then
   export DEBIAN_FRONTEND=noninteractive
   apt-get update -qq
   apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+# --- wasm-bindgen's CLI, at exactly the version of the wasm-bindgen crate (Cargo.toml pins it):
+# it turns the web UI's wasm into a module the page imports. From crates.io; not --locked, as
+# its lock file names a yanked crate.
+WASM_BINDGEN_VERSION=0.2.130
+if [ "$(wasm-bindgen --version 2>/dev/null)" != "wasm-bindgen $WASM_BINDGEN_VERSION" ]; then
+  log "installing wasm-bindgen-cli $WASM_BINDGEN_VERSION (a few minutes, once)"
+  cargo install -q wasm-bindgen-cli --version "$WASM_BINDGEN_VERSION"
 fi
 
 # --- ONNX Runtime shared library from the PyPI wheel (ort loads it at run time).

@@ -353,7 +353,7 @@ pub fn run(
                     d.log.messages += 1;
                 }
                 if cand.state == Verdict::Confirmed {
-                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s);
+                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s, 32);
                     for f in bundle.fragments()? {
                         emit(Message::Evidence(f))?;
                         d.log.messages += 1;
@@ -495,17 +495,19 @@ fn thumbnail(
     AlertThumb::quantise(id, sample, 24, 24, &out).ok()
 }
 
-/// The evidence bundle of a detection: a 32 x 32 crop around its projection in every frame,
-/// with the pose used, for registration enhancement on the ground.
-fn evidence(
+/// The evidence bundle of a detection: a `roi` x `roi` crop around its projection in every
+/// frame (32 in flight: about 110 fragments), with the pose used, for registration enhancement
+/// on the ground.
+pub fn evidence(
     frames: &[(Frame, CameraPose)],
     pin: &Pinhole,
     at: [f64; 3],
     id: u16,
     sample: u8,
     time_s: f64,
+    roi: u8,
 ) -> EvidenceBundle {
-    const R: i64 = 32;
+    let r = i64::from(roi).clamp(4, i64::from(pin.size));
     let n = i64::from(pin.size);
     let target = Point3::from(at);
     let list = frames
@@ -513,9 +515,9 @@ fn evidence(
         .enumerate()
         .filter_map(|(k, (f, pose))| {
             let (u, v) = pin.project(&pose.to_camera(&target))?;
-            let (x0, y0) = ((u as i64 - R / 2).clamp(0, n - R), (v as i64 - R / 2).clamp(0, n - R));
+            let (x0, y0) = ((u as i64 - r / 2).clamp(0, n - r), (v as i64 - r / 2).clamp(0, n - r));
             let crop: Vec<f32> =
-                (0..R).flat_map(|y| (0..R).map(move |x| ((y0 + y) * n + x0 + x) as usize)).map(|i| f.data[i]).collect();
+                (0..r).flat_map(|y| (0..r).map(move |x| ((y0 + y) * n + x0 + x) as usize)).map(|i| f.data[i]).collect();
             let lo = crop.iter().copied().filter(|v| v.is_finite()).fold(f32::INFINITY, f32::min);
             let hi = crop.iter().copied().filter(|v| v.is_finite()).fold(f32::NEG_INFINITY, f32::max);
             let (lo, hi) = if lo.is_finite() && hi > lo { (lo, hi) } else { (0.0, 1.0) };
@@ -543,8 +545,8 @@ fn evidence(
         target_cm: [cm(at[0]), cm(at[1]), cm(at[2])],
         image_size: pin.size as u16,
         f_factor_milli: (pin.f_factor * 1000.0).round() as u16,
-        roi_w: R as u8,
-        roi_h: R as u8,
+        roi_w: r as u8,
+        roi_h: r as u8,
         frames: list,
     }
 }

@@ -33,6 +33,8 @@ pub(crate) fn routes() -> Router<Arc<AppState>> {
         .route("/api/missions/{id}/detections/{drone}/{detection}", get(detection))
         .route("/api/missions/{id}/detections/{drone}/{detection}/thumbnail.png", get(thumbnail))
         .route("/api/missions/{id}/detections/{drone}/{detection}/waypoint.gpx", get(waypoint))
+        .route("/api/missions/{id}/detections/{drone}/{detection}/original.png", get(original))
+        .route("/api/missions/{id}/detections/{drone}/{detection}/enhanced.png", get(enhanced))
         .route("/api/missions/{id}/track", get(track))
         .route("/api/missions/{id}/commands", get(commands).post(send_command))
         .route("/api/missions/{id}/share", get(shares).post(create_share))
@@ -154,6 +156,23 @@ pub(crate) fn events_for(
     Ok(out)
 }
 
+/// The events of a finished enhancement: the detection, now with its enhanced image.
+pub(crate) fn enhanced_events(link: &LinkState, drone: DroneId, det: u16) -> Vec<Event> {
+    let build = || -> Result<Option<Event>, StoreError> {
+        let Some(id) = link.store.mission_of_drone(drone)? else { return Ok(None) };
+        let Some(m) = link.store.mission(id)? else { return Ok(None) };
+        let d = link.store.detections(Some(drone.0))?.into_iter().find(|d| d.detection == det);
+        Ok(d.map(|d| Event { mission: Some(id), kind: "detection", data: detection_json(&m, &d) }))
+    };
+    match build() {
+        Ok(e) => e.into_iter().collect(),
+        Err(e) => {
+            tracing::warn!("events: {e}");
+            Vec::new()
+        }
+    }
+}
+
 fn status_json(m: &Mission, s: &crate::store::StatusRow) -> Value {
     let w = MissionFrame::new(m.origin).to_wgs84(&Enu::new(s.east, s.north, s.up));
     let mut v = serde_json::to_value(s).unwrap_or_default();
@@ -207,7 +226,7 @@ async fn create_mission(
     }
     let Json(n) = match body {
         Ok(b) => b,
-        Err(e) => return bad_request(format!("not a mission: {e}")),
+        Err(e) => return (e.status(), format!("not a mission: {e}")).into_response(),
     };
     let made = st.link.lock().expect("link").store.create_mission(&n.name, n.drone, n.origin, n.grid, n.mode);
     match made {
@@ -277,11 +296,18 @@ async fn priors(State(st): State<Arc<AppState>>, headers: HeaderMap, Path(id): P
     }
 }
 
+/// Cell values from the brush, or GeoJSON polygons (search segments) to rasterise.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PutPriors {
     /// One weight per cell in cell-id order (row 0 is the south edge), 0..1 from the brush.
-    values: Vec<f32>,
+    #[serde(default)]
+    values: Option<Vec<f32>>,
+    #[serde(default)]
+    geojson: Option<Value>,
+    /// The polygons' probability property (default `probability`).
+    #[serde(default)]
+    property: Option<String>,
 }
 
 /// A new priors revision: stored, and queued for the drone (older unacknowledged revisions are
@@ -298,12 +324,25 @@ async fn put_priors(
     };
     let Json(body) = match body {
         Ok(b) => b,
-        Err(e) => return bad_request(format!("priors must be {{\"values\": [..]}}: {e}")),
+        Err(e) => {
+            return (e.status(), format!("priors must be {{\"values\": [..]}} or {{\"geojson\": ..}}: {e}"))
+                .into_response();
+        }
+    };
+    let values = match (body.values, body.geojson) {
+        (Some(v), None) => v,
+        (None, Some(g)) => {
+            match crate::priors::rasterise(&g, body.property.as_deref().unwrap_or("probability"), &m.grid, m.origin) {
+                Ok(v) => v,
+                Err(e) => return bad_request(format!("GeoJSON priors: {e}")),
+            }
+        }
+        _ => return bad_request("priors need exactly one of values and geojson"),
     };
     let mut link = st.link.lock().expect("link");
     let result = (|| -> Result<Value, Response> {
         let revision = link.store.next_priors_revision(id).map_err(internal)?;
-        let p = CellPriors::new(m.grid, revision, body.values.clone()).map_err(|e| bad_request(e.to_string()))?;
+        let p = CellPriors::new(m.grid, revision, values.clone()).map_err(|e| bad_request(e.to_string()))?;
         let chunks = proto::wire::priors::split(&p).map_err(|e| bad_request(e.to_string()))?;
         let drone = DroneId(m.drone);
         link.drop_uplink(drone, Kind::Priors).map_err(internal)?;
@@ -313,7 +352,7 @@ async fn put_priors(
         }
         let row = PriorsRow {
             revision,
-            values: body.values,
+            values,
             author: name,
             created_at: crate::server::unix_now(),
             uplink_seqs: seqs,
@@ -374,6 +413,20 @@ async fn detection(
             let base = format!("/api/missions/{id}/detections/{drone}/{det}");
             v["thumbnail_url"] = json!(samples.iter().any(|s| s.thumbnail).then(|| format!("{base}/thumbnail.png")));
             v["waypoint_url"] = json!(format!("{base}/waypoint.gpx"));
+            let enhanced = st.link.lock().expect("link").store.enhanced(drone, det);
+            match enhanced {
+                Ok(Some((sample, b, a, report))) if !b.is_empty() && !a.is_empty() => {
+                    v["enhanced"] = json!({
+                        "sample": sample,
+                        "original_url": format!("{base}/original.png"),
+                        "enhanced_url": format!("{base}/enhanced.png"),
+                        "report": report,
+                    });
+                }
+                Ok(Some((_, _, _, report))) => v["enhanced"] = json!({ "report": report }),
+                Ok(None) => v["enhanced"] = Value::Null,
+                Err(e) => return internal(e),
+            }
             Json(v).into_response()
         }
         Err(e) => internal(e),
@@ -409,6 +462,44 @@ async fn thumbnail(
         return internal(e);
     }
     ([(header::CONTENT_TYPE, "image/png")], png.into_inner()).into_response()
+}
+
+async fn enhanced_png(st: &AppState, headers: &HeaderMap, id: i64, drone: u16, det: u16, after: bool) -> Response {
+    let m = match readable(st, headers, id) {
+        Ok((_, m)) => m,
+        Err(r) => return r,
+    };
+    if drone != m.drone {
+        return not_found("detection");
+    }
+    let e = st.link.lock().expect("link").store.enhanced(drone, det);
+    match e {
+        Ok(Some((_, b, a, _))) => {
+            let png = if after { a } else { b };
+            if png.is_empty() {
+                return not_found("enhanced image (enhancement failed; see the detection's report)");
+            }
+            ([(header::CONTENT_TYPE, "image/png")], png).into_response()
+        }
+        Ok(None) => not_found("enhanced image (not yet: it follows the evidence)"),
+        Err(e) => internal(e),
+    }
+}
+
+async fn original(
+    State(st): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path((id, drone, det)): Path<(i64, u16, u16)>,
+) -> Response {
+    enhanced_png(&st, &headers, id, drone, det, false).await
+}
+
+async fn enhanced(
+    State(st): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path((id, drone, det)): Path<(i64, u16, u16)>,
+) -> Response {
+    enhanced_png(&st, &headers, id, drone, det, true).await
 }
 
 async fn waypoint(
@@ -479,7 +570,10 @@ async fn send_command(
     };
     let Json(c) = match body {
         Ok(b) => b,
-        Err(e) => return bad_request(format!("not a command (\"pause\", \"resume\", \"return_home\", ...): {e}")),
+        Err(e) => {
+            return (e.status(), format!("not a command (\"pause\", \"resume\", \"return_home\", ...): {e}"))
+                .into_response();
+        }
     };
     let mut link = st.link.lock().expect("link");
     let r = link.queue(DroneId(m.drone), &Message::Command(c)).and_then(|seq| {

@@ -7,12 +7,18 @@
 //! - [`link`]: the ground's end of the link (inbox, commit-then-ack, uplink sender, RockBLOCK).
 //! - [`server`]: the axum server: link transports, logins, access; [`api`]: the REST routes
 //!   of missions, priors, detections, commands, share links and live events.
+//! - [`enhance`]: registration enhancement of findings (pose refinement as focusing).
+//! - [`priors`]: priors from GeoJSON search segments, rasterised onto the grid.
+//! - [`ui`]: serves the web UI's files (offline: nothing from other hosts).
 //! - [`export`]: GeoJSON, KML and GPX of a mission; [`tiles`]: offline hillshade map tiles.
 
 pub mod api;
+pub mod enhance;
 pub mod export;
 pub mod inspect;
 pub mod link;
+pub mod priors;
 pub mod server;
 pub mod store;
 pub mod tiles;
+pub mod ui;

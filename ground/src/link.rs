@@ -8,7 +8,7 @@
 //! resends them; acknowledgements to the drone are sealed by the same sender, unstored. Uplink
 //! sequence numbers are reserved in blocks in the database before use, so none is ever reused.
 
-use crate::store::{Committed, Store, StoreError};
+use crate::store::{Committed, Incoming, Store, StoreError};
 use proto::link::{Inbox, LinkConfig, Received, Sender, Stored};
 use proto::wire::{Kind, Message, MissionKey, Opener, Sealer};
 use proto::{Direction, DroneId};
@@ -59,8 +59,8 @@ impl proto::link::Store for SqlUplink<'_> {
 pub struct Outcome {
     /// Sealed packets due to drones now.
     pub out: Vec<(DroneId, Vec<u8>)>,
-    /// The message just committed (new, authentic), for live events.
-    pub committed: Option<(DroneId, Message)>,
+    /// The messages just committed (new, authentic), for live events.
+    pub committed: Vec<(DroneId, Message)>,
     /// Uplink messages the drone's acknowledgement settled.
     pub settled: usize,
 }
@@ -197,33 +197,65 @@ impl LinkState {
         now_s: f64,
         reachable: &dyn Fn(DroneId) -> bool,
     ) -> Result<Outcome, StoreError> {
+        self.receive_batch(&[bytes], transport, now_s, reachable)
+    }
+
+    /// Takes a burst of datagrams, committed in one transaction (one disk sync), then
+    /// acknowledged.
+    pub fn receive_batch(
+        &mut self,
+        datagrams: &[&[u8]],
+        transport: &str,
+        now_s: f64,
+        reachable: &dyn Fn(DroneId) -> bool,
+    ) -> Result<Outcome, StoreError> {
         let mut outcome = Outcome::default();
-        match self.inbox.receive(bytes, now_s) {
-            Received::New(o) => {
-                let (drone, seq) = (o.header.drone, o.header.seq);
-                self.last_contact.insert(drone, now_s);
-                let c = self.store.commit(drone, seq, bytes, &o.message, transport, now_s)?;
-                if c == Committed::Duplicate {
-                    tracing::debug!("packet {drone:?}/{seq} was already in the database");
+        let mut fresh: Vec<(usize, proto::wire::Opened)> = Vec::new();
+        for (k, bytes) in datagrams.iter().enumerate() {
+            match self.inbox.receive(bytes, now_s) {
+                Received::New(o) => {
+                    self.last_contact.insert(o.header.drone, now_s);
+                    fresh.push((k, *o));
                 }
-                if let Message::Ack(a) = &o.message {
-                    // An ack needs no ack of its own (that would never end).
-                    self.inbox.commit_quiet(drone, seq);
-                    if let Some(u) = self.uplink.get_mut(&drone) {
-                        let mut db = SqlUplink { store: &self.store, drone };
-                        outcome.settled = u.sender.on_ack(a, &mut db).map_err(|e| StoreError::Seal(e.to_string()))?;
-                    }
-                } else {
-                    self.inbox.commit(drone, seq, now_s);
+                Received::Duplicate { drone, .. } => {
+                    self.last_contact.insert(drone, now_s);
                 }
-                outcome.committed = Some((drone, o.message));
+                Received::Rejected(e) => {
+                    tracing::info!("rejected a packet: {e}");
+                    self.store.count(&format!("rejected/{}", reject_name(&e)), 1)?;
+                }
             }
-            Received::Duplicate { drone, .. } => {
-                self.last_contact.insert(drone, now_s);
+        }
+        let items: Vec<Incoming> = fresh
+            .iter()
+            .map(|(k, o)| Incoming {
+                drone: o.header.drone,
+                seq: o.header.seq,
+                raw: datagrams[*k],
+                msg: &o.message,
+                transport,
+                now_s,
+            })
+            .collect();
+        let results = self.store.commit_batch(&items)?;
+        for ((_, o), c) in fresh.into_iter().zip(results) {
+            let (drone, seq) = (o.header.drone, o.header.seq);
+            if let Message::Ack(a) = &o.message {
+                // An ack needs no ack of its own (that would never end).
+                self.inbox.commit_quiet(drone, seq);
+                if c == Committed::New
+                    && let Some(u) = self.uplink.get_mut(&drone)
+                {
+                    let mut db = SqlUplink { store: &self.store, drone };
+                    outcome.settled += u.sender.on_ack(a, &mut db).map_err(|e| StoreError::Seal(e.to_string()))?;
+                }
+            } else {
+                self.inbox.commit(drone, seq, now_s);
             }
-            Received::Rejected(e) => {
-                tracing::info!("rejected a packet: {e}");
-                self.store.count(&format!("rejected/{}", reject_name(&e)), 1)?;
+            if c == Committed::New {
+                outcome.committed.push((drone, o.message));
+            } else {
+                tracing::debug!("packet {drone:?}/{seq} was already in the database");
             }
         }
         outcome.out = self.poll(now_s, reachable)?;

@@ -136,6 +136,9 @@ enum Command {
         /// writes them), in the frame of the newest open mission.
         #[arg(long)]
         dem: Option<std::path::PathBuf>,
+        /// The web UI's folder (`scripts/build-web.sh` builds it into target/web).
+        #[arg(long)]
+        web: Option<std::path::PathBuf>,
     },
     /// Manage missions (also possible through the API as an operator).
     Mission {
@@ -199,7 +202,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&m)?);
             }
         }
-        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password, dem } => {
+        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password, dem, web } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             let rockblock_mt = rockblock_mt.map(|endpoint| ground::link::RockBlockMt {
                 endpoint,
@@ -210,6 +213,14 @@ fn run(cli: Cli) -> Result<()> {
             rt.block_on(async {
                 let mut cfg = ground::server::ServerConfig::new(db, listen, key);
                 (cfg.udp, cfg.rockblock_mt) = (udp, rockblock_mt);
+                if let Some(w) = &web {
+                    anyhow::ensure!(
+                        w.join("index.html").exists(),
+                        "--web {}: no index.html there (build it with scripts/build-web.sh)",
+                        w.display()
+                    );
+                }
+                cfg.web = web;
                 if let Some(p) = &dem {
                     let t = agent::dem::Dem::from_geotiff(p, (0.0, 0.0))
                         .with_context(|| format!("--dem {}", p.display()))?;

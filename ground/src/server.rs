@@ -41,6 +41,8 @@ pub struct ServerConfig {
     pub uplink: LinkConfig,
     /// The terrain for `/tiles` hillshading (in the frame of the newest open mission).
     pub terrain: Option<Arc<agent::dem::Dem>>,
+    /// The built web UI (`scripts/build-web.sh` writes `target/web`).
+    pub web: Option<PathBuf>,
 }
 
 impl ServerConfig {
@@ -53,12 +55,17 @@ impl ServerConfig {
             rockblock_mt: None,
             uplink: LinkConfig { mtu: proto::wire::UPLINK_MAX, ..LinkConfig::lte() },
             terrain: None,
+            web: None,
         }
     }
 }
 
 /// Every route the server answers (method, path), as documented in `openapi.json`.
 pub const ROUTES: &[(&str, &str)] = &[
+    ("get", "/"),
+    ("get", "/{file}"),
+    ("get", "/leaflet/{file}"),
+    ("get", "/leaflet/images/{file}"),
     ("get", "/healthz"),
     ("get", "/api/openapi.json"),
     ("post", "/api/login"),
@@ -76,6 +83,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/api/missions/{id}/detections/{drone}/{detection}"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}/thumbnail.png"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}/waypoint.gpx"),
+    ("get", "/api/missions/{id}/detections/{drone}/{detection}/original.png"),
+    ("get", "/api/missions/{id}/detections/{drone}/{detection}/enhanced.png"),
     ("get", "/api/missions/{id}/track"),
     ("get", "/api/missions/{id}/commands"),
     ("post", "/api/missions/{id}/commands"),
@@ -115,14 +124,21 @@ pub(crate) struct AppState {
     failures: Mutex<HashMap<String, Vec<Instant>>>,
     pub(crate) events: tokio::sync::broadcast::Sender<Event>,
     pub(crate) tiles: Option<crate::tiles::Tiles>,
+    pub(crate) web: Option<PathBuf>,
     /// Set when the server stops, so endless responses (live events) end and shutdown is quick.
     pub(crate) stopping: tokio::sync::watch::Sender<bool>,
+    /// Set while a registration enhancement runs (one at a time: it takes a core for ~2 s).
+    enhancing: std::sync::atomic::AtomicBool,
 }
 
 /// Sessions last a day.
 const SESSION_TTL_S: f64 = 86_400.0;
 const COOKIE: &str = "aos_session";
 pub(crate) const SHARE_COOKIE: &str = "aos_share";
+/// Largest request body, bytes (413 above).
+const MAX_BODY: usize = 2 << 20;
+/// Datagrams committed in one transaction at most.
+const MAX_BURST: usize = 256;
 /// Failed logins per name per minute before the server answers 429.
 const MAX_FAILURES: usize = 5;
 
@@ -180,34 +196,80 @@ impl AppState {
     }
 
     fn receive(self: &Arc<Self>, bytes: &[u8], transport: &str, route: Route) -> Result<(), String> {
+        self.receive_batch(&[(bytes, route)], transport)
+    }
+
+    /// Takes a burst of datagrams (committed together) with the route each came by.
+    fn receive_batch(self: &Arc<Self>, packets: &[(&[u8], Route)], transport: &str) -> Result<(), String> {
         let now = self.now();
-        // The route is learnt from authentic packets only (the header's drone is
-        // authenticated): a forger cannot redirect acks.
+        // Routes are learnt from authentic packets only (the header's drone is authenticated):
+        // a forger cannot redirect acks.
         let reach = self.reachable();
-        let sender = proto::wire::Header::parse(bytes).ok().map(|h| h.drone);
-        let reach = move |d: DroneId| reach(d) || Some(d) == sender;
+        let senders: Vec<DroneId> =
+            packets.iter().filter_map(|(b, _)| proto::wire::Header::parse(b).ok().map(|h| h.drone)).collect();
+        let reach = move |d: DroneId| reach(d) || senders.contains(&d);
+        let datagrams: Vec<&[u8]> = packets.iter().map(|(b, _)| *b).collect();
         let (outcome, events) = {
             let mut link = self.link.lock().expect("link");
-            let o = link.receive(bytes, transport, now, &reach).map_err(|e| e.to_string())?;
-            if let Ok(h) = proto::wire::Header::parse(bytes)
-                && link.is_committed(h.drone, h.seq)
-            {
-                self.routes.lock().expect("routes").insert(h.drone, route);
+            let o = link.receive_batch(&datagrams, transport, now, &reach).map_err(|e| e.to_string())?;
+            for (bytes, route) in packets {
+                if let Ok(h) = proto::wire::Header::parse(bytes)
+                    && link.is_committed(h.drone, h.seq)
+                {
+                    self.routes.lock().expect("routes").insert(h.drone, route.clone());
+                }
             }
-            let events = match &o.committed {
-                Some((drone, m)) => crate::api::events_for(&link, *drone, m, o.settled).unwrap_or_else(|e| {
-                    tracing::warn!("events: {e}");
-                    Vec::new()
-                }),
-                None => Vec::new(),
-            };
+            let mut events = Vec::new();
+            for (drone, m) in &o.committed {
+                match crate::api::events_for(&link, *drone, m, o.settled) {
+                    Ok(e) => events.extend(e),
+                    Err(e) => tracing::warn!("events: {e}"),
+                }
+            }
             (o, events)
         };
         for e in events {
             let _ = self.events.send(e);
         }
+        if outcome.committed.iter().any(|(_, m)| matches!(m, proto::wire::Message::Evidence(_))) {
+            self.enhance_pending();
+        }
         self.dispatch(outcome.out);
         Ok(())
+    }
+
+    /// Enhances every reassembled bundle not yet enhanced, in the background, one at a time.
+    fn enhance_pending(self: &Arc<Self>) {
+        use std::sync::atomic::Ordering;
+        if self.enhancing.swap(true, Ordering::AcqRel) {
+            return;
+        }
+        let st = self.clone();
+        tokio::task::spawn_blocking(move || {
+            loop {
+                let next = st.link.lock().expect("link").store.pending_enhancements();
+                let next = match next {
+                    Ok(n) => n,
+                    Err(e) => {
+                        tracing::error!("enhancement: {e}");
+                        break;
+                    }
+                };
+                let Some((drone, det, sample, bytes)) = next.into_iter().next() else { break };
+                let (before, after, report) = crate::enhance::run(&bytes);
+                let link = st.link.lock().expect("link");
+                if let Err(e) = link.store.put_enhanced(drone, det, sample, &before, &after, &report) {
+                    tracing::error!("enhancement of {drone}/{det}: {e}");
+                    break;
+                }
+                let events = crate::api::enhanced_events(&link, DroneId(drone), det);
+                drop(link);
+                for e in events {
+                    let _ = st.events.send(e);
+                }
+            }
+            st.enhancing.store(false, Ordering::Release);
+        });
     }
 }
 
@@ -265,8 +327,12 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
         failures: Mutex::new(HashMap::new()),
         events: tokio::sync::broadcast::channel(1024).0,
         tiles,
+        web: cfg.web.clone(),
         stopping: tokio::sync::watch::channel(false).0,
+        enhancing: std::sync::atomic::AtomicBool::new(false),
     });
+    // Evidence that arrived before a restart and was not yet enhanced.
+    state.enhance_pending();
     let app = Router::new()
         .route("/healthz", get(|| async { "ok" }))
         .route("/api/login", post(login))
@@ -275,6 +341,12 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
         .route("/api/link", get(link_stats))
         .route("/link/rockblock", post(rockblock))
         .merge(crate::api::routes())
+        .route("/", get(crate::ui::index))
+        .route("/{file}", get(crate::ui::top))
+        .route("/leaflet/{file}", get(crate::ui::leaflet))
+        .route("/leaflet/images/{file}", get(crate::ui::leaflet_image))
+        // Priors of the largest grid as JSON are ~1 MB; nothing legitimate is larger.
+        .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY))
         .with_state(state.clone());
     let listener =
         tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;
@@ -292,7 +364,17 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
                         _ = rx.recv() => break,
                         r = sock.recv_from(&mut buf) => match r {
                             Ok((n, from)) => {
-                                if let Err(e) = st.receive(&buf[..n], "udp", Route::Udp(from)) {
+                                // Drain the burst that is waiting, to commit it in one go.
+                                let mut burst = vec![(buf[..n].to_vec(), from)];
+                                while burst.len() < MAX_BURST {
+                                    match sock.try_recv_from(&mut buf) {
+                                        Ok((n, from)) => burst.push((buf[..n].to_vec(), from)),
+                                        Err(_) => break,
+                                    }
+                                }
+                                let packets: Vec<(&[u8], Route)> =
+                                    burst.iter().map(|(b, f)| (b.as_slice(), Route::Udp(*f))).collect();
+                                if let Err(e) = st.receive_batch(&packets, "udp") {
                                     tracing::error!("link: {e}");
                                 }
                             }

@@ -130,6 +130,15 @@ CREATE TABLE share_links (
     revoked INTEGER NOT NULL DEFAULT 0
 );
 "#,
+    r#"
+CREATE TABLE enhanced (
+    drone INTEGER NOT NULL, detection INTEGER NOT NULL, sample INTEGER NOT NULL,
+    before_png BLOB NOT NULL,
+    after_png BLOB NOT NULL,
+    report TEXT NOT NULL,
+    PRIMARY KEY (drone, detection, sample)
+);
+"#,
 ];
 
 /// A search mission: its area (grid over the mission frame at `origin`) and its drone.
@@ -264,6 +273,22 @@ pub enum Committed {
     Duplicate,
 }
 
+/// Evidence waiting for enhancement: (drone, detection, sample, encoded bundle).
+pub type PendingEnhancement = (u16, u16, u8, Vec<u8>);
+/// An enhancement: (sample, original PNG, enhanced PNG, report).
+pub type EnhancedRow = (u8, Vec<u8>, Vec<u8>, serde_json::Value);
+
+/// A packet to commit.
+#[derive(Debug, Clone, Copy)]
+pub struct Incoming<'a> {
+    pub drone: DroneId,
+    pub seq: u32,
+    pub raw: &'a [u8],
+    pub msg: &'a Message,
+    pub transport: &'a str,
+    pub now_s: f64,
+}
+
 /// A detection as the API lists it.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct DetectionRow {
@@ -327,95 +352,19 @@ impl Store {
         transport: &str,
         now_s: f64,
     ) -> Result<Committed, StoreError> {
+        let r = self.commit_batch(&[Incoming { drone, seq, raw, msg, transport, now_s }])?;
+        Ok(r[0])
+    }
+
+    /// Commits packets, each with its effects, in one transaction: one disk sync for a burst.
+    pub fn commit_batch(&mut self, items: &[Incoming]) -> Result<Vec<Committed>, StoreError> {
         let tx = self.conn.transaction()?;
-        let exists: Option<i64> = tx
-            .query_row("SELECT id FROM packets WHERE drone = ?1 AND seq = ?2", params![drone.0, seq], |r| r.get(0))
-            .optional()?;
-        if exists.is_some() {
-            return Ok(Committed::Duplicate);
-        }
-        tx.execute(
-            "INSERT INTO packets (drone, seq, kind, received_at, transport, raw, decoded) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-            params![drone.0, seq, kind_name(msg.kind()), now_s, transport, raw, serde_json::to_string(msg)?],
-        )?;
-        match msg {
-            Message::Alert(a) => {
-                let i = a.info();
-                let verdict = serde_json::to_value(i.verdict)?.as_str().unwrap_or("candidate").to_string();
-                tx.execute(
-                    "INSERT OR REPLACE INTO detection_samples VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
-                    params![
-                        drone.0,
-                        i.detection.0,
-                        i.sample,
-                        verdict,
-                        i.time_s,
-                        f64::from(i.confidence),
-                        i.position.e,
-                        i.position.n,
-                        i.position.u,
-                        f64::from(i.box_w),
-                        f64::from(i.box_h),
-                        i.frames
-                    ],
-                )?;
-                // The detection follows its newest look (samples may arrive in any order).
-                tx.execute(
-                    "INSERT INTO detections VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?9)
-                     ON CONFLICT (drone, detection) DO UPDATE SET
-                       state = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.state ELSE state END,
-                       east = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.east ELSE east END,
-                       north = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.north ELSE north END,
-                       up = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.up ELSE up END,
-                       confidence = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.confidence ELSE confidence END,
-                       first_time_s = MIN(first_time_s, excluded.first_time_s),
-                       last_time_s = MAX(last_time_s, excluded.last_time_s)",
-                    params![
-                        drone.0,
-                        i.detection.0,
-                        verdict,
-                        i.position.e,
-                        i.position.n,
-                        i.position.u,
-                        f64::from(i.confidence),
-                        i.cell.map(|c| c.0),
-                        i.time_s
-                    ],
-                )?;
-            }
-            Message::AlertThumb(t) => {
-                tx.execute(
-                    "INSERT OR REPLACE INTO thumbnails VALUES (?1, ?2, ?3, ?4)",
-                    params![drone.0, t.detection, t.sample, serde_json::to_string(t)?],
-                )?;
-            }
-            Message::Evidence(f) => {
-                tx.execute(
-                    "INSERT OR IGNORE INTO evidence_fragments VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-                    params![drone.0, f.detection, f.sample, f.index, f.count, f.total_len, f.data],
-                )?;
-                assemble(&tx, drone, f)?;
-            }
-            Message::Status(s) => {
-                let q = proto::wire::quant::from_dm;
-                tx.execute(
-                    "INSERT INTO status (drone, time_s, east, north, up, battery_pct, mode, body) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
-                    params![
-                        drone.0,
-                        proto::wire::quant::from_deciseconds(s.time_ds),
-                        q(s.east_dm.into()),
-                        q(s.north_dm.into()),
-                        q(s.up_dm.into()),
-                        s.battery_pct,
-                        serde_json::to_value(s.mode)?.as_str().unwrap_or("?"),
-                        serde_json::to_string(s)?
-                    ],
-                )?;
-            }
-            Message::Priors(_) | Message::Command(_) | Message::Ack(_) => {}
+        let mut out = Vec::with_capacity(items.len());
+        for i in items {
+            out.push(apply(&tx, i.drone, i.seq, i.raw, i.msg, i.transport, i.now_s)?);
         }
         tx.commit()?;
-        Ok(Committed::New)
+        Ok(out)
     }
 
     /// Detections of one drone (or every drone: `None`), oldest first.
@@ -906,6 +855,46 @@ impl Store {
         Ok((path, scanned))
     }
 
+    /// Reassembled evidence not yet enhanced (drone, detection, sample, bundle).
+    pub fn pending_enhancements(&self) -> Result<Vec<PendingEnhancement>, StoreError> {
+        let mut st = self.conn.prepare(
+            "SELECT e.drone, e.detection, e.sample, e.bundle FROM evidence e
+             WHERE NOT EXISTS (SELECT 1 FROM enhanced h WHERE h.drone = e.drone AND h.detection = e.detection AND h.sample = e.sample)
+             ORDER BY e.rowid",
+        )?;
+        let rows = st.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    pub fn put_enhanced(
+        &self,
+        drone: u16,
+        detection: u16,
+        sample: u8,
+        before: &[u8],
+        after: &[u8],
+        report: &serde_json::Value,
+    ) -> Result<(), StoreError> {
+        self.conn.execute(
+            "INSERT OR REPLACE INTO enhanced VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            params![drone, detection, sample, before, after, report.to_string()],
+        )?;
+        Ok(())
+    }
+
+    /// The newest enhancement of a detection: (sample, original PNG, enhanced PNG, report).
+    pub fn enhanced(&self, drone: u16, detection: u16) -> Result<Option<EnhancedRow>, StoreError> {
+        let row: Option<(u8, Vec<u8>, Vec<u8>, String)> = self
+            .conn
+            .query_row(
+                "SELECT sample, before_png, after_png, report FROM enhanced WHERE drone = ?1 AND detection = ?2 ORDER BY sample DESC LIMIT 1",
+                params![drone, detection],
+                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+            )
+            .optional()?;
+        row.map(|(s, b, a, r)| Ok((s, b, a, serde_json::from_str(&r)?))).transpose()
+    }
+
     /// A consistent copy of the database while it is in use (SQLite's online backup).
     pub fn backup(&self, to: &Path) -> Result<(), StoreError> {
         let mut dst = Connection::open(to)?;
@@ -913,6 +902,105 @@ impl Store {
         b.run_to_completion(256, std::time::Duration::from_millis(5), None)?;
         Ok(())
     }
+}
+
+/// One packet's rows, inside the caller's transaction.
+fn apply(
+    tx: &rusqlite::Transaction,
+    drone: DroneId,
+    seq: u32,
+    raw: &[u8],
+    msg: &Message,
+    transport: &str,
+    now_s: f64,
+) -> Result<Committed, StoreError> {
+    let exists: Option<i64> = tx
+        .query_row("SELECT id FROM packets WHERE drone = ?1 AND seq = ?2", params![drone.0, seq], |r| r.get(0))
+        .optional()?;
+    if exists.is_some() {
+        return Ok(Committed::Duplicate);
+    }
+    tx.execute(
+        "INSERT INTO packets (drone, seq, kind, received_at, transport, raw, decoded) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        params![drone.0, seq, kind_name(msg.kind()), now_s, transport, raw, serde_json::to_string(msg)?],
+    )?;
+    match msg {
+        Message::Alert(a) => {
+            let i = a.info();
+            let verdict = serde_json::to_value(i.verdict)?.as_str().unwrap_or("candidate").to_string();
+            tx.execute(
+                "INSERT OR REPLACE INTO detection_samples VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                params![
+                    drone.0,
+                    i.detection.0,
+                    i.sample,
+                    verdict,
+                    i.time_s,
+                    f64::from(i.confidence),
+                    i.position.e,
+                    i.position.n,
+                    i.position.u,
+                    f64::from(i.box_w),
+                    f64::from(i.box_h),
+                    i.frames
+                ],
+            )?;
+            // The detection follows its newest look (samples may arrive in any order).
+            tx.execute(
+                "INSERT INTO detections VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?9)
+                 ON CONFLICT (drone, detection) DO UPDATE SET
+                   state = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.state ELSE state END,
+                   east = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.east ELSE east END,
+                   north = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.north ELSE north END,
+                   up = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.up ELSE up END,
+                   confidence = CASE WHEN excluded.last_time_s >= last_time_s THEN excluded.confidence ELSE confidence END,
+                   first_time_s = MIN(first_time_s, excluded.first_time_s),
+                   last_time_s = MAX(last_time_s, excluded.last_time_s)",
+                params![
+                    drone.0,
+                    i.detection.0,
+                    verdict,
+                    i.position.e,
+                    i.position.n,
+                    i.position.u,
+                    f64::from(i.confidence),
+                    i.cell.map(|c| c.0),
+                    i.time_s
+                ],
+            )?;
+        }
+        Message::AlertThumb(t) => {
+            tx.execute(
+                "INSERT OR REPLACE INTO thumbnails VALUES (?1, ?2, ?3, ?4)",
+                params![drone.0, t.detection, t.sample, serde_json::to_string(t)?],
+            )?;
+        }
+        Message::Evidence(f) => {
+            tx.execute(
+                "INSERT OR IGNORE INTO evidence_fragments VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![drone.0, f.detection, f.sample, f.index, f.count, f.total_len, f.data],
+            )?;
+            assemble(tx, drone, f)?;
+        }
+        Message::Status(s) => {
+            let q = proto::wire::quant::from_dm;
+            tx.execute(
+                "INSERT INTO status (drone, time_s, east, north, up, battery_pct, mode, body) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
+                params![
+                    drone.0,
+                    proto::wire::quant::from_deciseconds(s.time_ds),
+                    q(s.east_dm.into()),
+                    q(s.north_dm.into()),
+                    q(s.up_dm.into()),
+                    s.battery_pct,
+                    serde_json::to_value(s.mode)?.as_str().unwrap_or("?"),
+                    serde_json::to_string(s)?
+                ],
+            )?;
+        }
+        Message::Priors(_) | Message::Command(_) | Message::Ack(_) => {}
+    }
+    Ok(Committed::New)
 }
 
 /// Reassembles a bundle once all its fragments are stored.

@@ -104,7 +104,12 @@ fn roles_share_links_and_the_openapi_document() {
     assert_eq!(team.call("POST", "/api/missions", Some(json!({"name": "x"}))).0, 403);
     let id = new_mission(&op, "Forest north", 1, 8, 10);
     let other = new_mission(&op, "Forest south", 2, 2, 2);
-    assert_eq!(op.call("POST", "/api/missions", Some(json!({"name": "no grid"}))).0, 400);
+    assert_eq!(op.call("POST", "/api/missions", Some(json!({"name": "no grid"}))).0, 422);
+    let bad_grid = json!({"name": "x", "origin": {"lat_deg": 48.3, "lon_deg": 14.3, "alt_m": 300.0},
+        "grid": {"origin_e": 0.0, "origin_n": 0.0, "cell_size": -30.0, "rows": 2, "cols": 2}});
+    let (s, why) = op.call("POST", "/api/missions", Some(bad_grid));
+    assert_eq!(s, 400);
+    assert!(why.contains("cell size"), "{why}");
     let m = team.json("GET", &format!("/api/missions/{id}"), None, 200);
     assert_eq!(m["priors"]["revision"], 1);
     assert_eq!(m["priors"]["uplink"], "local", "the default priors never go up");
@@ -118,8 +123,35 @@ fn roles_share_links_and_the_openapi_document() {
     assert_eq!(s, 400, "negative priors");
     let p = op.json("PUT", &format!("/api/missions/{id}/priors"), Some(priors), 202);
     assert_eq!((p["revision"].as_u64(), p["uplink"].as_str()), (Some(2), Some("queued")));
+    // A search segment from another SAR tool: the grid's south-west quarter at 0.9.
+    let corner = |e: f64, n: f64| {
+        let w = proto::MissionFrame::new(proto::Wgs84::new(48.3, 14.3, 300.0)).to_wgs84(&proto::Enu::new(e, n, 0.0));
+        json!([w.lon_deg, w.lat_deg])
+    };
+    let segment = json!({"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {"POA": 0.9},
+        "geometry": {"type": "Polygon", "coordinates": [[corner(-150.0, -120.0), corner(-90.0, -120.0), corner(-90.0, -60.0), corner(-150.0, -60.0), corner(-150.0, -120.0)]]}}]});
+    let p = op.json(
+        "PUT",
+        &format!("/api/missions/{id}/priors"),
+        Some(json!({"geojson": segment, "property": "POA"})),
+        202,
+    );
+    let v: Vec<f64> = p["values"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+    assert_eq!(v.iter().filter(|x| (**x - 0.9).abs() < 1e-6).count(), 4, "2 x 2 cells of 30 m");
+    assert_eq!(v.iter().filter(|x| **x == 0.0).count(), 76);
+    let (s, why) = op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({"geojson": {"type": "Point"}})));
+    assert_eq!(s, 400);
+    assert!(why.contains("GeoJSON"), "{why}");
+    assert_eq!(op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({}))).0, 400);
+    let (s, _) = op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({"values": vec![0.5; 800_000]})));
+    assert_eq!(s, 413, "an oversized body is refused");
+    assert_eq!(
+        op.json("GET", &format!("/api/missions/{id}/priors"), None, 200)["current"]["revision"],
+        3,
+        "nothing half-stored"
+    );
     assert_eq!(team.call("POST", &format!("/api/missions/{id}/commands"), Some(json!("pause"))).0, 403);
-    assert_eq!(op.call("POST", &format!("/api/missions/{id}/commands"), Some(json!("self_destruct"))).0, 400);
+    assert_eq!(op.call("POST", &format!("/api/missions/{id}/commands"), Some(json!("self_destruct"))).0, 422);
 
     // Share links: operators only; read-only, one mission; revocable.
     assert_eq!(team.call("POST", &format!("/api/missions/{id}/share"), None).0, 403);
@@ -317,6 +349,29 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     let png = thumb.unwrap().body_mut().read_to_vec().unwrap();
     let img = image::load_from_memory(&png).unwrap();
     assert_eq!((img.width(), img.height()), (24, 24));
+    // The evidence was enhanced in the background: original and enhanced image beside each other.
+    let t3 = Instant::now();
+    let enhanced = loop {
+        let one = team.json("GET", &format!("/api/missions/{id}/detections/5/1"), None, 200);
+        if one["enhanced"]["enhanced_url"].is_string() {
+            break one["enhanced"].clone();
+        }
+        assert!(t3.elapsed() < Duration::from_secs(20), "no enhancement: {one}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(
+        enhanced["report"]["focus_after"].as_f64().unwrap() >= enhanced["report"]["focus_before"].as_f64().unwrap()
+    );
+    for key in ["original_url", "enhanced_url"] {
+        let mut r = agent()
+            .get(&format!("{base}{}", enhanced[key].as_str().unwrap()))
+            .header("Cookie", &team.cookie)
+            .call()
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        let img = image::load_from_memory(&r.body_mut().read_to_vec().unwrap()).unwrap();
+        assert_eq!(img.width(), img.height());
+    }
     let track = team.json("GET", &format!("/api/missions/{id}/track"), None, 200);
     assert_eq!(track["path"].as_array().unwrap().len(), 1);
     assert_eq!(track["scanned"].as_array().unwrap().iter().filter(|s| **s == true).count(), 21);

@@ -13,6 +13,27 @@ pub fn prior_fill(rel: f32) -> (String, f32) {
     (format!("#{:02x}{:02x}00", r.round() as u8, g.round() as u8), 0.15 + 0.45 * t)
 }
 
+/// Outline of a cell: (colour, weight, dash pattern). Scanned cells get a solid dark frame, the
+/// cell being scanned now a thick blue one, others a thin dashed grey.
+pub fn cell_outline(scanned: bool, current: bool) -> (&'static str, f64, &'static str) {
+    match (current, scanned) {
+        (true, _) => ("#0050d0", 4.0, ""),
+        (false, true) => ("#202020", 3.0, ""),
+        (false, false) => ("#606060", 1.0, "4 4"),
+    }
+}
+
+/// Fill colour and radius (px) of a detection marker: red confirmed, amber candidate, grey
+/// rejected; bigger with confidence, never smaller than a fingertip's target.
+pub fn detection_marker(state: &str, confidence: f64) -> (&'static str, f64) {
+    let colour = match state {
+        "confirmed" => "#e00000",
+        "rejected" => "#909090",
+        _ => "#ffb000",
+    };
+    (colour, 9.0 + 9.0 * confidence.clamp(0.0, 1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -25,5 +46,13 @@ mod tests {
         assert_eq!(prior_fill(1e-6).0, "#ffe600");
         assert!(prior_fill(0.2).1 < prior_fill(0.8).1);
         assert_eq!(prior_fill(5.0), prior_fill(1.0));
+    }
+
+    #[test]
+    fn markers_and_outlines() {
+        assert_eq!(detection_marker("confirmed", 0.5), ("#e00000", 13.5));
+        assert_eq!(detection_marker("candidate", 2.0).1, 18.0);
+        assert_eq!(cell_outline(true, true).0, cell_outline(false, true).0.replace("202020", "0050d0"));
+        assert_ne!(cell_outline(true, false), cell_outline(false, false));
     }
 }

@@ -8,6 +8,7 @@
 //! - [`output`]: AOS-format frames and poses, ground truth.
 //! - [`vehicle`]: a multicopter speaking MAVLink over UDP, for the mission loop.
 
+pub mod finding;
 pub mod flight;
 pub mod output;
 pub mod render;

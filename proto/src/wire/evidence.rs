@@ -80,7 +80,8 @@ pub enum EvidenceError {
 }
 
 impl EvidenceBundle {
-    fn check(&self) -> Result<(), EvidenceError> {
+    /// Checks a bundle from outside (pixel counts, frame count).
+    pub fn check(&self) -> Result<(), EvidenceError> {
         let n = usize::from(self.roi_w) * usize::from(self.roi_h);
         if self.frames.len() > BUNDLE_MAX_FRAMES {
             return Err(EvidenceError::Invalid(format!("{} frames, at most {BUNDLE_MAX_FRAMES}", self.frames.len())));

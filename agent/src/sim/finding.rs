@@ -1,0 +1,57 @@
+//! A simulated finding with its evidence and the truth behind it: a lying person under the
+//! canopy, a 29 m aperture at 35 m with the drone's pose errors, and the evidence bundle the
+//! agent would send (crops cut where the drone's poses put the person). For registration
+//! enhancement's tests and benchmark, which need the true poses.
+
+use super::flight::FlightFrame;
+use super::output::to_counts16;
+use super::render::{Sensor, render};
+use super::scene::{PersonPose, PlacedPerson, PoseErrorConfig, SceneConfig, World};
+use crate::pose::{CameraPose, Pinhole};
+use crate::preprocess::{Frame, Normalise, normalise};
+use anyhow::Result;
+use proto::wire::EvidenceBundle;
+use rand::SeedableRng;
+
+/// What the drone sent and what was true.
+#[derive(Debug)]
+pub struct Finding {
+    pub bundle: EvidenceBundle,
+    pub flight: Vec<FlightFrame>,
+    pub pin: Pinhole,
+    /// The person's ground point, mission frame.
+    pub at: [f64; 3],
+}
+
+/// A finding under a forest of `density` trees/ha with `foliage` (0, 0: open ground), crops of
+/// `roi` pixels.
+pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding> {
+    let mut scene = SceneConfig::from_toml(&format!("seed = {seed}")).map_err(anyhow::Error::msg)?;
+    scene.persons.random = 0;
+    scene.persons.placed = vec![PlacedPerson { at: [0.0, 0.0], pose: PersonPose::Lying, heading_deg: 30.0 }];
+    scene.forest.density_per_ha = density;
+    scene.forest.foliage = foliage;
+    (scene.distractors.warm_rocks, scene.distractors.sunlit_patches, scene.distractors.animals) = (0, 0, 0);
+    scene.flight.start = [-14.5, 0.0];
+    scene.flight.heading_deg = 90.0;
+    scene.pose_errors = PoseErrorConfig { gps_walk_m: 0.08, imu_noise_deg: 0.2, ..PoseErrorConfig::default() };
+    let world = World::generate(&scene)?;
+    let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let flight = super::flight::fly(&scene.flight, &scene.pose_errors, &world.dem, &mut rng);
+    let sensor = Sensor { netd_k: scene.camera.netd_k, vignetting: scene.camera.vignetting };
+    let frames: Vec<(Frame, CameraPose)> = flight
+        .iter()
+        .map(|f| {
+            let rad = render(&world, &f.true_pose, &pin);
+            let img = sensor.expose(&rad, 0.0, &mut rand::rngs::SmallRng::seed_from_u64(seed + f.index as u64));
+            let mut data: Vec<f32> = to_counts16(&img, &scene).into_iter().map(f32::from).collect();
+            normalise(&mut data, Normalise::Mean);
+            (Frame { size: pin.size, data }, f.known_pose)
+        })
+        .collect();
+    let ground = world.dem.height(0.0, 0.0).unwrap_or(0.0);
+    let at = [0.0, 0.0, ground];
+    let bundle = crate::fly::evidence(&frames, &pin, at, 1, 0, 30.0, roi);
+    Ok(Finding { bundle, flight, pin, at })
+}

@@ -1,0 +1,463 @@
+//! Registration enhancement of a finding (after Kurmi, Schedl, Bimber, IEEE GRSL 2021: pose
+//! estimation as a focusing problem). The drone's integral around a detection is blurred by
+//! pose errors: GPS drift, IMU roll/pitch noise, a biased and quantised compass. From the
+//! evidence bundle (each frame's crop around the detection and the pose the drone used) this
+//! re-integrates the region on the ground and searches pose corrections that bring it into
+//! focus, maximising the normalised variance of the region's integral:
+//!
+//! 1. globally: a GPS drift velocity (east, north): a fine grid at half resolution, then
+//!    Nelder-Mead at full resolution from the three best grid points. Along a straight 1D
+//!    aperture a compass bias and a focal-plane height error shift each frame in proportion to
+//!    its distance along the line, exactly as a drift does, so the drift takes them up too;
+//! 2. per frame (2 parameters each, Nelder-Mead, one sweep): a residual ground shift, which
+//!    takes up GPS random walk and roll/pitch noise (a small tilt moves the ground point).
+//!
+//! Measured (`ground/tests/enhance.rs`): on open ground the residual registration error drops
+//! 3-6x; under dense canopy (50-90 % single-frame occlusion) the focus still rises but the
+//! frames can be pulled onto each other's visible fragments of the person, and the error need
+//! not fall: the enhanced image is served beside the original, never instead of it.
+//!
+//! A shift common to all frames does not change focus and is not recoverable from the images;
+//! corrections are therefore reported relative to their mean. The optimiser is `argmin`'s.
+
+use agent::pose::{CameraPose, Pinhole};
+use argmin::core::{CostFunction, Executor};
+use argmin::solver::neldermead::NelderMead;
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use proto::wire::EvidenceBundle;
+
+/// Largest correction searched: per-frame shift (m) and drift (m/s; 0.3 m/s is also a 17°
+/// compass error at 1 m/s). Beyond these a "sharper" image is more likely noise aligned than a
+/// person.
+const MAX_SHIFT_M: f64 = 0.6;
+const MAX_DRIFT_MPS: f64 = 0.3;
+
+/// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
+/// the vertical through it (rad).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Correction {
+    pub de: f64,
+    pub dn: f64,
+    pub dyaw: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Crop {
+    pose: CameraPose,
+    time_s: f64,
+    x0: f64,
+    y0: f64,
+    w: usize,
+    h: usize,
+    values: Vec<f32>,
+}
+
+/// The region around a finding and the frames that see it.
+#[derive(Debug, Clone)]
+pub struct Problem {
+    crops: Vec<Crop>,
+    pin: Pinhole,
+    target: Vector3<f64>,
+    /// Output image edge, pixels, and its ground sampling distance, metres per pixel.
+    pub size: usize,
+    pub gsd: f64,
+    t_mid: f64,
+    frame_var: f64,
+}
+
+/// What enhancement found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Enhanced {
+    pub size: usize,
+    /// The region integrated with the drone's poses, and with the corrected ones (NaN: no frame
+    /// covers the pixel).
+    #[serde(skip)]
+    pub before: Vec<f32>,
+    #[serde(skip)]
+    pub after: Vec<f32>,
+    pub focus_before: f64,
+    pub focus_after: f64,
+    /// Per frame, relative to their mean.
+    pub corrections: Vec<Correction>,
+    /// Focal-plane height correction, metres (0: taken up by the drift, see the module).
+    pub dz: f64,
+    pub evaluations: usize,
+    pub seconds: f64,
+}
+
+impl Problem {
+    pub fn from_bundle(b: &EvidenceBundle) -> Result<Problem, String> {
+        b.check().map_err(|e| e.to_string())?;
+        if b.frames.len() < 2 {
+            return Err("evidence needs at least two frames".into());
+        }
+        let pin = Pinhole { size: u32::from(b.image_size), f_factor: f64::from(b.f_factor_milli) / 1000.0 };
+        if !(pin.f_factor > 0.0 && pin.size > 0) {
+            return Err("evidence has no camera model".into());
+        }
+        let (w, h) = (usize::from(b.roi_w), usize::from(b.roi_h));
+        let target = Vector3::new(b.target_cm[0], b.target_cm[1], b.target_cm[2]).map(|c| f64::from(c) / 100.0);
+        let crops: Vec<Crop> = b
+            .frames
+            .iter()
+            .map(|f| {
+                let q = f.rotation.map(|x| f64::from(x) / 32767.0);
+                let rot = UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]));
+                let c =
+                    Vector3::new(f.position_cm[0], f.position_cm[1], f.position_cm[2]).map(|v| f64::from(v) / 100.0);
+                let span = f.hi - f.lo;
+                Crop {
+                    pose: CameraPose(Isometry3::from_parts(Translation3::from(c), rot)),
+                    time_s: proto::wire::quant::from_deciseconds(f.time_ds),
+                    x0: f64::from(f.crop_x),
+                    y0: f64::from(f.crop_y),
+                    w,
+                    h,
+                    values: f.pixels.iter().map(|p| f.lo + f32::from(*p) / 255.0 * span).collect(),
+                }
+            })
+            .collect();
+        let height = crops.iter().map(|c| c.pose.position().z - target.z).sum::<f64>() / crops.len() as f64;
+        if height <= 1.0 {
+            return Err("the cameras are not above the finding".into());
+        }
+        let times: Vec<f64> = crops.iter().map(|c| c.time_s).collect();
+        let t_mid = (times.iter().copied().fold(f64::INFINITY, f64::min)
+            + times.iter().copied().fold(f64::NEG_INFINITY, f64::max))
+            / 2.0;
+        let var = |v: &[f32]| {
+            let m = v.iter().map(|x| f64::from(*x)).sum::<f64>() / v.len() as f64;
+            v.iter().map(|x| (f64::from(*x) - m).powi(2)).sum::<f64>() / v.len() as f64
+        };
+        let frame_var = (crops.iter().map(|c| var(&c.values)).sum::<f64>() / crops.len() as f64).max(1e-12);
+        Ok(Problem { size: w.max(h), gsd: height / pin.focal(), crops, pin, target, t_mid, frame_var })
+    }
+
+    pub fn frames(&self) -> usize {
+        self.crops.len()
+    }
+
+    /// Frame `i`'s pose with a correction applied.
+    pub fn pose(&self, i: usize, c: &Correction) -> CameraPose {
+        let p = &self.crops[i].pose.0;
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), c.dyaw);
+        let t = p.translation.vector + Vector3::new(c.de, c.dn, 0.0);
+        CameraPose(Isometry3::from_parts(Translation3::from(t), yaw * p.rotation))
+    }
+
+    /// The ground point of output pixel (x, y), north up.
+    fn ground(&self, x: usize, y: usize, dz: f64) -> Point3<f64> {
+        let half = self.size as f64 / 2.0;
+        Point3::new(
+            self.target.x + (x as f64 + 0.5 - half) * self.gsd,
+            self.target.y - (y as f64 + 0.5 - half) * self.gsd,
+            self.target.z + dz,
+        )
+    }
+
+    /// Adds (sign 1) or removes (sign -1) frame `i` under correction `c` into `sum`/`cnt`.
+    fn splat(&self, i: usize, c: &Correction, dz: f64, sign: f64, sum: &mut [f64], cnt: &mut [f64]) {
+        let crop = &self.crops[i];
+        let pose = self.pose(i, c);
+        let inv = pose.0.inverse();
+        for y in 0..self.size {
+            for x in 0..self.size {
+                let pc = inv.transform_point(&self.ground(x, y, dz));
+                let Some((u, v)) = self.pin.project(&pc) else { continue };
+                // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
+                let (fx, fy) = (u - crop.x0 - 0.5, v - crop.y0 - 0.5);
+                if !(fx >= 0.0 && fy >= 0.0 && fx <= (crop.w - 1) as f64 && fy <= (crop.h - 1) as f64) {
+                    continue;
+                }
+                let (cx, cy) = ((fx as usize).min(crop.w - 2), (fy as usize).min(crop.h - 2));
+                let (ax, ay) = (fx - cx as f64, fy - cy as f64);
+                let at = |xx: usize, yy: usize| f64::from(crop.values[yy * crop.w + xx]);
+                let val = (at(cx, cy) * (1.0 - ax) + at(cx + 1, cy) * ax) * (1.0 - ay)
+                    + (at(cx, cy + 1) * (1.0 - ax) + at(cx + 1, cy + 1) * ax) * ay;
+                let k = y * self.size + x;
+                sum[k] += sign * val;
+                cnt[k] += sign;
+            }
+        }
+    }
+
+    fn accumulate(&self, cs: &[Correction], dz: f64) -> (Vec<f64>, Vec<f64>) {
+        let n = self.size * self.size;
+        let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
+        for (i, c) in cs.iter().enumerate() {
+            self.splat(i, c, dz, 1.0, &mut sum, &mut cnt);
+        }
+        (sum, cnt)
+    }
+
+    /// Focus: the variance of the integral's detail (its local mean over a pixel's neighbours
+    /// minus its local mean over an eighth of the region, about a person's width) over the region, normalised by the frames' own mean variance.
+    /// The detail, not the raw image: a crop's slow gradients (vignetting, where the crop sits
+    /// in each frame; terrain) otherwise reward corrections that stack gradients instead of the
+    /// person. The frames are offset-normalised, so the usual division by the mean intensity
+    /// would divide by nearly zero. Pixels seen by fewer than half the frames do not count, and
+    /// losing them is penalised.
+    fn focus(&self, sum: &[f64], cnt: &[f64]) -> f64 {
+        let need = (self.crops.len() as f64 / 2.0).max(1.0);
+        let s = self.size;
+        let img: Vec<f64> = sum.iter().zip(cnt).map(|(v, c)| if *c >= need { v / c } else { f64::NAN }).collect();
+        // Summed-area tables of the valid values and their count, for the local means.
+        let w = s + 1;
+        let (mut sat, mut nat) = (vec![0.0; w * w], vec![0.0; w * w]);
+        for y in 0..s {
+            for x in 0..s {
+                let v = img[y * s + x];
+                let (a, b) = if v.is_finite() { (v, 1.0) } else { (0.0, 0.0) };
+                let k = (y + 1) * w + x + 1;
+                sat[k] = a + sat[k - 1] + sat[k - w] - sat[k - w - 1];
+                nat[k] = b + nat[k - 1] + nat[k - w] - nat[k - w - 1];
+            }
+        }
+        let r = (s / 8).max(2);
+        let (mut s1, mut s2, mut n) = (0.0, 0.0, 0.0);
+        for y in 0..s {
+            for x in 0..s {
+                let v = img[y * s + x];
+                if !v.is_finite() {
+                    continue;
+                }
+                let mean_in = |r: usize| {
+                    let (x0, y0, x1, y1) =
+                        (x.saturating_sub(r), y.saturating_sub(r), (x + r + 1).min(s), (y + r + 1).min(s));
+                    let b = |t: &[f64]| t[y1 * w + x1] - t[y0 * w + x1] - t[y1 * w + x0] + t[y0 * w + x0];
+                    b(&sat) / b(&nat).max(1.0)
+                };
+                let _ = v;
+                let d = mean_in((s / 64).max(1)) - mean_in(r);
+                s1 += d;
+                s2 += d * d;
+                n += 1.0;
+            }
+        }
+        if n < 4.0 {
+            return 0.0;
+        }
+        let mean = s1 / n;
+        let all = (s * s) as f64;
+        ((s2 / n - mean * mean).max(0.0) / self.frame_var) * (n / all).powi(2)
+    }
+
+    /// The focus measure of the region under corrections `cs` and height offset `dz`.
+    pub fn focus_with(&self, cs: &[Correction], dz: f64) -> f64 {
+        let (sum, cnt) = self.accumulate(cs, dz);
+        self.focus(&sum, &cnt)
+    }
+
+    /// The region's integral under corrections `cs` and height offset `dz`.
+    pub fn image_with(&self, cs: &[Correction], dz: f64) -> Vec<f32> {
+        let (sum, cnt) = self.accumulate(cs, dz);
+        self.image(&sum, &cnt)
+    }
+
+    /// The global model's per-frame corrections.
+    fn global(&self, p: &[f64]) -> Vec<Correction> {
+        self.crops
+            .iter()
+            .map(|c| {
+                let dt = c.time_s - self.t_mid;
+                Correction { de: p[0] * dt, dn: p[1] * dt, dyaw: 0.0 }
+            })
+            .collect()
+    }
+
+    fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
+        sum.iter().zip(cnt).map(|(s, c)| if *c > 0.5 { (s / c) as f32 } else { f32::NAN }).collect()
+    }
+}
+
+struct Global<'a>(&'a Problem);
+
+impl CostFunction for Global<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        if p[0].abs() > MAX_DRIFT_MPS || p[1].abs() > MAX_DRIFT_MPS {
+            return Ok(f64::MAX);
+        }
+        let (sum, cnt) = self.0.accumulate(&self.0.global(p), 0.0);
+        Ok(-self.0.focus(&sum, &cnt))
+    }
+}
+
+/// One frame's residual shift, the other frames fixed (their sum kept without it).
+struct Local<'a> {
+    pr: &'a Problem,
+    i: usize,
+    base: Correction,
+    dz: f64,
+    sum: &'a [f64],
+    cnt: &'a [f64],
+}
+
+impl CostFunction for Local<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        if p[0].hypot(p[1]) > MAX_SHIFT_M {
+            return Ok(f64::MAX);
+        }
+        let (mut sum, mut cnt) = (self.sum.to_vec(), self.cnt.to_vec());
+        let c = Correction { de: self.base.de + p[0], dn: self.base.dn + p[1], ..self.base };
+        self.pr.splat(self.i, &c, self.dz, 1.0, &mut sum, &mut cnt);
+        Ok(-self.pr.focus(&sum, &cnt))
+    }
+}
+
+fn simplex(start: &[f64], steps: &[f64]) -> Vec<Vec<f64>> {
+    let mut s = vec![start.to_vec()];
+    for (k, step) in steps.iter().enumerate() {
+        let mut p = start.to_vec();
+        p[k] += step;
+        s.push(p);
+    }
+    s
+}
+
+fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
+    cost: C,
+    start: &[f64],
+    steps: &[f64],
+    iters: u64,
+) -> Result<(Vec<f64>, usize), String> {
+    let solver = NelderMead::new(simplex(start, steps)).with_sd_tolerance(1e-9).map_err(|e| e.to_string())?;
+    let r = Executor::new(cost, solver).configure(|s| s.max_iters(iters)).run().map_err(|e| e.to_string())?;
+    let evals = r.state().counts.values().sum::<u64>() as usize;
+    let best = r.state().best_param.clone().unwrap_or_else(|| start.to_vec());
+    Ok((best, evals))
+}
+
+/// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times.
+pub fn refine(
+    pr: &Problem,
+    mut cs: Vec<Correction>,
+    dz: f64,
+    sweeps: usize,
+) -> Result<(Vec<Correction>, usize), String> {
+    let mut evaluations = 0;
+    let (mut sum, mut cnt) = pr.accumulate(&cs, dz);
+    for _sweep in 0..sweeps {
+        for (i, c) in cs.iter_mut().enumerate() {
+            pr.splat(i, c, dz, -1.0, &mut sum, &mut cnt);
+            let (d, e) = minimise(Local { pr, i, base: *c, dz, sum: &sum, cnt: &cnt }, &[0.0, 0.0], &[0.05, 0.05], 40)?;
+            evaluations += e;
+            c.de += d[0];
+            c.dn += d[1];
+            pr.splat(i, c, dz, 1.0, &mut sum, &mut cnt);
+        }
+    }
+    Ok((cs, evaluations))
+}
+
+/// Brings the region of an evidence bundle into focus.
+pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
+    let t0 = std::time::Instant::now();
+    let pr = Problem::from_bundle(b)?;
+    let n = pr.frames();
+    let zero = vec![Correction::default(); n];
+    let (sum0, cnt0) = pr.accumulate(&zero, 0.0);
+    let focus_before = pr.focus(&sum0, &cnt0);
+    let before = pr.image(&sum0, &cnt0);
+
+    let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[0.03, 0.03]);
+    // A fine grid over the drift first, at half resolution (the focus has narrow maxima
+    // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
+    let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
+    let mut grid: Vec<(f64, Vec<f64>)> = Vec::new();
+    let mut evaluations = 0;
+    const GRID: i32 = 15;
+    for i in -GRID..=GRID {
+        for j in -GRID..=GRID {
+            let mut p = start.to_vec();
+            (p[0], p[1]) =
+                (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
+            let c = Global(&coarse).cost(&p).map_err(|e| e.to_string())?;
+            evaluations += 1;
+            grid.push((c, p));
+        }
+    }
+    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for (_, p) in grid.iter().take(3) {
+        let (g, e) = minimise(Global(&pr), p, steps, 100)?;
+        evaluations += e;
+        let c = Global(&pr).cost(&g).map_err(|e| e.to_string())?;
+        if best.as_ref().is_none_or(|b| c < b.0) {
+            best = Some((c, g));
+        }
+    }
+    let g = best.map(|b| b.1).unwrap_or_else(|| start.to_vec());
+    let dz = 0.0;
+    let (mut cs, e) = refine(&pr, pr.global(&g), dz, 1)?;
+    evaluations += e;
+    let (sum, cnt) = pr.accumulate(&cs, dz);
+    let mut focus_after = pr.focus(&sum, &cnt);
+    let mut after = pr.image(&sum, &cnt);
+    if focus_after < focus_before {
+        // Never worse than what the drone sent.
+        (cs, focus_after, after) = (zero, focus_before, before.clone());
+    }
+    let (me, mn) = (cs.iter().map(|c| c.de).sum::<f64>() / n as f64, cs.iter().map(|c| c.dn).sum::<f64>() / n as f64);
+    let corrections = cs.iter().map(|c| Correction { de: c.de - me, dn: c.dn - mn, dyaw: c.dyaw }).collect();
+    Ok(Enhanced {
+        size: pr.size,
+        before,
+        after,
+        focus_before,
+        focus_after,
+        corrections,
+        dz,
+        evaluations,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// An image as an 8-bit PNG stretched over `lo..hi` (uncovered pixels black), scaled up
+/// `scale` times with nearest neighbours so a phone shows it crisp.
+pub fn png(img: &[f32], size: usize, lo: f32, hi: f32, scale: u32) -> Result<Vec<u8>, image::ImageError> {
+    let span = (hi - lo).max(1e-9);
+    let s = size as u32;
+    let out = image::GrayImage::from_fn(s * scale, s * scale, |x, y| {
+        let v = img[(y / scale) as usize * size + (x / scale) as usize];
+        image::Luma([if v.is_finite() { (((v - lo) / span).clamp(0.0, 1.0) * 255.0).round() as u8 } else { 0 }])
+    });
+    let mut buf = std::io::Cursor::new(Vec::new());
+    out.write_to(&mut buf, image::ImageFormat::Png)?;
+    Ok(buf.into_inner())
+}
+
+/// The 1st and 99th percentile of the finite values (a shared stretch for before and after).
+pub fn stretch(a: &[f32], b: &[f32]) -> (f32, f32) {
+    let mut v: Vec<f32> = a.iter().chain(b).copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return (0.0, 1.0);
+    }
+    v.sort_by(f32::total_cmp);
+    (v[v.len() / 100], v[(v.len() * 99 / 100).min(v.len() - 1)])
+}
+
+/// Enhances an encoded bundle for the store: (original PNG, enhanced PNG, report). A bundle
+/// that cannot be enhanced gets empty images and the reason, so it is not retried forever.
+pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
+    let result = EvidenceBundle::decode(bundle).map_err(|e| e.to_string()).and_then(|b| enhance(&b)).and_then(|e| {
+        let (lo, hi) = stretch(&e.before, &e.after);
+        let scale = (256 / e.size.max(1)).max(1) as u32;
+        let before = png(&e.before, e.size, lo, hi, scale).map_err(|x| x.to_string())?;
+        let after = png(&e.after, e.size, lo, hi, scale).map_err(|x| x.to_string())?;
+        Ok((before, after, serde_json::to_value(&e).unwrap_or_default()))
+    });
+    match result {
+        Ok(r) => {
+            tracing::info!("enhanced a finding: focus {} -> {}", r.2["focus_before"], r.2["focus_after"]);
+            r
+        }
+        Err(e) => {
+            tracing::warn!("enhancement failed: {e}");
+            (Vec::new(), Vec::new(), serde_json::json!({ "error": e }))
+        }
+    }
+}

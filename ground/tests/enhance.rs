@@ -1,0 +1,81 @@
+//! Registration enhancement on simulated evidence whose true poses are known: a person under
+//! the canopy, 30 frames along a 29 m aperture at 35 m, the drone's poses off by GPS bias and
+//! walk, IMU noise and a biased, quantised compass. Enhancement must sharpen the region and at
+//! least halve the residual registration error of the frames.
+
+use agent::pose::{CameraPose, Pinhole};
+use ground::enhance::{Correction, Problem, enhance};
+use nalgebra::{Point3, Vector3};
+
+/// Where frame `i`'s pixel that truly sees `w` lands on the ground plane under `pose`.
+fn landing(pin: &Pinhole, truth: &CameraPose, pose: &CameraPose, w: &Point3<f64>) -> Vector3<f64> {
+    let (u, v) = pin.project(&truth.to_camera(w)).expect("in front");
+    let d = pose.0.rotation * pin.ray(u, v);
+    let c = pose.position();
+    c + d * ((w.z - c.z) / d.z)
+}
+
+/// RMS of the landing errors after removing their mean (a common shift does not blur).
+fn residual(errors: &[Vector3<f64>]) -> f64 {
+    let mean = errors.iter().sum::<Vector3<f64>>() / errors.len() as f64;
+    (errors.iter().map(|e| (e - mean).xy().norm_squared()).sum::<f64>() / errors.len() as f64).sqrt()
+}
+
+fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) {
+    let f = agent::sim::finding::finding(seed, roi, density, foliage).unwrap();
+    let (bundle, flight, pin) = (&f.bundle, &f.flight, f.pin);
+    let w = Point3::from(f.at);
+    assert_eq!(bundle.frames.len(), 30);
+    let pr = Problem::from_bundle(bundle).unwrap();
+    let e = enhance(bundle).unwrap();
+    let before: Vec<Vector3<f64>> = flight.iter().map(|f| landing(&pin, &f.true_pose, &f.known_pose, &w)).collect();
+    let after: Vec<Vector3<f64>> = flight
+        .iter()
+        .enumerate()
+        .map(|(i, f)| landing(&pin, &f.true_pose, &pr.pose(i, &e.corrections[i]), &w))
+        .collect();
+    let zero: Vec<Vector3<f64>> = flight
+        .iter()
+        .enumerate()
+        .map(|(i, f)| landing(&pin, &f.true_pose, &pr.pose(i, &Correction::default()), &w))
+        .collect();
+    assert!((residual(&zero) - residual(&before)).abs() < 0.01, "the bundle carries the drone's poses");
+    if let Ok(dir) = std::env::var("AOS_ENHANCE_DUMP") {
+        let (lo, hi) = ground::enhance::stretch(&e.before, &e.after);
+        for (name, img) in [("before", &e.before), ("after", &e.after)] {
+            let png = ground::enhance::png(img, e.size, lo, hi, 4).unwrap();
+            std::fs::write(format!("{dir}/{name}-{seed}-{density}.png"), png).unwrap();
+        }
+    }
+    eprintln!(
+        "seed {seed} roi {roi} forest {density}/ha x{foliage}: focus {:.4} -> {:.4}, residual {:.3} -> {:.3} m, dz {:.2} m, {} evaluations, {:.2} s",
+        e.focus_before,
+        e.focus_after,
+        residual(&before),
+        residual(&after),
+        e.dz,
+        e.evaluations,
+        e.seconds
+    );
+    (e.focus_before, e.focus_after, residual(&before), residual(&after))
+}
+
+#[test]
+fn enhancement_focuses_the_finding_and_halves_the_registration_error_on_open_ground() {
+    for seed in [11, 12] {
+        let (fb, fa, rb, ra) = case(seed, 64, 0.0, 0.0);
+        assert!(fa > fb, "seed {seed}: focus {fb} -> {fa}");
+        assert!(ra <= rb / 2.0, "seed {seed}: residual registration error {rb:.3} -> {ra:.3} m");
+    }
+}
+
+/// Under the default canopy the focus rises (the drone's own poses are kept when it would not);
+/// the registration error is reported, not asserted (see `ground::enhance`).
+#[test]
+fn enhancement_under_canopy_never_loses_focus() {
+    for (seed, density, foliage) in [(11, 300.0, 0.5), (12, 600.0, 1.0)] {
+        let (fb, fa, rb, ra) = case(seed, 64, density, foliage);
+        assert!(fa >= fb, "seed {seed}: focus {fb} -> {fa}");
+        eprintln!("seed {seed} under {density}/ha canopy: registration error {rb:.3} -> {ra:.3} m");
+    }
+}

@@ -1,0 +1,248 @@
+//! The panels as HTML, pure functions of the API's JSON (tested on the host). Every value from
+//! the server goes through [`esc`]; buttons carry `data-action` for the page's one click
+//! handler. Touch targets are at least 48 px (the stylesheet), nothing needs hover.
+
+use serde_json::Value;
+use std::fmt::Write;
+
+/// Escapes text for HTML content and attribute values.
+pub fn esc(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&#39;"),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// "12 s", "4 min", "2 h".
+pub fn ago(s: f64) -> String {
+    if !s.is_finite() || s < 0.0 {
+        return "?".into();
+    }
+    if s < 90.0 {
+        format!("{s:.0} s")
+    } else if s < 5400.0 {
+        format!("{:.0} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
+}
+
+/// Mission time as "h:mm:ss" or "m:ss".
+pub fn clock(s: f64) -> String {
+    if !s.is_finite() || s < 0.0 {
+        return "?".into();
+    }
+    let t = s.round() as u64;
+    let (h, m, sec) = (t / 3600, t / 60 % 60, t % 60);
+    if h > 0 { format!("{h}:{m:02}:{sec:02}") } else { format!("{m}:{sec:02}") }
+}
+
+/// The status bar: link, battery, uplink queue, detections.
+pub fn bar(
+    online: bool,
+    contact_s: Option<f64>,
+    battery: Option<u64>,
+    uplink: u64,
+    dets: usize,
+    confirmed: usize,
+) -> String {
+    let contact = match contact_s {
+        Some(s) => format!("drone {} ago", ago(s)),
+        None => "no contact yet".into(),
+    };
+    let stale = contact_s.is_none_or(|s| s > 120.0);
+    format!(
+        r#"<span class="{}">{}</span><span class="{}">{contact}</span><span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed</span>"#,
+        if online { "ok" } else { "bad" },
+        if online { "live" } else { "offline" },
+        if stale { "bad" } else { "ok" },
+        battery.map_or("?".to_string(), |b| format!("{b} %")),
+    )
+}
+
+/// The operator's tools (brush, send, commands, share, import) or the team's legend only.
+pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, uplink: &str) -> String {
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        r#"<div class="legend"><span class="sw p0"></span>unlikely <span class="sw p1"></span>likely <span class="sw scanned"></span>scanned <span class="dot candidate"></span>candidate <span class="dot confirmed"></span>confirmed <span class="dot rejected"></span>rejected</div>"#
+    );
+    let _ = write!(
+        h,
+        r#"<div class="priors">priors revision {revision}: <b>{}</b>{}</div>"#,
+        esc(uplink),
+        if dirty { " · <b>painted, not sent</b>" } else { "" }
+    );
+    if role != "operator" {
+        if role != "share" {
+            h.push_str(r#"<button data-action="logout">log out</button>"#);
+        }
+        return h;
+    }
+    h.push_str(r#"<div class="row">brush "#);
+    for v in [0.0f32, 0.25, 0.5, 0.75, 1.0] {
+        let _ = write!(
+            h,
+            r#"<button data-action="brush:{v}" class="{}" aria-pressed="{}">{:.0} %</button>"#,
+            if (v - brush).abs() < 1e-6 { "on" } else { "" },
+            (v - brush).abs() < 1e-6,
+            v * 100.0
+        );
+    }
+    for s in [1u32, 3] {
+        let _ = write!(
+            h,
+            r#"<button data-action="size:{s}" class="{}">{s}x{s}</button>"#,
+            if s == size { "on" } else { "" }
+        );
+    }
+    h.push_str("</div>");
+    let _ = write!(
+        h,
+        r#"<div class="row"><button data-action="send-priors" class="primary"{}>send priors to drone</button><label class="file">import GeoJSON<input type="file" id="import-geojson" accept=".json,.geojson,application/geo+json"></label></div>"#,
+        if dirty { "" } else { " disabled" }
+    );
+    h.push_str(r#"<div class="row"><button data-action="cmd:pause">pause</button><button data-action="cmd:resume">resume</button><button data-action="cmd:return_home" class="danger">return home</button><button data-action="share">share link</button><button data-action="logout">log out</button></div>"#);
+    h
+}
+
+/// The card of one detection (`GET /api/missions/{id}/detections/{drone}/{detection}`).
+pub fn card(d: &Value) -> String {
+    let num = |k: &str| d[k].as_f64().unwrap_or(f64::NAN);
+    let (lat, lon) = (num("lat"), num("lon"));
+    let state = d["state"].as_str().unwrap_or("?");
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        r#"<button data-action="close" class="close" aria-label="close">×</button><h2 class="{s}">{s} · {:.0} %</h2>"#,
+        num("confidence") * 100.0,
+        s = esc(state)
+    );
+    let coords = format!("{lat:.6}, {lon:.6}");
+    let _ = write!(
+        h,
+        r#"<p class="coords">{c}</p><div class="row"><button data-action="copy:{c}">copy</button><a class="button" href="geo:{lat:.6},{lon:.6}">navigate</a><a class="button" href="https://www.openstreetmap.org/?mlat={lat:.6}&amp;mlon={lon:.6}#map=19/{lat:.6}/{lon:.6}" rel="noreferrer">map link</a><a class="button" href="{}" download>GPX</a></div>"#,
+        esc(d["waypoint_url"].as_str().unwrap_or("#")),
+        c = esc(&coords)
+    );
+    // Confidence over the looks (the paper's re-sampling), as a small chart and a table.
+    let samples = d["samples"].as_array().cloned().unwrap_or_default();
+    if !samples.is_empty() {
+        let pts: Vec<(f64, f64)> =
+            samples.iter().enumerate().map(|(i, s)| (i as f64, s["confidence"].as_f64().unwrap_or(0.0))).collect();
+        let n = (pts.len().max(2) - 1) as f64;
+        let poly: Vec<String> = pts
+            .iter()
+            .map(|(i, c)| format!("{:.1},{:.1}", 10.0 + i / n * 180.0, 55.0 - c.clamp(0.0, 1.0) * 50.0))
+            .collect();
+        let _ = write!(
+            h,
+            r#"<svg class="history" viewBox="0 0 200 60" role="img" aria-label="confidence history"><line x1="10" y1="50" x2="190" y2="50" class="thr"/><polyline points="{}"/></svg><table><tr><th>look</th><th>mission time</th><th>confidence</th><th>verdict</th></tr>"#,
+            poly.join(" ")
+        );
+        for s in &samples {
+            let _ = write!(
+                h,
+                "<tr><td>{}</td><td>{}</td><td>{:.0} %</td><td>{}</td></tr>",
+                s["sample"],
+                esc(&clock(s["time_s"].as_f64().unwrap_or(f64::NAN))),
+                s["confidence"].as_f64().unwrap_or(0.0) * 100.0,
+                esc(s["verdict"].as_str().unwrap_or(""))
+            );
+        }
+        h.push_str("</table>");
+    }
+    h.push_str(r#"<div class="images">"#);
+    if let Some(t) = d["thumbnail_url"].as_str() {
+        let _ = write!(
+            h,
+            r#"<figure><img src="{}" alt="integral image"><figcaption>integral</figcaption></figure>"#,
+            esc(t)
+        );
+    }
+    if let (Some(o), Some(e)) = (d["enhanced"]["original_url"].as_str(), d["enhanced"]["enhanced_url"].as_str()) {
+        let _ = write!(
+            h,
+            r#"<figure><img src="{}" alt="region, drone poses"><figcaption>region</figcaption></figure><figure><img src="{}" alt="region, enhanced"><figcaption>enhanced</figcaption></figure>"#,
+            esc(o),
+            esc(e)
+        );
+    } else if d["evidence"].as_bool() == Some(true) {
+        h.push_str("<p>enhancing…</p>");
+    }
+    h.push_str("</div>");
+    h
+}
+
+/// The share link as URL and QR code (the server's SVG).
+pub fn share(v: &Value) -> String {
+    let url = esc(v["url"].as_str().unwrap_or(""));
+    // The QR SVG comes from our own server, made from the URL alone.
+    let qr = v["qr_svg"].as_str().unwrap_or("");
+    let qr = if qr.starts_with("<?xml") || qr.starts_with("<svg") { qr } else { "" };
+    format!(
+        r#"<button data-action="close" class="close" aria-label="close">×</button><h2>team link (read-only, 24 h)</h2><div class="qr">{qr}</div><p class="coords">{url}</p><div class="row"><button data-action="copy:{url}">copy</button></div>"#
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn escapes_server_text() {
+        assert_eq!(esc(r#"<img src=x onerror="a">&'"#), "&lt;img src=x onerror=&quot;a&quot;&gt;&amp;&#39;");
+        let c = card(&json!({"state": "<b>", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "waypoint_url": "\"x"}));
+        assert!(!c.contains("<b>") && c.contains("&lt;b&gt;") && c.contains("&quot;x"));
+    }
+
+    #[test]
+    fn card_shows_history_images_and_navigation() {
+        let d = json!({
+            "state": "confirmed", "lat": 48.303712, "lon": 14.298822, "confidence": 0.51,
+            "waypoint_url": "/api/missions/1/detections/5/1/waypoint.gpx",
+            "thumbnail_url": "/t.png",
+            "evidence": true,
+            "enhanced": {"original_url": "/o.png", "enhanced_url": "/e.png"},
+            "samples": [{"sample": 0, "time_s": 612.0, "confidence": 0.27, "verdict": "candidate"},
+                        {"sample": 1, "time_s": 671.0, "confidence": 0.51, "verdict": "confirmed"}],
+        });
+        let c = card(&d);
+        assert!(c.contains("48.303712, 14.298822"));
+        assert!(c.contains(r#"href="geo:48.303712,14.298822""#));
+        assert!(c.contains("waypoint.gpx"));
+        assert_eq!(c.matches("<tr>").count(), 3);
+        assert!(c.contains("/t.png") && c.contains("/o.png") && c.contains("/e.png"));
+        assert!(c.contains("polyline points=\"10.0,41.5 190.0,29.5\""), "{c}");
+    }
+
+    #[test]
+    fn team_members_get_no_tools() {
+        let t = tools("team", 1.0, 1, false, 2, "acknowledged");
+        assert!(!t.contains("send-priors") && !t.contains("cmd:") && t.contains("acknowledged"));
+        let o = tools("operator", 0.5, 3, true, 2, "queued");
+        assert!(o.contains("send-priors") && !o.contains("send-priors\" class=\"primary\" disabled"));
+        assert!(o.contains("cmd:return_home") && o.contains(r#"data-action="brush:0.5" class="on""#));
+        assert!(tools("operator", 1.0, 1, false, 2, "").contains("disabled"), "nothing to send");
+    }
+
+    #[test]
+    fn bar_and_ago() {
+        assert_eq!(ago(12.0), "12 s");
+        assert_eq!(ago(600.0), "10 min");
+        assert_eq!((clock(612.0), clock(3725.0)), ("10:12".to_string(), "1:02:05".to_string()));
+        let b = bar(true, Some(300.0), Some(71), 2, 3, 1);
+        assert!(b.contains("drone 5 min ago") && b.contains("71 %") && b.contains("2 queued"));
+        assert!(b.contains(r#"<span class="bad">drone"#), "a stale contact is flagged");
+        assert!(bar(false, None, None, 0, 0, 0).contains("offline"));
+    }
+}
