@@ -50,6 +50,10 @@ pub struct DemoConfig {
     /// Deliver every message to a ground server's UDP port with the link's reliable delivery
     /// (outbox file `out/outbox.log`), under this mission key.
     pub ground: Option<(std::net::SocketAddr, MissionKey)>,
+    /// The drone's link budget towards the ground (default: a fast loopback).
+    pub link: Option<LinkConfig>,
+    /// After the flight, how long to wait for the ground to acknowledge the rest, seconds.
+    pub drain_s: f64,
 }
 
 impl Default for DemoConfig {
@@ -71,6 +75,8 @@ impl Default for DemoConfig {
             origin: Wgs84::new(48.3328, 14.3302, 300.0),
             out: PathBuf::from("target/demo"),
             ground: None,
+            link: None,
+            drain_s: 60.0,
         }
     }
 }
@@ -106,6 +112,15 @@ pub struct Summary {
     /// With a ground server: messages it acknowledged, and what was left unacknowledged.
     pub acknowledged: Option<u64>,
     pub outbox_left: Option<usize>,
+    /// With a ground server: each alert's sequence number and when it was queued (Unix s), for
+    /// the alert latency to the ground's database.
+    pub alert_queued: Vec<(u32, f64)>,
+    /// Bytes the drone transmitted over the link (retransmissions included).
+    pub link_bytes_sent: Option<u64>,
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Everything `run` builds before flying, for callers that fly it themselves (the ground demo).
@@ -185,8 +200,12 @@ pub fn run(
             let _ = std::fs::remove_file(&path);
             let (outbox, _, next) = crate::outbox::FileOutbox::open(&path)?;
             // Loopback: a fast link; the delivery logic is the same as over SBD.
-            let lc =
-                LinkConfig { rate_bytes_per_s: 200_000.0, burst_bytes: 200_000.0, rto_s: 3.0, ..LinkConfig::lte() };
+            let lc = cfg.link.clone().unwrap_or(LinkConfig {
+                rate_bytes_per_s: 200_000.0,
+                burst_bytes: 200_000.0,
+                rto_s: 3.0,
+                ..LinkConfig::lte()
+            });
             let sender = Sender::new(Sealer::new(&key, DroneId(1), Direction::Downlink, next), lc);
             Some((sender, outbox, crate::transport::UdpTransport::connect(*addr, &key)?))
         }
@@ -197,10 +216,14 @@ pub fn run(
     let mut bytes = 0;
     let t0 = std::time::Instant::now();
     let link_cell = std::cell::RefCell::new(&mut link);
+    let mut alert_seqs: Vec<(u32, f64)> = Vec::new();
     let mut emit = |m: Message| -> Result<()> {
         let sealed = match link_cell.borrow_mut().as_mut() {
             Some((sender, outbox, _)) => {
                 let seq = sender.push(&m, outbox)?;
+                if matches!(m, Message::Alert(_)) {
+                    alert_seqs.push((seq, unix_now()));
+                }
                 sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
             }
             None => sealer.seal(&m)?.bytes,
@@ -238,17 +261,17 @@ pub fn run(
     };
     let log = crate::fly::run(&ap, &mut camera, detector, &mut search, &setup, &mut emit, &mut hook)?;
     packets.flush()?;
-    // Let the link finish: everything acknowledged, or 60 s.
-    let (acknowledged, outbox_left) = match link.as_mut() {
+    // Let the link finish: everything acknowledged, or `drain_s`.
+    let (acknowledged, outbox_left, link_bytes_sent) = match link.as_mut() {
         Some((sender, outbox, udp)) => {
             let t = std::time::Instant::now();
-            while sender.pending() > 0 && t.elapsed() < std::time::Duration::from_secs(60) {
+            while sender.pending() > 0 && t.elapsed() < std::time::Duration::from_secs_f64(cfg.drain_s) {
                 udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64())?;
                 std::thread::sleep(std::time::Duration::from_millis(5));
             }
-            (Some(sender.stats.acknowledged), Some(sender.pending()))
+            (Some(sender.stats.acknowledged), Some(sender.pending()), Some(sender.stats.bytes_sent))
         }
-        None => (None, None),
+        None => (None, None, None),
     };
 
     let persons: Vec<(&crate::sim::scene::Object, PersonPose)> = s
@@ -294,6 +317,8 @@ pub fn run(
         wall_s: wall.elapsed().as_secs_f64(),
         acknowledged,
         outbox_left,
+        alert_queued: alert_seqs,
+        link_bytes_sent,
     };
     draw_map(&cfg.out.join("map.png"), &s, &search, &log)?;
     std::fs::write(cfg.out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;

@@ -329,3 +329,78 @@ pub fn run(cfg: &LinkSimConfig) -> anyhow::Result<LinkSimSummary> {
         restarted,
     })
 }
+
+/// Relay statistics (datagrams each way, and lost on the way).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RelayStats {
+    pub up_sent: u64,
+    pub up_lost: u64,
+    pub down_sent: u64,
+    pub down_lost: u64,
+    pub bytes_up: u64,
+}
+
+/// The emulator between a drone and a ground on 127.0.0.1, in real time: the drone sends to
+/// [`UdpRelay::addr`], which forwards to the ground through one [`Channel`] and carries the
+/// ground's answers back through another. Stops when dropped.
+#[derive(Debug)]
+pub struct UdpRelay {
+    pub addr: std::net::SocketAddr,
+    pub stats: std::sync::Arc<std::sync::Mutex<RelayStats>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl UdpRelay {
+    /// `up` shapes drone-to-ground datagrams, `down` the ground's; outages are in seconds from now.
+    pub fn spawn(ground: std::net::SocketAddr, up: LinkModel, down: LinkModel, seed: u64) -> anyhow::Result<UdpRelay> {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let drone_side = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        let ground_side = std::net::UdpSocket::bind("127.0.0.1:0")?;
+        ground_side.connect(ground)?;
+        for s in [&drone_side, &ground_side] {
+            s.set_read_timeout(Some(std::time::Duration::from_millis(2)))?;
+        }
+        let addr = drone_side.local_addr()?;
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let stats = std::sync::Arc::new(std::sync::Mutex::new(RelayStats::default()));
+        let (stop2, stats2) = (stop.clone(), stats.clone());
+        let thread = std::thread::spawn(move || {
+            let (mut upc, mut downc) = (Channel::new(up, seed), Channel::new(down, seed ^ 0xd0d0));
+            let t0 = std::time::Instant::now();
+            let mut drone: Option<std::net::SocketAddr> = None;
+            let mut buf = vec![0u8; 2048];
+            while !stop2.load(Ordering::Acquire) {
+                let now = t0.elapsed().as_secs_f64();
+                while let Ok((n, from)) = drone_side.recv_from(&mut buf) {
+                    drone = Some(from);
+                    upc.send(now, &buf[..n]);
+                }
+                while let Ok(n) = ground_side.recv(&mut buf) {
+                    downc.send(now, &buf[..n]);
+                }
+                for p in upc.recv(now) {
+                    let _ = ground_side.send(&p);
+                }
+                if let Some(d) = drone {
+                    for p in downc.recv(now) {
+                        let _ = drone_side.send_to(&p, d);
+                    }
+                }
+                let mut s = stats2.lock().expect("relay stats");
+                (s.up_sent, s.up_lost, s.down_sent, s.down_lost, s.bytes_up) =
+                    (upc.sent, upc.lost, downc.sent, downc.lost, upc.bytes);
+            }
+        });
+        Ok(UdpRelay { addr, stats, stop, thread: Some(thread) })
+    }
+}
+
+impl Drop for UdpRelay {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}

@@ -94,7 +94,9 @@ fn the_loop_scans_every_cell_and_reports() {
     let truth = v.truth.lock().unwrap().distance_m;
     assert!((145.0..195.0).contains(&log.distance_m), "{} m (truth {truth} m)", log.distance_m);
     let home = v.truth.lock().unwrap().position;
-    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 2.5, "returned to the start: {home:?}");
+    // Home is where GPS said the start was: the simulated GPS bias (1 m per axis, 1 sigma) plus
+    // the 1 m arrival radius.
+    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.5, "returned to the start: {home:?}");
     assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
     assert!((60.0..130.0).contains(&log.time_s), "{} s", log.time_s);
     assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");

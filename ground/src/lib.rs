@@ -1,5 +1,6 @@
 //! The aos-sar ground station.
 //!
+//! - [`demo`]: the whole system on one machine (`aos-ground demo`).
 //! - [`inspect`]: opens packets from the link with the mission key and reports what they hold
 //!   or why they were rejected.
 //! - [`store`]: the SQLite database (missions, priors, packets, detections, evidence, status,
@@ -13,6 +14,7 @@
 //! - [`export`]: GeoJSON, KML and GPX of a mission; [`tiles`]: offline hillshade map tiles.
 
 pub mod api;
+pub mod demo;
 pub mod enhance;
 pub mod export;
 pub mod inspect;

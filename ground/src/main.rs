@@ -140,6 +140,39 @@ enum Command {
         #[arg(long)]
         web: Option<std::path::PathBuf>,
     },
+    /// The whole system on this machine: the ground server with a demo mission, a simulated
+    /// drone running the real agent over an SBD-like lossy link, and the web UI. Prints the
+    /// operator's password and a team link; open the map, paint priors, watch the search.
+    Demo {
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        listen: std::net::SocketAddr,
+        /// The database (default: a fresh one under --out).
+        #[arg(long)]
+        db: Option<std::path::PathBuf>,
+        /// Simulated seconds per wall second.
+        #[arg(long, default_value_t = 10.0)]
+        speed: f64,
+        /// End after this many seconds (default: when the flight is over and Ctrl-C is pressed).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// The web UI's folder (default target/web when built there).
+        #[arg(long)]
+        web: Option<std::path::PathBuf>,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Search grid, ROWSxCOLS cells of 30 m.
+        #[arg(long, value_parser = parse_grid, default_value = "3x3")]
+        grid: (u16, u16),
+        /// Persons hidden in the forest.
+        #[arg(long, default_value_t = 2)]
+        persons: usize,
+        /// Datagram loss each way on the emulated link (0..1).
+        #[arg(long, default_value_t = 0.1)]
+        loss: f64,
+        /// Where the demo writes the database (by default) and the agent's report.
+        #[arg(long, default_value = "target/ground-demo")]
+        out: std::path::PathBuf,
+    },
     /// Manage missions (also possible through the API as an operator).
     Mission {
         #[command(subcommand)]
@@ -194,6 +227,41 @@ fn run(cli: Cli) -> Result<()> {
             let store = ground::store::Store::open(&db)?;
             let m = store.create_mission(&name, drone, origin, spec, mode)?;
             println!("{}", serde_json::to_string(&m)?);
+        }
+        Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, out } => {
+            anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be > 0");
+            anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be in 0..1");
+            anyhow::ensure!(duration.is_none_or(|d| d > 0.0), "--duration must be > 0");
+            let db = match db {
+                Some(d) => d,
+                None => {
+                    let d = out.join("ground.db");
+                    std::fs::create_dir_all(&out)?;
+                    for ext in ["", "-wal", "-shm"] {
+                        let _ = std::fs::remove_file(format!("{}{ext}", d.display()));
+                    }
+                    d
+                }
+            };
+            let web = web.or_else(|| {
+                let d = std::path::PathBuf::from("target/web");
+                d.join("index.html").exists().then_some(d)
+            });
+            let opts = ground::demo::DemoOptions {
+                listen,
+                db,
+                speed,
+                duration,
+                web,
+                seed,
+                rows: grid.0,
+                cols: grid.1,
+                persons,
+                loss,
+                out: out.join("agent"),
+            };
+            let rt = tokio::runtime::Runtime::new()?;
+            rt.block_on(ground::demo::run(opts))?;
         }
         Command::Mission { command: MissionCommand::List { db } } => {
             anyhow::ensure!(db.exists(), "no database at {}", db.display());

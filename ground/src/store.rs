@@ -855,6 +855,14 @@ impl Store {
         Ok((path, scanned))
     }
 
+    /// When each packet of `kind` from `drone` was committed: (seq, Unix seconds).
+    pub fn received_at(&self, drone: DroneId, kind: &str) -> Result<Vec<(u32, f64)>, StoreError> {
+        let mut st =
+            self.conn.prepare("SELECT seq, received_at FROM packets WHERE drone = ?1 AND kind = ?2 ORDER BY seq")?;
+        let rows = st.query_map(params![drone.0, kind], |r| Ok((r.get(0)?, r.get(1)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
     /// Reassembled evidence not yet enhanced (drone, detection, sample, bundle).
     pub fn pending_enhancements(&self) -> Result<Vec<PendingEnhancement>, StoreError> {
         let mut st = self.conn.prepare(

@@ -370,7 +370,6 @@ fn apply_status(s: &Value) {
         if let Some(b) = s["battery_pct"].as_u64() {
             a.link.battery = Some(b);
         }
-        a.path.add_lat_lng(&here);
     });
 }
 
@@ -497,6 +496,8 @@ fn listen(id: i64) {
                 "detection" => upsert_detection(data),
                 "status" => {
                     apply_status(&data["status"]);
+                    // Reports arrive out of order over the link: the path is re-read in time order.
+                    reload_track(id);
                     if let Some(s) = data["scanned"].as_array() {
                         with_app(|a| {
                             if s.len() == a.scanned.len() {
@@ -562,6 +563,15 @@ fn reload_state(id: i64) {
         let role = with_app(|a| a.role.clone()).unwrap_or_default();
         save_offline(&full, &dets, &track, &role);
         apply_snapshot(&full, &dets, &track);
+    });
+}
+
+fn reload_track(id: i64) {
+    spawn_local(async move {
+        if let Ok((200, track)) = call("GET", &format!("/api/missions/{id}/track"), None).await {
+            apply_track(&track);
+            redraw_cells();
+        }
     });
 }
 

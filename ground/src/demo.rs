@@ -1,0 +1,211 @@
+//! `aos-ground demo`: the whole system on one machine. The ground server (store, link, API,
+//! web UI, hillshade tiles of the demo terrain) with a demo mission and an operator account; a
+//! simulated drone running the real agent (planner, MAVLink autopilot against the simulated
+//! vehicle, simulated thermal camera, integration, the shipped detector, re-sampling) reporting
+//! over an SBD-like lossy loopback link (340-byte datagrams, seconds of latency, loss,
+//! reordering); the operator's priors and commands go up the same link and change the plan.
+
+use crate::server::{ServerConfig, start};
+use crate::store::{PriorsRow, Role, Store};
+use agent::linksim::{LinkModel, UdpRelay};
+use anyhow::{Context, Result};
+use proto::link::LinkConfig;
+use proto::wire::MissionKey;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// How to run the demo.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    pub listen: SocketAddr,
+    pub db: PathBuf,
+    /// Simulated seconds per wall second.
+    pub speed: f64,
+    /// End after this many wall seconds (the flight is cut short if it is still going).
+    pub duration: Option<f64>,
+    pub web: Option<PathBuf>,
+    pub seed: u64,
+    pub rows: u16,
+    pub cols: u16,
+    pub persons: usize,
+    /// Datagram loss each way on the emulated link.
+    pub loss: f64,
+    /// Where the agent writes its report (map, integrals, summary).
+    pub out: PathBuf,
+}
+
+/// What the demo measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DemoSummary {
+    pub found: usize,
+    pub missed: usize,
+    pub false_alerts: usize,
+    pub distance_m: f64,
+    pub link_bytes_sent: u64,
+    pub alerts_sent: usize,
+    pub alerts_delivered: usize,
+    /// From the agent queuing an alert to the ground's database, seconds (wall clock).
+    pub alert_latency_median_s: Option<f64>,
+    pub wall_s: f64,
+}
+
+/// The emulated Iridium-like link, each way.
+pub fn sbd_like(loss: f64) -> LinkModel {
+    LinkModel {
+        loss,
+        dup: 0.02,
+        reorder: true,
+        delay_s: 1.5,
+        jitter_s: 1.5,
+        rate_bytes_per_s: 20_000.0,
+        mtu: proto::wire::DOWNLINK_MAX,
+        outages: Vec::new(),
+    }
+}
+
+/// Runs the demo until the flight is over and `duration` has passed, or Ctrl-C.
+pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
+    let wall = Instant::now();
+    std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+    let key = MissionKey::from_bytes(rand::random());
+    let mut cfg = agent::demo::DemoConfig {
+        seed: opts.seed,
+        rows: opts.rows,
+        cols: opts.cols,
+        persons: opts.persons,
+        speed: opts.speed,
+        out: opts.out.clone(),
+        time_limit_s: opts.duration.map(|d| d * opts.speed),
+        // An SBD-sized budget, paced for a demo instead of one session per 40 s.
+        link: Some(LinkConfig {
+            mtu: proto::wire::DOWNLINK_MAX,
+            rate_bytes_per_s: 6_000.0,
+            burst_bytes: 6_000.0,
+            min_interval_s: 0.0,
+            rto_s: 6.0,
+            rto_max_s: 30.0,
+        }),
+        drain_s: 120.0,
+        ..agent::demo::DemoConfig::default()
+    };
+    let setup = tokio::task::block_in_place(|| agent::demo::setup(&cfg))?;
+
+    let store = Store::open(&opts.db).with_context(|| format!("cannot open {}", opts.db.display()))?;
+    let password = hex::encode(rand::random::<[u8; 8]>());
+    let name = if store.has_users()? {
+        format!("operator-{}", hex::encode(rand::random::<[u8; 2]>()))
+    } else {
+        "operator".into()
+    };
+    store.add_user(&name, Role::Operator, &password)?;
+    let mission = store.create_mission("Demo forest", 1, cfg.origin, setup.grid, proto::SearchMode::Adaptive)?;
+    // The drone starts with the demo's priors: the map shows them as revision 2 (not sent).
+    let revision = store.next_priors_revision(mission.id)?;
+    store.add_priors(
+        mission.id,
+        &PriorsRow {
+            revision,
+            values: setup.priors.values.clone(),
+            author: "demo".into(),
+            created_at: crate::server::unix_now(),
+            uplink_seqs: Vec::new(),
+            superseded: false,
+        },
+    )?;
+    let (_, token) = store.create_share(mission.id, &name, 7.0 * 86_400.0)?;
+    drop(store);
+
+    let server = start(ServerConfig {
+        udp: Some("127.0.0.1:0".parse()?),
+        terrain: Some(Arc::new(setup.world.dem.clone())),
+        web: opts.web.clone(),
+        ..ServerConfig::new(opts.db.clone(), opts.listen, key.clone())
+    })
+    .await?;
+    let udp = server.udp.context("the ground's UDP port")?;
+    let relay = UdpRelay::spawn(udp, sbd_like(opts.loss), sbd_like(opts.loss), opts.seed)?;
+    cfg.ground = Some((relay.addr, key));
+    println!("operator: {name} password: {password}");
+    println!("team link: http://{}/s/{token}", server.http);
+    println!("map: http://{}/ (log in as the operator to paint priors and send commands)", server.http);
+    if opts.web.is_none() {
+        println!("(no web UI: build it with scripts/build-web.sh and pass --web target/web)");
+    }
+
+    let mut det =
+        tokio::task::block_in_place(|| agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()))?;
+    let flight = tokio::task::spawn_blocking(move || {
+        agent::demo::run(&cfg, &mut det, &mut |s, l| {
+            tracing::info!(
+                "aperture {}: {} candidates, {} confirmed, {:.0} m flown",
+                l.windows.len(),
+                s.candidates.len(),
+                s.confirmed(),
+                l.distance_m
+            );
+        })
+    });
+    let deadline = opts.duration.map(|d| wall + Duration::from_secs_f64(d));
+    let sleep_until = async {
+        match deadline {
+            Some(d) => tokio::time::sleep_until(tokio::time::Instant::from_std(d)).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(sleep_until);
+    let summary = tokio::select! {
+        r = flight => r.context("the simulated flight panicked")??,
+        _ = tokio::signal::ctrl_c() => {
+            println!("stopped");
+            server.stop().await;
+            anyhow::bail!("stopped before the flight ended");
+        }
+    };
+    let db = Store::open(&opts.db)?;
+    let received = db.received_at(proto::DroneId(1), "Alert")?;
+    let mut lat: Vec<f64> = summary
+        .alert_queued
+        .iter()
+        .filter_map(|(seq, at)| received.iter().find(|(s, _)| s == seq).map(|(_, r)| r - at))
+        .collect();
+    lat.sort_by(f64::total_cmp);
+    let s = DemoSummary {
+        found: summary.found,
+        missed: summary.missed,
+        false_alerts: summary.false_alerts,
+        distance_m: summary.distance_m,
+        link_bytes_sent: summary.link_bytes_sent.unwrap_or(0),
+        alerts_sent: summary.alert_queued.len(),
+        alerts_delivered: lat.len(),
+        alert_latency_median_s: lat.get(lat.len() / 2).copied(),
+        wall_s: wall.elapsed().as_secs_f64(),
+    };
+    println!(
+        "persons found {} missed {}; false alerts {}; distance flown {:.0} m; {} bytes sent over the link; alerts delivered {}/{}; median alert latency {}",
+        s.found,
+        s.missed,
+        s.false_alerts,
+        s.distance_m,
+        s.link_bytes_sent,
+        s.alerts_delivered,
+        s.alerts_sent,
+        s.alert_latency_median_s.map_or("n/a".into(), |l| format!("{l:.1} s")),
+    );
+    std::fs::write(opts.out.join("demo-summary.json"), serde_json::to_string_pretty(&s)?)?;
+    // The map stays up for the rest of the duration (or until Ctrl-C without one).
+    if deadline.is_none_or(|d| Instant::now() < d) {
+        println!(
+            "the ground server stays up{}; Ctrl-C stops it",
+            if deadline.is_some() { " until --duration" } else { "" }
+        );
+        tokio::select! {
+            _ = &mut sleep_until => {}
+            _ = tokio::signal::ctrl_c() => {}
+        }
+    }
+    drop(relay);
+    server.stop().await;
+    Ok(s)
+}
