@@ -257,6 +257,12 @@ pub fn run(
         search.distance_m = d.log.distance_m;
         let Some(task) = search.next_task([here[0], here[1]]) else { break };
         let ap_ = *task.aperture();
+        // The plan, for the map: in transit, a status names the cell flown to.
+        for mut s in status(&d, search, FlightMode::Transit) {
+            s.cell = ap_.cell.map_or(proto::CellId::NONE, |c| c.0);
+            emit(Message::Status(s))?;
+            d.log.messages += 1;
+        }
         let centre = ap_.centre();
         let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
         let z = ground + setup.altitude_agl_m;

@@ -121,3 +121,108 @@ fn priors_painted_mid_mission_change_the_next_cell() {
     assert!(at <= k + 1, "cell {target}: scanned last without the change, now at {at} of {order:?}");
     assert_eq!(&order[..k], &baseline[..k], "the same search until the operator spoke");
 }
+
+/// A whole adaptive mission with the shipped detector over the emulated link at 30 % loss each
+/// way, reordering and a 6 s outage: every candidate the agent reported is in the ground's
+/// database once, each confirmed one with its evidence reassembled and an enhanced image, and
+/// the agent's outbox ends empty.
+#[test]
+fn a_whole_mission_over_a_lossy_link() {
+    if let Err(e) = agent::detect::onnxruntime_path() {
+        if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() {
+            panic!("ONNX Runtime is required here: {e:#}");
+        }
+        eprintln!("SKIPPED: {e:#}");
+        return;
+    }
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("g.db");
+    let key = MissionKey::from_bytes(rand::random());
+    let cfg = agent::demo::DemoConfig {
+        rows: 1,
+        cols: 2,
+        persons: 1,
+        seed: 3,
+        speed: 30.0,
+        out: dir.path().join("agent"),
+        drain_s: 180.0,
+        // Retransmission backoff capped at 4 s: at 30 % loss each way (51 % of round trips
+        // fail) a message can need many tries, and the test should not wait minutes for one.
+        link: Some(proto::link::LinkConfig {
+            mtu: proto::wire::DOWNLINK_MAX,
+            rate_bytes_per_s: 200_000.0,
+            burst_bytes: 200_000.0,
+            min_interval_s: 0.0,
+            rto_s: 1.0,
+            rto_max_s: 4.0,
+        }),
+        ..Default::default()
+    };
+    let setup = agent::demo::setup(&cfg).unwrap();
+    let store = ground::store::Store::open(&db).unwrap();
+    store.add_user("op", ground::store::Role::Operator, "operator password").unwrap();
+    let id = store.create_mission("lossy", 1, cfg.origin, setup.grid, proto::SearchMode::Adaptive).unwrap().id;
+    drop(store);
+    let server = rt
+        .block_on(start(ServerConfig {
+            udp: Some("127.0.0.1:0".parse().unwrap()),
+            ..ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), key.clone())
+        }))
+        .unwrap();
+    let model = |seed_outage: bool| agent::linksim::LinkModel {
+        loss: 0.3,
+        reorder: true,
+        delay_s: 0.2,
+        jitter_s: 0.3,
+        mtu: proto::wire::DOWNLINK_MAX,
+        outages: if seed_outage { vec![(8.0, 14.0)] } else { Vec::new() },
+        ..Default::default()
+    };
+    let relay = agent::linksim::UdpRelay::spawn(server.udp.unwrap(), model(true), model(false), 5).unwrap();
+    let cfg = agent::demo::DemoConfig { ground: Some((relay.addr, key)), ..cfg };
+    let mut det = agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()).unwrap();
+    let s = agent::demo::run(&cfg, &mut det, &mut |_, _| {}).unwrap();
+    let lost = relay.stats.lock().unwrap().clone();
+    assert!(lost.up_lost > 0 && lost.down_lost > 0, "the link lost datagrams: {lost:?}");
+    assert_eq!(s.outbox_left, Some(0), "{s:#?}");
+    assert!(s.candidates > 0, "the scene gives the detector something to report");
+    let base = format!("http://{}", server.http);
+    let cookie = login(&base);
+    let dets = get(&base, &cookie, &format!("/api/missions/{id}/detections"));
+    let dets = dets.as_array().unwrap();
+    assert_eq!(dets.len(), s.candidates, "every candidate once");
+    let cands: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("agent/candidates.json")).unwrap()).unwrap();
+    let confirmed: Vec<u64> = cands
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["state"] == "confirmed")
+        .map(|c| c["id"].as_u64().unwrap())
+        .collect();
+    for c in &confirmed {
+        let d = dets.iter().find(|d| d["detection"].as_u64() == Some(*c)).unwrap();
+        assert_eq!((d["state"].as_str(), d["evidence"].as_bool()), (Some("confirmed"), Some(true)), "{d}");
+        let t = Instant::now();
+        loop {
+            let one = get(&base, &cookie, &format!("/api/missions/{id}/detections/1/{c}"));
+            if one["enhanced"]["enhanced_url"].is_string() {
+                break;
+            }
+            assert!(t.elapsed() < Duration::from_secs(60), "no enhanced image for {c}: {one}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    eprintln!(
+        "{} candidates, {} confirmed, all delivered and enhanced through {} lost of {} datagrams up, {} of {} down",
+        s.candidates,
+        confirmed.len(),
+        lost.up_lost,
+        lost.up_sent,
+        lost.down_lost,
+        lost.down_sent
+    );
+    drop(relay);
+    rt.block_on(server.stop());
+}

@@ -73,7 +73,7 @@ pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, upli
     let mut h = String::new();
     let _ = write!(
         h,
-        r#"<div class="legend"><span class="sw p0"></span>unlikely <span class="sw p1"></span>likely <span class="sw scanned"></span>scanned <span class="dot candidate"></span>candidate <span class="dot confirmed"></span>confirmed <span class="dot rejected"></span>rejected</div>"#
+        r#"<div class="legend"><span class="sw p0"></span>unlikely <span class="sw p1"></span>likely <span class="sw scanned"></span>scanned <span class="sw next"></span>next/now <span class="dot candidate"></span>candidate <span class="dot confirmed"></span>confirmed <span class="dot rejected"></span>rejected</div>"#
     );
     let _ = write!(
         h,

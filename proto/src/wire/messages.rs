@@ -244,7 +244,7 @@ pub struct Status {
     /// Battery percentage, 255 when unknown.
     pub battery_pct: u8,
     pub mode: FlightMode,
-    /// Cell being scanned, `CellId::NONE` in transit.
+    /// Cell being scanned; in transit, the cell flown to (the plan); `CellId::NONE` for none.
     #[serde(with = "fix")]
     pub cell: u16,
     /// Distance flown, decimetres.
