@@ -119,14 +119,15 @@ pub(crate) fn events_for(
     let Some(mission) = link.store.mission(id)? else { return Ok(Vec::new()) };
     let mut out = Vec::new();
     match m {
-        Message::Alert(_) | Message::AlertThumb(_) | Message::Evidence(_) => {
+        // Evidence fragments make no event each: the detection is announced again once its
+        // bundle is enhanced (`enhanced_events`).
+        Message::Alert(_) | Message::AlertThumb(_) => {
             let det = match m {
                 Message::Alert(a) => a.info().detection.0,
                 Message::AlertThumb(t) => t.detection,
-                Message::Evidence(f) => f.detection,
                 _ => unreachable!("matched above"),
             };
-            if let Some(d) = link.store.detections(Some(drone.0))?.into_iter().find(|d| d.detection == det) {
+            if let Some(d) = link.store.detection(drone.0, det)? {
                 out.push(Event { mission: Some(id), kind: "detection", data: detection_json(&mission, &d) });
             }
         }
@@ -161,7 +162,7 @@ pub(crate) fn enhanced_events(link: &LinkState, drone: DroneId, det: u16) -> Vec
     let build = || -> Result<Option<Event>, StoreError> {
         let Some(id) = link.store.mission_of_drone(drone)? else { return Ok(None) };
         let Some(m) = link.store.mission(id)? else { return Ok(None) };
-        let d = link.store.detections(Some(drone.0))?.into_iter().find(|d| d.detection == det);
+        let d = link.store.detection(drone.0, det)?;
         Ok(d.map(|d| Event { mission: Some(id), kind: "detection", data: detection_json(&m, &d) }))
     };
     match build() {
@@ -386,8 +387,8 @@ fn find_detection(st: &AppState, m: &Mission, drone: u16, det: u16) -> Result<De
     if drone != m.drone {
         return Err(not_found("detection"));
     }
-    match st.link.lock().expect("link").store.detections(Some(drone)) {
-        Ok(d) => d.into_iter().find(|d| d.detection == det).ok_or_else(|| not_found("detection")),
+    match st.link.lock().expect("link").store.detection(drone, det) {
+        Ok(d) => d.ok_or_else(|| not_found("detection")),
         Err(e) => Err(internal(e)),
     }
 }

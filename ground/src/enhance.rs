@@ -8,7 +8,8 @@
 //! 1. globally: a GPS drift velocity (east, north): a fine grid at half resolution, then
 //!    Nelder-Mead at full resolution from the three best grid points. Along a straight 1D
 //!    aperture a compass bias and a focal-plane height error shift each frame in proportion to
-//!    its distance along the line, exactly as a drift does, so the drift takes them up too;
+//!    its distance along the line, exactly as a drift does, so the drift takes them up too
+//!    (neither is searched on its own: they would only make the search degenerate);
 //! 2. per frame (2 parameters each, Nelder-Mead, one sweep): a residual ground shift, which
 //!    takes up GPS random walk and roll/pitch noise (a small tilt moves the ground point).
 //!
@@ -79,8 +80,6 @@ pub struct Enhanced {
     pub focus_after: f64,
     /// Per frame, relative to their mean.
     pub corrections: Vec<Correction>,
-    /// Focal-plane height correction, metres (0: taken up by the drift, see the module).
-    pub dz: f64,
     pub evaluations: usize,
     pub seconds: f64,
 }
@@ -146,23 +145,23 @@ impl Problem {
     }
 
     /// The ground point of output pixel (x, y), north up.
-    fn ground(&self, x: usize, y: usize, dz: f64) -> Point3<f64> {
+    fn ground(&self, x: usize, y: usize) -> Point3<f64> {
         let half = self.size as f64 / 2.0;
         Point3::new(
             self.target.x + (x as f64 + 0.5 - half) * self.gsd,
             self.target.y - (y as f64 + 0.5 - half) * self.gsd,
-            self.target.z + dz,
+            self.target.z,
         )
     }
 
     /// Adds (sign 1) or removes (sign -1) frame `i` under correction `c` into `sum`/`cnt`.
-    fn splat(&self, i: usize, c: &Correction, dz: f64, sign: f64, sum: &mut [f64], cnt: &mut [f64]) {
+    fn splat(&self, i: usize, c: &Correction, sign: f64, sum: &mut [f64], cnt: &mut [f64]) {
         let crop = &self.crops[i];
         let pose = self.pose(i, c);
         let inv = pose.0.inverse();
         for y in 0..self.size {
             for x in 0..self.size {
-                let pc = inv.transform_point(&self.ground(x, y, dz));
+                let pc = inv.transform_point(&self.ground(x, y));
                 let Some((u, v)) = self.pin.project(&pc) else { continue };
                 // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
                 let (fx, fy) = (u - crop.x0 - 0.5, v - crop.y0 - 0.5);
@@ -181,11 +180,11 @@ impl Problem {
         }
     }
 
-    fn accumulate(&self, cs: &[Correction], dz: f64) -> (Vec<f64>, Vec<f64>) {
+    fn accumulate(&self, cs: &[Correction]) -> (Vec<f64>, Vec<f64>) {
         let n = self.size * self.size;
         let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
         for (i, c) in cs.iter().enumerate() {
-            self.splat(i, c, dz, 1.0, &mut sum, &mut cnt);
+            self.splat(i, c, 1.0, &mut sum, &mut cnt);
         }
         (sum, cnt)
     }
@@ -242,18 +241,6 @@ impl Problem {
         ((s2 / n - mean * mean).max(0.0) / self.frame_var) * (n / all).powi(2)
     }
 
-    /// The focus measure of the region under corrections `cs` and height offset `dz`.
-    pub fn focus_with(&self, cs: &[Correction], dz: f64) -> f64 {
-        let (sum, cnt) = self.accumulate(cs, dz);
-        self.focus(&sum, &cnt)
-    }
-
-    /// The region's integral under corrections `cs` and height offset `dz`.
-    pub fn image_with(&self, cs: &[Correction], dz: f64) -> Vec<f32> {
-        let (sum, cnt) = self.accumulate(cs, dz);
-        self.image(&sum, &cnt)
-    }
-
     /// The global model's per-frame corrections.
     fn global(&self, p: &[f64]) -> Vec<Correction> {
         self.crops
@@ -279,7 +266,7 @@ impl CostFunction for Global<'_> {
         if p[0].abs() > MAX_DRIFT_MPS || p[1].abs() > MAX_DRIFT_MPS {
             return Ok(f64::MAX);
         }
-        let (sum, cnt) = self.0.accumulate(&self.0.global(p), 0.0);
+        let (sum, cnt) = self.0.accumulate(&self.0.global(p));
         Ok(-self.0.focus(&sum, &cnt))
     }
 }
@@ -289,7 +276,6 @@ struct Local<'a> {
     pr: &'a Problem,
     i: usize,
     base: Correction,
-    dz: f64,
     sum: &'a [f64],
     cnt: &'a [f64],
 }
@@ -303,7 +289,7 @@ impl CostFunction for Local<'_> {
         }
         let (mut sum, mut cnt) = (self.sum.to_vec(), self.cnt.to_vec());
         let c = Correction { de: self.base.de + p[0], dn: self.base.dn + p[1], ..self.base };
-        self.pr.splat(self.i, &c, self.dz, 1.0, &mut sum, &mut cnt);
+        self.pr.splat(self.i, &c, 1.0, &mut sum, &mut cnt);
         Ok(-self.pr.focus(&sum, &cnt))
     }
 }
@@ -332,22 +318,17 @@ fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
 }
 
 /// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times.
-pub fn refine(
-    pr: &Problem,
-    mut cs: Vec<Correction>,
-    dz: f64,
-    sweeps: usize,
-) -> Result<(Vec<Correction>, usize), String> {
+pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(Vec<Correction>, usize), String> {
     let mut evaluations = 0;
-    let (mut sum, mut cnt) = pr.accumulate(&cs, dz);
+    let (mut sum, mut cnt) = pr.accumulate(&cs);
     for _sweep in 0..sweeps {
         for (i, c) in cs.iter_mut().enumerate() {
-            pr.splat(i, c, dz, -1.0, &mut sum, &mut cnt);
-            let (d, e) = minimise(Local { pr, i, base: *c, dz, sum: &sum, cnt: &cnt }, &[0.0, 0.0], &[0.05, 0.05], 40)?;
+            pr.splat(i, c, -1.0, &mut sum, &mut cnt);
+            let (d, e) = minimise(Local { pr, i, base: *c, sum: &sum, cnt: &cnt }, &[0.0, 0.0], &[0.05, 0.05], 40)?;
             evaluations += e;
             c.de += d[0];
             c.dn += d[1];
-            pr.splat(i, c, dz, 1.0, &mut sum, &mut cnt);
+            pr.splat(i, c, 1.0, &mut sum, &mut cnt);
         }
     }
     Ok((cs, evaluations))
@@ -359,7 +340,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     let pr = Problem::from_bundle(b)?;
     let n = pr.frames();
     let zero = vec![Correction::default(); n];
-    let (sum0, cnt0) = pr.accumulate(&zero, 0.0);
+    let (sum0, cnt0) = pr.accumulate(&zero);
     let focus_before = pr.focus(&sum0, &cnt0);
     let before = pr.image(&sum0, &cnt0);
 
@@ -391,10 +372,9 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         }
     }
     let g = best.map(|b| b.1).unwrap_or_else(|| start.to_vec());
-    let dz = 0.0;
-    let (mut cs, e) = refine(&pr, pr.global(&g), dz, 1)?;
+    let (mut cs, e) = refine(&pr, pr.global(&g), 1)?;
     evaluations += e;
-    let (sum, cnt) = pr.accumulate(&cs, dz);
+    let (sum, cnt) = pr.accumulate(&cs);
     let mut focus_after = pr.focus(&sum, &cnt);
     let mut after = pr.image(&sum, &cnt);
     if focus_after < focus_before {
@@ -410,7 +390,6 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         focus_before,
         focus_after,
         corrections,
-        dz,
         evaluations,
         seconds: t0.elapsed().as_secs_f64(),
     })

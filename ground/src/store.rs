@@ -369,14 +369,24 @@ impl Store {
 
     /// Detections of one drone (or every drone: `None`), oldest first.
     pub fn detections(&self, drone: Option<u16>) -> Result<Vec<DetectionRow>, StoreError> {
+        self.detections_where(drone, None)
+    }
+
+    /// One detection.
+    pub fn detection(&self, drone: u16, detection: u16) -> Result<Option<DetectionRow>, StoreError> {
+        Ok(self.detections_where(Some(drone), Some(detection))?.pop())
+    }
+
+    fn detections_where(&self, drone: Option<u16>, detection: Option<u16>) -> Result<Vec<DetectionRow>, StoreError> {
         let mut st = self.conn.prepare(
             "SELECT d.drone, d.detection, d.state, d.east, d.north, d.up, d.confidence,
                     (SELECT COUNT(*) FROM detection_samples s WHERE s.drone = d.drone AND s.detection = d.detection),
                     EXISTS (SELECT 1 FROM evidence e WHERE e.drone = d.drone AND e.detection = d.detection),
                     d.cell, d.first_time_s, d.last_time_s
-             FROM detections d WHERE ?1 IS NULL OR d.drone = ?1 ORDER BY d.first_time_s, d.drone, d.detection",
+             FROM detections d WHERE (?1 IS NULL OR d.drone = ?1) AND (?2 IS NULL OR d.detection = ?2)
+             ORDER BY d.first_time_s, d.drone, d.detection",
         )?;
-        let rows = st.query_map([drone], |r| {
+        let rows = st.query_map(params![drone, detection], |r| {
             Ok(DetectionRow {
                 drone: r.get(0)?,
                 detection: r.get(1)?,

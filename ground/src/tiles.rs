@@ -29,11 +29,6 @@ pub struct Tiles {
 }
 
 impl Tiles {
-    /// The terrain of a mission-frame GeoTIFF (as `aos-agent` writes them).
-    pub fn open(path: &std::path::Path) -> anyhow::Result<Tiles> {
-        Ok(Tiles::new(Arc::new(Dem::from_geotiff(path, (0.0, 0.0))?)))
-    }
-
     pub fn new(dem: Arc<Dem>) -> Tiles {
         Tiles { dem, cache: Mutex::new(HashMap::new()) }
     }

@@ -48,12 +48,11 @@ fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) 
         }
     }
     eprintln!(
-        "seed {seed} roi {roi} forest {density}/ha x{foliage}: focus {:.4} -> {:.4}, residual {:.3} -> {:.3} m, dz {:.2} m, {} evaluations, {:.2} s",
+        "seed {seed} roi {roi} forest {density}/ha x{foliage}: focus {:.4} -> {:.4}, residual {:.3} -> {:.3} m, {} evaluations, {:.2} s",
         e.focus_before,
         e.focus_after,
         residual(&before),
         residual(&after),
-        e.dz,
         e.evaluations,
         e.seconds
     );
@@ -69,13 +68,13 @@ fn enhancement_focuses_the_finding_and_halves_the_registration_error_on_open_gro
     }
 }
 
-/// Under the default canopy the focus rises (the drone's own poses are kept when it would not);
-/// the registration error is reported, not asserted (see `ground::enhance`).
+/// Under canopy the focus rises (strictly: keeping the drone's own poses, the fallback, would
+/// fail this); the registration error is reported, not asserted (see `ground::enhance`).
 #[test]
-fn enhancement_under_canopy_never_loses_focus() {
+fn enhancement_under_canopy_raises_focus() {
     for (seed, density, foliage) in [(11, 300.0, 0.5), (12, 600.0, 1.0)] {
         let (fb, fa, rb, ra) = case(seed, 64, density, foliage);
-        assert!(fa >= fb, "seed {seed}: focus {fb} -> {fa}");
+        assert!(fa > fb, "seed {seed}: focus {fb} -> {fa}");
         eprintln!("seed {seed} under {density}/ha canopy: registration error {rb:.3} -> {ra:.3} m");
     }
 }

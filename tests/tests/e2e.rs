@@ -31,14 +31,38 @@ fn get(base: &str, cookie: &str, path: &str) -> Value {
     serde_json::from_str(&body.unwrap()).unwrap()
 }
 
+/// A ground server on 127.0.0.1 with an operator and a mission over the demo's grid (drone 1).
+struct Ground {
+    rt: tokio::runtime::Runtime,
+    server: ground::server::Server,
+    id: i64,
+    base: String,
+    key: MissionKey,
+}
+
+fn ground_for(cfg: &agent::demo::DemoConfig, db: &std::path::Path, name: &str) -> Ground {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let key = MissionKey::from_bytes(rand::random());
+    let setup = agent::demo::setup(cfg).unwrap();
+    let store = ground::store::Store::open(db).unwrap();
+    store.add_user("op", ground::store::Role::Operator, "operator password").unwrap();
+    let id = store.create_mission(name, 1, cfg.origin, setup.grid, proto::SearchMode::Adaptive).unwrap().id;
+    drop(store);
+    let server = rt
+        .block_on(start(ServerConfig {
+            udp: Some("127.0.0.1:0".parse().unwrap()),
+            ..ServerConfig::new(db.to_path_buf(), "127.0.0.1:0".parse().unwrap(), key.clone())
+        }))
+        .unwrap();
+    let base = format!("http://{}", server.http);
+    Ground { rt, server, id, base, key }
+}
+
 /// Flies a 3 x 3 search reporting to a fresh ground; with `paint = (k, cell)`, once the ground
 /// has seen `k` cells scanned the operator puts all the probability on `cell`. Returns the
 /// cells in the order they were scanned.
 fn mission(paint: Option<(usize, usize)>) -> Vec<u16> {
-    let rt = tokio::runtime::Runtime::new().unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("g.db");
-    let key = MissionKey::from_bytes(rand::random());
     let cfg = agent::demo::DemoConfig {
         persons: 0,
         distractors: 0.0,
@@ -46,19 +70,9 @@ fn mission(paint: Option<(usize, usize)>) -> Vec<u16> {
         out: dir.path().join("agent"),
         ..Default::default()
     };
-    let setup = agent::demo::setup(&cfg).unwrap();
-    let store = ground::store::Store::open(&db).unwrap();
-    store.add_user("op", ground::store::Role::Operator, "operator password").unwrap();
-    let id = store.create_mission("e2e", 1, cfg.origin, setup.grid, proto::SearchMode::Adaptive).unwrap().id;
-    drop(store);
-    let server = rt
-        .block_on(start(ServerConfig {
-            udp: Some("127.0.0.1:0".parse().unwrap()),
-            ..ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), key.clone())
-        }))
-        .unwrap();
-    let base = format!("http://{}", server.http);
-    let cfg = agent::demo::DemoConfig { ground: Some((server.udp.unwrap(), key)), ..cfg };
+    let g = ground_for(&cfg, &dir.path().join("g.db"), "e2e");
+    let (id, base) = (g.id, g.base.clone());
+    let cfg = agent::demo::DemoConfig { ground: Some((g.server.udp.unwrap(), g.key.clone())), ..cfg };
     let painter = paint.map(|(k, cell)| {
         let base = base.clone();
         std::thread::spawn(move || {
@@ -95,7 +109,7 @@ fn mission(paint: Option<(usize, usize)>) -> Vec<u16> {
     }
     let log: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("agent/flight.json")).unwrap()).unwrap();
-    rt.block_on(server.stop());
+    g.rt.block_on(g.server.stop());
     log["windows"]
         .as_array()
         .unwrap()
@@ -128,17 +142,10 @@ fn priors_painted_mid_mission_change_the_next_cell() {
 /// the agent's outbox ends empty.
 #[test]
 fn a_whole_mission_over_a_lossy_link() {
-    if let Err(e) = agent::detect::onnxruntime_path() {
-        if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() {
-            panic!("ONNX Runtime is required here: {e:#}");
-        }
-        eprintln!("SKIPPED: {e:#}");
+    if !aos_tests::onnxruntime_or_skip() {
         return;
     }
-    let rt = tokio::runtime::Runtime::new().unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("g.db");
-    let key = MissionKey::from_bytes(rand::random());
     let cfg = agent::demo::DemoConfig {
         rows: 1,
         cols: 2,
@@ -159,17 +166,8 @@ fn a_whole_mission_over_a_lossy_link() {
         }),
         ..Default::default()
     };
-    let setup = agent::demo::setup(&cfg).unwrap();
-    let store = ground::store::Store::open(&db).unwrap();
-    store.add_user("op", ground::store::Role::Operator, "operator password").unwrap();
-    let id = store.create_mission("lossy", 1, cfg.origin, setup.grid, proto::SearchMode::Adaptive).unwrap().id;
-    drop(store);
-    let server = rt
-        .block_on(start(ServerConfig {
-            udp: Some("127.0.0.1:0".parse().unwrap()),
-            ..ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), key.clone())
-        }))
-        .unwrap();
+    let g = ground_for(&cfg, &dir.path().join("g.db"), "lossy");
+    let (id, server) = (g.id, &g.server);
     let model = |seed_outage: bool| agent::linksim::LinkModel {
         loss: 0.3,
         reorder: true,
@@ -180,14 +178,14 @@ fn a_whole_mission_over_a_lossy_link() {
         ..Default::default()
     };
     let relay = agent::linksim::UdpRelay::spawn(server.udp.unwrap(), model(true), model(false), 5).unwrap();
-    let cfg = agent::demo::DemoConfig { ground: Some((relay.addr, key)), ..cfg };
+    let cfg = agent::demo::DemoConfig { ground: Some((relay.addr, g.key.clone())), ..cfg };
     let mut det = agent::detect::OrtDetector::load(agent::detect::DetectorConfig::default()).unwrap();
     let s = agent::demo::run(&cfg, &mut det, &mut |_, _| {}).unwrap();
     let lost = relay.stats.lock().unwrap().clone();
     assert!(lost.up_lost > 0 && lost.down_lost > 0, "the link lost datagrams: {lost:?}");
     assert_eq!(s.outbox_left, Some(0), "{s:#?}");
     assert!(s.candidates > 0, "the scene gives the detector something to report");
-    let base = format!("http://{}", server.http);
+    let base = g.base.clone();
     let cookie = login(&base);
     let dets = get(&base, &cookie, &format!("/api/missions/{id}/detections"));
     let dets = dets.as_array().unwrap();
@@ -224,5 +222,5 @@ fn a_whole_mission_over_a_lossy_link() {
         lost.down_sent
     );
     drop(relay);
-    rt.block_on(server.stop());
+    g.rt.block_on(g.server.stop());
 }

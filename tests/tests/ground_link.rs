@@ -269,11 +269,7 @@ fn the_api_needs_a_session_and_logins_are_rate_limited() {
 /// detector finds the hidden person is `agent/tests/mission.rs`'s business.)
 #[test]
 fn the_simulated_mission_reports_to_the_ground() {
-    if let Err(e) = agent::detect::onnxruntime_path() {
-        if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() {
-            panic!("ONNX Runtime is required here: {e:#}");
-        }
-        eprintln!("SKIPPED: {e:#}");
+    if !aos_tests::onnxruntime_or_skip() {
         return;
     }
     let rt = tokio::runtime::Runtime::new().unwrap();
