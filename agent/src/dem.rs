@@ -10,6 +10,12 @@ use nalgebra::Vector3;
 use noise::{Fbm, MultiFractal, NoiseFn, Perlin};
 use std::path::Path;
 
+/// GeoTIFF GeoKeys (GeoTIFF 1.0 spec, section 6.2).
+const GT_MODEL_TYPE: u16 = 1024;
+const GT_RASTER_TYPE: u16 = 1025;
+const GEOGRAPHIC_CRS: u16 = 2048;
+const PROJECTED_CRS: u16 = 3072;
+
 #[derive(Debug, thiserror::Error)]
 pub enum DemError {
     #[error("cannot read {path}: {source}")]
@@ -117,6 +123,27 @@ impl Dem {
         })
     }
 
+    /// The EPSG code of a GeoTIFF's projected CRS from its GeoKey directory; `None` when it
+    /// names none (a mission-frame DEM as `aos-agent` writes them, or a user-defined CRS).
+    /// A geographic CRS (degrees) is refused: heights over degrees give no slopes in metres.
+    pub fn geotiff_epsg(path: &Path) -> Result<Option<u16>, DemError> {
+        let p = path.display().to_string();
+        let file = std::fs::File::open(path).map_err(|source| DemError::Io { path: p.clone(), source })?;
+        let bad = |why: String| DemError::GeoTiff { path: p.clone(), why };
+        let mut dec = tiff::decoder::Decoder::new(std::io::BufReader::new(file)).map_err(|e| bad(e.to_string()))?;
+        let Ok(keys) = dec.get_tag_u16_vec(tiff::tags::Tag::GeoKeyDirectoryTag) else { return Ok(None) };
+        // Header of 4, then entries of 4: (key, tag location, count, value); location 0 = inline.
+        let entry = |key: u16| keys.get(4..)?.chunks_exact(4).find(|e| e[0] == key && e[1] == 0).map(|e| e[3]);
+        match (entry(PROJECTED_CRS), entry(GEOGRAPHIC_CRS)) {
+            // 32767 is "user-defined": the file carries its own parameters, not a code.
+            (Some(code), _) if code != 32767 => Ok(Some(code)),
+            (None, Some(code)) => Err(bad(format!(
+                "its CRS is geographic (EPSG:{code}, degrees); reproject it to a projected CRS such as UTM"
+            ))),
+            _ => Ok(None),
+        }
+    }
+
     /// Rasterises an AOS-style OBJ mesh (x east, y south, z = -elevation) at `res` metres.
     pub fn from_obj(path: &Path, res: f64) -> Result<Dem, DemError> {
         let p = path.display().to_string();
@@ -173,6 +200,19 @@ impl Dem {
     /// PixelIsArea, nodata NaN) in mission coordinates, and an AOS-style `dem_info.json` beside
     /// it whose centre (0, 0) makes [`Dem::from_geotiff`] place it back exactly.
     pub fn write_geotiff(&self, path: &Path) -> Result<(), DemError> {
+        self.write_tiff(path, None)?;
+        let info = serde_json::json!({ "centerGKM31": [0.0, 0.0], "note": "mission-frame DEM written by aos-agent" });
+        std::fs::write(path.with_file_name("dem_info.json"), info.to_string())
+            .map_err(|source| DemError::Io { path: path.display().to_string(), source })
+    }
+
+    /// Writes the raster as a GeoTIFF whose coordinates are in the projected CRS `EPSG:epsg`,
+    /// said so in its GeoKey directory (as GIS tools write terrain).
+    pub fn write_geotiff_projected(&self, path: &Path, epsg: u16) -> Result<(), DemError> {
+        self.write_tiff(path, Some(epsg))
+    }
+
+    fn write_tiff(&self, path: &Path, epsg: Option<u16>) -> Result<(), DemError> {
         let p = path.display().to_string();
         let io = |e: std::io::Error| DemError::Io { path: p.clone(), source: e };
         let bad = |e: tiff::TiffError| DemError::GeoTiff { path: p.clone(), why: e.to_string() };
@@ -185,11 +225,14 @@ impl Dem {
         // Tie raster corner (0, 0) to the north-west corner of sample (0, 0)'s pixel.
         let tie = [0.0, 0.0, 0.0, self.x0 - self.res / 2.0, self.y0 + self.res / 2.0, 0.0];
         img.encoder().write_tag(Tag::ModelTiepointTag, &tie[..]).map_err(bad)?;
+        if let Some(epsg) = epsg {
+            // GeoKey directory (GeoTIFF 1.0, section 2.4): header, then (key, location 0 =
+            // value inline, count 1, value): model type projected, raster PixelIsArea, the CRS.
+            let keys = [1, 1, 0, 3, GT_MODEL_TYPE, 0, 1, 1, GT_RASTER_TYPE, 0, 1, 1, PROJECTED_CRS, 0, 1, epsg];
+            img.encoder().write_tag(Tag::GeoKeyDirectoryTag, &keys[..]).map_err(bad)?;
+        }
         img.encoder().write_tag(Tag::GdalNodata, "nan").map_err(bad)?;
-        img.write_data(&self.heights).map_err(bad)?;
-        let info = serde_json::json!({ "centerGKM31": [0.0, 0.0], "note": "mission-frame DEM written by aos-agent" });
-        std::fs::write(path.with_file_name("dem_info.json"), info.to_string()).map_err(io)?;
-        Ok(())
+        img.write_data(&self.heights).map_err(bad)
     }
 
     /// Mission-frame position of sample (col, row).
@@ -297,6 +340,25 @@ mod tests {
         assert!((back.x0 - d.x0).abs() < 1e-9 && (back.y0 - d.y0).abs() < 1e-9);
         assert_eq!(back.heights, d.heights);
         assert!(dir.join("dem_info.json").exists());
+        assert_eq!(Dem::geotiff_epsg(&path).unwrap(), None, "a mission-frame DEM names no CRS");
+        // In UTM 33N, said so in the GeoKeys.
+        let utm = Dem { x0: d.x0 + 500_000.0, y0: d.y0 + 5_350_000.0, ..d.clone() };
+        let upath = dir.join("utm.tif");
+        utm.write_geotiff_projected(&upath, 32633).unwrap();
+        assert_eq!(Dem::geotiff_epsg(&upath).unwrap(), Some(32633));
+        let back = Dem::from_geotiff(&upath, (0.0, 0.0)).unwrap();
+        assert!((back.x0 - utm.x0).abs() < 1e-6 && (back.y0 - utm.y0).abs() < 1e-6);
+        // A geographic CRS is refused with the reason.
+        {
+            let file = std::fs::File::create(&upath).unwrap();
+            let mut enc = tiff::encoder::TiffEncoder::new(file).unwrap();
+            let mut img = enc.new_image::<tiff::encoder::colortype::Gray32Float>(2, 2).unwrap();
+            let keys: [u16; 8] = [1, 1, 0, 1, GEOGRAPHIC_CRS, 0, 1, 4326];
+            img.encoder().write_tag(tiff::tags::Tag::GeoKeyDirectoryTag, &keys[..]).unwrap();
+            img.write_data(&[0.0f32; 4]).unwrap();
+        }
+        let why = Dem::geotiff_epsg(&upath).unwrap_err().to_string();
+        assert!(why.contains("EPSG:4326") && why.contains("projected"), "{why}");
         std::fs::remove_dir_all(dir).unwrap();
     }
 

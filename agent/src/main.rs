@@ -265,6 +265,21 @@ enum Command {
         #[command(flatten)]
         det: DetectArgs,
     },
+    /// Deliver what a drone's outbox file holds unacknowledged (after a crash, a reboot, or a
+    /// landing out of range) to an `aos-ground serve --udp` port, until the ground has
+    /// acknowledged all of it; what is left stays in the outbox for the next try.
+    Deliver {
+        #[arg(long)]
+        outbox: std::path::PathBuf,
+        #[arg(long)]
+        ground_udp: std::net::SocketAddr,
+        /// Mission key (64 hex digits) shared with the ground.
+        #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
+        key: String,
+        /// Give up after this many seconds.
+        #[arg(long, default_value_t = 300.0)]
+        timeout: f64,
+    },
     /// Run the drone-to-ground delivery (persistent outbox, priorities, retransmission, acks,
     /// evidence reassembly) over an emulated lossy link in virtual time and print one summary
     /// line.
@@ -564,6 +579,27 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Fly { example: true, .. } => print!("{}", agent::config::EXAMPLE),
         Command::Fly { config, .. } => fly(&config.context("--config")?)?,
+        Command::Deliver { outbox, ground_udp, key, timeout } => {
+            let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
+            anyhow::ensure!(outbox.exists(), "no outbox at {}", outbox.display());
+            let bar = indicatif::ProgressBar::new(0).with_style(
+                indicatif::ProgressStyle::with_template("delivering [{bar:40}] {pos}/{len} acknowledged ({elapsed})")
+                    .expect("template"),
+            );
+            let d = agent::transport::deliver_outbox(&outbox, ground_udp, &key, timeout, &mut |a, n| {
+                bar.set_length(n as u64);
+                bar.set_position(a as u64);
+            })?;
+            bar.finish_and_clear();
+            anyhow::ensure!(
+                d.acknowledged == d.held,
+                "{} of {} messages still unacknowledged after {timeout} s; they stay in {}",
+                d.held - d.acknowledged,
+                d.held,
+                outbox.display()
+            );
+            println!("delivered {} held messages; the outbox is empty", d.held);
+        }
         Command::Demo {
             out,
             seed,

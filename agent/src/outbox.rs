@@ -30,6 +30,28 @@ impl FileOutbox {
     /// Opens (or creates) the outbox; returns it, what it still holds, and the first sequence
     /// number the sealer may use.
     pub fn open(path: &Path) -> Result<(FileOutbox, Vec<Stored>, u32)> {
+        let (live, reserved, dead) = Self::parse(path)?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open outbox {}", path.display()))?;
+        let mut ob = FileOutbox { path: path.to_path_buf(), file, live, reserved, dead };
+        let stored: Vec<Stored> = ob.live.values().cloned().collect();
+        let next = ob.reserved;
+        ob.compact()?;
+        Ok((ob, stored, next))
+    }
+
+    /// What an outbox file holds and the first free sequence number, read without opening it
+    /// for writing (opening compacts it): for looking into the outbox of a running agent.
+    pub fn read(path: &Path) -> Result<(Vec<Stored>, u32)> {
+        let (live, reserved, _) = Self::parse(path)?;
+        Ok((live.into_values().collect(), reserved))
+    }
+
+    /// The live messages, the reserved sequence bound and the count of dead lines.
+    fn parse(path: &Path) -> Result<(BTreeMap<u32, Stored>, u32, usize)> {
         let mut live = BTreeMap::new();
         let mut reserved = 1;
         let mut dead = 0;
@@ -57,16 +79,7 @@ impl FileOutbox {
                 }
             }
         }
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("cannot open outbox {}", path.display()))?;
-        let mut ob = FileOutbox { path: path.to_path_buf(), file, live, reserved, dead };
-        let stored: Vec<Stored> = ob.live.values().cloned().collect();
-        let next = ob.reserved;
-        ob.compact()?;
-        Ok((ob, stored, next))
+        Ok((live, reserved, dead))
     }
 
     pub fn len(&self) -> usize {

@@ -23,13 +23,18 @@ fn ingest(batch: usize, n: usize, run: u32) -> f64 {
     let dir = tempfile::tempdir().expect("tempdir");
     let key = MissionKey::from_bytes([2; 32]);
     let store = Store::open(&dir.path().join("g.db")).expect("store");
+    let grid = proto::GridSpec::new(0.0, 0.0, 30.0, 4, 4).expect("grid");
+    store
+        .create_mission("bench", 1, proto::Wgs84::new(48.3, 14.3, 300.0), grid, proto::SearchMode::Adaptive)
+        .expect("mission");
     let mut link = LinkState::new(key.clone(), store, LinkConfig::lte()).expect("link");
     let mut s = Sealer::new(&key, DroneId(1), Direction::Downlink, 1 + run * n as u32);
     let pkts: Vec<Vec<u8>> = (0..n).map(|i| s.seal(&agent::linksim::alert(i + 1)).expect("seal").bytes).collect();
     let t = Instant::now();
     for chunk in pkts.chunks(batch) {
         let refs: Vec<&[u8]> = chunk.iter().map(Vec::as_slice).collect();
-        link.receive_batch(&refs, "udp", 0.0, &|_| false).expect("commit");
+        let o = link.receive_batch(&refs, "udp", 0.0, &|_| false).expect("commit");
+        assert_eq!(o.committed.len(), refs.len(), "every alert is taken");
     }
     n as f64 / t.elapsed().as_secs_f64()
 }

@@ -52,9 +52,10 @@ fn not_found(what: &str) -> Response {
     (StatusCode::NOT_FOUND, format!("no such {what}")).into_response()
 }
 
-fn store_error(e: StoreError) -> Response {
+pub(crate) fn store_error(e: StoreError) -> Response {
     match e {
         StoreError::User(m) => bad_request(m),
+        StoreError::Conflict(m) => (StatusCode::CONFLICT, m).into_response(),
         e => internal(e),
     }
 }

@@ -7,7 +7,8 @@
 //!   uplink outbox, users, sessions, share links).
 //! - [`link`]: the ground's end of the link (inbox, commit-then-ack, uplink sender, RockBLOCK).
 //! - [`server`]: the axum server: link transports, logins, access; [`api`]: the REST routes
-//!   of missions, priors, detections, commands, share links and live events.
+//!   of missions, priors, detections, commands, share links and live events; [`users`]: user
+//!   management by operators.
 //! - [`enhance`]: registration enhancement of findings (pose refinement as focusing).
 //! - [`priors`]: priors from GeoJSON search segments, rasterised onto the grid.
 //! - [`ui`]: serves the web UI's files (offline: nothing from other hosts).
@@ -24,3 +25,4 @@ pub mod server;
 pub mod store;
 pub mod tiles;
 pub mod ui;
+pub mod users;

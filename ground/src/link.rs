@@ -63,6 +63,17 @@ pub struct Outcome {
     pub committed: Vec<(DroneId, Message)>,
     /// Uplink messages the drone's acknowledgement settled.
     pub settled: usize,
+    /// Datagrams refused because their drone is in no mission of this station.
+    pub unknown: Vec<DroneId>,
+}
+
+/// A drone that sends but is in no mission: refused, unacknowledged (so it keeps its packets
+/// and resends them), and shown to the operator, who can add a mission for it.
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+pub struct UnknownDrone {
+    pub packets: u64,
+    /// Seconds since its last packet.
+    pub ago_s: f64,
 }
 
 /// Link statistics, as `/api/link` serves them.
@@ -79,6 +90,8 @@ pub struct LinkStats {
     /// Uplink messages waiting for each drone's acknowledgement.
     pub uplink_pending: HashMap<u16, usize>,
     pub uplink_retransmissions: u64,
+    /// Drones heard from that are in no mission, by drone.
+    pub unknown_drones: HashMap<u16, UnknownDrone>,
 }
 
 /// Inbox, store and uplink sealers of one mission.
@@ -90,6 +103,8 @@ pub struct LinkState {
     uplink_cfg: LinkConfig,
     uplink: HashMap<DroneId, Uplink>,
     last_contact: HashMap<DroneId, f64>,
+    /// Packets refused and the time of the last, per drone in no mission.
+    unknown: HashMap<DroneId, (u64, f64)>,
     acks_sent: u64,
 }
 
@@ -113,6 +128,7 @@ impl LinkState {
             uplink_cfg,
             uplink: HashMap::new(),
             last_contact: HashMap::new(),
+            unknown: HashMap::new(),
             acks_sent: 0,
         };
         let mut pending: HashMap<DroneId, Vec<Stored>> = HashMap::new();
@@ -211,7 +227,23 @@ impl LinkState {
     ) -> Result<Outcome, StoreError> {
         let mut outcome = Outcome::default();
         let mut fresh: Vec<(usize, proto::wire::Opened)> = Vec::new();
+        let known = self.store.mission_drones()?;
         for (k, bytes) in datagrams.iter().enumerate() {
+            // Refused before opening, so that its sequence number is not marked as seen: once
+            // a mission names the drone, the resend is accepted. (The header's drone is not yet
+            // authenticated here; a forger gains nothing, the packet is refused either way.)
+            if let Ok(h) = proto::wire::Header::parse(bytes)
+                && !known.contains(&h.drone)
+            {
+                let u = self.unknown.entry(h.drone).or_default();
+                if u.0 == 0 {
+                    tracing::warn!("drone {} sends but is in no mission; its packets are refused", h.drone.0);
+                }
+                *u = (u.0 + 1, now_s);
+                self.store.count("rejected/unknown_drone", 1)?;
+                outcome.unknown.push(h.drone);
+                continue;
+            }
             match self.inbox.receive(bytes, now_s) {
                 Received::New(o) => {
                     self.last_contact.insert(o.header.drone, now_s);
@@ -300,6 +332,11 @@ impl LinkState {
             evidence_bundles: self.store.evidence_count()?,
             uplink_pending: self.uplink.iter().map(|(d, u)| (d.0, u.sender.pending())).collect(),
             uplink_retransmissions: self.uplink.values().map(|u| u.sender.stats.retransmissions).sum(),
+            unknown_drones: self
+                .unknown
+                .iter()
+                .map(|(d, (packets, at))| (d.0, UnknownDrone { packets: *packets, ago_s: now_s - at }))
+                .collect(),
         })
     }
 }
@@ -338,24 +375,87 @@ pub struct RockBlockDelivery {
     pub data: String,
 }
 
-/// Where mobile-terminated messages go (the RockBLOCK HTTP API, or a local stand-in).
+/// Where mobile-terminated messages go: the RockBLOCK HTTP API
+/// (`https://rockblock.rock7.com/rockblock/MT`), or a stand-in.
 #[derive(Debug, Clone)]
 pub struct RockBlockMt {
     pub endpoint: String,
     pub username: String,
     pub password: String,
+    /// Root certificates (PEM) to trust instead of the bundled public ones, for an endpoint
+    /// behind a private CA.
+    pub ca_pem: Option<Vec<u8>>,
 }
 
 impl RockBlockMt {
+    /// Checks the endpoint before any message goes: HTTPS, or plain HTTP to this machine only
+    /// (the form carries the account's password).
+    pub fn check(&self) -> Result<(), String> {
+        let Some((scheme, rest)) = self.endpoint.split_once("://") else {
+            return Err(format!("RockBLOCK MT endpoint {:?} is not a URL", self.endpoint));
+        };
+        let host = rest.split(['/', '?']).next().unwrap_or("");
+        let host = host.rsplit_once(':').map_or(host, |(h, p)| if p.parse::<u16>().is_ok() { h } else { host });
+        let loopback = host == "localhost"
+            || host.trim_matches(['[', ']']).parse::<std::net::IpAddr>().is_ok_and(|a| a.is_loopback());
+        match scheme {
+            "https" => Ok(()),
+            "http" if loopback => Ok(()),
+            "http" => Err(format!(
+                "RockBLOCK MT endpoint {}: plain HTTP would send the account's password in clear; use https://",
+                self.endpoint
+            )),
+            _ => Err(format!("RockBLOCK MT endpoint {}: only https:// (or http:// to this machine)", self.endpoint)),
+        }
+    }
+
+    /// An HTTP client verifying the endpoint's certificate against the bundled public roots
+    /// (Mozilla's, compiled in) or `ca_pem`.
+    fn agent(&self) -> Result<ureq::Agent, String> {
+        use ureq::tls::{PemItem, RootCerts, TlsConfig, TlsProvider};
+        let roots = match &self.ca_pem {
+            Some(pem) => {
+                let certs: Vec<_> = ureq::tls::parse_pem(pem)
+                    .filter_map(|i| match i {
+                        Ok(PemItem::Certificate(c)) => Some(c),
+                        _ => None,
+                    })
+                    .collect();
+                if certs.is_empty() {
+                    return Err("the RockBLOCK CA file holds no PEM certificate".into());
+                }
+                RootCerts::new_with_certs(&certs)
+            }
+            None => RootCerts::WebPki,
+        };
+        // ring: rustls marks it deprecated for lacking post-quantum key exchange, which a form
+        // post to RockBLOCK does not need; aws-lc-rs (which has it) is a long C build on CI.
+        #[allow(deprecated)]
+        let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+        let tls = TlsConfig::builder()
+            .provider(TlsProvider::Rustls)
+            .root_certs(roots)
+            .unversioned_rustls_crypto_provider(provider)
+            .build();
+        Ok(ureq::Agent::config_builder()
+            .tls_config(tls)
+            .timeout_global(Some(std::time::Duration::from_secs(30)))
+            .build()
+            .new_agent())
+    }
+
     /// Sends one MT message; the API answers `OK,<id>` or `FAILED,<code>[,<text>]`.
     pub fn send(&self, imei: &str, data: &[u8]) -> Result<String, String> {
+        self.check()?;
         let form = [
             ("imei", imei.to_string()),
             ("username", self.username.clone()),
             ("password", self.password.clone()),
             ("data", hex::encode(data)),
         ];
-        let body = ureq::post(&self.endpoint)
+        let body = self
+            .agent()?
+            .post(&self.endpoint)
             .send_form(form.iter().map(|(k, v)| (*k, v.as_str())))
             .map_err(|e| format!("RockBLOCK MT request to {}: {e}", self.endpoint))?
             .into_body()

@@ -35,6 +35,27 @@ enum UserCommand {
         #[arg(long, required = true)]
         password_stdin: bool,
     },
+    /// List the users and their roles.
+    List {
+        #[arg(long)]
+        db: std::path::PathBuf,
+    },
+    /// Remove a user and end their sessions (not the last operator).
+    Remove {
+        #[arg(long)]
+        db: std::path::PathBuf,
+        #[arg(long)]
+        name: String,
+    },
+    /// Set a user's password, read from stdin (one line); their sessions end.
+    Passwd {
+        #[arg(long)]
+        db: std::path::PathBuf,
+        #[arg(long)]
+        name: String,
+        #[arg(long, required = true)]
+        password_stdin: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -132,10 +153,19 @@ enum Command {
         rockblock_user: String,
         #[arg(long, env = "AOS_ROCKBLOCK_PASSWORD", hide_env_values = true, default_value = "")]
         rockblock_password: String,
-        /// Terrain for the map's hillshade tiles: a mission-frame GeoTIFF (as `aos-agent`
-        /// writes them), in the frame of the newest open mission.
+        /// Root certificates (PEM) to trust for --rockblock-mt instead of the bundled public
+        /// ones (an endpoint behind a private CA).
+        #[arg(long, requires = "rockblock_mt")]
+        rockblock_ca: Option<std::path::PathBuf>,
+        /// Terrain for the map's hillshade tiles: a GeoTIFF in a projected CRS (UTM, a national
+        /// grid; named in its GeoKeys or by --dem-crs), or a mission-frame GeoTIFF as `aos-agent`
+        /// writes them (placed in the frame of the newest open mission).
         #[arg(long)]
         dem: Option<std::path::PathBuf>,
+        /// The CRS of --dem when its GeoKeys name none or the wrong one: `EPSG:CODE` or a PROJ
+        /// string such as "+proj=utm +zone=33 +datum=WGS84".
+        #[arg(long, requires = "dem")]
+        dem_crs: Option<String>,
         /// The web UI's folder (`scripts/build-web.sh` builds it into target/web).
         #[arg(long)]
         web: Option<std::path::PathBuf>,
@@ -190,6 +220,13 @@ enum Command {
         #[arg(long)]
         to: std::path::PathBuf,
     },
+}
+
+/// One line from stdin, without its line end.
+fn password_from_stdin() -> Result<String> {
+    let mut password = String::new();
+    std::io::stdin().read_line(&mut password).context("reading the password from stdin")?;
+    Ok(password.trim_end_matches(['\r', '\n']).to_string())
 }
 
 fn main() -> std::process::ExitCode {
@@ -270,12 +307,29 @@ fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string(&m)?);
             }
         }
-        Command::Serve { db, listen, udp, key, rockblock_mt, rockblock_user, rockblock_password, dem, web } => {
+        Command::Serve {
+            db,
+            listen,
+            udp,
+            key,
+            rockblock_mt,
+            rockblock_user,
+            rockblock_password,
+            rockblock_ca,
+            dem,
+            dem_crs,
+            web,
+        } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
+            let ca_pem = match &rockblock_ca {
+                Some(p) => Some(std::fs::read(p).with_context(|| format!("--rockblock-ca {}", p.display()))?),
+                None => None,
+            };
             let rockblock_mt = rockblock_mt.map(|endpoint| ground::link::RockBlockMt {
                 endpoint,
                 username: rockblock_user,
                 password: rockblock_password,
+                ca_pem,
             });
             let rt = tokio::runtime::Runtime::new()?;
             rt.block_on(async {
@@ -292,6 +346,12 @@ fn run(cli: Cli) -> Result<()> {
                 if let Some(p) = &dem {
                     let t = agent::dem::Dem::from_geotiff(p, (0.0, 0.0))
                         .with_context(|| format!("--dem {}", p.display()))?;
+                    let epsg = agent::dem::Dem::geotiff_epsg(p).with_context(|| format!("--dem {}", p.display()))?;
+                    cfg.terrain_crs = dem_crs.or(epsg.map(|c| format!("EPSG:{c}")));
+                    match &cfg.terrain_crs {
+                        Some(crs) => println!("terrain {} in {crs}", p.display()),
+                        None => println!("terrain {} in the frame of the newest open mission", p.display()),
+                    }
                     cfg.terrain = Some(std::sync::Arc::new(t));
                 }
                 let server = ground::server::start(cfg).await?;
@@ -305,12 +365,27 @@ fn run(cli: Cli) -> Result<()> {
             })?;
         }
         Command::User { command: UserCommand::Add { db, name, role, password_stdin: _ } } => {
-            let mut password = String::new();
-            std::io::stdin().read_line(&mut password).context("reading the password from stdin")?;
-            let password = password.trim_end_matches(['\r', '\n']);
+            let password = password_from_stdin()?;
             let store = ground::store::Store::open(&db)?;
-            store.add_user(&name, role, password)?;
+            store.add_user(&name, role, &password)?;
             println!("user {name} ({role:?}) added to {}", db.display());
+        }
+        Command::User { command: UserCommand::List { db } } => {
+            anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            for (name, role, _) in ground::store::Store::open(&db)?.users()? {
+                println!("{name}\t{role:?}");
+            }
+        }
+        Command::User { command: UserCommand::Remove { db, name } } => {
+            anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            anyhow::ensure!(ground::store::Store::open(&db)?.remove_user(&name)?, "no user named {name:?}");
+            println!("user {name} removed from {}", db.display());
+        }
+        Command::User { command: UserCommand::Passwd { db, name, password_stdin: _ } } => {
+            anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            let password = password_from_stdin()?;
+            anyhow::ensure!(ground::store::Store::open(&db)?.set_password(&name, &password)?, "no user named {name:?}");
+            println!("password of {name} set; their sessions ended");
         }
         Command::Backup { db, to } => {
             anyhow::ensure!(db.exists(), "no database at {}", db.display());

@@ -39,8 +39,10 @@ pub struct ServerConfig {
     pub rockblock_mt: Option<RockBlockMt>,
     /// Pacing of the uplink (priors, commands).
     pub uplink: LinkConfig,
-    /// The terrain for `/tiles` hillshading (in the frame of the newest open mission).
+    /// The terrain for `/tiles` hillshading: in the frame of the newest open mission, or in
+    /// the projected CRS `terrain_crs` names (`EPSG:CODE` or a PROJ string).
     pub terrain: Option<Arc<agent::dem::Dem>>,
+    pub terrain_crs: Option<String>,
     /// The built web UI (`scripts/build-web.sh` writes `target/web`).
     pub web: Option<PathBuf>,
 }
@@ -55,6 +57,7 @@ impl ServerConfig {
             rockblock_mt: None,
             uplink: LinkConfig { mtu: proto::wire::UPLINK_MAX, ..LinkConfig::lte() },
             terrain: None,
+            terrain_crs: None,
             web: None,
         }
     }
@@ -73,6 +76,10 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/api/me"),
     ("get", "/api/link"),
     ("get", "/api/events"),
+    ("get", "/api/users"),
+    ("post", "/api/users"),
+    ("delete", "/api/users/{name}"),
+    ("put", "/api/users/{name}/password"),
     ("get", "/api/missions"),
     ("post", "/api/missions"),
     ("get", "/api/missions/{id}"),
@@ -137,6 +144,8 @@ const COOKIE: &str = "aos_session";
 pub(crate) const SHARE_COOKIE: &str = "aos_share";
 /// Largest request body, bytes (413 above).
 const MAX_BODY: usize = 2 << 20;
+/// An oversized upload up to this size is read to its end before the 413 (see `body_limit`).
+const DRAIN_MAX: usize = 32 << 20;
 /// Datagrams committed in one transaction at most.
 const MAX_BURST: usize = 256;
 /// Failed logins per name per minute before the server answers 429.
@@ -195,12 +204,13 @@ impl AppState {
         }
     }
 
-    fn receive(self: &Arc<Self>, bytes: &[u8], transport: &str, route: Route) -> Result<(), String> {
+    fn receive(self: &Arc<Self>, bytes: &[u8], transport: &str, route: Route) -> Result<Vec<DroneId>, String> {
         self.receive_batch(&[(bytes, route)], transport)
     }
 
-    /// Takes a burst of datagrams (committed together) with the route each came by.
-    fn receive_batch(self: &Arc<Self>, packets: &[(&[u8], Route)], transport: &str) -> Result<(), String> {
+    /// Takes a burst of datagrams (committed together) with the route each came by; returns
+    /// the drones in no mission whose datagrams were refused.
+    fn receive_batch(self: &Arc<Self>, packets: &[(&[u8], Route)], transport: &str) -> Result<Vec<DroneId>, String> {
         let now = self.now();
         // Routes are learnt from authentic packets only (the header's drone is authenticated):
         // a forger cannot redirect acks.
@@ -235,7 +245,7 @@ impl AppState {
             self.enhance_pending();
         }
         self.dispatch(outcome.out);
-        Ok(())
+        Ok(outcome.unknown)
     }
 
     /// Enhances every reassembled bundle not yet enhanced, in the background, one at a time.
@@ -306,8 +316,15 @@ impl Drop for Server {
 
 /// Starts the server (binding the ports given; port 0 picks one).
 pub async fn start(cfg: ServerConfig) -> Result<Server> {
+    if let Some(mt) = &cfg.rockblock_mt {
+        mt.check().map_err(anyhow::Error::msg)?;
+    }
     let store = Store::open(&cfg.db).with_context(|| format!("cannot open the database {}", cfg.db.display()))?;
-    let tiles = cfg.terrain.clone().map(crate::tiles::Tiles::new);
+    let tiles = match (cfg.terrain.clone(), &cfg.terrain_crs) {
+        (Some(dem), Some(crs)) => Some(crate::tiles::Tiles::projected(dem, crs).map_err(anyhow::Error::msg)?),
+        (Some(dem), None) => Some(crate::tiles::Tiles::new(dem)),
+        (None, _) => None,
+    };
     let link = LinkState::new(cfg.key.clone(), store, cfg.uplink.clone())?;
     let udp = match cfg.udp {
         Some(a) => {
@@ -341,12 +358,14 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
         .route("/api/link", get(link_stats))
         .route("/link/rockblock", post(rockblock))
         .merge(crate::api::routes())
+        .merge(crate::users::routes())
         .route("/", get(crate::ui::index))
         .route("/{file}", get(crate::ui::top))
         .route("/leaflet/{file}", get(crate::ui::leaflet))
         .route("/leaflet/images/{file}", get(crate::ui::leaflet_image))
         // Priors of the largest grid as JSON are ~1 MB; nothing legitimate is larger.
         .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY))
+        .layer(axum::middleware::from_fn(body_limit))
         .with_state(state.clone());
     let listener =
         tokio::net::TcpListener::bind(cfg.listen).await.with_context(|| format!("cannot listen on {}", cfg.listen))?;
@@ -431,6 +450,25 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
 
 pub(crate) fn internal(e: impl std::fmt::Display) -> Response {
     (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response()
+}
+
+/// A body whose declared length is over the limit gets a 413 with the reason. The upload is
+/// read to its end first (up to `DRAIN_MAX`), so that the client sees the answer instead of a
+/// connection reset mid-upload; bodies of unknown length meet `DefaultBodyLimit` instead.
+async fn body_limit(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    use futures_util::StreamExt;
+    let len = req.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<usize>().ok());
+    if let Some(len) = len
+        && len > MAX_BODY
+    {
+        if len <= DRAIN_MAX {
+            let mut body = req.into_body().into_data_stream();
+            while let Some(Ok(_)) = body.next().await {}
+        }
+        return (StatusCode::PAYLOAD_TOO_LARGE, format!("the body is {len} bytes; at most {MAX_BODY} are taken"))
+            .into_response();
+    }
+    next.run(req).await
 }
 
 /// Who is asking.
@@ -590,7 +628,15 @@ async fn rockblock(State(st): State<Arc<AppState>>, headers: HeaderMap, body: By
     };
     tracing::debug!(imei = d.imei, momsn = ?d.momsn, "RockBLOCK delivery of {} bytes", bytes.len());
     match st.receive(&bytes, "rockblock", Route::RockBlock(d.imei.clone())) {
-        Ok(()) => (StatusCode::OK, "OK").into_response(),
+        Ok(unknown) if !unknown.is_empty() => (
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "drone {} (IMEI {}) is in no mission of this station; the packet is refused and the drone keeps it until a mission names the drone",
+                unknown[0].0, d.imei
+            ),
+        )
+            .into_response(),
+        Ok(_) => (StatusCode::OK, "OK").into_response(),
         Err(e) => internal(e),
     }
 }

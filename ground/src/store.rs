@@ -245,6 +245,20 @@ fn unix_now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
+/// An argon2id hash (PHC string, random salt) of a password of at least 10 characters.
+fn password_hash(password: &str) -> Result<String, StoreError> {
+    use argon2::PasswordHasher;
+    if password.chars().count() < 10 {
+        return Err(StoreError::User("a password must have at least 10 characters".into()));
+    }
+    let salt = argon2::password_hash::SaltString::encode_b64(&rand::random::<[u8; 16]>())
+        .map_err(|e| StoreError::User(e.to_string()))?;
+    Ok(argon2::Argon2::default()
+        .hash_password(password.as_bytes(), &salt)
+        .map_err(|e| StoreError::User(e.to_string()))?
+        .to_string())
+}
+
 /// Session tokens are stored hashed, so a copy of the database opens no session.
 fn token_hash(token: &str) -> Vec<u8> {
     use blake2::Digest;
@@ -261,8 +275,12 @@ pub enum StoreError {
     Json(#[from] serde_json::Error),
     #[error("cannot seal: {0}")]
     Seal(String),
+    /// Bad input from a user (a 400 in the API).
     #[error("{0}")]
     User(String),
+    /// The request is fine but clashes with what is stored (a 409 in the API).
+    #[error("{0}")]
+    Conflict(String),
 }
 
 /// What committing a packet did.
@@ -449,27 +467,71 @@ impl Store {
 
     /// Adds a user with an argon2id password hash. Names are unique.
     pub fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), StoreError> {
-        use argon2::PasswordHasher;
         if name.trim().is_empty() || name.len() > 64 {
             return Err(StoreError::User("a user name must be 1 to 64 characters".into()));
         }
-        if password.chars().count() < 10 {
-            return Err(StoreError::User("a password must have at least 10 characters".into()));
-        }
-        let salt = argon2::password_hash::SaltString::encode_b64(&rand::random::<[u8; 16]>())
-            .map_err(|e| StoreError::User(e.to_string()))?;
-        let hash = argon2::Argon2::default()
-            .hash_password(password.as_bytes(), &salt)
-            .map_err(|e| StoreError::User(e.to_string()))?
-            .to_string();
+        let hash = password_hash(password)?;
         let n = self.conn.execute(
             "INSERT OR IGNORE INTO users VALUES (?1, ?2, ?3, ?4)",
             params![name, role.as_str(), hash, unix_now()],
         )?;
         if n == 0 {
-            return Err(StoreError::User(format!("a user named {name:?} exists")));
+            return Err(StoreError::Conflict(format!("a user named {name:?} exists")));
         }
         Ok(())
+    }
+
+    /// The drones some mission (open or closed) names: the ones whose packets are taken.
+    pub fn mission_drones(&self) -> Result<std::collections::HashSet<DroneId>, StoreError> {
+        let mut q = self.conn.prepare_cached("SELECT DISTINCT drone FROM missions")?;
+        let rows = q.query_map([], |r| r.get::<_, u16>(0))?;
+        let mut out = std::collections::HashSet::new();
+        for d in rows {
+            out.insert(DroneId(d?));
+        }
+        Ok(out)
+    }
+
+    /// Every user with role and creation time (unix seconds), by name.
+    pub fn users(&self) -> Result<Vec<(String, Role, f64)>, StoreError> {
+        let mut q = self.conn.prepare("SELECT name, role, created_at FROM users ORDER BY name")?;
+        let rows = q.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get(2)?)))?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (name, role, at) = row?;
+            out.push((name, Role::parse(&role).unwrap_or(Role::Team), at));
+        }
+        Ok(out)
+    }
+
+    /// A new password for `name`; the user's sessions end (false when there is no such user).
+    pub fn set_password(&self, name: &str, password: &str) -> Result<bool, StoreError> {
+        let hash = password_hash(password)?;
+        let tx = self.conn.unchecked_transaction()?;
+        let n = tx.execute("UPDATE users SET hash = ?2 WHERE name = ?1", params![name, hash])?;
+        tx.execute("DELETE FROM sessions WHERE name = ?1", [name])?;
+        tx.commit()?;
+        Ok(n == 1)
+    }
+
+    /// Removes a user and ends their sessions (false when there is no such user). The last
+    /// operator cannot be removed: nobody could manage the station any more.
+    pub fn remove_user(&self, name: &str) -> Result<bool, StoreError> {
+        let tx = self.conn.unchecked_transaction()?;
+        let role: Option<String> =
+            tx.query_row("SELECT role FROM users WHERE name = ?1", [name], |r| r.get(0)).optional()?;
+        let Some(role) = role else { return Ok(false) };
+        if role == Role::Operator.as_str() {
+            let operators: i64 =
+                tx.query_row("SELECT COUNT(*) FROM users WHERE role = 'operator'", [], |r| r.get(0))?;
+            if operators <= 1 {
+                return Err(StoreError::Conflict(format!("{name:?} is the last operator; add another one first")));
+            }
+        }
+        tx.execute("DELETE FROM sessions WHERE name = ?1", [name])?;
+        tx.execute("DELETE FROM users WHERE name = ?1", [name])?;
+        tx.commit()?;
+        Ok(true)
     }
 
     /// The role of `name` if `password` is right (constant-time comparison inside argon2).
@@ -1063,4 +1125,35 @@ fn assemble(tx: &rusqlite::Transaction, drone: DroneId, f: &EvidenceFragment) ->
         )?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_last_operator_stays_and_password_changes_end_sessions() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(&dir.path().join("g.db")).unwrap();
+        s.add_user("op", Role::Operator, "operator password").unwrap();
+        s.add_user("team", Role::Team, "team password").unwrap();
+        assert!(matches!(s.add_user("op", Role::Team, "another password"), Err(StoreError::Conflict(_))));
+        assert!(matches!(s.remove_user("op"), Err(StoreError::Conflict(_))), "the last operator");
+        let token = s.create_session("team", 60.0).unwrap();
+        assert!(s.session(&token).unwrap().is_some());
+        assert!(matches!(s.set_password("team", "short"), Err(StoreError::User(_))));
+        assert!(s.session(&token).unwrap().is_some(), "a refused change ends nothing");
+        assert!(s.set_password("team", "a new team password").unwrap());
+        assert!(s.session(&token).unwrap().is_none());
+        assert_eq!(s.check_password("team", "team password").unwrap(), None);
+        assert_eq!(s.check_password("team", "a new team password").unwrap(), Some(Role::Team));
+        assert!(!s.set_password("nobody", "a long password").unwrap());
+        let token = s.create_session("team", 60.0).unwrap();
+        assert!(s.remove_user("team").unwrap());
+        assert!(s.session(&token).unwrap().is_none() && !s.remove_user("team").unwrap());
+        s.add_user("op2", Role::Operator, "operator password 2").unwrap();
+        assert!(s.remove_user("op").unwrap(), "not the last operator any more");
+        let users = s.users().unwrap();
+        assert_eq!(users.iter().map(|u| (u.0.as_str(), u.1)).collect::<Vec<_>>(), [("op2", Role::Operator)]);
+    }
 }

@@ -1,7 +1,9 @@
 //! Offline map tiles: `/tiles/{z}/{x}/{y}.png` in the web-mercator scheme every web map uses,
-//! hillshaded from the mission's terrain (the DEM of `serve --dem`, in the frame of the newest
-//! open mission), so the map works at a command post with no internet. Without terrain, or
-//! outside it, tiles are a plain light ground colour. Rendered tiles are cached.
+//! hillshaded from the mission's terrain (the DEM of `serve --dem`), so the map works at a
+//! command post with no internet. The DEM is either in the frame of the newest open mission (as
+//! `aos-agent` writes them) or in a projected CRS (UTM, national grids: from the GeoTIFF's
+//! GeoKeys or `--dem-crs`), reprojected with `proj4rs`. Without terrain, or outside it, tiles
+//! are a plain light ground colour. Rendered tiles are cached.
 
 use crate::server::{AppState, access, internal};
 use agent::dem::Dem;
@@ -21,16 +23,66 @@ const ZOOM: std::ops::RangeInclusive<u32> = 6..=19;
 /// A rendered tile by (mission origin hash, z, x, y).
 type Cache = HashMap<(u64, u32, u32, u32), Arc<Vec<u8>>>;
 
+/// Where the terrain's coordinates are.
+enum Placement {
+    /// Metres east and north in the frame of the newest open mission.
+    Mission,
+    /// Metres in a projected CRS.
+    Projected { wgs84: Box<proj4rs::Proj>, crs: Box<proj4rs::Proj> },
+}
+
+/// Tiles are sampled on a lattice of this many cells a side (32 px each): positions are
+/// projected at its nodes and interpolated in between, within millimetres at the zooms served.
+const LATTICE: usize = 8;
+
 /// Terrain and cache.
-#[derive(Debug)]
 pub struct Tiles {
     dem: Arc<Dem>,
+    placement: Placement,
     cache: Mutex<Cache>,
 }
 
+impl std::fmt::Debug for Tiles {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let place = match self.placement {
+            Placement::Mission => "mission frame",
+            Placement::Projected { .. } => "projected CRS",
+        };
+        write!(f, "Tiles({}x{} samples, {place})", self.dem.cols, self.dem.rows)
+    }
+}
+
 impl Tiles {
+    /// Terrain in the frame of the newest open mission.
     pub fn new(dem: Arc<Dem>) -> Tiles {
-        Tiles { dem, cache: Mutex::new(HashMap::new()) }
+        Tiles { dem, placement: Placement::Mission, cache: Mutex::new(HashMap::new()) }
+    }
+
+    /// Terrain in a projected CRS: `EPSG:CODE` or a PROJ string (`+proj=utm +zone=33 ...`).
+    pub fn projected(dem: Arc<Dem>, crs: &str) -> Result<Tiles, String> {
+        let proj = proj4rs::Proj::from_user_string(crs).map_err(|e| format!("CRS {crs:?}: {e}"))?;
+        if proj.is_latlong() {
+            return Err(format!("CRS {crs:?} is geographic (degrees); the terrain must be in a projected CRS"));
+        }
+        let wgs84 = proj4rs::Proj::from_proj_string("+proj=longlat +ellps=WGS84 +datum=WGS84 +no_defs")
+            .map_err(|e| e.to_string())?;
+        let placement = Placement::Projected { wgs84: Box::new(wgs84), crs: Box::new(proj) };
+        Ok(Tiles { dem, placement, cache: Mutex::new(HashMap::new()) })
+    }
+
+    /// Terrain coordinates of a position, or `None` where the projection fails.
+    fn place(&self, frame: &MissionFrame, lat: f64, lon: f64) -> Option<(f64, f64)> {
+        match &self.placement {
+            Placement::Mission => {
+                let e = frame.to_enu(&Wgs84::new(lat, lon, frame.origin.alt_m));
+                Some((e.e, e.n))
+            }
+            Placement::Projected { wgs84, crs } => {
+                let mut p = (lon.to_radians(), lat.to_radians(), 0.0);
+                proj4rs::transform::transform(wgs84, crs, &mut p).ok()?;
+                (p.0.is_finite() && p.1.is_finite()).then_some((p.0, p.1))
+            }
+        }
     }
 
     /// A tile as PNG, hillshaded where the terrain covers it.
@@ -40,27 +92,34 @@ impl Tiles {
             return Ok(t.clone());
         }
         let frame = MissionFrame::new(origin);
-        // The tile is small next to the earth's curvature: mission coordinates of the corners,
-        // interpolated bilinearly, are within millimetres at the zoom levels served.
-        let corner = |px: f64, py: f64| {
-            let (lat, lon) = tile_to_lat_lon(z, f64::from(x) + px, f64::from(y) + py);
-            let e = frame.to_enu(&Wgs84::new(lat, lon, origin.alt_m));
-            (e.e, e.n)
-        };
-        let (nw, ne, sw, se) = (corner(0.0, 0.0), corner(1.0, 0.0), corner(0.0, 1.0), corner(1.0, 1.0));
+        // Terrain coordinates at the lattice nodes.
+        let step = 1.0 / LATTICE as f64;
+        let mut nodes = Vec::with_capacity((LATTICE + 1) * (LATTICE + 1));
+        for j in 0..=LATTICE {
+            for i in 0..=LATTICE {
+                let (lat, lon) = tile_to_lat_lon(z, f64::from(x) + i as f64 * step, f64::from(y) + j as f64 * step);
+                nodes.push(self.place(&frame, lat, lon));
+            }
+        }
         let (x0, y0, x1, y1) = self.dem.bounds();
         let mut img = image::RgbaImage::from_pixel(SIZE, SIZE, image::Rgba([236, 234, 226, 255]));
-        let overlaps = [nw, ne, sw, se].iter().map(|c| c.0).fold(f64::INFINITY, f64::min) <= x1
-            && [nw, ne, sw, se].iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max) >= x0
-            && [nw, ne, sw, se].iter().map(|c| c.1).fold(f64::INFINITY, f64::min) <= y1
-            && [nw, ne, sw, se].iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max) >= y0;
+        let known: Vec<(f64, f64)> = nodes.iter().flatten().copied().collect();
+        let overlaps = known.iter().map(|c| c.0).fold(f64::INFINITY, f64::min) <= x1
+            && known.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max) >= x0
+            && known.iter().map(|c| c.1).fold(f64::INFINITY, f64::min) <= y1
+            && known.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max) >= y0;
         if overlaps {
             // Sun from the north-west, 45° up: the cartographic convention.
             let sun = nalgebra::Vector3::new(-1.0, 1.0, 2f64.sqrt()).normalize();
-            for py in 0..SIZE {
-                let v = (f64::from(py) + 0.5) / f64::from(SIZE);
-                for px in 0..SIZE {
-                    let u = (f64::from(px) + 0.5) / f64::from(SIZE);
+            let cell = SIZE as usize / LATTICE;
+            for py in 0..SIZE as usize {
+                let (j, v) = (py / cell, ((py % cell) as f64 + 0.5) / cell as f64);
+                for px in 0..SIZE as usize {
+                    let (i, u) = (px / cell, ((px % cell) as f64 + 0.5) / cell as f64);
+                    let at = |a: usize, b: usize| nodes[(j + b) * (LATTICE + 1) + i + a];
+                    let (Some(nw), Some(ne), Some(sw), Some(se)) = (at(0, 0), at(1, 0), at(0, 1), at(1, 1)) else {
+                        continue;
+                    };
                     let lerp = |a: f64, b: f64, c: f64, d: f64| {
                         (a * (1.0 - u) + b * u) * (1.0 - v) + (c * (1.0 - u) + d * u) * v
                     };
@@ -69,7 +128,11 @@ impl Tiles {
                     if let Some(normal) = self.dem.normal(e, n) {
                         let shade = normal.dot(&sun).clamp(0.0, 1.0);
                         let g = (70.0 + 185.0 * shade) as u8;
-                        img.put_pixel(px, py, image::Rgba([g, g.saturating_add(4), g.saturating_sub(6), 255]));
+                        img.put_pixel(
+                            px as u32,
+                            py as u32,
+                            image::Rgba([g, g.saturating_add(4), g.saturating_sub(6), 255]),
+                        );
                     }
                 }
             }
@@ -178,5 +241,46 @@ mod tests {
         let far = tiles.render(Wgs84::new(10.0, 10.0, 0.0), 17, x17, y17).unwrap();
         let img = image::load_from_memory(&far).unwrap().to_luma8();
         assert!(img.pixels().all(|p| p[0] == img.get_pixel(0, 0)[0]));
+    }
+
+    /// A DEM in UTM 33N (EPSG:32633) near the equator on the zone's central meridian (15° E),
+    /// where the projection's scale is k0 = 0.9996 in every direction: a cone built there
+    /// must be drawn where the earth's radii of curvature, not any projection formula, put it.
+    #[test]
+    fn a_utm_dem_is_drawn_where_it_is() {
+        let (k0, a, e2) = (0.9996, 6_378_137.0, 0.006_694_379_990_14);
+        let (x17, y17) = lat_lon_to_tile(17, 0.003, 15.004);
+        let (lat, lon) = tile_to_lat_lon(17, f64::from(x17) + 0.5, f64::from(y17) + 0.5);
+        let east = 500_000.0 + k0 * a * (lon - 15.0).to_radians();
+        let north = k0 * a * (1.0 - e2) * lat.to_radians();
+        let mut dem = Dem::flat(east - 500.0, north - 500.0, east + 500.0, north + 500.0, 1.0, 0.0);
+        for r in 0..dem.rows {
+            for c in 0..dem.cols {
+                let (x, y) = dem.position(c, r);
+                dem.heights[r * dem.cols + c] = (15.0 - 0.75 * (x - east).hypot(y - north)).max(0.0) as f32;
+            }
+        }
+        let tiles = Tiles::projected(Arc::new(dem), "EPSG:32633").unwrap();
+        let png = tiles.render(Wgs84::new(48.3, 14.3, 300.0), 17, x17, y17).unwrap();
+        let img = image::load_from_memory(&png).unwrap().to_luma8();
+        let flat = img.get_pixel(0, 0)[0];
+        assert_ne!(flat, 234, "the terrain covers the tile");
+        let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        for (px, py, p) in img.enumerate_pixels() {
+            if p[0].abs_diff(flat) > 3 {
+                n += 1.0;
+                sx += f64::from(px) + 0.5;
+                sy += f64::from(py) + 0.5;
+            }
+        }
+        // The cone is 40 m across: about 34 px at 1.19 m per pixel.
+        assert!((700.0..1200.0).contains(&n), "{n} pixels shaded as slopes");
+        let (cx, cy) = (sx / n, sy / n);
+        assert!(
+            (cx - 128.0).abs() < 1.5 && (cy - 128.0).abs() < 1.5,
+            "cone drawn at pixel ({cx:.1}, {cy:.1}), not (128, 128)"
+        );
+        assert!(Tiles::projected(Arc::new(Dem::flat(0.0, 0.0, 1.0, 1.0, 1.0, 0.0)), "EPSG:4326").is_err());
+        assert!(Tiles::projected(Arc::new(Dem::flat(0.0, 0.0, 1.0, 1.0, 1.0, 0.0)), "EPSG:99999").is_err());
     }
 }

@@ -8,46 +8,10 @@ use agent::transport::UdpTransport;
 use proto::link::{LinkConfig, Sender};
 use proto::wire::{MissionKey, Sealer};
 use proto::{Direction, DroneId};
-use serde_json::{Value, json};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-fn serve(db: &std::path::Path, http: u16, udp: u16, key: &MissionKey) -> Child {
-    let child = Command::new(env!("CARGO_BIN_EXE_aos-ground"))
-        .args(["serve", "--db", db.to_str().unwrap(), "--listen", &format!("127.0.0.1:{http}")])
-        .args(["--udp", &format!("127.0.0.1:{udp}"), "--key", &key.to_hex()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("aos-ground starts");
-    let t = Instant::now();
-    while ureq::get(&format!("http://127.0.0.1:{http}/healthz")).call().is_err() {
-        assert!(t.elapsed() < Duration::from_secs(20), "aos-ground did not come up");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    child
-}
-
-fn login(http: u16) -> String {
-    let r = ureq::post(&format!("http://127.0.0.1:{http}/api/login"))
-        .header("Content-Type", "application/json")
-        .send(&json!({"name": "op", "password": "operator password"}).to_string())
-        .unwrap();
-    r.headers()["set-cookie"].to_str().unwrap().split(';').next().unwrap().to_string()
-}
-
-fn get(http: u16, cookie: &str, path: &str) -> Value {
-    let body = ureq::get(&format!("http://127.0.0.1:{http}{path}")).header("Cookie", cookie).call().unwrap();
-    serde_json::from_str(&body.into_body().read_to_string().unwrap()).unwrap()
-}
+mod common;
+use common::{free_port, free_udp_port, get, login, serve};
 
 #[test]
 fn sigkill_loses_nothing_acknowledged() {
@@ -61,7 +25,7 @@ fn sigkill_loses_nothing_acknowledged() {
     drop(store);
     let key = MissionKey::from_bytes([7; 32]);
     let (http, udp) = (free_port(), free_udp_port());
-    let mut ground = serve(&db, http, udp, &key);
+    let mut ground = serve(&db, http, udp, &key, None);
 
     const N: u16 = 300;
     let (mut outbox, _, next) = FileOutbox::open(&dir.path().join("outbox.log")).unwrap();
@@ -98,8 +62,8 @@ fn sigkill_loses_nothing_acknowledged() {
         t.pump(DroneId(4), &mut sender, &mut outbox, t0.elapsed().as_secs_f64()).unwrap();
         std::thread::sleep(Duration::from_millis(5));
     }
-    ground = serve(&db, http, udp, &key);
-    let cookie = login(http);
+    ground = serve(&db, http, udp, &key, None);
+    let cookie = login(http, "op", "operator password");
     let after_restart = get(http, &cookie, &format!("/api/missions/{id}/detections")).as_array().unwrap().len();
     assert!(
         after_restart as u64 >= acked_before,

@@ -55,7 +55,7 @@ impl Client {
                 .send(&b.to_string()),
             _ => unreachable!(),
         };
-        let mut r = r.unwrap();
+        let mut r = r.unwrap_or_else(|e| panic!("{method} {path}: {e}"));
         let status = r.status().as_u16();
         (status, r.body_mut().read_to_string().unwrap_or_default())
     }
@@ -71,6 +71,19 @@ fn users(db: &std::path::Path) {
     let store = ground::store::Store::open(db).unwrap();
     store.add_user("op", ground::store::Role::Operator, "operator password").unwrap();
     store.add_user("team1", ground::store::Role::Team, "team password 1").unwrap();
+}
+
+/// A ground server on 127.0.0.1 (no link ports) over a fresh database with `users`.
+fn station() -> (tokio::runtime::Runtime, tempfile::TempDir, ground::server::Server, String) {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("g.db");
+    users(&db);
+    let server = rt
+        .block_on(start(ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), MissionKey::from_bytes([1; 32]))))
+        .unwrap();
+    let base = format!("http://{}", server.http);
+    (rt, dir, server, base)
 }
 
 fn new_mission(op: &Client, name: &str, drone: u16, rows: u16, cols: u16) -> i64 {
@@ -89,14 +102,7 @@ fn new_mission(op: &Client, name: &str, drone: u16, rows: u16, cols: u16) -> i64
 
 #[test]
 fn roles_share_links_and_the_openapi_document() {
-    let rt = tokio::runtime::Runtime::new().unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("g.db");
-    users(&db);
-    let server = rt
-        .block_on(start(ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), MissionKey::from_bytes([1; 32]))))
-        .unwrap();
-    let base = format!("http://{}", server.http);
+    let (rt, _dir, server, base) = station();
     let op = Client::login(&base, "op", "operator password");
     let team = Client::login(&base, "team1", "team password 1");
 
@@ -143,8 +149,9 @@ fn roles_share_links_and_the_openapi_document() {
     assert_eq!(s, 400);
     assert!(why.contains("GeoJSON"), "{why}");
     assert_eq!(op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({}))).0, 400);
-    let (s, _) = op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({"values": vec![0.5; 800_000]})));
+    let (s, why) = op.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({"values": vec![0.5; 800_000]})));
     assert_eq!(s, 413, "an oversized body is refused");
+    assert!(why.contains("at most 2097152"), "{why}");
     assert_eq!(
         op.json("GET", &format!("/api/missions/{id}/priors"), None, 200)["current"]["revision"],
         3,
@@ -410,5 +417,73 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
         }
         seen.insert(kind);
     }
+    rt.block_on(server.stop());
+}
+
+/// Operators manage users through the API; team members may only change their own password;
+/// a removed user's session and an old password stop working at once.
+#[test]
+fn operators_manage_users() {
+    let (rt, _dir, server, base) = station();
+    let op = Client::login(&base, "op", "operator password");
+    let team = Client::login(&base, "team1", "team password 1");
+    let login = |name: &str, password: &str| {
+        agent()
+            .post(&format!("{base}/api/login"))
+            .header("Content-Type", "application/json")
+            .send(&json!({"name": name, "password": password}).to_string())
+            .unwrap()
+            .status()
+            .as_u16()
+    };
+
+    // Reading and changing the users is for operators.
+    assert_eq!(team.call("GET", "/api/users", None).0, 403);
+    let new = json!({"name": "medic", "role": "team", "password": "medic password"});
+    assert_eq!(team.call("POST", "/api/users", Some(new.clone())).0, 403);
+    assert_eq!(op.json("POST", "/api/users", Some(new.clone()), 201)["role"], "team");
+    let (s, why) = op.call("POST", "/api/users", Some(new));
+    assert_eq!(s, 409, "{why}");
+    let (s, why) = op.call("POST", "/api/users", Some(json!({"name": "x", "role": "team", "password": "short"})));
+    assert!(s == 400 && why.contains("10 characters"), "{s} {why}");
+    assert_eq!(
+        op.call("POST", "/api/users", Some(json!({"name": "x", "role": "admin", "password": "long enough pw"}))).0,
+        422
+    );
+    let list = op.json("GET", "/api/users", None, 200);
+    let names: Vec<&str> = list.as_array().unwrap().iter().map(|u| u["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["medic", "op", "team1"]);
+    assert!(!list.to_string().contains("argon2"), "no hash leaves the server");
+    assert_eq!(login("medic", "medic password"), 200);
+
+    // Passwords: one's own, or anyone's as an operator; the old one and its sessions end.
+    assert_eq!(team.call("PUT", "/api/users/medic/password", Some(json!({"password": "taken over!!"}))).0, 403);
+    assert_eq!(team.call("PUT", "/api/users/team1/password", Some(json!({"password": "new team password"}))).0, 204);
+    assert_eq!(team.call("GET", "/api/me", None).0, 401, "a password change ends the user's sessions");
+    assert_eq!(login("team1", "team password 1"), 401);
+    let team = Client::login(&base, "team1", "new team password");
+    assert_eq!(op.call("PUT", "/api/users/medic/password", Some(json!({"password": "short"}))).0, 400);
+    assert_eq!(op.call("PUT", "/api/users/nobody/password", Some(json!({"password": "long enough pw"}))).0, 404);
+
+    // Removal: not oneself, not the last operator; the removed user's session is dead.
+    assert_eq!(team.call("DELETE", "/api/users/op", None).0, 403);
+    assert_eq!(op.call("DELETE", "/api/users/op", None).0, 409);
+    assert_eq!(op.call("DELETE", "/api/users/team1", None).0, 204);
+    assert_eq!(team.call("GET", "/api/me", None).0, 401);
+    assert_eq!(op.call("DELETE", "/api/users/team1", None).0, 404);
+    assert_eq!(
+        op.json(
+            "POST",
+            "/api/users",
+            Some(json!({"name": "op2", "role": "operator", "password": "second operator"})),
+            201
+        )["name"],
+        "op2"
+    );
+    let op2 = Client::login(&base, "op2", "second operator");
+    assert_eq!(op2.call("DELETE", "/api/users/op", None).0, 204);
+    assert_eq!(op.call("GET", "/api/users", None).0, 401);
+    let (s, why) = op2.call("DELETE", "/api/users/op2", None);
+    assert_eq!(s, 409, "{why}");
     rt.block_on(server.stop());
 }

@@ -126,13 +126,59 @@ fn udp_delivery_survives_loss_and_a_ground_restart() {
     rt.block_on(server.take().unwrap().stop());
 }
 
+/// TLS over a TCP listener on 127.0.0.1, for axum: the stand-in of an HTTPS API.
+struct TlsListener {
+    tcp: tokio::net::TcpListener,
+    tls: tokio_rustls::TlsAcceptor,
+}
+
+impl TlsListener {
+    async fn bind(cert: &rcgen::CertifiedKey) -> TlsListener {
+        // The same provider as the ground's MT client (see `ground::link::RockBlockMt`).
+        #[allow(deprecated)]
+        let provider = Arc::new(rustls::crypto::ring::default_provider());
+        let key = rustls::pki_types::PrivatePkcs8KeyDer::from(cert.key_pair.serialize_der());
+        let cfg = rustls::ServerConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_no_client_auth()
+            .with_single_cert(vec![cert.cert.der().clone()], key.into())
+            .unwrap();
+        TlsListener {
+            tcp: tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap(),
+            tls: tokio_rustls::TlsAcceptor::from(Arc::new(cfg)),
+        }
+    }
+}
+
+impl axum::serve::Listener for TlsListener {
+    type Io = tokio_rustls::server::TlsStream<tokio::net::TcpStream>;
+    type Addr = std::net::SocketAddr;
+
+    async fn accept(&mut self) -> (Self::Io, Self::Addr) {
+        loop {
+            // A failed handshake (the client refused the certificate) ends that connection only.
+            if let Ok((tcp, from)) = self.tcp.accept().await
+                && let Ok(tls) = self.tls.accept(tcp).await
+            {
+                return (tls, from);
+            }
+        }
+    }
+
+    fn local_addr(&self) -> std::io::Result<Self::Addr> {
+        self.tcp.local_addr()
+    }
+}
+
 #[test]
 fn rockblock_webhook_in_and_mt_api_out() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     // A local stand-in for the RockBLOCK MT API: records the form fields, answers OK,<id>.
     let posted: Arc<Mutex<Vec<String>>> = Arc::default();
     let p2 = posted.clone();
-    let mt = rt.block_on(async move {
+    let ca = rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
+    let mt = rt.block_on(async {
         let app = axum::Router::new().route(
             "/rockblock/MT",
             axum::routing::post(move |body: String| {
@@ -144,21 +190,33 @@ fn rockblock_webhook_in_and_mt_api_out() {
                 }
             }),
         );
-        let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let a = l.local_addr().unwrap();
-        tokio::spawn(async move { axum::serve(l, app).await.unwrap() });
+        // Over HTTPS, as the real API, with a certificate of its own for 127.0.0.1.
+        let tls = TlsListener::bind(&ca).await;
+        let a = axum::serve::Listener::local_addr(&tls).unwrap();
+        tokio::spawn(async move { axum::serve(tls, app).await.unwrap() });
         a
     });
+    let mt_api = |ca_pem: Option<Vec<u8>>| ground::link::RockBlockMt {
+        endpoint: format!("https://{mt}/rockblock/MT"),
+        username: "team".into(),
+        password: "secret".into(),
+        ca_pem,
+    };
+    // The certificate is checked: against the public roots this one is unknown.
+    let refused = mt_api(None).send("300234010753370", b"x").unwrap_err();
+    assert!(refused.contains("certificate") || refused.contains("Certificate"), "{refused}");
+    assert_eq!(mt_api(Some(ca.cert.pem().into_bytes())).send("300234010753370", b"x").unwrap(), "1001");
+    posted.lock().unwrap().clear();
+    // The password never goes over plain HTTP to another host.
+    let clear =
+        ground::link::RockBlockMt { endpoint: "http://rockblock.rock7.com/rockblock/MT".into(), ..mt_api(None) };
+    assert!(clear.check().unwrap_err().contains("clear"));
     let dir = tempfile::tempdir().unwrap();
     let key = MissionKey::from_bytes([6; 32]);
     let mission = mission_for(&dir.path().join("g.db"), 2);
     let server = rt
         .block_on(start(ServerConfig {
-            rockblock_mt: Some(ground::link::RockBlockMt {
-                endpoint: format!("http://{mt}/rockblock/MT"),
-                username: "team".into(),
-                password: "secret".into(),
-            }),
+            rockblock_mt: Some(mt_api(Some(ca.cert.pem().into_bytes()))),
             ..ServerConfig::new(dir.path().join("g.db"), "127.0.0.1:0".parse().unwrap(), key.clone())
         }))
         .unwrap();
@@ -192,6 +250,21 @@ fn rockblock_webhook_in_and_mt_api_out() {
         .send_form([("imei", "1"), ("data", "zz")])
         .unwrap();
     assert_eq!(bad.status(), 400);
+    // A drone that is in no mission: a clear 422, no acknowledgement, counted in the link stats.
+    let mut stranger = Sealer::new(&key, DroneId(9), Direction::Downlink, 1);
+    let p9 = hex::encode(stranger.seal(&alert(3)).unwrap().bytes);
+    let deliver9 = || {
+        ureq::post(&hook)
+            .config()
+            .http_status_as_error(false)
+            .build()
+            .send_form([("imei", "300234010753999"), ("momsn", "1"), ("data", &p9)])
+            .unwrap()
+    };
+    let mut r = deliver9();
+    assert_eq!(r.status(), 422);
+    let why = r.body_mut().read_to_string().unwrap();
+    assert!(why.contains("drone 9") && why.contains("no mission"), "{why}");
 
     // The acknowledgement goes up as a mobile-terminated message to the drone's IMEI.
     let mut opener = Opener::new(&key, Direction::Uplink);
@@ -220,6 +293,24 @@ fn rockblock_webhook_in_and_mt_api_out() {
     let c = login(server.http, &dir.path().join("g.db"));
     let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", server.http), &c);
     assert_eq!(dets.as_array().unwrap().len(), 2);
+    let stats = get_json(&format!("http://{}/api/link", server.http), &c);
+    assert_eq!(stats["unknown_drones"]["9"]["packets"], 1, "{stats}");
+    assert!(posted.lock().unwrap().iter().all(|f| f.contains("imei=300234010753370")), "nothing went to drone 9");
+    // Once a mission names drone 9, its resend of the same packet is taken.
+    let r = ureq::post(&format!("http://{}/api/missions", server.http))
+        .header("Cookie", &c)
+        .header("Content-Type", "application/json")
+        .send(
+            &serde_json::json!({"name": "late drone", "drone": 9,
+                "origin": {"lat_deg": 48.3, "lon_deg": 14.3, "alt_m": 300.0},
+                "grid": {"origin_e": -45.0, "origin_n": -45.0, "cell_size": 30.0, "rows": 3, "cols": 3}})
+            .to_string(),
+        )
+        .unwrap();
+    let m9: serde_json::Value = serde_json::from_str(&r.into_body().read_to_string().unwrap()).unwrap();
+    assert_eq!(deliver9().status(), 200);
+    let dets = get_json(&format!("http://{}/api/missions/{}/detections", server.http, m9["id"]), &c);
+    assert_eq!(dets.as_array().unwrap().len(), 1, "{dets}");
     rt.block_on(server.stop());
 }
 

@@ -26,6 +26,8 @@ struct LinkView {
     uplink_pending: u64,
     battery: Option<u64>,
     online: bool,
+    /// Drones the ground hears that are in no mission (their packets are refused).
+    unknown: Vec<u16>,
 }
 
 struct App {
@@ -466,7 +468,15 @@ fn render_bar() {
     let html = with_app(|a| {
         let contact = a.link.contact.map(|(s, at)| s + (now_ms() - at) / 1000.0);
         let confirmed = a.detections.values().filter(|(_, v)| v["state"] == "confirmed").count();
-        view::bar(a.link.online, contact, a.link.battery, a.link.uplink_pending, a.detections.len(), confirmed)
+        view::bar(
+            a.link.online,
+            contact,
+            a.link.battery,
+            a.link.uplink_pending,
+            a.detections.len(),
+            confirmed,
+            &a.link.unknown,
+        )
     });
     if let Some(h) = html {
         set_html("bar", &h);
@@ -518,6 +528,12 @@ fn listen(id: i64) {
                     with_app(|a| {
                         a.link.contact = data["last_contact_s"][&drone].as_f64().map(|s| (s, now_ms()));
                         a.link.uplink_pending = data["uplink_pending"][&drone].as_u64().unwrap_or(0);
+                        let mut unknown: Vec<u16> = data["unknown_drones"]
+                            .as_object()
+                            .map(|u| u.keys().filter_map(|d| d.parse().ok()).collect())
+                            .unwrap_or_default();
+                        unknown.sort_unstable();
+                        a.link.unknown = unknown;
                     });
                     render_bar();
                 }

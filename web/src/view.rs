@@ -53,6 +53,7 @@ pub fn bar(
     uplink: u64,
     dets: usize,
     confirmed: usize,
+    unknown: &[u16],
 ) -> String {
     let contact = match contact_s {
         Some(s) => format!("drone {} ago", ago(s)),
@@ -65,7 +66,10 @@ pub fn bar(
         if online { "live" } else { "offline" },
         if stale { "bad" } else { "ok" },
         battery.map_or("?".to_string(), |b| format!("{b} %")),
-    )
+    ) + &unknown
+        .iter()
+        .map(|d| format!(r#"<span class="bad">drone {d} sends but is in no mission</span>"#))
+        .collect::<String>()
 }
 
 /// The operator's tools (brush, send, commands, share, import) or the team's legend only.
@@ -240,9 +244,11 @@ mod tests {
         assert_eq!(ago(12.0), "12 s");
         assert_eq!(ago(600.0), "10 min");
         assert_eq!((clock(612.0), clock(3725.0)), ("10:12".to_string(), "1:02:05".to_string()));
-        let b = bar(true, Some(300.0), Some(71), 2, 3, 1);
+        let b = bar(true, Some(300.0), Some(71), 2, 3, 1, &[]);
         assert!(b.contains("drone 5 min ago") && b.contains("71 %") && b.contains("2 queued"));
         assert!(b.contains(r#"<span class="bad">drone"#), "a stale contact is flagged");
-        assert!(bar(false, None, None, 0, 0, 0).contains("offline"));
+        assert!(bar(false, None, None, 0, 0, 0, &[]).contains("offline"));
+        let warned = bar(true, None, None, 0, 0, 0, &[9, 12]);
+        assert!(warned.contains("drone 9 sends but is in no mission") && warned.contains("drone 12 sends"), "{warned}");
     }
 }
