@@ -262,6 +262,7 @@ async fn mission(State(st): State<Arc<AppState>>, headers: HeaderMap, Path(id): 
                 "last_contact_s": stats.last_contact_s.get(&m.drone),
                 "uplink_pending": link.uplink_pending(DroneId(m.drone)),
             },
+            "online_tiles": st.online_tiles.as_ref().map(|(url, attribution)| json!({"url": url, "attribution": attribution})),
         }))
     };
     match build() {

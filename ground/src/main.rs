@@ -169,6 +169,14 @@ enum Command {
         /// The web UI's folder (`scripts/build-web.sh` builds it into target/web).
         #[arg(long)]
         web: Option<std::path::PathBuf>,
+        /// An online map drawn over the offline hillshade where it loads, as a URL template
+        /// (`https://tile.example.org/{z}/{x}/{y}.png`); phones without internet still get the
+        /// hillshade. None by default: the station needs no internet.
+        #[arg(long)]
+        online_tiles: Option<String>,
+        /// Attribution of --online-tiles, as its licence asks (e.g. "© OpenStreetMap contributors").
+        #[arg(long, requires = "online_tiles", default_value = "online map")]
+        online_tiles_attribution: String,
     },
     /// The whole system on this machine: the ground server with a demo mission, a simulated
     /// drone running the real agent over an SBD-like lossy link, and the web UI. Prints the
@@ -319,6 +327,8 @@ fn run(cli: Cli) -> Result<()> {
             dem,
             dem_crs,
             web,
+            online_tiles,
+            online_tiles_attribution,
         } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             let ca_pem = match &rockblock_ca {
@@ -343,6 +353,7 @@ fn run(cli: Cli) -> Result<()> {
                     );
                 }
                 cfg.web = web;
+                cfg.online_tiles = online_tiles.map(|u| (u, online_tiles_attribution));
                 if let Some(p) = &dem {
                     let t = agent::dem::Dem::from_geotiff(p, (0.0, 0.0))
                         .with_context(|| format!("--dem {}", p.display()))?;

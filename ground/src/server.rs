@@ -43,6 +43,9 @@ pub struct ServerConfig {
     /// the projected CRS `terrain_crs` names (`EPSG:CODE` or a PROJ string).
     pub terrain: Option<Arc<agent::dem::Dem>>,
     pub terrain_crs: Option<String>,
+    /// An online map the operator configured (`https://.../{z}/{x}/{y}.png`, attribution),
+    /// drawn over the offline hillshade where it loads; without internet only the latter shows.
+    pub online_tiles: Option<(String, String)>,
     /// The built web UI (`scripts/build-web.sh` writes `target/web`).
     pub web: Option<PathBuf>,
 }
@@ -58,6 +61,7 @@ impl ServerConfig {
             uplink: LinkConfig { mtu: proto::wire::UPLINK_MAX, ..LinkConfig::lte() },
             terrain: None,
             terrain_crs: None,
+            online_tiles: None,
             web: None,
         }
     }
@@ -132,6 +136,7 @@ pub(crate) struct AppState {
     pub(crate) events: tokio::sync::broadcast::Sender<Event>,
     pub(crate) tiles: Option<crate::tiles::Tiles>,
     pub(crate) web: Option<PathBuf>,
+    pub(crate) online_tiles: Option<(String, String)>,
     /// Set when the server stops, so endless responses (live events) end and shutdown is quick.
     pub(crate) stopping: tokio::sync::watch::Sender<bool>,
     /// Set while a registration enhancement runs (one at a time: it takes a core for ~2 s).
@@ -319,6 +324,9 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
     if let Some(mt) = &cfg.rockblock_mt {
         mt.check().map_err(anyhow::Error::msg)?;
     }
+    if let Some((url, _)) = &cfg.online_tiles {
+        check_tile_url(url).map_err(anyhow::Error::msg)?;
+    }
     let store = Store::open(&cfg.db).with_context(|| format!("cannot open the database {}", cfg.db.display()))?;
     let tiles = match (cfg.terrain.clone(), &cfg.terrain_crs) {
         (Some(dem), Some(crs)) => Some(crate::tiles::Tiles::projected(dem, crs).map_err(anyhow::Error::msg)?),
@@ -345,6 +353,7 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
         events: tokio::sync::broadcast::channel(1024).0,
         tiles,
         web: cfg.web.clone(),
+        online_tiles: cfg.online_tiles.clone(),
         stopping: tokio::sync::watch::channel(false).0,
         enhancing: std::sync::atomic::AtomicBool::new(false),
     });
@@ -450,6 +459,15 @@ pub async fn start(cfg: ServerConfig) -> Result<Server> {
 
 pub(crate) fn internal(e: impl std::fmt::Display) -> Response {
     (StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response()
+}
+
+/// An online tile URL template must be http(s) and name {z}, {x} and {y}.
+pub fn check_tile_url(url: &str) -> Result<(), String> {
+    let web = url.starts_with("https://") || url.starts_with("http://");
+    if !web || !["{z}", "{x}", "{y}"].iter().all(|p| url.contains(p)) {
+        return Err(format!("online tiles {url:?}: expected a URL template like https://host/{{z}}/{{x}}/{{y}}.png"));
+    }
+    Ok(())
 }
 
 /// A body whose declared length is over the limit gets a 413 with the reason. The upload is
@@ -638,5 +656,15 @@ async fn rockblock(State(st): State<Arc<AppState>>, headers: HeaderMap, body: By
             .into_response(),
         Ok(_) => (StatusCode::OK, "OK").into_response(),
         Err(e) => internal(e),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn online_tile_templates() {
+        assert!(super::check_tile_url("https://tile.openstreetmap.org/{z}/{x}/{y}.png").is_ok());
+        assert!(super::check_tile_url("https://tile.openstreetmap.org/{z}/{x}.png").is_err());
+        assert!(super::check_tile_url("file:///tiles/{z}/{x}/{y}.png").is_err());
     }
 }

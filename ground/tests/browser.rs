@@ -8,6 +8,8 @@
 //!   time to the first map tile are printed.
 //! - `the_demo_on_a_phone`: `aos-ground demo` as a user starts it; the printed team link opens
 //!   the live search, the printed operator account paints priors that the drone acknowledges.
+//! - `an_online_map_over_the_offline_one`: an operator-configured online map is drawn over the
+//!   hillshade, and without it (no internet) the hillshade alone.
 //! - `the_map_after_a_sigkill`: `aos-ground serve` killed with SIGKILL mid-stream and restarted
 //!   on its database; the page that stayed open, and a fresh one, show what they showed before.
 //!
@@ -160,6 +162,80 @@ async fn run(web: PathBuf, driver: PathBuf) {
     let tools = c.find(Locator::Id("tools")).await.unwrap().text().await.unwrap();
     assert!(tools.contains("revision 2") && tools.contains("queued"), "the uplink state is shown: {tools}");
     b.shot("5-operator-sent").await;
+    b.c.clone().close().await.unwrap();
+    server.stop().await;
+}
+
+/// With an online map configured, the phone draws it over the hillshade; with that map's host
+/// unreachable (no internet at the command post) the hillshade still shows.
+#[test]
+fn an_online_map_over_the_offline_one() {
+    with_browser(online);
+}
+
+async fn online(web: PathBuf, driver: PathBuf) {
+    // The "internet" map: a tile server of its own on 127.0.0.1 with blue tiles.
+    let blue = {
+        let img = image::RgbaImage::from_pixel(256, 256, image::Rgba([0, 0, 255, 255]));
+        let mut png = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut png, image::ImageFormat::Png).unwrap();
+        png.into_inner()
+    };
+    // Unreachable once `up` is false (kept-alive connections would outlive a stopped server).
+    let up = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let up2 = up.clone();
+    let app = axum::Router::new().route(
+        "/{z}/{x}/{y}",
+        axum::routing::get(move || {
+            let (blue, up) = (blue.clone(), up2.load(std::sync::atomic::Ordering::Relaxed));
+            async move {
+                use axum::response::IntoResponse;
+                if !up {
+                    return axum::http::StatusCode::BAD_GATEWAY.into_response();
+                }
+                use axum::http::header::{CACHE_CONTROL, CONTENT_TYPE};
+                ([(CONTENT_TYPE, "image/png"), (CACHE_CONTROL, "no-store")], blue).into_response()
+            }
+        }),
+    );
+    let tiles = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let online = tiles.local_addr().unwrap();
+    tokio::spawn(async move { axum::serve(tiles, app).await.unwrap() });
+    let dir = tempfile::tempdir().unwrap();
+    let (db, _) = forest(&dir, "Online forest", 7);
+    let server = start(ServerConfig {
+        web: Some(web),
+        online_tiles: Some((format!("http://{online}/{{z}}/{{x}}/{{y}}.png"), "test map".into())),
+        ..ServerConfig::new(db, "127.0.0.1:0".parse().unwrap(), MissionKey::from_bytes([3; 32]))
+    })
+    .await
+    .unwrap();
+    let base = format!("http://{}", server.http);
+    let b = Browser::start(&driver).await;
+    let loaded = |host: String| {
+        format!(
+            "return [...document.querySelectorAll('img.leaflet-tile-loaded')].filter(t => t.src.startsWith('{host}')).length"
+        )
+    };
+    b.login(&base, "team1", "team password 1").await;
+    let (on, off) = (loaded(format!("http://{online}/")), loaded(format!("{base}/tiles/")));
+    wait_until("online and offline tiles", Duration::from_secs(10), || async {
+        b.js(&on).await.as_u64() > Some(0) && b.js(&off).await.as_u64() > Some(0)
+    })
+    .await;
+    let attribution = b.c.find(Locator::Css(".leaflet-control-attribution")).await.unwrap().text().await.unwrap();
+    assert!(attribution.contains("test map") && attribution.contains("mission DEM"), "{attribution}");
+    b.shot("online-1-with-internet").await;
+    // The internet goes away: a fresh page still has its map, from the ground alone.
+    up.store(false, std::sync::atomic::Ordering::Relaxed);
+    b.c.refresh().await.unwrap();
+    b.wait_map().await;
+    wait_until("offline tiles without the online map", Duration::from_secs(10), || async {
+        b.js(&off).await.as_u64() > Some(0)
+    })
+    .await;
+    assert_eq!(b.js(&on).await.as_u64(), Some(0), "no online tile can load");
+    b.shot("online-2-without-internet").await;
     b.c.clone().close().await.unwrap();
     server.stop().await;
 }

@@ -224,6 +224,15 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
     opts.set_min_zoom(6.0);
     opts.set_attribution("terrain: mission DEM".into());
     TileLayer::new_options("/tiles/{z}/{x}/{y}.png", &opts).add_to(&map);
+    // The operator's online map, over the hillshade: tiles that fail to load (no internet)
+    // stay hidden, so the hillshade shows through.
+    if let Some(url) = full["online_tiles"]["url"].as_str() {
+        let online = leaflet::TileLayerOptions::default();
+        online.set_max_zoom(19.0);
+        online.set_min_zoom(6.0);
+        online.set_attribution(full["online_tiles"]["attribution"].as_str().unwrap_or("online map").into());
+        TileLayer::new_options(url, &online).add_to(&map);
+    }
     let corners: Vec<(f64, f64)> =
         grid.cells().filter_map(|c| layout::cell_corners(&frame, &grid, c)).flatten().collect();
     let (mut s, mut w, mut n, mut e) = (90.0, 180.0, -90.0, -180.0);
