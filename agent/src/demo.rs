@@ -54,6 +54,8 @@ pub struct DemoConfig {
     pub link: Option<LinkConfig>,
     /// After the flight, how long to wait for the ground to acknowledge the rest, seconds.
     pub drain_s: f64,
+    /// Record the mission for the rerun viewer into this `.rrd` file (feature `rerun`).
+    pub record: Option<PathBuf>,
 }
 
 impl Default for DemoConfig {
@@ -77,6 +79,7 @@ impl Default for DemoConfig {
             ground: None,
             link: None,
             drain_s: 60.0,
+            record: None,
         }
     }
 }
@@ -188,6 +191,7 @@ pub fn run(
     let mut setup = FlightSetup::new(mission, FocalSurface::Dem(Arc::new(s.world.dem.clone())));
     setup.time_limit_s = cfg.time_limit_s;
     setup.out = Some(cfg.out.join("windows"));
+    setup.recorder = cfg.record.as_deref().map(crate::record::Recorder::to_file).transpose()?;
     let mut search = Search::new(&s.priors, cfg.search.clone());
 
     // The ground gets sealed packets: logged as hex lines with the key, and with a ground

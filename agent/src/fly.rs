@@ -54,6 +54,8 @@ pub struct FlightSetup {
     pub battery_reserve_pct: u8,
     /// Fly back to where the flight started when the search ends (not after a failsafe).
     pub return_home: bool,
+    /// Where the mission is recorded for the rerun viewer.
+    pub recorder: Option<crate::record::Recorder>,
 }
 
 impl FlightSetup {
@@ -70,6 +72,7 @@ impl FlightSetup {
             out: None,
             battery_reserve_pct: 20,
             return_home: true,
+            recorder: None,
         }
     }
 }
@@ -372,6 +375,21 @@ pub fn run(
             emit(Message::Status(s))?;
             d.log.messages += 1;
         }
+        if let Some(r) = &setup.recorder {
+            let boxes: Vec<_> = window.detections.iter().map(|w| w.image_box).collect();
+            let a = crate::record::Aperture {
+                index,
+                time_s,
+                centre_frame: frames.get(frames.len().saturating_sub(1) / 2).map(|f| &f.0),
+                integral: integral.as_ref().map(|(img, _)| img),
+                boxes: &boxes,
+                path: &d.log.path,
+            };
+            // The recording is for looking back; the search goes on without it.
+            if let Err(e) = r.aperture(&a, search) {
+                tracing::warn!("recording aperture {index}: {e:#}");
+            }
+        }
         d.log.windows.push(window);
         d.log.time_s = time_s;
         d.log.stop = search.stop;
@@ -390,6 +408,9 @@ pub fn run(
     if let Some(dir) = &setup.out {
         let text = serde_json::to_string_pretty(&d.log.windows)?;
         std::fs::write(dir.join("windows.json"), text)?;
+    }
+    if let Some(r) = &setup.recorder {
+        r.flush()?;
     }
     Ok(d.log)
 }

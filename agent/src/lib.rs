@@ -9,7 +9,8 @@
 //! - [`plan`]: where to fly next (potential field, lawnmower, re-sampling, Bayesian search).
 //! - [`mission`]: the search as a state machine (candidates, re-samples, stop rules).
 //! - [`autopilot`]: MAVLink 2 to ArduPilot or PX4, with failsafes; [`camera`]: frames per capture.
-//! - [`fly`]: the flight loop joining them; [`config`]: its mission file.
+//! - [`fly`]: the flight loop joining them; [`config`]: its mission file; [`record`]: a
+//!   recording of it for the rerun viewer (feature `rerun`).
 //! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
 //! - [`outbox`]: the persistent outbox of the link; [`transport`]: UDP to the ground;
 //!   [`uplink`]: the operator's priors and commands, obeyed;
@@ -35,6 +36,7 @@ pub mod outbox;
 pub mod plan;
 pub mod pose;
 pub mod preprocess;
+pub mod record;
 pub mod replay;
 pub mod report;
 pub mod sim;

@@ -220,6 +220,9 @@ enum Command {
         /// Print an example mission file and exit.
         #[arg(long)]
         example: bool,
+        /// Record the mission into this `.rrd` file for the rerun viewer (feature `rerun`).
+        #[arg(long)]
+        record: Option<std::path::PathBuf>,
     },
     /// A whole simulated mission: forest with hidden persons, simulated MAVLink vehicle and
     /// thermal camera, the real agent searching; writes a report (map, integrals, packets,
@@ -262,6 +265,10 @@ enum Command {
         /// Mission key (64 hex digits) shared with the ground.
         #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
         key: Option<String>,
+        /// Record the mission (frames, integrals, detections, grid, path) into this `.rrd`
+        /// file for the rerun viewer; needs an aos-agent built with `--features rerun`.
+        #[arg(long)]
+        record: Option<std::path::PathBuf>,
         #[command(flatten)]
         det: DetectArgs,
     },
@@ -416,7 +423,7 @@ fn mission_progress(bar: &indicatif::ProgressBar, s: &agent::mission::Search, l:
     ));
 }
 
-fn fly(path: &std::path::Path) -> Result<()> {
+fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     use agent::config::{CameraSection, MissionFile};
     let m = MissionFile::load(path)?;
     let origin = m.origin();
@@ -471,6 +478,7 @@ fn fly(path: &std::path::Path) -> Result<()> {
     setup.frame_spacing_m = m.flight.frame_spacing_m;
     setup.time_limit_s = m.flight.time_limit_s;
     setup.out = Some(out.join("windows"));
+    setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut sealer = Sealer::new(&key, DroneId(m.mission.drone), Direction::Downlink, 1);
@@ -578,7 +586,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Fly { example: true, .. } => print!("{}", agent::config::EXAMPLE),
-        Command::Fly { config, .. } => fly(&config.context("--config")?)?,
+        Command::Fly { config, record, .. } => fly(&config.context("--config")?, record.as_deref())?,
         Command::Deliver { outbox, ground_udp, key, timeout } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             anyhow::ensure!(outbox.exists(), "no outbox at {}", outbox.display());
@@ -615,6 +623,7 @@ fn run(cli: Cli) -> Result<()> {
             distractors,
             ground_udp,
             key,
+            record,
             det,
         } => {
             let ground = match (ground_udp, key) {
@@ -641,6 +650,7 @@ fn run(cli: Cli) -> Result<()> {
                 distractors,
                 ground,
                 out: out.clone(),
+                record: record.clone(),
                 ..agent::demo::DemoConfig::default()
             };
             let bar = mission_bar(u64::from(rows) * u64::from(cols));
@@ -687,6 +697,9 @@ fn run(cli: Cli) -> Result<()> {
                 out.join("windows").display(),
                 out.join("summary.json").display()
             );
+            if let Some(r) = &record {
+                println!("recording: {} (open it with `rerun {}`)", r.display(), r.display());
+            }
         }
         Command::LinkSim {
             loss,
