@@ -133,12 +133,11 @@ pub(crate) fn events_for(
             }
         }
         Message::Status(_) => {
-            let (path, scanned) = link.store.track(drone.0, mission.grid.cell_count())?;
-            if let Some(last) = path.last() {
+            if let Some((last, scanned)) = link.store.latest_status(drone.0, mission.grid.cell_count())? {
                 out.push(Event {
                     mission: Some(id),
                     kind: "status",
-                    data: json!({ "status": status_json(&mission, last), "scanned": scanned }),
+                    data: json!({ "status": status_json(&mission, &last), "scanned": scanned }),
                 });
             }
         }

@@ -139,6 +139,8 @@ CREATE TABLE enhanced (
     PRIMARY KEY (drone, detection, sample)
 );
 "#,
+    // The newest reports of a drone, read for every live status event.
+    "CREATE INDEX status_by_time ON status (drone, time_s, id);",
 ];
 
 /// A search mission: its area (grid over the mission frame at `origin`) and its drone.
@@ -243,6 +245,22 @@ impl Role {
 
 fn unix_now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A drone report as the API shows it.
+fn status_row(s: &proto::wire::Status) -> Result<StatusRow, StoreError> {
+    let p = s.position();
+    Ok(StatusRow {
+        time_s: proto::wire::quant::from_deciseconds(s.time_ds),
+        east: p.e,
+        north: p.n,
+        up: p.u,
+        battery_pct: (s.battery_pct != 255).then_some(s.battery_pct),
+        mode: serde_json::to_value(s.mode)?.as_str().unwrap_or("?").to_string(),
+        heading_deg: f64::from(s.heading) / 65536.0 * 360.0,
+        cell: (s.cell != proto::CellId::NONE).then_some(s.cell),
+        distance_m: f64::from(s.distance_dm) / 10.0,
+    })
 }
 
 /// An argon2id hash (PHC string, random salt) of a password of at least 10 characters.
@@ -901,30 +919,55 @@ impl Store {
         let mut st = self.conn.prepare("SELECT body FROM status WHERE drone = ?1 ORDER BY time_s, id")?;
         let rows = st.query_map([drone], |r| r.get::<_, String>(0))?.collect::<Result<Vec<_>, _>>()?;
         let mut scanned = vec![false; cells];
-        let mut path = Vec::with_capacity(rows.len());
+        let mut path: Vec<StatusRow> = Vec::with_capacity(rows.len());
         for body in rows {
             let s: proto::wire::Status = serde_json::from_str(&body)?;
             if usize::from(s.coverage.total_cells) == cells {
                 s.coverage.apply(&mut scanned);
             }
-            let p = s.position();
             // Several statuses per report when the coverage needs more than one: keep one.
-            if path.last().is_some_and(|l: &StatusRow| l.time_s == proto::wire::quant::from_deciseconds(s.time_ds)) {
+            if path.last().is_some_and(|l| l.time_s == proto::wire::quant::from_deciseconds(s.time_ds)) {
                 continue;
             }
-            path.push(StatusRow {
-                time_s: proto::wire::quant::from_deciseconds(s.time_ds),
-                east: p.e,
-                north: p.n,
-                up: p.u,
-                battery_pct: (s.battery_pct != 255).then_some(s.battery_pct),
-                mode: serde_json::to_value(s.mode)?.as_str().unwrap_or("?").to_string(),
-                heading_deg: f64::from(s.heading) / 65536.0 * 360.0,
-                cell: (s.cell != proto::CellId::NONE).then_some(s.cell),
-                distance_m: f64::from(s.distance_dm) / 10.0,
-            });
+            path.push(status_row(&s)?);
         }
         Ok((path, scanned))
+    }
+
+    /// The drone's newest report (in mission time) and the coverage as of the newest chunk of
+    /// each part of the grid: what [`Store::track`] ends with, from the last few rows instead
+    /// of all of them (it runs for every live status event).
+    pub fn latest_status(&self, drone: u16, cells: usize) -> Result<Option<(StatusRow, Vec<bool>)>, StoreError> {
+        const RECENT: usize = 64;
+        let mut st = self
+            .conn
+            .prepare_cached("SELECT body FROM status WHERE drone = ?1 ORDER BY time_s DESC, id DESC LIMIT ?2")?;
+        let rows = st.query_map(params![drone, RECENT as i64], |r| r.get::<_, String>(0))?;
+        let mut latest = None;
+        let mut scanned = vec![false; cells];
+        let mut covered = vec![false; cells];
+        let mut chunks = std::collections::HashSet::new();
+        let mut n = 0;
+        for body in rows {
+            n += 1;
+            let s: proto::wire::Status = serde_json::from_str(&body?)?;
+            if latest.is_none() {
+                latest = Some(status_row(&s)?);
+            }
+            // Newest first: the first chunk seen for a part of the grid is the one that counts.
+            if usize::from(s.coverage.total_cells) == cells && chunks.insert(s.coverage.first_cell) {
+                s.coverage.apply(&mut scanned);
+                let first = usize::from(s.coverage.first_cell);
+                covered.iter_mut().skip(first).take(s.coverage.bits.len() * 8).for_each(|c| *c = true);
+            }
+        }
+        let Some(latest) = latest else { return Ok(None) };
+        if n == RECENT && !covered.iter().all(|c| *c) {
+            // Part of the grid was last reported longer ago: read it all.
+            let (_, scanned) = self.track(drone, cells)?;
+            return Ok(Some((latest, scanned)));
+        }
+        Ok(Some((latest, scanned)))
     }
 
     /// When each packet of `kind` from `drone` was committed: (seq, Unix seconds).
@@ -1130,6 +1173,61 @@ fn assemble(tx: &rusqlite::Transaction, drone: DroneId, f: &EvidenceFragment) ->
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The newest report and coverage from the last rows equal what the whole path ends with,
+    /// reports out of order and a grid of three coverage chunks included.
+    #[test]
+    fn the_latest_status_is_the_end_of_the_track() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Store::open(&dir.path().join("g.db")).unwrap();
+        let cells = 5000;
+        let telemetry = proto::wire::Status {
+            time_ds: 0,
+            east_dm: 0,
+            north_dm: 0,
+            up_dm: 350,
+            agl_dm: 350,
+            heading: 0,
+            battery_pct: 90,
+            mode: proto::wire::FlightMode::Scanning,
+            cell: 0,
+            distance_dm: 0,
+            frames: 0,
+            detections: 0,
+            confirmed: 0,
+            coverage: proto::wire::CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+        };
+        let mut seq = 0;
+        // Drone 2: 40 reports, the newest 20 with chunk 0 only (as after losses): the other
+        // chunks are within the 64 newest rows. Drone 3: 100 reports, the newest 70 with chunk
+        // 0 only: the whole path is read. The last two reports come out of order.
+        for (drone, n, tail) in [(2u16, 40u32, 20u32), (3, 100, 70)] {
+            let mut times: Vec<u32> = (1..=n).collect();
+            times.swap(n as usize - 3, n as usize - 1);
+            for (k, t) in times.iter().enumerate() {
+                let scanned: Vec<bool> = (0..cells).map(|i| i % (n as usize + 1) < k).collect();
+                let report = proto::wire::Status { time_ds: t * 10, east_dm: *t as i32 * 5, ..telemetry.clone() };
+                let mut chunks = proto::wire::Status::with_coverage(&report, &scanned);
+                if k as u32 >= n - tail {
+                    chunks.truncate(1);
+                }
+                for c in chunks {
+                    seq += 1;
+                    let m = Message::Status(c);
+                    let item =
+                        Incoming { drone: DroneId(drone), seq, raw: &[], msg: &m, transport: "test", now_s: 0.0 };
+                    s.commit_batch(&[item]).unwrap();
+                }
+            }
+            let (path, scanned) = s.track(drone, cells).unwrap();
+            let (last, latest_scanned) = s.latest_status(drone, cells).unwrap().unwrap();
+            assert_eq!(last.time_s, f64::from(n));
+            assert_eq!(last.time_s, path.last().unwrap().time_s);
+            assert_eq!(latest_scanned, scanned, "drone {drone}");
+            assert!(scanned.iter().any(|c| *c) && !scanned.iter().all(|c| *c));
+        }
+        assert!(s.latest_status(4, cells).unwrap().is_none());
+    }
 
     #[test]
     fn the_last_operator_stays_and_password_changes_end_sessions() {

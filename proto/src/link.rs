@@ -6,7 +6,8 @@
 //! - [`Sender`]: every sealed message is stored before it is first sent and dropped only when
 //!   acknowledged; transmissions by priority (alerts, commands; then thumbnails, priors; status;
 //!   evidence last) under a byte budget (bytes per second, a burst, the link's MTU), with
-//!   retransmission on exponential backoff. A newer status replaces an older one not yet sent.
+//!   retransmission on exponential backoff. A newer status replaces an older one not yet sent
+//!   (of the same coverage chunk: a report over a large grid is one status per chunk).
 //!   Kinds marked *ordered* (commands) go one at a time, so they arrive in order.
 //! - [`Inbox`]: opens packets (forgeries and replays rejected and counted), reports duplicates
 //!   of what it already committed (so they are acknowledged again, not shown twice), and
@@ -105,6 +106,10 @@ struct Pending {
     stored: Stored,
     sends: u32,
     due_s: f64,
+    /// For a status: the first cell of its coverage chunk. A newer status replaces an unsent
+    /// one of the same chunk only: a report over a large grid is several statuses, one per
+    /// chunk, and each must get through. `None` after a restart (never replaced then).
+    status_chunk: Option<u16>,
 }
 
 /// What a sender did, for link statistics.
@@ -173,7 +178,7 @@ impl Sender {
             s.last_ack_s = f64::NEG_INFINITY;
         }
         for m in stored {
-            s.pending.insert(m.seq, Pending { stored: m, sends: 0, due_s: f64::NEG_INFINITY });
+            s.pending.insert(m.seq, Pending { stored: m, sends: 0, due_s: f64::NEG_INFINITY, status_chunk: None });
         }
         s
     }
@@ -210,11 +215,15 @@ impl Sender {
         let seq = sealed.seq;
         let stored = Stored { seq, kind, bytes: sealed.bytes };
         store.put(&stored).map_err(LinkError::Store)?;
-        if kind == Kind::Status {
+        let status_chunk = match msg {
+            Message::Status(st) => Some(st.coverage.first_cell),
+            _ => None,
+        };
+        if status_chunk.is_some() {
             let stale: Vec<u32> = self
                 .pending
                 .iter()
-                .filter(|(_, p)| p.stored.kind == Kind::Status && p.sends == 0)
+                .filter(|(_, p)| p.status_chunk == status_chunk && p.sends == 0)
                 .map(|(s, _)| *s)
                 .collect();
             for s in stale {
@@ -224,7 +233,7 @@ impl Sender {
             }
         }
         self.stats.queued += 1;
-        self.pending.insert(stored.seq, Pending { stored, sends: 0, due_s: f64::NEG_INFINITY });
+        self.pending.insert(stored.seq, Pending { stored, sends: 0, due_s: f64::NEG_INFINITY, status_chunk });
         Ok(seq)
     }
 
@@ -556,6 +565,33 @@ mod tests {
             assert!(acks.iter().any(|a| a.acks(s)), "{s}");
         }
         assert!(acks.iter().all(|a| !a.acks(3)));
+    }
+
+    #[test]
+    fn every_chunk_of_a_large_grid_report_gets_through() {
+        let sealer = Sealer::new(&key(), DroneId(1), Direction::Downlink, 1);
+        let cfg = LinkConfig { burst_bytes: 1e6, min_interval_s: 0.0, ..LinkConfig::lte() };
+        let mut s = Sender::new(sealer, cfg);
+        let mut store = MemoryStore;
+        // 5,000 cells: three chunks per report.
+        let scanned: Vec<bool> = (0..5000).map(|i| i % 3 == 0).collect();
+        let Message::Status(t) = status(1) else { unreachable!() };
+        for time in [10, 20] {
+            for c in Status::with_coverage(&Status { time_ds: time, ..t.clone() }, &scanned) {
+                s.push(&Message::Status(c), &mut store).unwrap();
+            }
+        }
+        assert_eq!(s.pending(), 3, "the newest of each chunk");
+        assert_eq!(s.stats.superseded, 3);
+        let mut inbox = Inbox::new(Opener::new(&key(), Direction::Downlink));
+        let mut bitmap = vec![false; 5000];
+        while let Some(pkt) = s.poll_transmit(0.0) {
+            let Received::New(o) = inbox.receive(&pkt, 0.0) else { panic!() };
+            let Message::Status(st) = o.message else { panic!() };
+            assert_eq!(st.time_ds, 20);
+            st.coverage.apply(&mut bitmap);
+        }
+        assert_eq!(bitmap, scanned, "the ground gets the whole coverage");
     }
 
     #[test]

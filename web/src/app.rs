@@ -46,6 +46,9 @@ struct App {
     current_cell: Option<u64>,
     cells: Vec<Polygon>,
     path: Polyline,
+    /// Mission time of the path's last point: a live report after it is appended, one before it
+    /// (reports arrive out of order over the link) re-reads the path in time order.
+    path_end_s: f64,
     drone_marker: leaflet::CircleMarker,
     heading: Polyline,
     detections: HashMap<(u64, u64), (leaflet::CircleMarker, Value)>,
@@ -274,6 +277,7 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
         priors_uplink: String::new(),
         scanned: vec![false; n_cells],
         current_cell: None,
+        path_end_s: f64::NEG_INFINITY,
         cells,
         path,
         drone_marker,
@@ -345,9 +349,11 @@ fn apply_priors(p: &Value, force: bool) {
 fn apply_track(track: &Value) {
     if let Some(path) = track["path"].as_array() {
         let pts: Vec<(f64, f64)> = path.iter().filter_map(|s| Some((s["lat"].as_f64()?, s["lon"].as_f64()?))).collect();
+        let end = path.last().and_then(|s| s["time_s"].as_f64()).unwrap_or(f64::NEG_INFINITY);
         with_app(|a| {
             let arr: js_sys::Array = pts.iter().map(|(la, lo)| JsValue::from(LatLng::new(*la, *lo))).collect();
             a.path.set_lat_lngs(&arr);
+            a.path_end_s = end;
         });
         if let Some(last) = path.last() {
             apply_status(last);
@@ -515,8 +521,21 @@ fn listen(id: i64) {
                 "detection" => upsert_detection(data),
                 "status" => {
                     apply_status(&data["status"]);
-                    // Reports arrive out of order over the link: the path is re-read in time order.
-                    reload_track(id);
+                    let st = &data["status"];
+                    let in_order =
+                        with_app(|a| match (st["time_s"].as_f64(), st["lat"].as_f64(), st["lon"].as_f64()) {
+                            (Some(t), Some(la), Some(lo)) if t > a.path_end_s => {
+                                a.path.add_lat_lng(&LatLng::new(la, lo));
+                                a.path_end_s = t;
+                                true
+                            }
+                            // Another chunk of the report at the end of the path.
+                            (Some(t), ..) => t == a.path_end_s,
+                            _ => false,
+                        });
+                    if in_order != Some(true) {
+                        reload_track(id);
+                    }
                     if let Some(s) = data["scanned"].as_array() {
                         with_app(|a| {
                             if s.len() == a.scanned.len() {
