@@ -76,16 +76,18 @@ impl Recorder {
         let top = search.planner.p.iter().copied().fold(0.0f64, f64::max).max(f64::MIN_POSITIVE);
         let cells: Vec<_> = grid.cells().filter_map(|c| grid.center(c).map(|e| (c, e))).collect();
         let half = (grid.cell_size / 2.0) as f32;
-        let colours = cells.iter().map(|(c, _)| {
-            let i = usize::from(c.0);
-            if search.planner.scanned.get(i).is_some_and(|n| *n > 0) {
-                [128, 128, 128, 160]
-            } else {
-                let t = (search.planner.p.get(i).copied().unwrap_or(0.0) / top).clamp(0.0, 1.0);
-                [255 - (55.0 * t) as u8, (230.0 * (1.0 - t)) as u8, 0, 60 + (140.0 * t) as u8]
-            }
-        });
-        let colours: Vec<[u8; 4]> = colours.collect();
+        let colours: Vec<[u8; 4]> = cells
+            .iter()
+            .map(|(c, _)| {
+                let i = usize::from(c.0);
+                if search.planner.scanned.get(i).is_some_and(|n| *n > 0) {
+                    [128, 128, 128, 160]
+                } else {
+                    let t = (search.planner.p.get(i).copied().unwrap_or(0.0) / top).clamp(0.0, 1.0);
+                    [255 - (55.0 * t) as u8, (230.0 * (1.0 - t)) as u8, 0, 60 + (140.0 * t) as u8]
+                }
+            })
+            .collect();
         rec.log(
             "map/cells",
             &rerun::Boxes3D::from_centers_and_half_sizes(

@@ -103,6 +103,9 @@ pub struct LinkState {
     uplink_cfg: LinkConfig,
     uplink: HashMap<DroneId, Uplink>,
     last_contact: HashMap<DroneId, f64>,
+    /// Drones some mission names, as last read from the store (missions are never deleted,
+    /// so it only grows: a drone not in it is looked up again before it is refused).
+    known: std::collections::HashSet<DroneId>,
     /// Packets refused and the time of the last, per drone in no mission.
     unknown: HashMap<DroneId, (u64, f64)>,
     acks_sent: u64,
@@ -128,6 +131,7 @@ impl LinkState {
             uplink_cfg,
             uplink: HashMap::new(),
             last_contact: HashMap::new(),
+            known: std::collections::HashSet::new(),
             unknown: HashMap::new(),
             acks_sent: 0,
         };
@@ -227,13 +231,12 @@ impl LinkState {
     ) -> Result<Outcome, StoreError> {
         let mut outcome = Outcome::default();
         let mut fresh: Vec<(usize, proto::wire::Opened)> = Vec::new();
-        let known = self.store.mission_drones()?;
         for (k, bytes) in datagrams.iter().enumerate() {
             // Refused before opening, so that its sequence number is not marked as seen: once
             // a mission names the drone, the resend is accepted. (The header's drone is not yet
             // authenticated here; a forger gains nothing, the packet is refused either way.)
             if let Ok(h) = proto::wire::Header::parse(bytes)
-                && !known.contains(&h.drone)
+                && !self.is_known(h.drone)?
             {
                 let u = self.unknown.entry(h.drone).or_default();
                 if u.0 == 0 {
@@ -319,6 +322,15 @@ impl LinkState {
 
     pub fn is_committed(&self, drone: DroneId, seq: u32) -> bool {
         self.inbox.is_committed(drone, seq)
+    }
+
+    /// Whether some mission names `drone`; the store is read only for a drone not seen in one
+    /// yet (a mission may have been added since, by the API or the CLI).
+    fn is_known(&mut self, drone: DroneId) -> Result<bool, StoreError> {
+        if !self.known.contains(&drone) {
+            self.known = self.store.mission_drones()?;
+        }
+        Ok(self.known.contains(&drone))
     }
 
     pub fn stats(&self, now_s: f64) -> Result<LinkStats, StoreError> {

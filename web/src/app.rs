@@ -520,7 +520,6 @@ fn listen(id: i64) {
             match kind {
                 "detection" => upsert_detection(data),
                 "status" => {
-                    apply_status(&data["status"]);
                     let st = &data["status"];
                     let in_order =
                         with_app(|a| match (st["time_s"].as_f64(), st["lat"].as_f64(), st["lon"].as_f64()) {
@@ -533,7 +532,10 @@ fn listen(id: i64) {
                             (Some(t), ..) => t == a.path_end_s,
                             _ => false,
                         });
-                    if in_order != Some(true) {
+                    // An older report must not move the drone back: the re-read path ends where it is.
+                    if in_order == Some(true) {
+                        apply_status(st);
+                    } else {
                         reload_track(id);
                     }
                     if let Some(s) = data["scanned"].as_array() {
