@@ -107,6 +107,27 @@ pub fn nms(mut d: Vec<Detection>, iou: f32) -> Vec<Detection> {
     keep
 }
 
+/// Share of a window's frames that must have seen a detection's centre pixel. Where fewer did
+/// (the rim of the window's coverage) the integral is an average of a few single frames, with
+/// their occluders, not an occlusion-suppressed AOS image, and a box there is not evidence of
+/// the same weight.
+pub const MIN_SUPPORT: f64 = 0.5;
+
+/// Keeps the detections whose centre pixel at least `MIN_SUPPORT` of the `frames` integrated
+/// saw (see [`crate::integrate::Integral::count`]).
+pub fn supported(d: Vec<Detection>, integral: &crate::integrate::Integral, frames: usize) -> Vec<Detection> {
+    let n = integral.size as usize;
+    let need = (frames as f64 * MIN_SUPPORT).ceil().max(1.0) as u16;
+    d.into_iter()
+        .filter(|b| {
+            let (cx, cy) = b.centre();
+            let (i, j) =
+                (cx.floor().clamp(0.0, (n - 1) as f32) as usize, cy.floor().clamp(0.0, (n - 1) as f32) as usize);
+            integral.count.get(j * n + i).is_some_and(|c| *c >= need)
+        })
+        .collect()
+}
+
 /// A raw output tensor: shape and values.
 #[derive(Debug)]
 pub struct Output<'a> {

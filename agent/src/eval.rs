@@ -213,7 +213,8 @@ pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -
         let start = labelled.saturating_sub(w / 2).min(n - w);
         let (integral, _) =
             rec.integrate(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
-        let found = det.detect(&integral.normalised(), integral.size, CURVE_MIN)?;
+        let found =
+            crate::detect::supported(det.detect(&integral.normalised(), integral.size, CURVE_MIN)?, &integral, w);
         out.push(Evaluated { frames: w, scene: format!("F6 line {line}"), truth: truth.clone(), found });
     }
     Ok(out)

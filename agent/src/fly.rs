@@ -326,7 +326,11 @@ pub fn run(
             let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().map(|(f, p)| (f, p)).collect();
             let img = integrate(&view, &pairs, &pin);
             window.valid_fraction = img.valid_fraction();
-            let dets = detector.detect(&img.normalised(), img.size, search.cfg.weak)?;
+            let dets = crate::detect::supported(
+                detector.detect(&img.normalised(), img.size, search.cfg.weak)?,
+                &img,
+                pairs.len(),
+            );
             for det in dets {
                 let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);
                 if let Some(p) = w {

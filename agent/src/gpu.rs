@@ -163,7 +163,7 @@ impl GpuIntegrator {
             return Err(GpuError::TooLarge(frames.len(), n));
         }
         let points: Vec<[f32; 4]> =
-            view.points.iter().map(|p| if p.x.is_finite() { [p.x, p.y, p.z, 1.0] } else { [0.0; 4] }).collect();
+            view.points().map(|p| if p.x.is_finite() { [p.x, p.y, p.z, 1.0] } else { [0.0; 4] }).collect();
         let projs: Vec<Proj> = frames
             .iter()
             .map(|(_, pose)| {

@@ -908,7 +908,8 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         let (integral, report) = rec.integrate_with(end - w..end, choice, &surface, &engine)?;
         if let Some(d) = detector.as_mut() {
             use agent::detect::Detector;
-            for det in d.detect(&integral.normalised(), integral.size, 0.05)? {
+            let dets = d.detect(&integral.normalised(), integral.size, 0.05)?;
+            for det in agent::detect::supported(dets, &integral, w) {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);
                 let wgs84 = world.zip(frame.as_ref()).map(|(p, f)| {
                     let g = f.to_wgs84(&proto::geo::Enu::new(p.x, p.y, p.z));

@@ -1,0 +1,304 @@
+//! The inner loop of every CPU integral: project points into one frame, sample bilinearly,
+//! accumulate. Points come as separate x, y, z slices so eight go through one AVX2 register.
+//!
+//! Hand-written AVX2 (std::arch) because the loop is a gather: the compiler does not vectorise
+//! bounds-checked indexed loads, and this loop is where the integral spends its time. The scalar
+//! path computes the same thing on machines without AVX2 and for the tails.
+#![allow(unsafe_code)] // std::arch intrinsics; see sample_avx2 for what keeps them in bounds.
+
+use super::Projector;
+use crate::preprocess::Frame;
+
+/// One frame's terms for the kernels.
+pub(super) struct FrameKernel<'a> {
+    r: [f32; 9],
+    t: [f32; 3],
+    f: f32,
+    /// Principal point minus half a pixel: samples at pixel centres.
+    c: f32,
+    /// Largest x (and y) whose x0 + 1 is still inside the frame.
+    lim: f32,
+    n: usize,
+    data: &'a [f32],
+}
+
+impl<'a> FrameKernel<'a> {
+    pub(super) fn new(pr: &Projector, frame: &'a Frame) -> FrameKernel<'a> {
+        let r = pr.r;
+        let n = frame.size as usize;
+        FrameKernel {
+            r: [r[(0, 0)], r[(0, 1)], r[(0, 2)], r[(1, 0)], r[(1, 1)], r[(1, 2)], r[(2, 0)], r[(2, 1)], r[(2, 2)]],
+            t: [pr.t.x, pr.t.y, pr.t.z],
+            f: pr.f,
+            c: pr.c - 0.5,
+            lim: n.saturating_sub(1) as f32 - 1e-3,
+            n,
+            data: &frame.data,
+        }
+    }
+
+    /// Whether the frame's data is the square its size says (else nothing is sampled).
+    pub(super) fn valid(&self) -> bool {
+        self.n >= 2 && self.data.len() >= self.n * self.n
+    }
+
+    /// Frame coordinates (x, y) of a point, `None` behind the camera.
+    #[inline(always)]
+    pub(super) fn project(&self, x: f32, y: f32, z: f32) -> Option<(f32, f32)> {
+        let r = &self.r;
+        let qz = r[6] * x + r[7] * y + r[8] * z + self.t[2];
+        if qz.is_nan() || qz <= 1e-3 {
+            return None;
+        }
+        let qx = r[0] * x + r[1] * y + r[2] * z + self.t[0];
+        let qy = r[3] * x + r[4] * y + r[5] * z + self.t[1];
+        let iz = self.f / qz;
+        Some((self.c + qx * iz, self.c + qy * iz))
+    }
+
+    /// The pixel box `(x0, y0, x1, y1)` the frame may see of the box `lo..hi`: `None` only
+    /// when all eight corners are in front of the camera and their image lies wholly outside
+    /// the frame; the whole frame when a corner is behind it.
+    pub(super) fn sees(&self, lo: [f32; 3], hi: [f32; 3]) -> Option<[f32; 4]> {
+        let (mut x0, mut y0, mut x1, mut y1) = (f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
+        for k in 0..8 {
+            let p = [
+                if k & 1 == 0 { lo[0] } else { hi[0] },
+                if k & 2 == 0 { lo[1] } else { hi[1] },
+                if k & 4 == 0 { lo[2] } else { hi[2] },
+            ];
+            let Some((x, y)) = self.project(p[0], p[1], p[2]) else { return Some([0.0, 0.0, self.lim, self.lim]) };
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        // The projection of a box is inside the hull of its corners' projections.
+        if x1 < 0.0 || y1 < 0.0 || x0 > self.lim || y0 > self.lim {
+            return None;
+        }
+        Some([x0.max(0.0), y0.max(0.0), x1.min(self.lim), y1.min(self.lim)])
+    }
+
+    /// Asks the CPU to bring the frame's pixels of `bbox` (from [`Self::sees`]) into the L1
+    /// cache: the gathers then wait on L1, not on L2 or L3.
+    pub(super) fn prefetch(&self, bbox: [f32; 4]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let (x0, x1) = (bbox[0] as usize, (bbox[2] as usize + 1).min(self.n - 1));
+            let (y0, y1) = (bbox[1] as usize, (bbox[3] as usize + 1).min(self.n - 1));
+            for y in y0..=y1 {
+                let row = &self.data[y * self.n..y * self.n + x1 + 1];
+                // One touch per 64-byte line (16 floats), and the row's last.
+                for x in (x0..=x1).step_by(16).chain(std::iter::once(x1)) {
+                    // SAFETY: a prefetch does not fault and reads nothing into the program; the
+                    // pointer is inside `row`.
+                    unsafe { _mm_prefetch::<_MM_HINT_T0>(row.as_ptr().add(x).cast()) };
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = bbox;
+    }
+
+    /// Adds (`sign` 1) or removes (`sign` -1) this frame's samples at the points
+    /// `(xs[i], ys[i], zs[i])` into `sum[i]` and `cnt[i]`. NaN points and non-finite samples
+    /// are skipped.
+    pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
+        if !self.valid() {
+            return;
+        }
+        let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len()).min(cnt.len());
+        let mut done = 0;
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: AVX2 and FMA are present (checked above); the kernel reads only inside
+            // the first `len` elements of each slice and inside `data` (see sample_avx2).
+            done =
+                unsafe { self.sample_avx2(&xs[..len], &ys[..len], &zs[..len], &mut sum[..len], &mut cnt[..len], sign) };
+        }
+        let sf = sign as f32;
+        for i in done..len {
+            if let Some(v) = self.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| self.bilinear(x, y)) {
+                sum[i] += sf * v;
+                cnt[i] += sign;
+            }
+        }
+    }
+
+    /// The bilinear sample at frame coordinates (x, y) when x0 + 1 and y0 + 1 are inside and
+    /// the value is finite.
+    #[inline(always)]
+    fn bilinear(&self, x: f32, y: f32) -> Option<f32> {
+        if !(x >= 0.0 && y >= 0.0 && x <= self.lim && y <= self.lim) {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let (n, d) = (self.n, self.data);
+        let i = y0 * n + x0;
+        let top = d[i] + (d[i + 1] - d[i]) * fx;
+        let v = top + (d[i + n] + (d[i + n + 1] - d[i + n]) * fx - top) * fy;
+        v.is_finite().then_some(v)
+    }
+
+    /// Eight points at a time; returns how many it did (a multiple of eight).
+    ///
+    /// # Safety
+    /// Needs AVX2 and FMA. Reads `data` only at `y0 * n + x0 + {0, 1, n, n + 1}` for lanes whose
+    /// (x, y) passed the `[0, lim]` test, so `x0 + 1 < n` and `y0 + 1 < n`; other lanes gather
+    /// index 0.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn sample_avx2(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        zs: &[f32],
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+    ) -> usize {
+        // SAFETY: see the function's doc.
+        unsafe {
+            use std::arch::x86_64::*;
+            let len = xs.len() / 8 * 8;
+            let r: [__m256; 9] = std::array::from_fn(|k| _mm256_set1_ps(self.r[k]));
+            let (tx, ty, tz) = (_mm256_set1_ps(self.t[0]), _mm256_set1_ps(self.t[1]), _mm256_set1_ps(self.t[2]));
+            let (f, c) = (_mm256_set1_ps(self.f), _mm256_set1_ps(self.c));
+            let (zero, lim, near) = (_mm256_setzero_ps(), _mm256_set1_ps(self.lim), _mm256_set1_ps(1e-3));
+            let nf = _mm256_set1_ps(self.n as f32);
+            let inf = _mm256_set1_ps(f32::INFINITY);
+            let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+            let base = self.data.as_ptr();
+            let below = base.add(self.n);
+            let mut i = 0;
+            while i < len {
+                let px = _mm256_loadu_ps(xs.as_ptr().add(i));
+                let py = _mm256_loadu_ps(ys.as_ptr().add(i));
+                let pz = _mm256_loadu_ps(zs.as_ptr().add(i));
+                let qz = _mm256_fmadd_ps(r[6], px, _mm256_fmadd_ps(r[7], py, _mm256_fmadd_ps(r[8], pz, tz)));
+                let qx = _mm256_fmadd_ps(r[0], px, _mm256_fmadd_ps(r[1], py, _mm256_fmadd_ps(r[2], pz, tx)));
+                let qy = _mm256_fmadd_ps(r[3], px, _mm256_fmadd_ps(r[4], py, _mm256_fmadd_ps(r[5], pz, ty)));
+                let iz = _mm256_div_ps(f, qz);
+                let x = _mm256_fmadd_ps(qx, iz, c);
+                let y = _mm256_fmadd_ps(qy, iz, c);
+                // Ordered comparisons: NaN points fail every one.
+                let ok = _mm256_and_ps(
+                    _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, near), _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero)),
+                    _mm256_and_ps(
+                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(y, zero), _mm256_cmp_ps::<_CMP_LE_OQ>(x, lim)),
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(y, lim),
+                    ),
+                );
+                if _mm256_movemask_ps(ok) != 0 {
+                    // Lanes that failed sample index 0, always inside the frame.
+                    let x = _mm256_and_ps(x, ok);
+                    let y = _mm256_and_ps(y, ok);
+                    let x0 = _mm256_floor_ps(x);
+                    let y0 = _mm256_floor_ps(y);
+                    let (fx, fy) = (_mm256_sub_ps(x, x0), _mm256_sub_ps(y, y0));
+                    // y0 * n + x0 < 2^24, exact in f32.
+                    let idx = _mm256_cvttps_epi32(_mm256_fmadd_ps(y0, nf, x0));
+                    // Each pixel's two horizontal neighbours are adjacent: one 64-bit gather
+                    // fetches both (four gathers of four pairs instead of four of eight). The
+                    // indices go in as [0 1 4 5] and [2 3 6 7] so that the shuffles that split
+                    // the pairs leave the lanes in order.
+                    let idx = _mm256_permute4x64_epi64::<0xD8>(idx);
+                    let (ilo, ihi) = (_mm256_castsi256_si128(idx), _mm256_extracti128_si256::<1>(idx));
+                    let (top, bot) = (base as *const f64, below as *const f64);
+                    let t0 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(top, ilo));
+                    let t1 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(top, ihi));
+                    let b0 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(bot, ilo));
+                    let b1 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(bot, ihi));
+                    let a = _mm256_shuffle_ps::<0x88>(t0, t1);
+                    let b = _mm256_shuffle_ps::<0xDD>(t0, t1);
+                    let cc = _mm256_shuffle_ps::<0x88>(b0, b1);
+                    let d = _mm256_shuffle_ps::<0xDD>(b0, b1);
+                    let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fx, a);
+                    let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, cc), fx, cc);
+                    let v = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fy, top);
+                    let m = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(v, abs), inf));
+                    let v = _mm256_and_ps(v, m);
+                    let s = sum.as_mut_ptr().add(i);
+                    let k = cnt.as_mut_ptr().add(i) as *mut __m256i;
+                    // A passing lane's mask is all ones, -1 as an integer.
+                    let mi = _mm256_castps_si256(m);
+                    if sign >= 0 {
+                        _mm256_storeu_ps(s, _mm256_add_ps(_mm256_loadu_ps(s), v));
+                        _mm256_storeu_si256(k, _mm256_sub_epi32(_mm256_loadu_si256(k), mi));
+                    } else {
+                        _mm256_storeu_ps(s, _mm256_sub_ps(_mm256_loadu_ps(s), v));
+                        _mm256_storeu_si256(k, _mm256_add_epi32(_mm256_loadu_si256(k), mi));
+                    }
+                }
+                i += 8;
+            }
+            len
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline]
+fn avx2() -> bool {
+    // std caches the CPUID result; AOS_NO_SIMD forces the scalar path (for comparing the two).
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::env::var_os("AOS_NO_SIMD").is_none()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pose::{CameraPose, Pinhole};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn simd_and_scalar_paths_agree() {
+        let n = 64u32;
+        let data: Vec<f32> = (0..n * n)
+            .map(|k| if k % 97 == 5 { f32::NAN } else { ((k % n) as f32 * 0.37).sin() * 10.0 + (k / n) as f32 })
+            .collect();
+        let frame = Frame { size: n, data };
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.2, 0.02, -0.01);
+        let pr = Projector::new(&pose, &pin);
+        let k = FrameKernel::new(&pr, &frame);
+        // Points on a jittered grid wider than the frame's footprint, some NaN, some above it.
+        let m = 67 * 61;
+        let xs: Vec<f32> = (0..m).map(|i| ((i % 67) as f32 - 33.0) * 0.4 + (i as f32 * 0.7).sin() * 0.1).collect();
+        let ys: Vec<f32> = (0..m).map(|i| ((i / 67) as f32 - 30.0) * 0.4).collect();
+        let zs: Vec<f32> = (0..m)
+            .map(|i| {
+                if i % 211 == 3 {
+                    f32::NAN
+                } else if i % 401 == 0 {
+                    25.0
+                } else {
+                    0.5
+                }
+            })
+            .collect();
+        let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
+        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, 1);
+        let (mut s2, mut c2) = (vec![1.0f32; m], vec![2i32; m]);
+        for i in 0..m {
+            if let Some(v) = k.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| k.bilinear(x, y)) {
+                s2[i] += v;
+                c2[i] += 1;
+            }
+        }
+        let seen = c2.iter().filter(|c| **c == 3).count();
+        assert!(seen > m / 4 && seen < m - 100, "{seen} of {m}: the test must have points inside and outside");
+        assert_eq!(c1, c2);
+        for i in 0..m {
+            assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{i}: {} vs {}", s1[i], s2[i]);
+        }
+        // Removing restores the start.
+        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, -1);
+        assert!(c1.iter().all(|c| *c == 2));
+        assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3));
+    }
+}

@@ -1,0 +1,624 @@
+//! Airborne optical sectioning: integral images over a focal surface (DEM or plane).
+//!
+//! For every pixel of a virtual camera the focal surface is intersected; that point is projected
+//! into every frame, sampled bilinearly, and averaged over the frames it lands in (count 0 =
+//! invalid). Two CPU paths, both multi-threaded and allocation-free per frame:
+//! - [`integrate`]: the authors' direct method for one window (N frames of work), tile by tile
+//!   so that a tile's points and sums stay in the L1 cache while all N frames pass over it.
+//! - [`SlidingWindow`]: an accumulator on the focal surface itself, so adding a frame and
+//!   dropping the oldest costs one frame's work each; the view through any virtual camera is a
+//!   resampling of the surface (the paper's "continuous integral updating" future work).
+//!
+//! Both run the same inner loop ([`kernel`]), in AVX2 where the CPU has it.
+
+use crate::dem::Dem;
+use crate::pose::{CameraPose, Pinhole};
+use crate::preprocess::Frame;
+use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+mod kernel;
+use kernel::FrameKernel;
+
+/// The surface the integral is focused on.
+#[derive(Debug, Clone)]
+pub enum FocalSurface {
+    /// A horizontal plane at this height (mission frame, metres up).
+    Plane(f64),
+    Dem(Arc<Dem>),
+}
+
+impl FocalSurface {
+    #[inline]
+    pub fn intersect(&self, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Vector3<f64>> {
+        match self {
+            FocalSurface::Plane(z) => {
+                if dir.z.abs() < 1e-9 {
+                    return None;
+                }
+                let t = (z - origin.z) / dir.z;
+                (t > 0.0).then(|| origin + dir * t)
+            }
+            FocalSurface::Dem(d) => {
+                let guess = d.height(origin.x, origin.y).unwrap_or(origin.z - 35.0);
+                d.intersect(origin, dir, guess)
+            }
+        }
+    }
+
+    #[inline]
+    pub fn height(&self, x: f64, y: f64) -> Option<f64> {
+        match self {
+            FocalSurface::Plane(z) => Some(*z),
+            FocalSurface::Dem(d) => d.height(x, y),
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            FocalSurface::Plane(z) => format!("plane at height {} m", z + 0.0),
+            FocalSurface::Dem(d) => format!("DEM {}x{} at {} m", d.cols, d.rows, d.res),
+        }
+    }
+}
+
+/// World-to-camera transform and intrinsics in f32 for the inner loops.
+#[derive(Debug, Clone, Copy)]
+struct Projector {
+    r: Matrix3<f32>,
+    t: Vector3<f32>,
+    f: f32,
+    c: f32,
+}
+
+impl Projector {
+    fn new(pose: &CameraPose, pin: &Pinhole) -> Projector {
+        let inv = pose.0.inverse();
+        Projector {
+            r: inv.rotation.to_rotation_matrix().into_inner().cast(),
+            t: inv.translation.vector.cast(),
+            f: pin.focal() as f32,
+            c: pin.size as f32 / 2.0,
+        }
+    }
+}
+
+/// Side of the square tiles a view's points are stored and integrated in: 32 x 32 points with
+/// their sums and counts take 20 KB, inside any L1 data cache, while all N frames pass over them.
+const TILE: usize = 32;
+const TILE_PX: usize = TILE * TILE;
+
+/// A virtual camera and the focal-surface point under each of its pixels (NaN = none).
+#[derive(Debug, Clone)]
+pub struct VirtualView {
+    pub pose: CameraPose,
+    pub pin: Pinhole,
+    /// Points tile by tile (row-major inside a tile, tiles row-major, the last ones padded with
+    /// NaN), as x, y, z slices: what the kernel loads eight at a time.
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    /// Per tile, the box holding its finite points (`lo > hi` when it has none).
+    boxes: Vec<([f32; 3], [f32; 3])>,
+    tiles: usize,
+}
+
+impl VirtualView {
+    pub fn new(pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> VirtualView {
+        let n = pin.size as usize;
+        let tiles = n.div_ceil(TILE);
+        let c = pose.position();
+        // World ray through pixel coordinates (u, v): linear in u and v.
+        let r = pose.0.rotation.to_rotation_matrix().into_inner();
+        let (f, half) = (pin.focal(), f64::from(pin.size) / 2.0);
+        let (du, dv) = (r.column(0) / f, r.column(1) / f);
+        let d0 = r.column(2) - (du + dv) * half;
+        let ray = |u: f64, v: f64| d0 + du * u + dv * v;
+        let exact = |u: f64, v: f64| -> Option<Vector3<f64>> {
+            match surface {
+                FocalSurface::Plane(z) => {
+                    let d = ray(u, v);
+                    let t = (z - c.z) / d.z;
+                    (d.z.abs() >= 1e-9 && t > 0.0).then(|| c + d * t)
+                }
+                FocalSurface::Dem(_) => surface.intersect(&c, &ray(u, v)),
+            }
+        };
+        // Over a DEM: exact ray-DEM intersections every STEP pixels, bilinear in between. The DEM
+        // is smooth at that scale (STEP pixels are ~25 cm at 35 m), and it saves 15 of every 16
+        // iterative intersections.
+        const STEP: usize = 4;
+        let m = n / STEP + 1;
+        let mut lattice = vec![[f32::NAN; 3]; if matches!(surface, FocalSurface::Dem(_)) { m * m } else { 0 }];
+        if let FocalSurface::Dem(dem) = surface {
+            lattice.par_chunks_mut(m).enumerate().for_each(|(lj, row)| {
+                // Each intersection starts from its left neighbour's height: two or three
+                // iterations instead of five to eight from the height under the drone.
+                let mut guess = dem.height(c.x, c.y).unwrap_or(c.z - 35.0);
+                for (li, q) in row.iter_mut().enumerate() {
+                    let d = ray((li * STEP) as f64 + 0.5, (lj * STEP) as f64 + 0.5);
+                    if let Some(p) = dem.intersect(&c, &d, guess) {
+                        guess = p.z;
+                        *q = [p.x as f32, p.y as f32, p.z as f32];
+                    }
+                }
+            });
+        }
+        let exact32 = |i: usize, j: usize| exact(i as f64 + 0.5, j as f64 + 0.5).map(|p| p.cast::<f32>());
+        let len = tiles * tiles * TILE_PX;
+        // Zeroed (calloc: no pass over the memory here); every point is written below, the
+        // padding of edge tiles with NaN.
+        let (mut x, mut y, mut z) = (vec![0f32; len], vec![0f32; len], vec![0f32; len]);
+        let mut boxes = vec![([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]); tiles * tiles];
+        x.par_chunks_mut(TILE_PX)
+            .zip(y.par_chunks_mut(TILE_PX))
+            .zip(z.par_chunks_mut(TILE_PX))
+            .zip(boxes.par_iter_mut())
+            .enumerate()
+            .for_each(|(t, (((xs, ys), zs), bx))| {
+                let (i0, j0) = ((t % tiles) * TILE, (t / tiles) * TILE);
+                let (cols, rows) = (TILE.min(n - i0), TILE.min(n - j0));
+                if cols < TILE || rows < TILE {
+                    for v in [&mut *xs, &mut *ys, &mut *zs] {
+                        v.fill(f32::NAN);
+                    }
+                }
+                // The lattice interpolated to the current row, for the columns of this tile.
+                let mut row = [[f32::NAN; 3]; TILE / STEP + 2];
+                for r in 0..rows {
+                    let j = j0 + r;
+                    let out = (xs[r * TILE..r * TILE + cols].iter_mut())
+                        .zip(&mut ys[r * TILE..r * TILE + cols])
+                        .zip(&mut zs[r * TILE..r * TILE + cols]);
+                    if let FocalSurface::Plane(h) = surface {
+                        // Closed form in f32, branch-free so that the compiler vectorises it.
+                        let base = (d0 + dv * (j as f64 + 0.5)).cast::<f32>();
+                        let (du, dh, cc) = (du.cast::<f32>(), (h - c.z) as f32, c.cast::<f32>());
+                        for (col, ((px, py), pz)) in out.enumerate() {
+                            let d = base + du * ((i0 + col) as f32 + 0.5);
+                            let t = dh / d.z;
+                            let ok = d.z.abs() >= 1e-9 && t > 0.0;
+                            *px = if ok { cc.x + d.x * t } else { f32::NAN };
+                            *py = if ok { cc.y + d.y * t } else { f32::NAN };
+                            *pz = if ok { cc.z + d.z * t } else { f32::NAN };
+                        }
+                        continue;
+                    }
+                    let (lj, fy) = (j / STEP, (j % STEP) as f32 / STEP as f32);
+                    let lj1 = (lj + 1).min(m - 1);
+                    let l0 = i0 / STEP;
+                    for (k, q) in row.iter_mut().enumerate().take((cols / STEP + 2).min(m - l0)) {
+                        let (a, b) = (lattice[lj * m + l0 + k], lattice[lj1 * m + l0 + k]);
+                        *q = std::array::from_fn(|e| a[e] + (b[e] - a[e]) * fy);
+                    }
+                    // STEP pixels between lattice points, by constant increments.
+                    let last = m - 1 - l0;
+                    let (xr, yr, zr) = (&mut xs[r * TILE..], &mut ys[r * TILE..], &mut zs[r * TILE..]);
+                    for k in 0..cols.div_ceil(STEP) {
+                        let (a, b) = (row[k], row[(k + 1).min(last)]);
+                        let step: [f32; 3] = std::array::from_fn(|e| (b[e] - a[e]) / STEP as f32);
+                        for s in 0..STEP.min(cols - k * STEP) {
+                            let (i, t) = (k * STEP + s, s as f32);
+                            (xr[i], yr[i], zr[i]) = (a[0] + step[0] * t, a[1] + step[1] * t, a[2] + step[2] * t);
+                        }
+                    }
+                    // NaN where a lattice point is missing (the DEM's edge or no-data): the exact ray.
+                    for col in 0..cols {
+                        let k = r * TILE + col;
+                        if xs[k].is_nan() || ys[k].is_nan() || zs[k].is_nan() {
+                            let p = exact32(i0 + col, j).map_or([f32::NAN; 3], Into::into);
+                            (xs[k], ys[k], zs[k]) = (p[0], p[1], p[2]);
+                        }
+                    }
+                }
+                let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+                for (e, v) in [&*xs, &*ys, &*zs].into_iter().enumerate() {
+                    // min/max skip NaN.
+                    (lo[e], hi[e]) = v.iter().fold((lo[e], hi[e]), |(a, b), w| (a.min(*w), b.max(*w)));
+                }
+                *bx = (lo, hi);
+            });
+        VirtualView { pose, pin, x, y, z, boxes, tiles }
+    }
+
+    /// The focal-surface point under pixel (col, row); NaN where there is none.
+    #[inline]
+    pub fn point(&self, col: usize, row: usize) -> Vector3<f32> {
+        let k = ((row / TILE) * self.tiles + col / TILE) * TILE_PX + (row % TILE) * TILE + col % TILE;
+        Vector3::new(self.x[k], self.y[k], self.z[k])
+    }
+
+    /// All points, row by row.
+    pub fn points(&self) -> impl Iterator<Item = Vector3<f32>> + '_ {
+        let n = self.pin.size as usize;
+        (0..n * n).map(move |k| self.point(k % n, k / n))
+    }
+}
+
+/// An integral image: mean per pixel, NaN where no frame saw the point (count 0).
+#[derive(Debug, Clone)]
+pub struct Integral {
+    pub size: u32,
+    pub values: Vec<f32>,
+    pub count: Vec<u16>,
+}
+
+impl Integral {
+    pub fn valid_fraction(&self) -> f64 {
+        self.count.iter().filter(|c| **c > 0).count() as f64 / self.count.len() as f64
+    }
+
+    /// Min-max normalised to [0, 1] over valid pixels; invalid pixels get 0 (the minimum), as
+    /// the authors' onboard results do.
+    pub fn normalised(&self) -> Vec<f32> {
+        let valid = || self.values.iter().zip(&self.count).filter(|(_, c)| **c > 0).map(|(v, _)| *v);
+        let lo = valid().fold(f32::INFINITY, f32::min);
+        let hi = valid().fold(f32::NEG_INFINITY, f32::max);
+        let span = if hi > lo { hi - lo } else { 1.0 };
+        self.values.iter().zip(&self.count).map(|(v, c)| if *c > 0 { (v - lo) / span } else { 0.0 }).collect()
+    }
+
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.normalised().into_iter().map(|v| (v * 255.0).round() as u8).collect()
+    }
+}
+
+/// The authors' direct method: integrate `frames` through the virtual view, a tile at a time.
+pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole) -> Integral {
+    let n = view.pin.size as usize;
+    let kernels: Vec<FrameKernel> =
+        frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect();
+    let mut values = vec![f32::NAN; n * n];
+    let mut count = vec![0u16; n * n];
+    let band = n * TILE;
+    values.par_chunks_mut(band).zip(count.par_chunks_mut(band)).enumerate().for_each(|(tj, (vals, cnts))| {
+        let (mut sum, mut cnt) = ([0f32; TILE_PX], [0i32; TILE_PX]);
+        for ti in 0..view.tiles {
+            let t = tj * view.tiles + ti;
+            let (lo, hi) = view.boxes[t];
+            if lo[0] > hi[0] {
+                continue;
+            }
+            let span = t * TILE_PX..(t + 1) * TILE_PX;
+            let (xs, ys, zs) = (&view.x[span.clone()], &view.y[span.clone()], &view.z[span]);
+            sum.fill(0.0);
+            cnt.fill(0);
+            // The next frame's pixels are fetched while this one is sampled.
+            let mut seen = kernels.iter().filter_map(|k| k.sees(lo, hi).map(|b| (k, b)));
+            let mut next = seen.next();
+            if let Some((k, b)) = next {
+                k.prefetch(b);
+            }
+            while let Some((k, _)) = next {
+                next = seen.next();
+                if let Some((k1, b1)) = next {
+                    k1.prefetch(b1);
+                }
+                k.sample(xs, ys, zs, &mut sum, &mut cnt, 1);
+            }
+            let i0 = ti * TILE;
+            for r in 0..vals.len() / n {
+                let w = TILE.min(n - i0);
+                let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
+                for ((v, c), (s, k)) in out.zip(sum[r * TILE..].iter().zip(&cnt[r * TILE..])) {
+                    if *k > 0 {
+                        *v = s / *k as f32;
+                        *c = (*k).min(i32::from(u16::MAX)) as u16;
+                    }
+                }
+            }
+        }
+    });
+    Integral { size: view.pin.size, values, count }
+}
+
+/// Sums and counts on a raster over the focal surface.
+#[derive(Debug, Clone)]
+pub struct SurfaceAccumulator {
+    x0: f64,
+    y0: f64,
+    res: f64,
+    cols: usize,
+    rows: usize,
+    /// Node coordinates as x, y, z slices for the kernel (z NaN where the surface has none).
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    /// Per run of RUN nodes of a row (row-major), the box of its finite nodes: a frame skips
+    /// the runs it cannot see.
+    runs: Vec<([f32; 3], [f32; 3])>,
+    sum: Vec<f32>,
+    count: Vec<i32>,
+}
+
+/// Nodes per run of a raster row (about 4 m at the ground sampling distance of 35 m flights).
+const RUN: usize = 64;
+
+impl SurfaceAccumulator {
+    /// A raster with spacing `res` over `[x0, x1] x [y0, y1]`; row 0 at y0.
+    pub fn new(surface: &FocalSurface, bounds: (f64, f64, f64, f64), res: f64) -> SurfaceAccumulator {
+        let cols = ((bounds.2 - bounds.0) / res).ceil() as usize + 1;
+        let rows = ((bounds.3 - bounds.1) / res).ceil() as usize + 1;
+        let xs: Vec<f32> = (0..cols * rows).map(|k| (bounds.0 + (k % cols) as f64 * res) as f32).collect();
+        let ys: Vec<f32> = (0..cols * rows).map(|k| (bounds.1 + (k / cols) as f64 * res) as f32).collect();
+        let mut zs = vec![f32::NAN; cols * rows];
+        zs.par_chunks_mut(cols).enumerate().for_each(|(r, row)| {
+            for (c, z) in row.iter_mut().enumerate() {
+                if let Some(h) = surface.height(bounds.0 + c as f64 * res, bounds.1 + r as f64 * res) {
+                    *z = h as f32;
+                }
+            }
+        });
+        let per_row = cols.div_ceil(RUN);
+        let runs = (0..rows * per_row)
+            .into_par_iter()
+            .map(|k| {
+                let (r, c0) = (k / per_row, (k % per_row) * RUN);
+                let span = r * cols + c0..r * cols + (c0 + RUN).min(cols);
+                let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+                for i in span {
+                    if zs[i].is_finite() {
+                        let p = [xs[i], ys[i], zs[i]];
+                        for e in 0..3 {
+                            (lo[e], hi[e]) = (lo[e].min(p[e]), hi[e].max(p[e]));
+                        }
+                    }
+                }
+                (lo, hi)
+            })
+            .collect();
+        SurfaceAccumulator {
+            x0: bounds.0,
+            y0: bounds.1,
+            res,
+            cols,
+            rows,
+            xs,
+            ys,
+            zs,
+            runs,
+            sum: vec![0.0; cols * rows],
+            count: vec![0; cols * rows],
+        }
+    }
+
+    /// Raster rows and columns a frame can see (its footprint on the surface's height range).
+    fn footprint(&self, pose: &CameraPose, pin: &Pinhole, z_range: (f64, f64)) -> Option<(usize, usize, usize, usize)> {
+        let Some((x0, y0, x1, y1)) = pin.footprint(pose, z_range.0, z_range.1) else {
+            // Reaches the horizon: every node may be in view.
+            return Some((0, 0, self.cols - 1, self.rows - 1));
+        };
+        let c0 = ((x0 - self.x0) / self.res).floor().max(0.0) as usize;
+        let r0 = ((y0 - self.y0) / self.res).floor().max(0.0) as usize;
+        let c1 = ((x1 - self.x0) / self.res).ceil();
+        let r1 = ((y1 - self.y0) / self.res).ceil();
+        if c1 < 0.0 || r1 < 0.0 || c0 >= self.cols || r0 >= self.rows {
+            return None;
+        }
+        Some((c0, r0, (c1 as usize).min(self.cols - 1), (r1 as usize).min(self.rows - 1)))
+    }
+
+    /// Adds (`sign` = 1) or removes (`sign` = -1) a frame: one frame's work, no allocation.
+    pub fn apply(&mut self, frame: &Frame, pose: &CameraPose, pin: &Pinhole, z_range: (f64, f64), sign: i32) {
+        let Some((c0, r0, c1, r1)) = self.footprint(pose, pin, z_range) else { return };
+        let k = FrameKernel::new(&Projector::new(pose, pin), frame);
+        if !k.valid() {
+            return;
+        }
+        let cols = self.cols;
+        let per_row = cols.div_ceil(RUN);
+        let rows = r0 * cols..(r1 + 1) * cols;
+        let coords = self.xs[rows.clone()].par_chunks(cols).zip(self.ys[rows.clone()].par_chunks(cols));
+        coords
+            .zip(self.zs[rows.clone()].par_chunks(cols))
+            .zip(self.sum[rows.clone()].par_chunks_mut(cols).zip(self.count[rows].par_chunks_mut(cols)))
+            .zip(self.runs[r0 * per_row..(r1 + 1) * per_row].par_chunks(per_row))
+            .for_each(|((((x, y), z), (sum, count)), runs)| {
+                for (q, (lo, hi)) in runs.iter().enumerate().take(c1 / RUN + 1).skip(c0 / RUN) {
+                    if lo[0] > hi[0] || k.sees(*lo, *hi).is_none() {
+                        continue;
+                    }
+                    let span = (q * RUN).max(c0)..((q + 1) * RUN).min(c1 + 1);
+                    let (sum, count) = (&mut sum[span.clone()], &mut count[span.clone()]);
+                    k.sample(&x[span.clone()], &y[span.clone()], &z[span], sum, count, sign);
+                }
+            });
+    }
+
+    /// The integral through a virtual view: bilinear over the raster nodes that have samples.
+    pub fn render(&self, view: &VirtualView) -> Integral {
+        let n = view.pin.size as usize;
+        let mut values = vec![f32::NAN; n * n];
+        let mut count = vec![0u16; n * n];
+        values.par_chunks_mut(n).zip(count.par_chunks_mut(n)).enumerate().for_each(|(j, (vals, cnt))| {
+            for (i, (v, k)) in vals.iter_mut().zip(cnt.iter_mut()).enumerate() {
+                let p = view.point(i, j);
+                let cf = (f64::from(p.x) - self.x0) / self.res;
+                let rf = (f64::from(p.y) - self.y0) / self.res;
+                if !(cf >= 0.0 && rf >= 0.0) || cf as usize + 1 >= self.cols || rf as usize + 1 >= self.rows {
+                    continue;
+                }
+                let (c, r) = (cf as usize, rf as usize);
+                let (fx, fy) = ((cf - c as f64) as f32, (rf - r as f64) as f32);
+                let (mut acc, mut wsum, mut best) = (0.0f32, 0.0f32, 0i32);
+                for (dc, dr, w) in
+                    [(0, 0, (1.0 - fx) * (1.0 - fy)), (1, 0, fx * (1.0 - fy)), (0, 1, (1.0 - fx) * fy), (1, 1, fx * fy)]
+                {
+                    let i = (r + dr) * self.cols + c + dc;
+                    if self.count[i] > 0 {
+                        acc += w * self.sum[i] / self.count[i] as f32;
+                        wsum += w;
+                        best = best.max(self.count[i]);
+                    }
+                }
+                if wsum > 1e-6 {
+                    *v = acc / wsum;
+                    *k = best.min(i32::from(u16::MAX)) as u16;
+                }
+            }
+        });
+        Integral { size: view.pin.size, values, count }
+    }
+}
+
+/// A sliding window of the last `capacity` frames over a surface raster.
+#[derive(Debug)]
+pub struct SlidingWindow {
+    pub capacity: usize,
+    pub pin: Pinhole,
+    frames: VecDeque<(Frame, CameraPose)>,
+    acc: SurfaceAccumulator,
+    z_range: (f64, f64),
+}
+
+impl SlidingWindow {
+    pub fn new(
+        capacity: usize,
+        pin: Pinhole,
+        surface: &FocalSurface,
+        bounds: (f64, f64, f64, f64),
+        res: f64,
+    ) -> SlidingWindow {
+        let acc = SurfaceAccumulator::new(surface, bounds, res);
+        let zs = acc.zs.iter().filter(|z| z.is_finite()).map(|z| f64::from(*z));
+        let z_range = zs.clone().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
+        let z_range = if z_range.0.is_finite() { z_range } else { (0.0, 0.0) };
+        SlidingWindow { capacity: capacity.max(1), pin, frames: VecDeque::with_capacity(capacity + 1), acc, z_range }
+    }
+
+    /// Adds a frame; drops (and returns) the oldest when the window is full.
+    pub fn push(&mut self, frame: Frame, pose: CameraPose) -> Option<(Frame, CameraPose)> {
+        self.acc.apply(&frame, &pose, &self.pin, self.z_range, 1);
+        self.frames.push_back((frame, pose));
+        if self.frames.len() > self.capacity {
+            let (f, p) = self.frames.pop_front().expect("non-empty");
+            self.acc.apply(&f, &p, &self.pin, self.z_range, -1);
+            return Some((f, p));
+        }
+        None
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    pub fn render(&self, view: &VirtualView) -> Integral {
+        self.acc.render(view)
+    }
+}
+
+/// The homography taking virtual-view pixels to frame pixels for a plane focal surface, in
+/// OpenCV's pixel convention (centres at integers), for `cv2.warpPerspective(.., WARP_INVERSE_MAP)`
+/// baselines. Solved from four exact correspondences (DLT).
+pub fn plane_homography(virt: &CameraPose, frame: &CameraPose, pin: &Pinhole, surface: &FocalSurface) -> [[f64; 3]; 3] {
+    let s = f64::from(pin.size);
+    let corners = [(0.1 * s, 0.1 * s), (0.9 * s, 0.1 * s), (0.9 * s, 0.9 * s), (0.1 * s, 0.9 * s)];
+    let mut a = nalgebra::SMatrix::<f64, 8, 8>::zeros();
+    let mut b = nalgebra::SVector::<f64, 8>::zeros();
+    for (k, (u, v)) in corners.iter().enumerate() {
+        let d = virt.0.rotation * pin.ray(*u, *v);
+        let w = surface.intersect(&virt.position(), &d).unwrap_or_else(|| Vector3::repeat(f64::NAN));
+        let (x, y) = pin.project(&frame.to_camera(&nalgebra::Point3::from(w))).unwrap_or((f64::NAN, f64::NAN));
+        let (u, v, x, y) = (u - 0.5, v - 0.5, x - 0.5, y - 0.5);
+        a.set_row(2 * k, &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[u, v, 1.0, 0.0, 0.0, 0.0, -u * x, -v * x]));
+        a.set_row(
+            2 * k + 1,
+            &nalgebra::RowSVector::<f64, 8>::from_row_slice(&[0.0, 0.0, 0.0, u, v, 1.0, -u * y, -v * y]),
+        );
+        b[2 * k] = x;
+        b[2 * k + 1] = y;
+    }
+    let h = a.lu().solve(&b).unwrap_or_else(nalgebra::SVector::<f64, 8>::zeros);
+    [[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6], h[7], 1.0]]
+}
+
+/// Pearson correlation over the pixels where `mask` holds.
+pub fn pearson(a: &[f32], b: &[f32], mask: impl Fn(usize) -> bool) -> f64 {
+    let (mut n, mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64, 0f64);
+    for i in 0..a.len().min(b.len()) {
+        if !mask(i) || !a[i].is_finite() || !b[i].is_finite() {
+            continue;
+        }
+        let (x, y) = (f64::from(a[i]), f64::from(b[i]));
+        n += 1.0;
+        sa += x;
+        sb += y;
+        saa += x * x;
+        sbb += y * y;
+        sab += x * y;
+    }
+    let cov = sab - sa * sb / n;
+    let va = saa - sa * sa / n;
+    let vb = sbb - sb * sb / n;
+    if n < 2.0 || va <= 0.0 || vb <= 0.0 { 0.0 } else { cov / (va * vb).sqrt() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::render::render;
+    use crate::sim::scene::SceneConfig;
+
+    #[test]
+    fn integral_of_rendered_ground_matches_and_sliding_agrees_with_direct() {
+        let mut cfg = SceneConfig::from_toml(crate::sim::EXAMPLE_SCENE).unwrap();
+        cfg.forest.density_per_ha = 150.0;
+        cfg.flight.length_m = 9.0;
+        let world = crate::sim::World::generate(&cfg).unwrap();
+        let pin = Pinhole { size: 128, f_factor: 0.95 };
+        let frames = crate::sim::flight::fly(
+            &cfg.flight,
+            &cfg.pose_errors,
+            &world.dem,
+            &mut <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(1),
+        );
+        let imgs: Vec<Frame> =
+            frames.iter().map(|f| Frame { size: 128, data: render(&world, &f.true_pose, &pin).temp_k }).collect();
+        let surface = FocalSurface::Dem(Arc::new(world.dem.clone()));
+        let view = VirtualView::new(frames[4].true_pose, pin, &surface);
+        let pairs: Vec<(&Frame, &CameraPose)> = imgs.iter().zip(frames.iter().map(|f| &f.true_pose)).collect();
+        let direct = integrate(&view, &pairs, &pin);
+        assert!(direct.valid_fraction() > 0.95);
+        assert!(direct.count.contains(&10));
+        let mut win = SlidingWindow::new(6, pin, &surface, world.dem.bounds(), 0.15);
+        for (f, p) in imgs.iter().zip(&frames) {
+            win.push(f.clone(), p.true_pose);
+        }
+        assert_eq!(win.len(), 6);
+        let last6: Vec<(&Frame, &CameraPose)> = pairs[4..].to_vec();
+        let direct6 = integrate(&view, &last6, &pin);
+        let slid = win.render(&view);
+        let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
+        assert!(r > 0.97, "sliding window vs direct: {r}");
+    }
+
+    #[test]
+    fn plane_homography_matches_the_projection() {
+        let pin = Pinhole::FLIR_VUE_PRO;
+        let a = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), 0.1, 0.01, 0.0);
+        let b = CameraPose::nadir(Vector3::new(3.0, 10.0, 35.5), 0.3, 0.0, -0.02);
+        let plane = FocalSurface::Plane(1.0);
+        let h = plane_homography(&a, &b, &pin, &plane);
+        let (u, v) = (100.5, 300.5);
+        let w = plane.intersect(&a.position(), &(a.0.rotation * pin.ray(u, v))).unwrap();
+        let (x, y) = pin.project(&b.to_camera(&nalgebra::Point3::from(w))).unwrap();
+        let (uc, vc) = (u - 0.5, v - 0.5);
+        let z = h[2][0] * uc + h[2][1] * vc + h[2][2];
+        let (hx, hy) = ((h[0][0] * uc + h[0][1] * vc + h[0][2]) / z, (h[1][0] * uc + h[1][1] * vc + h[1][2]) / z);
+        assert!((hx - (x - 0.5)).abs() < 1e-6 && (hy - (y - 0.5)).abs() < 1e-6, "{hx},{hy} vs {x},{y}");
+    }
+
+    #[test]
+    fn pearson_basics() {
+        let a = [1.0, 2.0, 3.0, 4.0];
+        assert!((pearson(&a, &[2.0, 4.0, 6.0, 8.0], |_| true) - 1.0).abs() < 1e-12);
+        assert!((pearson(&a, &[8.0, 6.0, 4.0, 2.0], |_| true) + 1.0).abs() < 1e-12);
+        assert_eq!(pearson(&a, &[1.0; 4], |_| true), 0.0);
+    }
+}
