@@ -49,14 +49,14 @@ fn main() {
     }
     // The frames arrive owned (from the camera): copies made outside the timing.
     let mut arriving: Vec<_> =
-        (0..9).map(|k| (frames[(30 + k) % frames.len()].clone(), poses[(30 + k) % frames.len()])).collect();
-    let mut gone = Vec::with_capacity(9);
+        (0..31).map(|k| (frames[(30 + k) % frames.len()].clone(), poses[(30 + k) % frames.len()])).collect();
+    let mut gone = Vec::with_capacity(31);
     let slide_ms = median_ms(
         || {
             let (f, p) = arriving.pop().expect("one per iteration");
             gone.push(win.push(f, p));
         },
-        9,
+        31,
     );
     let render_ms = median_ms(|| drop(win.render(&view)), 15);
     println!(

@@ -103,6 +103,28 @@ impl<'a> FrameKernel<'a> {
     /// `(xs[i], ys[i], zs[i])` into `sum[i]` and `cnt[i]`. NaN points and non-finite samples
     /// are skipped.
     pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
+        let len = xs.len().min(ys.len());
+        self.run::<false>(&xs[..len], &ys[..len], [0.0; 3], zs, sum, cnt, sign);
+    }
+
+    /// As [`Self::sample`] for a raster row `[x0, dx, y]`: point i at (`x0 + dx * i`, `y`,
+    /// `zs[i]`). The raster then stores heights only, and a frame streams fewer bytes.
+    pub(super) fn sample_row(&self, row: [f32; 3], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
+        self.run::<true>(zs, zs, row, zs, sum, cnt, sign);
+    }
+
+    #[allow(clippy::too_many_arguments)] // the two point layouts of sample and sample_row
+    #[inline(always)]
+    fn run<const ROW: bool>(
+        &self,
+        xs: &[f32],
+        ys: &[f32],
+        row: [f32; 3],
+        zs: &[f32],
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+    ) {
         if !self.valid() {
             return;
         }
@@ -112,12 +134,14 @@ impl<'a> FrameKernel<'a> {
         if avx2() {
             // SAFETY: AVX2 and FMA are present (checked above); the kernel reads only inside
             // the first `len` elements of each slice and inside `data` (see sample_avx2).
-            done =
-                unsafe { self.sample_avx2(&xs[..len], &ys[..len], &zs[..len], &mut sum[..len], &mut cnt[..len], sign) };
+            done = unsafe {
+                self.sample_avx2::<ROW>(&xs[..len], &ys[..len], row, &zs[..len], &mut sum[..len], &mut cnt[..len], sign)
+            };
         }
         let sf = sign as f32;
         for i in done..len {
-            if let Some(v) = self.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| self.bilinear(x, y)) {
+            let (x, y) = if ROW { (row[0] + row[1] * i as f32, row[2]) } else { (xs[i], ys[i]) };
+            if let Some(v) = self.project(x, y, zs[i]).and_then(|(x, y)| self.bilinear(x, y)) {
                 sum[i] += sf * v;
                 cnt[i] += sign;
             }
@@ -148,10 +172,12 @@ impl<'a> FrameKernel<'a> {
     /// index 0.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn sample_avx2(
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn sample_avx2<const ROW: bool>(
         &self,
         xs: &[f32],
         ys: &[f32],
+        row: [f32; 3],
         zs: &[f32],
         sum: &mut [f32],
         cnt: &mut [i32],
@@ -160,7 +186,9 @@ impl<'a> FrameKernel<'a> {
         // SAFETY: see the function's doc.
         unsafe {
             use std::arch::x86_64::*;
-            let len = xs.len() / 8 * 8;
+            let len = zs.len() / 8 * 8;
+            let (rx0, rdx, ry) = (_mm256_set1_ps(row[0]), _mm256_set1_ps(row[1]), _mm256_set1_ps(row[2]));
+            let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
             let r: [__m256; 9] = std::array::from_fn(|k| _mm256_set1_ps(self.r[k]));
             let (tx, ty, tz) = (_mm256_set1_ps(self.t[0]), _mm256_set1_ps(self.t[1]), _mm256_set1_ps(self.t[2]));
             let (f, c) = (_mm256_set1_ps(self.f), _mm256_set1_ps(self.c));
@@ -172,8 +200,11 @@ impl<'a> FrameKernel<'a> {
             let below = base.add(self.n);
             let mut i = 0;
             while i < len {
-                let px = _mm256_loadu_ps(xs.as_ptr().add(i));
-                let py = _mm256_loadu_ps(ys.as_ptr().add(i));
+                let (px, py) = if ROW {
+                    (_mm256_fmadd_ps(_mm256_add_ps(_mm256_set1_ps(i as f32), iota), rdx, rx0), ry)
+                } else {
+                    (_mm256_loadu_ps(xs.as_ptr().add(i)), _mm256_loadu_ps(ys.as_ptr().add(i)))
+                };
                 let pz = _mm256_loadu_ps(zs.as_ptr().add(i));
                 let qz = _mm256_fmadd_ps(r[6], px, _mm256_fmadd_ps(r[7], py, _mm256_fmadd_ps(r[8], pz, tz)));
                 let qx = _mm256_fmadd_ps(r[0], px, _mm256_fmadd_ps(r[1], py, _mm256_fmadd_ps(r[2], pz, tx)));
@@ -300,5 +331,27 @@ mod tests {
         k.sample(&xs, &ys, &zs, &mut s1, &mut c1, -1);
         assert!(c1.iter().all(|c| *c == 2));
         assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3));
+    }
+
+    #[test]
+    fn a_raster_row_samples_as_its_listed_points() {
+        let n = 64u32;
+        let frame = Frame { size: n, data: (0..n * n).map(|k| (k as f32 * 0.013).cos() * 5.0).collect() };
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        let pose = CameraPose::nadir(Vector3::new(0.0, 0.0, 20.0), 0.4, 0.0, 0.0);
+        let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
+        let m = 203;
+        let (x0, dx, y) = (-15.0f32, 0.15f32, 2.5f32);
+        let xs: Vec<f32> = (0..m).map(|i| x0 + dx * i as f32).collect();
+        let ys = vec![y; m];
+        let zs: Vec<f32> = (0..m).map(|i| if i % 50 == 7 { f32::NAN } else { (i as f32 * 0.1).sin() }).collect();
+        let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
+        let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
+        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, 1);
+        k.sample_row([x0, dx, y], &zs, &mut s2, &mut c2, 1);
+        let seen = c1.iter().filter(|c| **c == 1).count();
+        assert!(seen > 20 && seen < m - 20, "{seen}: the row must cross the frame's edges");
+        assert_eq!(c1, c2);
+        assert!(s1.iter().zip(&s2).all(|(a, b)| (a - b).abs() <= 1e-4 * a.abs().max(1.0)));
     }
 }

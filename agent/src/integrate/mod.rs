@@ -322,9 +322,7 @@ pub struct SurfaceAccumulator {
     res: f64,
     cols: usize,
     rows: usize,
-    /// Node coordinates as x, y, z slices for the kernel (z NaN where the surface has none).
-    xs: Vec<f32>,
-    ys: Vec<f32>,
+    /// Node heights (NaN where the surface has none); node (c, r) is at x0 + c res, y0 + r res.
     zs: Vec<f32>,
     /// Per run of RUN nodes of a row (row-major), the box of its finite nodes: a frame skips
     /// the runs it cannot see.
@@ -341,8 +339,6 @@ impl SurfaceAccumulator {
     pub fn new(surface: &FocalSurface, bounds: (f64, f64, f64, f64), res: f64) -> SurfaceAccumulator {
         let cols = ((bounds.2 - bounds.0) / res).ceil() as usize + 1;
         let rows = ((bounds.3 - bounds.1) / res).ceil() as usize + 1;
-        let xs: Vec<f32> = (0..cols * rows).map(|k| (bounds.0 + (k % cols) as f64 * res) as f32).collect();
-        let ys: Vec<f32> = (0..cols * rows).map(|k| (bounds.1 + (k / cols) as f64 * res) as f32).collect();
         let mut zs = vec![f32::NAN; cols * rows];
         zs.par_chunks_mut(cols).enumerate().for_each(|(r, row)| {
             for (c, z) in row.iter_mut().enumerate() {
@@ -360,7 +356,8 @@ impl SurfaceAccumulator {
                 let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
                 for i in span {
                     if zs[i].is_finite() {
-                        let p = [xs[i], ys[i], zs[i]];
+                        let c = (i - r * cols) as f64;
+                        let p = [(bounds.0 + c * res) as f32, (bounds.1 + r as f64 * res) as f32, zs[i]];
                         for e in 0..3 {
                             (lo[e], hi[e]) = (lo[e].min(p[e]), hi[e].max(p[e]));
                         }
@@ -375,8 +372,6 @@ impl SurfaceAccumulator {
             res,
             cols,
             rows,
-            xs,
-            ys,
             zs,
             runs,
             sum: vec![0.0; cols * rows],
@@ -410,19 +405,21 @@ impl SurfaceAccumulator {
         let cols = self.cols;
         let per_row = cols.div_ceil(RUN);
         let rows = r0 * cols..(r1 + 1) * cols;
-        let coords = self.xs[rows.clone()].par_chunks(cols).zip(self.ys[rows.clone()].par_chunks(cols));
-        coords
-            .zip(self.zs[rows.clone()].par_chunks(cols))
+        let (x0, y0, res) = (self.x0, self.y0, self.res);
+        (self.zs[rows.clone()].par_chunks(cols))
             .zip(self.sum[rows.clone()].par_chunks_mut(cols).zip(self.count[rows].par_chunks_mut(cols)))
             .zip(self.runs[r0 * per_row..(r1 + 1) * per_row].par_chunks(per_row))
-            .for_each(|((((x, y), z), (sum, count)), runs)| {
+            .enumerate()
+            .for_each(|(r, ((z, (sum, count)), runs))| {
+                let y = (y0 + (r0 + r) as f64 * res) as f32;
                 for (q, (lo, hi)) in runs.iter().enumerate().take(c1 / RUN + 1).skip(c0 / RUN) {
                     if lo[0] > hi[0] || k.sees(*lo, *hi).is_none() {
                         continue;
                     }
                     let span = (q * RUN).max(c0)..((q + 1) * RUN).min(c1 + 1);
+                    let x = (x0 + span.start as f64 * res) as f32;
                     let (sum, count) = (&mut sum[span.clone()], &mut count[span.clone()]);
-                    k.sample(&x[span.clone()], &y[span.clone()], &z[span], sum, count, sign);
+                    k.sample_row([x, res as f32, y], &z[span], sum, count, sign);
                 }
             });
     }
