@@ -104,30 +104,21 @@ impl<'a> FrameKernel<'a> {
     /// are skipped.
     pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         let len = xs.len().min(ys.len());
-        self.run::<false>(&xs[..len], &ys[..len], [0.0; 3], zs, sum, cnt, sign);
+        self.run::<false>(Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
     }
 
     /// As [`Self::sample`] for a raster row `[x0, dx, y]`: point i at (`x0 + dx * i`, `y`,
     /// `zs[i]`). The raster then stores heights only, and a frame streams fewer bytes.
     pub(super) fn sample_row(&self, row: [f32; 3], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
-        self.run::<true>(zs, zs, row, zs, sum, cnt, sign);
+        self.run::<true>(Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
     }
 
-    #[allow(clippy::too_many_arguments)] // the two point layouts of sample and sample_row
     #[inline(always)]
-    fn run<const ROW: bool>(
-        &self,
-        xs: &[f32],
-        ys: &[f32],
-        row: [f32; 3],
-        zs: &[f32],
-        sum: &mut [f32],
-        cnt: &mut [i32],
-        sign: i32,
-    ) {
+    fn run<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         if !self.valid() {
             return;
         }
+        let Points { xs, ys, row, zs } = p;
         let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len()).min(cnt.len());
         let mut done = 0;
         #[cfg(target_arch = "x86_64")]
@@ -135,7 +126,8 @@ impl<'a> FrameKernel<'a> {
             // SAFETY: AVX2 and FMA are present (checked above); the kernel reads only inside
             // the first `len` elements of each slice and inside `data` (see sample_avx2).
             done = unsafe {
-                self.sample_avx2::<ROW>(&xs[..len], &ys[..len], row, &zs[..len], &mut sum[..len], &mut cnt[..len], sign)
+                let p = Points { xs: &xs[..len], ys: &ys[..len], row, zs: &zs[..len] };
+                self.sample_avx2::<ROW>(p, &mut sum[..len], &mut cnt[..len], sign)
             };
         }
         let sf = sign as f32;
@@ -172,17 +164,8 @@ impl<'a> FrameKernel<'a> {
     /// index 0.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn sample_avx2<const ROW: bool>(
-        &self,
-        xs: &[f32],
-        ys: &[f32],
-        row: [f32; 3],
-        zs: &[f32],
-        sum: &mut [f32],
-        cnt: &mut [i32],
-        sign: i32,
-    ) -> usize {
+    unsafe fn sample_avx2<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) -> usize {
+        let Points { xs, ys, row, zs } = p;
         // SAFETY: see the function's doc.
         unsafe {
             use std::arch::x86_64::*;
@@ -266,6 +249,16 @@ impl<'a> FrameKernel<'a> {
             len
         }
     }
+}
+
+/// The points of one kernel call: listed (`xs`, `ys`, `zs` of one length) or, for ROW calls, a
+/// raster row `[x0, dx, y]` with heights `zs`.
+#[derive(Clone, Copy)]
+struct Points<'a> {
+    xs: &'a [f32],
+    ys: &'a [f32],
+    row: [f32; 3],
+    zs: &'a [f32],
 }
 
 #[cfg(target_arch = "x86_64")]
