@@ -1,10 +1,12 @@
 //! The inner loop of every CPU integral: project points into one frame, sample bilinearly,
-//! accumulate. Points come as separate x, y, z slices so eight go through one AVX2 register.
+//! accumulate. Points come as separate x, y, z slices so that 16 (AVX-512) or 8 (AVX2) go
+//! through one register.
 //!
-//! Hand-written AVX2 (std::arch) because the loop is a gather: the compiler does not vectorise
-//! bounds-checked indexed loads, and this loop is where the integral spends its time. The scalar
-//! path computes the same thing on machines without AVX2 and for the tails.
-#![allow(unsafe_code)] // std::arch intrinsics; see sample_avx2 for what keeps them in bounds.
+//! Hand-written SIMD (std::arch) because the loop is a gather: the compiler does not vectorise
+//! bounds-checked indexed loads, and this loop is where the integral spends its time. The
+//! widest kernel the CPU runs is picked at run time; the scalar path computes the same thing on
+//! other machines and for the tails.
+#![allow(unsafe_code)] // std::arch intrinsics; the kernels' Safety sections say what keeps them in bounds.
 
 use super::Projector;
 use crate::preprocess::Frame;
@@ -120,16 +122,20 @@ impl<'a> FrameKernel<'a> {
         }
         let Points { xs, ys, row, zs } = p;
         let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len()).min(cnt.len());
-        let mut done = 0;
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = 0;
         #[cfg(target_arch = "x86_64")]
-        if avx2() {
-            // SAFETY: AVX2 and FMA are present (checked above); the kernel reads only inside
-            // the first `len` elements of each slice and inside `data` (see sample_avx2).
-            done = unsafe {
-                let p = Points { xs: &xs[..len], ys: &ys[..len], row, zs: &zs[..len] };
-                self.sample_avx2::<ROW>(p, &mut sum[..len], &mut cnt[..len], sign)
-            };
-        }
+        let done = {
+            let p = Points { xs: &xs[..len], ys: &ys[..len], row, zs: &zs[..len] };
+            let (sum, cnt) = (&mut sum[..len], &mut cnt[..len]);
+            // SAFETY: the instructions each kernel needs are present (checked by simd()); the
+            // kernels read only inside the first `len` elements of each slice and inside `data`.
+            match simd() {
+                Simd::Avx512 => unsafe { self.sample_avx512::<ROW>(p, sum, cnt, sign) },
+                Simd::Avx2 => unsafe { self.sample_avx2::<ROW>(p, sum, cnt, sign) },
+                Simd::None => 0,
+            }
+        };
         let sf = sign as f32;
         for i in done..len {
             let (x, y) = if ROW { (row[0] + row[1] * i as f32, row[2]) } else { (xs[i], ys[i]) };
@@ -251,6 +257,95 @@ impl<'a> FrameKernel<'a> {
     }
 }
 
+impl FrameKernel<'_> {
+    /// Sixteen points at a time with AVX-512 masks; returns how many it did (a multiple of 16).
+    ///
+    /// # Safety
+    /// Needs AVX-512F. Gathers only for lanes whose (x, y) passed the `[0, lim]` test (masked
+    /// gathers), so `x0 + 1 < n` and `y0 + 1 < n`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn sample_avx512<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) -> usize {
+        let Points { xs, ys, row, zs } = p;
+        // SAFETY: see the function's doc.
+        unsafe {
+            use std::arch::x86_64::*;
+            let len = zs.len() / 16 * 16;
+            let (rx0, rdx, ry) = (_mm512_set1_ps(row[0]), _mm512_set1_ps(row[1]), _mm512_set1_ps(row[2]));
+            let iota =
+                _mm512_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
+            let r: [__m512; 9] = std::array::from_fn(|k| _mm512_set1_ps(self.r[k]));
+            let (tx, ty, tz) = (_mm512_set1_ps(self.t[0]), _mm512_set1_ps(self.t[1]), _mm512_set1_ps(self.t[2]));
+            let (f, c) = (_mm512_set1_ps(self.f), _mm512_set1_ps(self.c));
+            let (zero, lim, near) = (_mm512_setzero_ps(), _mm512_set1_ps(self.lim), _mm512_set1_ps(1e-3));
+            let nf = _mm512_set1_ps(self.n as f32);
+            let inf = _mm512_set1_ps(f32::INFINITY);
+            let one = _mm512_set1_epi32(1);
+            // Pairs (a, b) of 16 lanes from two gathers of eight: evens and odds.
+            let evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+            let odds = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+            let top = self.data.as_ptr() as *const f64;
+            let bot = self.data.as_ptr().add(self.n) as *const f64;
+            let mut i = 0;
+            while i < len {
+                let (px, py) = if ROW {
+                    (_mm512_fmadd_ps(_mm512_add_ps(_mm512_set1_ps(i as f32), iota), rdx, rx0), ry)
+                } else {
+                    (_mm512_loadu_ps(xs.as_ptr().add(i)), _mm512_loadu_ps(ys.as_ptr().add(i)))
+                };
+                let pz = _mm512_loadu_ps(zs.as_ptr().add(i));
+                let qz = _mm512_fmadd_ps(r[6], px, _mm512_fmadd_ps(r[7], py, _mm512_fmadd_ps(r[8], pz, tz)));
+                let qx = _mm512_fmadd_ps(r[0], px, _mm512_fmadd_ps(r[1], py, _mm512_fmadd_ps(r[2], pz, tx)));
+                let qy = _mm512_fmadd_ps(r[3], px, _mm512_fmadd_ps(r[4], py, _mm512_fmadd_ps(r[5], pz, ty)));
+                let iz = _mm512_div_ps(f, qz);
+                let x = _mm512_fmadd_ps(qx, iz, c);
+                let y = _mm512_fmadd_ps(qy, iz, c);
+                // Ordered comparisons: NaN points fail every one.
+                let ok = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, near)
+                    & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, zero)
+                    & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, zero)
+                    & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, lim)
+                    & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(y, lim);
+                if ok != 0 {
+                    let x = _mm512_maskz_mov_ps(ok, x);
+                    let y = _mm512_maskz_mov_ps(ok, y);
+                    let x0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
+                    let y0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
+                    let (fx, fy) = (_mm512_sub_ps(x, x0), _mm512_sub_ps(y, y0));
+                    let idx = _mm512_cvttps_epi32(_mm512_fmadd_ps(y0, nf, x0));
+                    let (ilo, ihi) = (_mm512_castsi512_si256(idx), _mm512_extracti64x4_epi64::<1>(idx));
+                    let (klo, khi) = ((ok & 0xff) as u8, (ok >> 8) as u8);
+                    let z = _mm512_setzero_pd();
+                    let t0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, top));
+                    let t1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, top));
+                    let b0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, bot));
+                    let b1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, bot));
+                    let a = _mm512_permutex2var_ps(t0, evens, t1);
+                    let b = _mm512_permutex2var_ps(t0, odds, t1);
+                    let cc = _mm512_permutex2var_ps(b0, evens, b1);
+                    let d = _mm512_permutex2var_ps(b0, odds, b1);
+                    let top_v = _mm512_fmadd_ps(_mm512_sub_ps(b, a), fx, a);
+                    let bottom = _mm512_fmadd_ps(_mm512_sub_ps(d, cc), fx, cc);
+                    let v = _mm512_fmadd_ps(_mm512_sub_ps(bottom, top_v), fy, top_v);
+                    let m = ok & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps(v), inf);
+                    let s = sum.as_mut_ptr().add(i);
+                    let k = cnt.as_mut_ptr().add(i);
+                    let (sv, kv) = (_mm512_loadu_ps(s), _mm512_loadu_epi32(k));
+                    if sign >= 0 {
+                        _mm512_storeu_ps(s, _mm512_mask_add_ps(sv, m, sv, v));
+                        _mm512_storeu_epi32(k, _mm512_mask_add_epi32(kv, m, kv, one));
+                    } else {
+                        _mm512_storeu_ps(s, _mm512_mask_sub_ps(sv, m, sv, v));
+                        _mm512_storeu_epi32(k, _mm512_mask_sub_epi32(kv, m, kv, one));
+                    }
+                }
+                i += 16;
+            }
+            len
+        }
+    }
+}
+
 /// The points of one kernel call: listed (`xs`, `ys`, `zs` of one length) or, for ROW calls, a
 /// raster row `[x0, dx, y]` with heights `zs`.
 #[derive(Clone, Copy)]
@@ -262,14 +357,28 @@ struct Points<'a> {
 }
 
 #[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Simd {
+    Avx512,
+    Avx2,
+    None,
+}
+
+/// The widest kernel this CPU runs. `AOS_SIMD=avx2|none` caps it (to compare the paths).
+#[cfg(target_arch = "x86_64")]
 #[inline]
-fn avx2() -> bool {
-    // std caches the CPUID result; AOS_NO_SIMD forces the scalar path (for comparing the two).
-    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+fn simd() -> Simd {
+    static ON: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
-        std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma")
-            && std::env::var_os("AOS_NO_SIMD").is_none()
+        let cap = std::env::var("AOS_SIMD").unwrap_or_default();
+        let avx2 = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
+        if cap == "none" || std::env::var_os("AOS_NO_SIMD").is_some() || !avx2 {
+            Simd::None
+        } else if cap != "avx2" && std::arch::is_x86_feature_detected!("avx512f") {
+            Simd::Avx512
+        } else {
+            Simd::Avx2
+        }
     })
 }
 
