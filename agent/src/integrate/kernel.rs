@@ -106,17 +106,18 @@ impl<'a> FrameKernel<'a> {
     /// are skipped.
     pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         let len = xs.len().min(ys.len());
-        self.run::<false>(Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
+        self.run::<false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
     }
 
     /// As [`Self::sample`] for a raster row `[x0, dx, y]`: point i at (`x0 + dx * i`, `y`,
     /// `zs[i]`). The raster then stores heights only, and a frame streams fewer bytes.
     pub(super) fn sample_row(&self, row: [f32; 3], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
-        self.run::<true>(Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
+        self.run::<true>(simd(), Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
     }
 
+    /// `level` must be one the CPU runs ([`simd`], or one of [`Simd::available`]).
     #[inline(always)]
-    fn run<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) {
+    fn run<const ROW: bool>(&self, level: Simd, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         if !self.valid() {
             return;
         }
@@ -128,9 +129,10 @@ impl<'a> FrameKernel<'a> {
         let done = {
             let p = Points { xs: &xs[..len], ys: &ys[..len], row, zs: &zs[..len] };
             let (sum, cnt) = (&mut sum[..len], &mut cnt[..len]);
-            // SAFETY: the instructions each kernel needs are present (checked by simd()); the
-            // kernels read only inside the first `len` elements of each slice and inside `data`.
-            match simd() {
+            // SAFETY: the instructions each kernel needs are present (`level` comes from CPU
+            // detection); the kernels read only inside the first `len` elements of each slice
+            // and inside `data`.
+            match level {
                 Simd::Avx512 => unsafe { self.sample_avx512::<ROW>(p, sum, cnt, sign) },
                 Simd::Avx2 => unsafe { self.sample_avx2::<ROW>(p, sum, cnt, sign) },
                 Simd::None => 0,
@@ -356,29 +358,47 @@ struct Points<'a> {
     zs: &'a [f32],
 }
 
-#[cfg(target_arch = "x86_64")]
+/// The kernels, widest first.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Simd {
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     Avx512,
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     Avx2,
     None,
 }
 
+impl Simd {
+    /// Every kernel this CPU runs, widest first (the scalar one last).
+    fn available() -> Vec<Simd> {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::is_x86_feature_detected as has;
+            let avx2 = has!("avx2") && has!("fma");
+            let avx512 = avx2 && has!("avx512f");
+            [(avx512, Simd::Avx512), (avx2, Simd::Avx2), (true, Simd::None)]
+                .into_iter()
+                .filter_map(|(ok, s)| ok.then_some(s))
+                .collect()
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        vec![Simd::None]
+    }
+}
+
 /// The widest kernel this CPU runs. `AOS_SIMD=avx2|none` caps it (to compare the paths).
-#[cfg(target_arch = "x86_64")]
 #[inline]
 fn simd() -> Simd {
     static ON: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
-        let cap = std::env::var("AOS_SIMD").unwrap_or_default();
-        let avx2 = std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
-        if cap == "none" || std::env::var_os("AOS_NO_SIMD").is_some() || !avx2 {
-            Simd::None
-        } else if cap != "avx2" && std::arch::is_x86_feature_detected!("avx512f") {
-            Simd::Avx512
-        } else {
-            Simd::Avx2
-        }
+        let cap = match std::env::var("AOS_SIMD").as_deref() {
+            Ok("none") => Simd::None,
+            Ok("avx2") => Simd::Avx2,
+            _ => Simd::Avx512,
+        };
+        // `available` is widest first: the first at or below the cap.
+        let rank = |s: Simd| s as u8;
+        Simd::available().into_iter().find(|s| rank(*s) >= rank(cap)).unwrap_or(Simd::None)
     })
 }
 
@@ -414,8 +434,6 @@ mod tests {
                 }
             })
             .collect();
-        let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
-        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, 1);
         let (mut s2, mut c2) = (vec![1.0f32; m], vec![2i32; m]);
         for i in 0..m {
             if let Some(v) = k.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| k.bilinear(x, y)) {
@@ -425,14 +443,20 @@ mod tests {
         }
         let seen = c2.iter().filter(|c| **c == 3).count();
         assert!(seen > m / 4 && seen < m - 100, "{seen} of {m}: the test must have points inside and outside");
-        assert_eq!(c1, c2);
-        for i in 0..m {
-            assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{i}: {} vs {}", s1[i], s2[i]);
+        // Every kernel this CPU runs, not only the one `sample` picks.
+        for level in Simd::available() {
+            let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
+            let pts = Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs };
+            k.run::<false>(level, pts, &mut s1, &mut c1, 1);
+            assert_eq!(c1, c2, "{level:?}");
+            for i in 0..m {
+                assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{level:?} {i}: {} vs {}", s1[i], s2[i]);
+            }
+            // Removing restores the start.
+            k.run::<false>(level, pts, &mut s1, &mut c1, -1);
+            assert!(c1.iter().all(|c| *c == 2), "{level:?}");
+            assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3), "{level:?}");
         }
-        // Removing restores the start.
-        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, -1);
-        assert!(c1.iter().all(|c| *c == 2));
-        assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3));
     }
 
     #[test]
@@ -447,13 +471,15 @@ mod tests {
         let xs: Vec<f32> = (0..m).map(|i| x0 + dx * i as f32).collect();
         let ys = vec![y; m];
         let zs: Vec<f32> = (0..m).map(|i| if i % 50 == 7 { f32::NAN } else { (i as f32 * 0.1).sin() }).collect();
-        let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
-        let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
-        k.sample(&xs, &ys, &zs, &mut s1, &mut c1, 1);
-        k.sample_row([x0, dx, y], &zs, &mut s2, &mut c2, 1);
-        let seen = c1.iter().filter(|c| **c == 1).count();
-        assert!(seen > 20 && seen < m - 20, "{seen}: the row must cross the frame's edges");
-        assert_eq!(c1, c2);
-        assert!(s1.iter().zip(&s2).all(|(a, b)| (a - b).abs() <= 1e-4 * a.abs().max(1.0)));
+        for level in Simd::available() {
+            let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
+            let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
+            k.run::<false>(level, Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs }, &mut s1, &mut c1, 1);
+            k.run::<true>(level, Points { xs: &zs, ys: &zs, row: [x0, dx, y], zs: &zs }, &mut s2, &mut c2, 1);
+            let seen = c1.iter().filter(|c| **c == 1).count();
+            assert!(seen > 20 && seen < m - 20, "{level:?} {seen}: the row must cross the frame's edges");
+            assert_eq!(c1, c2, "{level:?}");
+            assert!(s1.iter().zip(&s2).all(|(a, b)| (a - b).abs() <= 1e-4 * a.abs().max(1.0)), "{level:?}");
+        }
     }
 }

@@ -9,7 +9,7 @@
 //!   dropping the oldest costs one frame's work each; the view through any virtual camera is a
 //!   resampling of the surface (the paper's "continuous integral updating" future work).
 //!
-//! Both run the same inner loop ([`kernel`]), in AVX2 where the CPU has it.
+//! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them.
 
 use crate::dem::Dem;
 use crate::pose::{CameraPose, Pinhole};
@@ -96,7 +96,7 @@ pub struct VirtualView {
     pub pose: CameraPose,
     pub pin: Pinhole,
     /// Points tile by tile (row-major inside a tile, tiles row-major, the last ones padded with
-    /// NaN), as x, y, z slices: what the kernel loads eight at a time.
+    /// NaN), as x, y, z slices: what the kernel loads 8 or 16 at a time.
     x: Vec<f32>,
     y: Vec<f32>,
     z: Vec<f32>,
@@ -116,16 +116,7 @@ impl VirtualView {
         let (du, dv) = (r.column(0) / f, r.column(1) / f);
         let d0 = r.column(2) - (du + dv) * half;
         let ray = |u: f64, v: f64| d0 + du * u + dv * v;
-        let exact = |u: f64, v: f64| -> Option<Vector3<f64>> {
-            match surface {
-                FocalSurface::Plane(z) => {
-                    let d = ray(u, v);
-                    let t = (z - c.z) / d.z;
-                    (d.z.abs() >= 1e-9 && t > 0.0).then(|| c + d * t)
-                }
-                FocalSurface::Dem(_) => surface.intersect(&c, &ray(u, v)),
-            }
-        };
+        let exact = |u: f64, v: f64| surface.intersect(&c, &ray(u, v));
         // Over a DEM: exact ray-DEM intersections every STEP pixels, bilinear in between. The DEM
         // is smooth at that scale (STEP pixels are ~25 cm at 35 m), and it saves 15 of every 16
         // iterative intersections.
@@ -213,12 +204,7 @@ impl VirtualView {
                         }
                     }
                 }
-                let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-                for (e, v) in [&*xs, &*ys, &*zs].into_iter().enumerate() {
-                    // min/max skip NaN.
-                    (lo[e], hi[e]) = v.iter().fold((lo[e], hi[e]), |(a, b), w| (a.min(*w), b.max(*w)));
-                }
-                *bx = (lo, hi);
+                *bx = bounding_box((0..TILE_PX).map(|k| [xs[k], ys[k], zs[k]]));
             });
         VirtualView { pose, pin, x, y, z, boxes, tiles }
     }
@@ -235,6 +221,15 @@ impl VirtualView {
         let n = self.pin.size as usize;
         (0..n * n).map(move |k| self.point(k % n, k / n))
     }
+}
+
+/// The box `(lo, hi)` holding the finite points (`lo > hi` when there are none).
+fn bounding_box(points: impl Iterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) {
+    points
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .fold(([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]), |(lo, hi), p| {
+            (std::array::from_fn(|e| lo[e].min(p[e])), std::array::from_fn(|e| hi[e].max(p[e])))
+        })
 }
 
 /// An integral image: mean per pixel, NaN where no frame saw the point (count 0).
@@ -298,9 +293,8 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
                 }
                 k.sample(xs, ys, zs, &mut sum, &mut cnt, 1);
             }
-            let i0 = ti * TILE;
+            let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
             for r in 0..vals.len() / n {
-                let w = TILE.min(n - i0);
                 let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
                 for ((v, c), (s, k)) in out.zip(sum[r * TILE..].iter().zip(&cnt[r * TILE..])) {
                     if *k > 0 {
@@ -352,18 +346,10 @@ impl SurfaceAccumulator {
             .into_par_iter()
             .map(|k| {
                 let (r, c0) = (k / per_row, (k % per_row) * RUN);
-                let span = r * cols + c0..r * cols + (c0 + RUN).min(cols);
-                let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-                for i in span {
-                    if zs[i].is_finite() {
-                        let c = (i - r * cols) as f64;
-                        let p = [(bounds.0 + c * res) as f32, (bounds.1 + r as f64 * res) as f32, zs[i]];
-                        for e in 0..3 {
-                            (lo[e], hi[e]) = (lo[e].min(p[e]), hi[e].max(p[e]));
-                        }
-                    }
-                }
-                (lo, hi)
+                let y = (bounds.1 + r as f64 * res) as f32;
+                bounding_box(
+                    (c0..(c0 + RUN).min(cols)).map(|c| [(bounds.0 + c as f64 * res) as f32, y, zs[r * cols + c]]),
+                )
             })
             .collect();
         SurfaceAccumulator {
