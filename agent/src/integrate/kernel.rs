@@ -62,21 +62,34 @@ impl<'a> FrameKernel<'a> {
     /// when all eight corners are in front of the camera and their image lies wholly outside
     /// the frame; the whole frame when a corner is behind it.
     pub(super) fn sees(&self, lo: [f32; 3], hi: [f32; 3]) -> Option<[f32; 4]> {
+        self.sees_within(lo, hi).map(|(b, _)| b)
+    }
+
+    /// As [`Self::sees`], and whether the box's whole image lies inside the frame (then
+    /// every finite point of it samples the frame, and the kernel need not test each).
+    pub(super) fn sees_within(&self, lo: [f32; 3], hi: [f32; 3]) -> Option<([f32; 4], bool)> {
         let (mut x0, mut y0, mut x1, mut y1) = (f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
-        for k in 0..8 {
+        // A flat box (a raster run: one y) has four distinct corners, not eight.
+        let flat = |e: usize| lo[e] == hi[e];
+        for k in (0..8).filter(|k| (0..3).all(|e| k & (1 << e) == 0 || !flat(e))) {
             let p = [
                 if k & 1 == 0 { lo[0] } else { hi[0] },
                 if k & 2 == 0 { lo[1] } else { hi[1] },
                 if k & 4 == 0 { lo[2] } else { hi[2] },
             ];
-            let Some((x, y)) = self.project(p[0], p[1], p[2]) else { return Some([0.0, 0.0, self.lim, self.lim]) };
+            let Some((x, y)) = self.project(p[0], p[1], p[2]) else {
+                return Some(([0.0, 0.0, self.lim, self.lim], false));
+            };
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
         }
         // The projection of a box is inside the hull of its corners' projections.
         if x1 < 0.0 || y1 < 0.0 || x0 > self.lim || y0 > self.lim {
             return None;
         }
-        Some([x0.max(0.0), y0.max(0.0), x1.min(self.lim), y1.min(self.lim)])
+        // A margin for the kernels' rounding, which differs from this scalar path's.
+        let m = 1e-2;
+        let inside = x0 >= m && y0 >= m && x1 <= self.lim - m && y1 <= self.lim - m;
+        Some(([x0.max(0.0), y0.max(0.0), x1.min(self.lim), y1.min(self.lim)], inside))
     }
 
     /// Asks the CPU to bring the frame's pixels of `bbox` (from [`Self::sees`]) into the L1
@@ -106,18 +119,32 @@ impl<'a> FrameKernel<'a> {
     /// are skipped.
     pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         let len = xs.len().min(ys.len());
-        self.run::<false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
+        self.run::<false, false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
+    }
+
+    /// As [`Self::sample`] for points that are all finite and whose image [`Self::sees_within`]
+    /// found inside the frame: the per-point tests are left out.
+    pub(super) fn sample_within(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32]) {
+        let len = xs.len().min(ys.len());
+        self.run::<false, true>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, 1);
     }
 
     /// As [`Self::sample`] for a raster row `[x0, dx, y]`: point i at (`x0 + dx * i`, `y`,
     /// `zs[i]`). The raster then stores heights only, and a frame streams fewer bytes.
     pub(super) fn sample_row(&self, row: [f32; 3], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
-        self.run::<true>(simd(), Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
+        self.run::<true, false>(simd(), Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
     }
 
     /// `level` must be one the CPU runs ([`simd`], or one of [`Simd::available`]).
     #[inline(always)]
-    fn run<const ROW: bool>(&self, level: Simd, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) {
+    fn run<const ROW: bool, const WITHIN: bool>(
+        &self,
+        level: Simd,
+        p: Points,
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+    ) {
         if !self.valid() {
             return;
         }
@@ -133,7 +160,7 @@ impl<'a> FrameKernel<'a> {
             // detection); the kernels read only inside the first `len` elements of each slice
             // and inside `data`.
             match level {
-                Simd::Avx512 => unsafe { self.sample_avx512::<ROW>(p, sum, cnt, sign) },
+                Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN>(p, sum, cnt, sign) },
                 Simd::Avx2 => unsafe { self.sample_avx2::<ROW>(p, sum, cnt, sign) },
                 Simd::None => 0,
             }
@@ -267,7 +294,13 @@ impl FrameKernel<'_> {
     /// gathers), so `x0 + 1 < n` and `y0 + 1 < n`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn sample_avx512<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) -> usize {
+    unsafe fn sample_avx512<const ROW: bool, const WITHIN: bool>(
+        &self,
+        p: Points,
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+    ) -> usize {
         let Points { xs, ys, row, zs } = p;
         // SAFETY: see the function's doc.
         unsafe {
@@ -303,14 +336,17 @@ impl FrameKernel<'_> {
                 let x = _mm512_fmadd_ps(qx, iz, c);
                 let y = _mm512_fmadd_ps(qy, iz, c);
                 // Ordered comparisons: NaN points fail every one.
-                let ok = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, near)
-                    & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, zero)
-                    & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, zero)
-                    & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, lim)
-                    & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(y, lim);
+                let ok = if WITHIN {
+                    0xffff
+                } else {
+                    _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, near)
+                        & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, zero)
+                        & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, zero)
+                        & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, lim)
+                        & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(y, lim)
+                };
                 if ok != 0 {
-                    let x = _mm512_maskz_mov_ps(ok, x);
-                    let y = _mm512_maskz_mov_ps(ok, y);
+                    let (x, y) = if WITHIN { (x, y) } else { (_mm512_maskz_mov_ps(ok, x), _mm512_maskz_mov_ps(ok, y)) };
                     let x0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
                     let y0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
                     let (fx, fy) = (_mm512_sub_ps(x, x0), _mm512_sub_ps(y, y0));
@@ -447,15 +483,43 @@ mod tests {
         for level in Simd::available() {
             let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
             let pts = Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs };
-            k.run::<false>(level, pts, &mut s1, &mut c1, 1);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
             assert_eq!(c1, c2, "{level:?}");
             for i in 0..m {
                 assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{level:?} {i}: {} vs {}", s1[i], s2[i]);
             }
             // Removing restores the start.
-            k.run::<false>(level, pts, &mut s1, &mut c1, -1);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, -1);
             assert!(c1.iter().all(|c| *c == 2), "{level:?}");
             assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3), "{level:?}");
+        }
+    }
+
+    #[test]
+    fn a_box_seen_whole_samples_as_without_the_tests() {
+        let n = 64u32;
+        let frame = Frame { size: n, data: (0..n * n).map(|k| (k as f32 * 0.029).sin() * 3.0 + 7.0).collect() };
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        let pose = CameraPose::nadir(Vector3::new(0.4, 0.1, 20.0), 0.3, 0.01, 0.02);
+        let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
+        let m = 32 * 32;
+        let xs: Vec<f32> = (0..m).map(|i| (i % 32) as f32 * 0.3 - 4.0).collect();
+        let ys: Vec<f32> = (0..m).map(|i| (i / 32) as f32 * 0.3 - 5.0).collect();
+        let zs: Vec<f32> = (0..m).map(|i| (i as f32 * 0.05).cos()).collect();
+        let (lo, hi) = super::super::bounding_box((0..m).map(|i| [xs[i], ys[i], zs[i]]));
+        let (_, inside) = k.sees_within(lo, hi).expect("in view");
+        assert!(inside, "the box lies inside the frame");
+        // A box reaching past the frame's edge is not.
+        assert!(!k.sees_within([-30.0, -5.0, 0.0], [1.0, 1.0, 1.0]).expect("in view").1);
+        for level in Simd::available() {
+            let pts = Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs };
+            let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
+            let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
+            k.run::<false, true>(level, pts, &mut s2, &mut c2, 1);
+            assert!(c1.iter().all(|c| *c == 1), "{level:?}: every point is seen");
+            assert_eq!(c1, c2, "{level:?}");
+            assert_eq!(s1, s2, "{level:?}");
         }
     }
 
@@ -474,8 +538,8 @@ mod tests {
         for level in Simd::available() {
             let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
             let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
-            k.run::<false>(level, Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs }, &mut s1, &mut c1, 1);
-            k.run::<true>(level, Points { xs: &zs, ys: &zs, row: [x0, dx, y], zs: &zs }, &mut s2, &mut c2, 1);
+            k.run::<false, false>(level, Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs }, &mut s1, &mut c1, 1);
+            k.run::<true, false>(level, Points { xs: &zs, ys: &zs, row: [x0, dx, y], zs: &zs }, &mut s2, &mut c2, 1);
             let seen = c1.iter().filter(|c| **c == 1).count();
             assert!(seen > 20 && seen < m - 20, "{level:?} {seen}: the row must cross the frame's edges");
             assert_eq!(c1, c2, "{level:?}");

@@ -102,6 +102,8 @@ pub struct VirtualView {
     z: Vec<f32>,
     /// Per tile, the box holding its finite points (`lo > hi` when it has none).
     boxes: Vec<([f32; 3], [f32; 3])>,
+    /// Per tile, whether every one of its points is finite.
+    finite: Vec<bool>,
     tiles: usize,
 }
 
@@ -143,12 +145,13 @@ impl VirtualView {
         // padding of edge tiles with NaN.
         let (mut x, mut y, mut z) = (vec![0f32; len], vec![0f32; len], vec![0f32; len]);
         let mut boxes = vec![([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]); tiles * tiles];
+        let mut finite = vec![false; tiles * tiles];
         x.par_chunks_mut(TILE_PX)
             .zip(y.par_chunks_mut(TILE_PX))
             .zip(z.par_chunks_mut(TILE_PX))
-            .zip(boxes.par_iter_mut())
+            .zip(boxes.par_iter_mut().zip(finite.par_iter_mut()))
             .enumerate()
-            .for_each(|(t, (((xs, ys), zs), bx))| {
+            .for_each(|(t, (((xs, ys), zs), (bx, full)))| {
                 let (i0, j0) = ((t % tiles) * TILE, (t / tiles) * TILE);
                 let (cols, rows) = (TILE.min(n - i0), TILE.min(n - j0));
                 if cols < TILE || rows < TILE {
@@ -184,18 +187,23 @@ impl VirtualView {
                         let (a, b) = (lattice[lj * m + l0 + k], lattice[lj1 * m + l0 + k]);
                         *q = std::array::from_fn(|e| a[e] + (b[e] - a[e]) * fy);
                     }
-                    // STEP pixels between lattice points, by constant increments.
+                    // STEP pixels between lattice points, linear, a coordinate at a time.
                     let last = m - 1 - l0;
-                    let (xr, yr, zr) = (&mut xs[r * TILE..], &mut ys[r * TILE..], &mut zs[r * TILE..]);
-                    for k in 0..cols.div_ceil(STEP) {
-                        let (a, b) = (row[k], row[(k + 1).min(last)]);
-                        let step: [f32; 3] = std::array::from_fn(|e| (b[e] - a[e]) / STEP as f32);
-                        for s in 0..STEP.min(cols - k * STEP) {
-                            let (i, t) = (k * STEP + s, s as f32);
-                            (xr[i], yr[i], zr[i]) = (a[0] + step[0] * t, a[1] + step[1] * t, a[2] + step[2] * t);
+                    let span = r * TILE..r * TILE + cols;
+                    for (e, out) in
+                        [&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]].into_iter().enumerate()
+                    {
+                        for (i, o) in out.iter_mut().enumerate() {
+                            let (k, t) = (i / STEP, (i % STEP) as f32 / STEP as f32);
+                            let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
+                            *o = a + (b - a) * t;
                         }
                     }
                     // NaN where a lattice point is missing (the DEM's edge or no-data): the exact ray.
+                    let used = (cols.div_ceil(STEP) + 1).min(last + 1);
+                    if row[..used].iter().all(|q| q.iter().all(|v| !v.is_nan())) {
+                        continue;
+                    }
                     for col in 0..cols {
                         let k = r * TILE + col;
                         if xs[k].is_nan() || ys[k].is_nan() || zs[k].is_nan() {
@@ -204,9 +212,10 @@ impl VirtualView {
                         }
                     }
                 }
-                *bx = bounding_box((0..TILE_PX).map(|k| [xs[k], ys[k], zs[k]]));
+                *bx = tile_box([xs, ys, zs]);
+                *full = [&*xs, &*ys, &*zs].iter().all(|v| v.iter().all(|p| p.is_finite()));
             });
-        VirtualView { pose, pin, x, y, z, boxes, tiles }
+        VirtualView { pose, pin, x, y, z, boxes, finite, tiles }
     }
 
     /// The focal-surface point under pixel (col, row); NaN where there is none.
@@ -221,6 +230,24 @@ impl VirtualView {
         let n = self.pin.size as usize;
         (0..n * n).map(move |k| self.point(k % n, k / n))
     }
+}
+
+/// [`bounding_box`] of a tile's points, a coordinate at a time: a point is finite in all
+/// three coordinates or in none, and `f32::min`/`max` pass over NaN, so this is the same box
+/// in a form the compiler vectorises (16 lanes per step).
+fn tile_box(v: [&[f32]; 3]) -> ([f32; 3], [f32; 3]) {
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for e in 0..3 {
+        let (mut l, mut h) = ([f32::INFINITY; 16], [f32::NEG_INFINITY; 16]);
+        for c in v[e].chunks_exact(16) {
+            for k in 0..16 {
+                (l[k], h[k]) = (l[k].min(c[k]), h[k].max(c[k]));
+            }
+        }
+        (lo[e], hi[e]) =
+            (l.iter().copied().fold(f32::INFINITY, f32::min), h.iter().copied().fold(f32::NEG_INFINITY, f32::max));
+    }
+    (lo, hi)
 }
 
 /// The box `(lo, hi)` holding the finite points (`lo > hi` when there are none).
@@ -281,17 +308,22 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
             sum.fill(0.0);
             cnt.fill(0);
             // The next frame's pixels are fetched while this one is sampled.
-            let mut seen = kernels.iter().filter_map(|k| k.sees(lo, hi).map(|b| (k, b)));
+            let mut seen = kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|b| (k, b)));
             let mut next = seen.next();
-            if let Some((k, b)) = next {
+            if let Some((k, (b, _))) = next {
                 k.prefetch(b);
             }
-            while let Some((k, _)) = next {
+            let finite = view.finite[t];
+            while let Some((k, (_, within))) = next {
                 next = seen.next();
-                if let Some((k1, b1)) = next {
+                if let Some((k1, (b1, _))) = next {
                     k1.prefetch(b1);
                 }
-                k.sample(xs, ys, zs, &mut sum, &mut cnt, 1);
+                if within && finite {
+                    k.sample_within(xs, ys, zs, &mut sum, &mut cnt);
+                } else {
+                    k.sample(xs, ys, zs, &mut sum, &mut cnt, 1);
+                }
             }
             let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
             for r in 0..vals.len() / n {
@@ -398,15 +430,19 @@ impl SurfaceAccumulator {
             .enumerate()
             .for_each(|(r, ((z, (sum, count)), runs))| {
                 let y = (y0 + (r0 + r) as f64 * res) as f32;
-                for (q, (lo, hi)) in runs.iter().enumerate().take(c1 / RUN + 1).skip(c0 / RUN) {
-                    if lo[0] > hi[0] || k.sees(*lo, *hi).is_none() {
-                        continue;
-                    }
-                    let span = (q * RUN).max(c0)..((q + 1) * RUN).min(c1 + 1);
-                    let x = (x0 + span.start as f64 * res) as f32;
-                    let (sum, count) = (&mut sum[span.clone()], &mut count[span.clone()]);
-                    k.sample_row([x, res as f32, y], &z[span], sum, count, sign);
-                }
+                let seen = |q: usize| {
+                    let (lo, hi) = runs[q];
+                    lo[0] <= hi[0] && k.sees(lo, hi).is_some()
+                };
+                // What a frame sees of a row is one stretch (its footprint is convex at each
+                // height), so only the runs at the two ends are tested: the kernel checks each
+                // node anyway, and a gap inside the stretch costs time, not correctness.
+                let Some(first) = (c0 / RUN..=c1 / RUN).find(|q| seen(*q)) else { return };
+                let last = (first..=c1 / RUN).rev().find(|q| seen(*q)).unwrap_or(first);
+                let span = (first * RUN).max(c0)..((last + 1) * RUN).min(c1 + 1);
+                let x = (x0 + span.start as f64 * res) as f32;
+                let (sum, count) = (&mut sum[span.clone()], &mut count[span.clone()]);
+                k.sample_row([x, res as f32, y], &z[span], sum, count, sign);
             });
     }
 
