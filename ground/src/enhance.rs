@@ -13,10 +13,14 @@
 //! 2. per frame (2 parameters each, Nelder-Mead, one sweep): a residual ground shift, which
 //!    takes up GPS random walk and roll/pitch noise (a small tilt moves the ground point).
 //!
-//! Measured (`ground/tests/enhance.rs`): on open ground the residual registration error drops
-//! 3-6x; under dense canopy (50-90 % single-frame occlusion) the focus still rises but the
-//! frames can be pulled onto each other's visible fragments of the person, and the error need
-//! not fall: the enhanced image is served beside the original, never instead of it.
+//! Measured (residual registration error after / before; seeds 11-12 in
+//! `ground/tests/enhance.rs`, 13-18 by hand): on open ground it falls on 7 of 8 seeds and is
+//! at least halved on 6 (0.07-0.38x; on one seed that starts at 0.29 m it rises to 0.44 m);
+//! under 300 trees/ha it falls on 6 of 7 and is halved on 3; under 600 trees/ha (50-90 %
+//! single-frame occlusion) it falls on 2 of 7 and rises 1.3-2.7x on the others: the focus
+//! is higher with the frames' visible fragments of the person stacked onto each other than
+//! at the true poses. The drift prior ([`DRIFT_PRIOR_MPS`]) cut that damage from 1.6-7.2x.
+//! The enhanced image is therefore served beside the original, never instead of it.
 //!
 //! A shift common to all frames does not change focus and is not recoverable from the images;
 //! corrections are therefore reported relative to their mean. The optimiser is `argmin`'s.
@@ -32,6 +36,13 @@ use proto::wire::EvidenceBundle;
 /// person.
 const MAX_SHIFT_M: f64 = 0.6;
 const MAX_DRIFT_MPS: f64 = 0.3;
+
+/// Standard deviation of the drift's Gaussian prior (m/s): about a 9° compass error at the
+/// 1 m/s scan speed. Under canopy the focus has spurious maxima at large drifts, where the
+/// frames' visible fragments of the person stack onto each other; the prior decides between
+/// basins (the grid and the choice among the refined three), while the refinement inside a
+/// basin maximises the focus alone, so the prior does not pull the answer towards zero.
+const DRIFT_PRIOR_MPS: f64 = 0.15;
 
 /// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
 /// the vertical through it (rad).
@@ -257,7 +268,9 @@ impl Problem {
     }
 }
 
-struct Global<'a>(&'a Problem);
+/// The drift search's cost: the focus, weighted by the drift's prior when `.1` is set, and
+/// confined to the square `(centre, half side)` of `.2` when given.
+struct Global<'a>(&'a Problem, bool, Option<([f64; 2], f64)>);
 
 impl CostFunction for Global<'_> {
     type Param = Vec<f64>;
@@ -266,8 +279,15 @@ impl CostFunction for Global<'_> {
         if p[0].abs() > MAX_DRIFT_MPS || p[1].abs() > MAX_DRIFT_MPS {
             return Ok(f64::MAX);
         }
+        if let Some((c, r)) = self.2
+            && ((p[0] - c[0]).abs() > r || (p[1] - c[1]).abs() > r)
+        {
+            return Ok(f64::MAX);
+        }
         let (sum, cnt) = self.0.accumulate(&self.0.global(p));
-        Ok(-self.0.focus(&sum, &cnt))
+        let s = DRIFT_PRIOR_MPS;
+        let prior = if self.1 { (-0.5 * (p[0] * p[0] + p[1] * p[1]) / (s * s)).exp() } else { 1.0 };
+        Ok(-self.0.focus(&sum, &cnt) * prior)
     }
 }
 
@@ -356,7 +376,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
             let mut p = start.to_vec();
             (p[0], p[1]) =
                 (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
-            let c = Global(&coarse).cost(&p).map_err(|e| e.to_string())?;
+            let c = Global(&coarse, true, None).cost(&p).map_err(|e| e.to_string())?;
             evaluations += 1;
             grid.push((c, p));
         }
@@ -364,9 +384,11 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut best: Option<(f64, Vec<f64>)> = None;
     for (_, p) in grid.iter().take(3) {
-        let (g, e) = minimise(Global(&pr), p, steps, 100)?;
+        // Within two grid steps of the grid point: its basin.
+        let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
+        let (g, e) = minimise(Global(&pr, false, basin), p, steps, 100)?;
         evaluations += e;
-        let c = Global(&pr).cost(&g).map_err(|e| e.to_string())?;
+        let c = Global(&pr, true, None).cost(&g).map_err(|e| e.to_string())?;
         if best.as_ref().is_none_or(|b| c < b.0) {
             best = Some((c, g));
         }

@@ -69,7 +69,8 @@ fn enhancement_focuses_the_finding_and_halves_the_registration_error_on_open_gro
 }
 
 /// Under canopy the focus rises (strictly: keeping the drone's own poses, the fallback, would
-/// fail this); the registration error is reported, not asserted (see `ground::enhance`).
+/// fail this); the registration error is reported, not asserted in general (see
+/// `ground::enhance`: under dense canopy it often rises).
 #[test]
 fn enhancement_under_canopy_raises_focus() {
     for (seed, density, foliage) in [(11, 300.0, 0.5), (12, 600.0, 1.0)] {
@@ -77,4 +78,12 @@ fn enhancement_under_canopy_raises_focus() {
         assert!(fa > fb, "seed {seed}: focus {fb} -> {fa}");
         eprintln!("seed {seed} under {density}/ha canopy: registration error {rb:.3} -> {ra:.3} m");
     }
+}
+
+/// The drift prior keeps the search out of the far basins where fragments stack: on this
+/// seed under 600 trees/ha the error went from 0.29 to 2.05 m without it, 0.78 m with it.
+#[test]
+fn the_drift_prior_bounds_the_damage_under_dense_canopy() {
+    let (_, _, rb, ra) = case(16, 64, 600.0, 1.0);
+    assert!(ra < 1.2, "registration error {rb:.3} -> {ra:.3} m");
 }
