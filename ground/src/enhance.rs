@@ -332,7 +332,8 @@ fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
 ) -> Result<(Vec<f64>, usize), String> {
     let solver = NelderMead::new(simplex(start, steps)).with_sd_tolerance(1e-9).map_err(|e| e.to_string())?;
     let r = Executor::new(cost, solver).configure(|s| s.max_iters(iters)).run().map_err(|e| e.to_string())?;
-    let evals = r.state().counts.values().sum::<u64>() as usize;
+    // The problem wrapper counts the cost calls (the state's counts are not filled in here).
+    let evals = r.problem.counts.get("cost_count").copied().unwrap_or(0) as usize;
     let best = r.state().best_param.clone().unwrap_or_else(|| start.to_vec());
     Ok((best, evals))
 }
