@@ -120,9 +120,19 @@ impl VirtualView {
         let ray = |u: f64, v: f64| d0 + du * u + dv * v;
         let exact = |u: f64, v: f64| surface.intersect(&c, &ray(u, v));
         // Over a DEM: exact ray-DEM intersections every STEP pixels, bilinear in between. The DEM
-        // is smooth at that scale (STEP pixels are ~25 cm at 35 m), and it saves 15 of every 16
-        // iterative intersections.
-        const STEP: usize = 4;
+        // is smooth at that scale (STEP pixels are ~50 cm at 35 m; against every 4th pixel the
+        // open-field correlations move by 3e-5), and it saves 63 of every 64 iterative
+        // intersections.
+        const STEP: usize = 8;
+        const FRACTIONS: [f32; STEP] = {
+            let mut f = [0.0; STEP];
+            let mut s = 0;
+            while s < STEP {
+                f[s] = s as f32 / STEP as f32;
+                s += 1;
+            }
+            f
+        };
         let m = n / STEP + 1;
         let mut lattice = vec![[f32::NAN; 3]; if matches!(surface, FocalSurface::Dem(_)) { m * m } else { 0 }];
         if let FocalSurface::Dem(dem) = surface {
@@ -193,10 +203,11 @@ impl VirtualView {
                     for (e, out) in
                         [&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]].into_iter().enumerate()
                     {
-                        for (i, o) in out.iter_mut().enumerate() {
-                            let (k, t) = (i / STEP, (i % STEP) as f32 / STEP as f32);
+                        for (k, seg) in out.chunks_mut(STEP).enumerate() {
                             let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
-                            *o = a + (b - a) * t;
+                            for (o, t) in seg.iter_mut().zip(&FRACTIONS) {
+                                *o = a + (b - a) * t;
+                            }
                         }
                     }
                     // NaN where a lattice point is missing (the DEM's edge or no-data): the exact ray.
