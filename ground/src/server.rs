@@ -570,15 +570,19 @@ async fn login(State(st): State<Arc<AppState>>, Json(l): Json<Login>) -> Respons
             return (StatusCode::TOO_MANY_REQUESTS, "too many failed logins; wait a minute").into_response();
         }
     }
-    // argon2 is deliberately slow: off the async threads.
+    // argon2 is deliberately slow: off the async threads, and outside the link's lock, which
+    // packet ingest needs (a flood of logins must not stall the drone's alerts).
     let st2 = st.clone();
     let name = l.name.clone();
     let checked = tokio::task::spawn_blocking(move || -> Result<Option<(Role, String)>, crate::store::StoreError> {
+        let user = st2.link.lock().expect("link").store.credentials(&name)?;
+        let Some(role) = crate::store::verify_password(user.clone(), &l.password) else { return Ok(None) };
         let link = st2.link.lock().expect("link");
-        match link.store.check_password(&name, &l.password)? {
-            Some(role) => Ok(Some((role, link.store.create_session(&name, SESSION_TTL_S)?))),
-            None => Ok(None),
+        // The user may have been removed, or the password changed, while it was checked.
+        if link.store.credentials(&name)? != user {
+            return Ok(None);
         }
+        Ok(Some((role, link.store.create_session(&name, SESSION_TTL_S)?)))
     })
     .await;
     match checked {

@@ -277,6 +277,26 @@ fn password_hash(password: &str) -> Result<String, StoreError> {
         .to_string())
 }
 
+/// A user's role and password hash, as read by [`Store::credentials`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Credentials {
+    role: String,
+    hash: String,
+}
+
+/// The role whose password `password` is (constant-time comparison inside argon2). An
+/// unknown user (`None`) is checked against a fixed hash: the answer takes as long as for a
+/// known one, so timing does not tell which names exist.
+pub fn verify_password(user: Option<Credentials>, password: &str) -> Option<Role> {
+    use argon2::PasswordVerifier;
+    static NOBODY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    let nobody = NOBODY.get_or_init(|| password_hash("no user has this password").expect("a long password"));
+    let (role, hash) = user.as_ref().map_or((None, nobody.as_str()), |c| (Some(c.role.as_str()), c.hash.as_str()));
+    let parsed = argon2::PasswordHash::new(hash).ok()?;
+    let ok = argon2::Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
+    role.filter(|_| ok).and_then(Role::parse)
+}
+
 /// Session tokens are stored hashed, so a copy of the database opens no session.
 fn token_hash(token: &str) -> Vec<u8> {
     use blake2::Digest;
@@ -554,18 +574,18 @@ impl Store {
 
     /// The role of `name` if `password` is right (constant-time comparison inside argon2).
     pub fn check_password(&self, name: &str, password: &str) -> Result<Option<Role>, StoreError> {
-        use argon2::PasswordVerifier;
-        let row: Option<(String, String)> = self
+        Ok(verify_password(self.credentials(name)?, password))
+    }
+
+    /// What [`verify_password`] needs to check `name`'s password: a quick read, so that a
+    /// caller holding a lock around the store can do the slow argon2 check after releasing it.
+    pub fn credentials(&self, name: &str) -> Result<Option<Credentials>, StoreError> {
+        Ok(self
             .conn
-            .query_row("SELECT role, hash FROM users WHERE name = ?1", [name], |r| Ok((r.get(0)?, r.get(1)?)))
-            .optional()?;
-        let Some((role, hash)) = row else { return Ok(None) };
-        let Ok(parsed) = argon2::PasswordHash::new(&hash) else { return Ok(None) };
-        Ok(argon2::Argon2::default()
-            .verify_password(password.as_bytes(), &parsed)
-            .is_ok()
-            .then(|| Role::parse(&role))
-            .flatten())
+            .query_row("SELECT role, hash FROM users WHERE name = ?1", [name], |r| {
+                Ok(Credentials { role: r.get(0)?, hash: r.get(1)? })
+            })
+            .optional()?)
     }
 
     pub fn has_users(&self) -> Result<bool, StoreError> {
@@ -1227,6 +1247,23 @@ mod tests {
             assert!(scanned.iter().any(|c| *c) && !scanned.iter().all(|c| *c));
         }
         assert!(s.latest_status(4, cells).unwrap().is_none());
+    }
+
+    #[test]
+    fn passwords_are_checked_apart_from_the_store() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(&dir.path().join("g.db")).unwrap();
+        s.add_user("team", Role::Team, "team password").unwrap();
+        let before = s.credentials("team").unwrap();
+        assert!(before.is_some());
+        assert_eq!(verify_password(before.clone(), "team password"), Some(Role::Team));
+        assert_eq!(verify_password(before.clone(), "wrong password"), None);
+        assert_eq!(s.credentials("nobody").unwrap(), None);
+        // The stand-in hash of unknown names opens nothing, not even with its own password.
+        assert_eq!(verify_password(None, "no user has this password"), None);
+        // A login checked against the old hash sees that it changed (the server refuses it).
+        s.set_password("team", "a new team password").unwrap();
+        assert_ne!(s.credentials("team").unwrap(), before);
     }
 
     #[test]
