@@ -21,6 +21,12 @@
 //! Every mode flies until the *person* is confirmed (or coverage, or the path budget): a
 //! confirmed false alarm is checked by the operator on its thumbnail and the search goes on, so
 //! false alerts cost the team's attention (counted) rather than ending the mission.
+//!
+//! What the study shows (200 scenarios per kind; figures in the issue notes): the potential
+//! field alone, with a clean sensor, flies about 27 % less than the lawnmower on smooth priors;
+//! with clutter, the paper's rule (re-sample everything at 5 % and above) spends about as much
+//! on re-samples and the transit to them as on the cell scans, and adaptive ends up longer than
+//! predefined. It also loses persons whose re-sample happens to miss them (a drop rejects).
 
 use crate::mission::{GeoDetection, Search, SearchConfig, StopReason};
 use crate::plan::Mode;
