@@ -268,9 +268,13 @@ impl Problem {
     }
 }
 
-/// The drift search's cost: the focus, weighted by the drift's prior when `.1` is set, and
-/// confined to the square `(centre, half side)` of `.2` when given.
-struct Global<'a>(&'a Problem, bool, Option<([f64; 2], f64)>);
+/// The drift search's cost: the focus, weighted by the drift's prior when `prior` is set, and
+/// confined to the square `(centre, half side)` of `basin` when given.
+struct Global<'a> {
+    pr: &'a Problem,
+    prior: bool,
+    basin: Option<([f64; 2], f64)>,
+}
 
 impl CostFunction for Global<'_> {
     type Param = Vec<f64>;
@@ -279,15 +283,15 @@ impl CostFunction for Global<'_> {
         if p[0].abs() > MAX_DRIFT_MPS || p[1].abs() > MAX_DRIFT_MPS {
             return Ok(f64::MAX);
         }
-        if let Some((c, r)) = self.2
+        if let Some((c, r)) = self.basin
             && ((p[0] - c[0]).abs() > r || (p[1] - c[1]).abs() > r)
         {
             return Ok(f64::MAX);
         }
-        let (sum, cnt) = self.0.accumulate(&self.0.global(p));
+        let (sum, cnt) = self.pr.accumulate(&self.pr.global(p));
         let s = DRIFT_PRIOR_MPS;
-        let prior = if self.1 { (-0.5 * (p[0] * p[0] + p[1] * p[1]) / (s * s)).exp() } else { 1.0 };
-        Ok(-self.0.focus(&sum, &cnt) * prior)
+        let prior = if self.prior { (-0.5 * (p[0] * p[0] + p[1] * p[1]) / (s * s)).exp() } else { 1.0 };
+        Ok(-self.pr.focus(&sum, &cnt) * prior)
     }
 }
 
@@ -377,7 +381,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
             let mut p = start.to_vec();
             (p[0], p[1]) =
                 (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
-            let c = Global(&coarse, true, None).cost(&p).map_err(|e| e.to_string())?;
+            let c = Global { pr: &coarse, prior: true, basin: None }.cost(&p).map_err(|e| e.to_string())?;
             evaluations += 1;
             grid.push((c, p));
         }
@@ -387,9 +391,9 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     for (_, p) in grid.iter().take(3) {
         // Within two grid steps of the grid point: its basin.
         let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
-        let (g, e) = minimise(Global(&pr, false, basin), p, steps, 100)?;
+        let (g, e) = minimise(Global { pr: &pr, prior: false, basin }, p, steps, 100)?;
         evaluations += e;
-        let c = Global(&pr, true, None).cost(&g).map_err(|e| e.to_string())?;
+        let c = Global { pr: &pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
         if best.as_ref().is_none_or(|b| c < b.0) {
             best = Some((c, g));
         }

@@ -576,7 +576,7 @@ async fn login(State(st): State<Arc<AppState>>, Json(l): Json<Login>) -> Respons
     let name = l.name.clone();
     let checked = tokio::task::spawn_blocking(move || -> Result<Option<(Role, String)>, crate::store::StoreError> {
         let user = st2.link.lock().expect("link").store.credentials(&name)?;
-        let Some(role) = crate::store::verify_password(user.clone(), &l.password) else { return Ok(None) };
+        let Some(role) = crate::store::verify_password(user.as_ref(), &l.password) else { return Ok(None) };
         let link = st2.link.lock().expect("link");
         // The user may have been removed, or the password changed, while it was checked.
         if link.store.credentials(&name)? != user {

@@ -287,11 +287,11 @@ pub struct Credentials {
 /// The role whose password `password` is (constant-time comparison inside argon2). An
 /// unknown user (`None`) is checked against a fixed hash: the answer takes as long as for a
 /// known one, so timing does not tell which names exist.
-pub fn verify_password(user: Option<Credentials>, password: &str) -> Option<Role> {
+pub fn verify_password(user: Option<&Credentials>, password: &str) -> Option<Role> {
     use argon2::PasswordVerifier;
     static NOBODY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
     let nobody = NOBODY.get_or_init(|| password_hash("no user has this password").expect("a long password"));
-    let (role, hash) = user.as_ref().map_or((None, nobody.as_str()), |c| (Some(c.role.as_str()), c.hash.as_str()));
+    let (role, hash) = user.map_or((None, nobody.as_str()), |c| (Some(c.role.as_str()), c.hash.as_str()));
     let parsed = argon2::PasswordHash::new(hash).ok()?;
     let ok = argon2::Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
     role.filter(|_| ok).and_then(Role::parse)
@@ -574,7 +574,7 @@ impl Store {
 
     /// The role of `name` if `password` is right (constant-time comparison inside argon2).
     pub fn check_password(&self, name: &str, password: &str) -> Result<Option<Role>, StoreError> {
-        Ok(verify_password(self.credentials(name)?, password))
+        Ok(verify_password(self.credentials(name)?.as_ref(), password))
     }
 
     /// What [`verify_password`] needs to check `name`'s password: a quick read, so that a
@@ -1256,8 +1256,8 @@ mod tests {
         s.add_user("team", Role::Team, "team password").unwrap();
         let before = s.credentials("team").unwrap();
         assert!(before.is_some());
-        assert_eq!(verify_password(before.clone(), "team password"), Some(Role::Team));
-        assert_eq!(verify_password(before.clone(), "wrong password"), None);
+        assert_eq!(verify_password(before.as_ref(), "team password"), Some(Role::Team));
+        assert_eq!(verify_password(before.as_ref(), "wrong password"), None);
         assert_eq!(s.credentials("nobody").unwrap(), None);
         // The stand-in hash of unknown names opens nothing, not even with its own password.
         assert_eq!(verify_password(None, "no user has this password"), None);
