@@ -47,17 +47,21 @@ fn main() {
     for i in 0..30 {
         win.push(frames[i].clone(), poses[i]);
     }
-    // The frames arrive owned (from the camera): copies made outside the timing.
-    let mut arriving: Vec<_> =
-        (0..31).map(|k| (frames[(30 + k) % frames.len()].clone(), poses[(30 + k) % frames.len()])).collect();
-    let mut gone = Vec::with_capacity(31);
-    let slide_ms = median_ms(
-        || {
-            let (f, p) = arriving.pop().expect("one per iteration");
-            gone.push(win.push(f, p));
-        },
-        31,
-    );
+    // The frames arrive owned, as from the camera: each is copied just before its slide (warm
+    // in the cache, as a frame fresh from preprocessing is), outside the timing.
+    let mut slides: Vec<f64> = (0..101)
+        .map(|k| {
+            let j = (30 + k) % frames.len();
+            let f = frames[j].clone();
+            let t = std::time::Instant::now();
+            let gone = win.push(f, poses[j]);
+            let ms = t.elapsed().as_secs_f64() * 1e3;
+            drop(gone);
+            ms
+        })
+        .collect();
+    slides.sort_by(f64::total_cmp);
+    let slide_ms = slides[slides.len() / 2];
     let render_ms = median_ms(|| drop(win.render(&view)), 15);
     println!(
         "  sliding window ({:.1} cm raster): slide (add newest + drop oldest) {slide_ms:.2} ms, view of it {render_ms:.2} ms",

@@ -58,15 +58,11 @@ impl<'a> FrameKernel<'a> {
         Some((self.c + qx * iz, self.c + qy * iz))
     }
 
-    /// The pixel box `(x0, y0, x1, y1)` the frame may see of the box `lo..hi`: `None` only
-    /// when all eight corners are in front of the camera and their image lies wholly outside
-    /// the frame; the whole frame when a corner is behind it.
-    pub(super) fn sees(&self, lo: [f32; 3], hi: [f32; 3]) -> Option<[f32; 4]> {
-        self.sees_within(lo, hi).map(|(b, _)| b)
-    }
-
-    /// As [`Self::sees`], and whether the box's whole image lies inside the frame (then
-    /// every finite point of it samples the frame, and the kernel need not test each).
+    /// The pixel box `(x0, y0, x1, y1)` the frame may see of the box `lo..hi`, and whether the
+    /// box's whole image lies inside the frame (then every finite point of it samples the
+    /// frame, and the kernel need not test each). `None` only when all eight corners are in
+    /// front of the camera and their image lies wholly outside the frame; the whole frame
+    /// when a corner is behind it.
     pub(super) fn sees_within(&self, lo: [f32; 3], hi: [f32; 3]) -> Option<([f32; 4], bool)> {
         let (mut x0, mut y0, mut x1, mut y1) = (f32::INFINITY, f32::INFINITY, f32::NEG_INFINITY, f32::NEG_INFINITY);
         // A flat box (a raster run: one y) has four distinct corners, not eight.
@@ -92,7 +88,7 @@ impl<'a> FrameKernel<'a> {
         Some(([x0.max(0.0), y0.max(0.0), x1.min(self.lim), y1.min(self.lim)], inside))
     }
 
-    /// Asks the CPU to bring the frame's pixels of `bbox` (from [`Self::sees`]) into the L1
+    /// Asks the CPU to bring the frame's pixels of `bbox` (from [`Self::sees_within`]) into the L1
     /// cache: the gathers then wait on L1, not on L2 or L3.
     pub(super) fn prefetch(&self, bbox: [f32; 4]) {
         #[cfg(target_arch = "x86_64")]
@@ -119,20 +115,35 @@ impl<'a> FrameKernel<'a> {
     /// are skipped.
     pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
         let len = xs.len().min(ys.len());
-        self.run::<false, false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, sign);
+        self.run::<false, false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs }, sum, cnt, sign);
     }
 
     /// As [`Self::sample`] for points that are all finite and whose image [`Self::sees_within`]
     /// found inside the frame: the per-point tests are left out.
     pub(super) fn sample_within(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32]) {
         let len = xs.len().min(ys.len());
-        self.run::<false, true>(simd(), Points { xs: &xs[..len], ys: &ys[..len], row: [0.0; 3], zs }, sum, cnt, 1);
+        self.run::<false, true>(simd(), Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs }, sum, cnt, 1);
     }
 
-    /// As [`Self::sample`] for a raster row `[x0, dx, y]`: point i at (`x0 + dx * i`, `y`,
-    /// `zs[i]`). The raster then stores heights only, and a frame streams fewer bytes.
-    pub(super) fn sample_row(&self, row: [f32; 3], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
-        self.run::<true, false>(simd(), Points { xs: zs, ys: zs, row, zs }, sum, cnt, sign);
+    /// As [`Self::sample`] for a block of a regular raster `[x0, dx, y0, dy]`, [`GRID`] nodes
+    /// wide, row-major: point i at (`x0 + dx * (i % GRID)`, `y0 + dy * (i / GRID)`, `zs[i]`).
+    /// The raster then stores heights only, and a frame streams fewer bytes. `within`: every
+    /// height is finite and [`Self::sees_within`] found the block inside the frame.
+    pub(super) fn sample_grid(
+        &self,
+        grid: [f32; 4],
+        zs: &[f32],
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+        within: bool,
+    ) {
+        let p = Points { xs: zs, ys: zs, grid, zs };
+        if within {
+            self.run::<true, true>(simd(), p, sum, cnt, sign);
+        } else {
+            self.run::<true, false>(simd(), p, sum, cnt, sign);
+        }
     }
 
     /// `level` must be one the CPU runs ([`simd`], or one of [`Simd::available`]).
@@ -148,31 +159,37 @@ impl<'a> FrameKernel<'a> {
         if !self.valid() {
             return;
         }
-        let Points { xs, ys, row, zs } = p;
+        let Points { xs, ys, grid, zs } = p;
         let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len()).min(cnt.len());
         #[cfg(not(target_arch = "x86_64"))]
         let done = 0;
         #[cfg(target_arch = "x86_64")]
         let done = {
-            let p = Points { xs: &xs[..len], ys: &ys[..len], row, zs: &zs[..len] };
+            let p = Points { xs: &xs[..len], ys: &ys[..len], grid, zs: &zs[..len] };
             let (sum, cnt) = (&mut sum[..len], &mut cnt[..len]);
             // SAFETY: the instructions each kernel needs are present (`level` comes from CPU
             // detection); the kernels read only inside the first `len` elements of each slice
             // and inside `data`.
             match level {
                 Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN>(p, sum, cnt, sign) },
-                Simd::Avx2 => unsafe { self.sample_avx2::<ROW>(p, sum, cnt, sign) },
+                Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN>(p, sum, cnt, sign) },
                 Simd::None => 0,
             }
         };
         let sf = sign as f32;
         for i in done..len {
-            let (x, y) = if ROW { (row[0] + row[1] * i as f32, row[2]) } else { (xs[i], ys[i]) };
+            let (x, y) = if ROW { grid_node(grid, i) } else { (xs[i], ys[i]) };
             if let Some(v) = self.project(x, y, zs[i]).and_then(|(x, y)| self.bilinear(x, y)) {
                 sum[i] += sf * v;
                 cnt[i] += sign;
             }
         }
+    }
+
+    /// [`Self::bilinear`], for tests elsewhere in the module.
+    #[cfg(test)]
+    pub(super) fn sample_at(&self, x: f32, y: f32) -> Option<f32> {
+        self.bilinear(x, y)
     }
 
     /// The bilinear sample at frame coordinates (x, y) when x0 + 1 and y0 + 1 are inside and
@@ -199,13 +216,19 @@ impl<'a> FrameKernel<'a> {
     /// index 0.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn sample_avx2<const ROW: bool>(&self, p: Points, sum: &mut [f32], cnt: &mut [i32], sign: i32) -> usize {
-        let Points { xs, ys, row, zs } = p;
+    unsafe fn sample_avx2<const ROW: bool, const WITHIN: bool>(
+        &self,
+        p: Points,
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+    ) -> usize {
+        let Points { xs, ys, grid, zs } = p;
         // SAFETY: see the function's doc.
         unsafe {
             use std::arch::x86_64::*;
             let len = zs.len() / 8 * 8;
-            let (rx0, rdx, ry) = (_mm256_set1_ps(row[0]), _mm256_set1_ps(row[1]), _mm256_set1_ps(row[2]));
+            let (gx0, gdx) = (_mm256_set1_ps(grid[0]), _mm256_set1_ps(grid[1]));
             let iota = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
             let r: [__m256; 9] = std::array::from_fn(|k| _mm256_set1_ps(self.r[k]));
             let (tx, ty, tz) = (_mm256_set1_ps(self.t[0]), _mm256_set1_ps(self.t[1]), _mm256_set1_ps(self.t[2]));
@@ -219,7 +242,9 @@ impl<'a> FrameKernel<'a> {
             let mut i = 0;
             while i < len {
                 let (px, py) = if ROW {
-                    (_mm256_fmadd_ps(_mm256_add_ps(_mm256_set1_ps(i as f32), iota), rdx, rx0), ry)
+                    // GRID is a multiple of 8: the lanes share a raster row.
+                    let col = _mm256_add_ps(_mm256_set1_ps((i % GRID) as f32), iota);
+                    (_mm256_fmadd_ps(col, gdx, gx0), _mm256_set1_ps(grid[2] + grid[3] * (i / GRID) as f32))
                 } else {
                     (_mm256_loadu_ps(xs.as_ptr().add(i)), _mm256_loadu_ps(ys.as_ptr().add(i)))
                 };
@@ -231,13 +256,17 @@ impl<'a> FrameKernel<'a> {
                 let x = _mm256_fmadd_ps(qx, iz, c);
                 let y = _mm256_fmadd_ps(qy, iz, c);
                 // Ordered comparisons: NaN points fail every one.
-                let ok = _mm256_and_ps(
-                    _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, near), _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero)),
+                let ok = if WITHIN {
+                    _mm256_castsi256_ps(_mm256_set1_epi32(-1))
+                } else {
                     _mm256_and_ps(
-                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(y, zero), _mm256_cmp_ps::<_CMP_LE_OQ>(x, lim)),
-                        _mm256_cmp_ps::<_CMP_LE_OQ>(y, lim),
-                    ),
-                );
+                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, near), _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero)),
+                        _mm256_and_ps(
+                            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(y, zero), _mm256_cmp_ps::<_CMP_LE_OQ>(x, lim)),
+                            _mm256_cmp_ps::<_CMP_LE_OQ>(y, lim),
+                        ),
+                    )
+                };
                 if _mm256_movemask_ps(ok) != 0 {
                     // Lanes that failed sample index 0, always inside the frame.
                     let x = _mm256_and_ps(x, ok);
@@ -301,12 +330,12 @@ impl FrameKernel<'_> {
         cnt: &mut [i32],
         sign: i32,
     ) -> usize {
-        let Points { xs, ys, row, zs } = p;
+        let Points { xs, ys, grid, zs } = p;
         // SAFETY: see the function's doc.
         unsafe {
             use std::arch::x86_64::*;
             let len = zs.len() / 16 * 16;
-            let (rx0, rdx, ry) = (_mm512_set1_ps(row[0]), _mm512_set1_ps(row[1]), _mm512_set1_ps(row[2]));
+            let (gx0, gdx) = (_mm512_set1_ps(grid[0]), _mm512_set1_ps(grid[1]));
             let iota =
                 _mm512_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
             let r: [__m512; 9] = std::array::from_fn(|k| _mm512_set1_ps(self.r[k]));
@@ -324,7 +353,9 @@ impl FrameKernel<'_> {
             let mut i = 0;
             while i < len {
                 let (px, py) = if ROW {
-                    (_mm512_fmadd_ps(_mm512_add_ps(_mm512_set1_ps(i as f32), iota), rdx, rx0), ry)
+                    // GRID is a multiple of 16: the lanes share a raster row.
+                    let col = _mm512_add_ps(_mm512_set1_ps((i % GRID) as f32), iota);
+                    (_mm512_fmadd_ps(col, gdx, gx0), _mm512_set1_ps(grid[2] + grid[3] * (i / GRID) as f32))
                 } else {
                     (_mm512_loadu_ps(xs.as_ptr().add(i)), _mm512_loadu_ps(ys.as_ptr().add(i)))
                 };
@@ -384,14 +415,25 @@ impl FrameKernel<'_> {
     }
 }
 
+/// Width of the raster blocks of [`FrameKernel::sample_grid`]: a multiple of every kernel's
+/// lane count, so that the lanes of one step share a raster row.
+pub(super) const GRID: usize = super::TILE;
+const _: () = assert!(GRID.is_multiple_of(16));
+
 /// The points of one kernel call: listed (`xs`, `ys`, `zs` of one length) or, for ROW calls, a
-/// raster row `[x0, dx, y]` with heights `zs`.
+/// raster block `[x0, dx, y0, dy]` [`GRID`] nodes wide with heights `zs`.
 #[derive(Clone, Copy)]
 struct Points<'a> {
     xs: &'a [f32],
     ys: &'a [f32],
-    row: [f32; 3],
+    grid: [f32; 4],
     zs: &'a [f32],
+}
+
+/// Position of node `i` of a raster block `[x0, dx, y0, dy]`.
+#[inline(always)]
+fn grid_node(grid: [f32; 4], i: usize) -> (f32, f32) {
+    (grid[0] + grid[1] * (i % GRID) as f32, grid[2] + grid[3] * (i / GRID) as f32)
 }
 
 /// The kernels, widest first.
@@ -482,7 +524,7 @@ mod tests {
         // Every kernel this CPU runs, not only the one `sample` picks.
         for level in Simd::available() {
             let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
-            let pts = Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs };
+            let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
             k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
             assert_eq!(c1, c2, "{level:?}");
             for i in 0..m {
@@ -512,7 +554,7 @@ mod tests {
         // A box reaching past the frame's edge is not.
         assert!(!k.sees_within([-30.0, -5.0, 0.0], [1.0, 1.0, 1.0]).expect("in view").1);
         for level in Simd::available() {
-            let pts = Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs };
+            let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
             let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
             let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
             k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
@@ -524,26 +566,48 @@ mod tests {
     }
 
     #[test]
-    fn a_raster_row_samples_as_its_listed_points() {
+    fn a_raster_block_samples_as_its_listed_points() {
         let n = 64u32;
         let frame = Frame { size: n, data: (0..n * n).map(|k| (k as f32 * 0.013).cos() * 5.0).collect() };
         let pin = Pinhole { size: n, f_factor: 1.0 };
         let pose = CameraPose::nadir(Vector3::new(0.0, 0.0, 20.0), 0.4, 0.0, 0.0);
         let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
-        let m = 203;
-        let (x0, dx, y) = (-15.0f32, 0.15f32, 2.5f32);
-        let xs: Vec<f32> = (0..m).map(|i| x0 + dx * i as f32).collect();
-        let ys = vec![y; m];
+        let m = GRID * 7;
+        let check = |grid: [f32; 4], zs: &[f32], within: bool, signs: &[i32]| {
+            let (xs, ys): (Vec<f32>, Vec<f32>) = (0..m).map(|i| grid_node(grid, i)).unzip();
+            for level in Simd::available() {
+                let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
+                let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
+                for &sign in signs {
+                    let listed = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs };
+                    k.run::<false, false>(level, listed, &mut s1, &mut c1, sign);
+                    let block = Points { xs: zs, ys: zs, grid, zs };
+                    if within {
+                        k.run::<true, true>(level, block, &mut s2, &mut c2, sign);
+                    } else {
+                        k.run::<true, false>(level, block, &mut s2, &mut c2, sign);
+                    }
+                }
+                assert_eq!(c1, c2, "{level:?}");
+                assert!(s1.iter().zip(&s2).all(|(a, b)| (a - b).abs() <= 1e-4 * a.abs().max(1.0)), "{level:?}");
+                if signs.len() == 1 {
+                    let seen = c1.iter().filter(|c| **c == 1).count();
+                    let all = zs.iter().filter(|z| z.is_finite()).count();
+                    assert!(if within { seen == all } else { seen > 20 && seen < m - 20 }, "{level:?} {seen}");
+                }
+            }
+        };
+        // Crossing the frame's edges, with NaN heights: every node tested.
         let zs: Vec<f32> = (0..m).map(|i| if i % 50 == 7 { f32::NAN } else { (i as f32 * 0.1).sin() }).collect();
-        for level in Simd::available() {
-            let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
-            let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
-            k.run::<false, false>(level, Points { xs: &xs, ys: &ys, row: [0.0; 3], zs: &zs }, &mut s1, &mut c1, 1);
-            k.run::<true, false>(level, Points { xs: &zs, ys: &zs, row: [x0, dx, y], zs: &zs }, &mut s2, &mut c2, 1);
-            let seen = c1.iter().filter(|c| **c == 1).count();
-            assert!(seen > 20 && seen < m - 20, "{level:?} {seen}: the row must cross the frame's edges");
-            assert_eq!(c1, c2, "{level:?}");
-            assert!(s1.iter().zip(&s2).all(|(a, b)| (a - b).abs() <= 1e-4 * a.abs().max(1.0)), "{level:?}");
-        }
+        check([-15.0, 0.9, 2.5, -0.7], &zs, false, &[1]);
+        // Wholly inside (as `sees_within` says): the tests left out give the same sums, and
+        // removing restores zero.
+        let zs: Vec<f32> = (0..m).map(|i| (i as f32 * 0.1).sin()).collect();
+        let (grid, e) = ([-3.0, 0.2, -1.0, 0.3], m / GRID - 1);
+        let (lo, hi) =
+            ([grid[0], grid[2], -1.0], [grid[0] + grid[1] * (GRID - 1) as f32, grid[2] + grid[3] * e as f32, 1.0]);
+        assert!(k.sees_within(lo, hi).expect("in view").1, "the block lies inside the frame");
+        check(grid, &zs, true, &[1]);
+        check(grid, &zs, true, &[1, -1]);
     }
 }

@@ -352,6 +352,12 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
 }
 
 /// Sums and counts on a raster over the focal surface.
+///
+/// Stored in [`TILE`] x [`TILE`] blocks (row-major inside a block, blocks row-major), as the
+/// virtual view is: a frame then passes over one block at a time with the block's heights,
+/// sums and counts in the L1 cache and its pixels of the block fetched ahead, and blocks it
+/// sees whole skip the per-node tests. Row by row the same work took twice as long per node,
+/// waiting on the frame's pixels.
 #[derive(Debug, Clone)]
 pub struct SurfaceAccumulator {
     x0: f64,
@@ -359,53 +365,66 @@ pub struct SurfaceAccumulator {
     res: f64,
     cols: usize,
     rows: usize,
-    /// Node heights (NaN where the surface has none); node (c, r) is at x0 + c res, y0 + r res.
+    /// Blocks per raster row of blocks.
+    bx: usize,
+    /// Node heights (NaN where the surface has none, and in the padding of edge blocks);
+    /// node (c, r) is at x0 + c res, y0 + r res.
     zs: Vec<f32>,
-    /// Per run of RUN nodes of a row (row-major), the box of its finite nodes: a frame skips
-    /// the runs it cannot see.
-    runs: Vec<([f32; 3], [f32; 3])>,
+    /// Per block, the box of its finite nodes (`lo > hi` when it has none).
+    boxes: Vec<([f32; 3], [f32; 3])>,
+    /// Per block, whether every one of its nodes has a height.
+    finite: Vec<bool>,
     sum: Vec<f32>,
     count: Vec<i32>,
 }
-
-/// Nodes per run of a raster row (about 4 m at the ground sampling distance of 35 m flights).
-const RUN: usize = 64;
 
 impl SurfaceAccumulator {
     /// A raster with spacing `res` over `[x0, x1] x [y0, y1]`; row 0 at y0.
     pub fn new(surface: &FocalSurface, bounds: (f64, f64, f64, f64), res: f64) -> SurfaceAccumulator {
         let cols = ((bounds.2 - bounds.0) / res).ceil() as usize + 1;
         let rows = ((bounds.3 - bounds.1) / res).ceil() as usize + 1;
-        let mut zs = vec![f32::NAN; cols * rows];
-        zs.par_chunks_mut(cols).enumerate().for_each(|(r, row)| {
-            for (c, z) in row.iter_mut().enumerate() {
-                if let Some(h) = surface.height(bounds.0 + c as f64 * res, bounds.1 + r as f64 * res) {
-                    *z = h as f32;
+        let (bx, by) = (cols.div_ceil(TILE), rows.div_ceil(TILE));
+        let mut zs = vec![f32::NAN; bx * by * TILE_PX];
+        let mut boxes = vec![([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]); bx * by];
+        let mut finite = vec![false; bx * by];
+        zs.par_chunks_mut(TILE_PX).zip(boxes.par_iter_mut().zip(finite.par_iter_mut())).enumerate().for_each(
+            |(b, (zs, (bbox, full)))| {
+                let (c0, r0) = ((b % bx) * TILE, (b / bx) * TILE);
+                let node = |k: usize| (c0 + k % TILE, r0 + k / TILE);
+                for (k, z) in zs.iter_mut().enumerate() {
+                    let (c, r) = node(k);
+                    if c < cols && r < rows {
+                        let h = surface.height(bounds.0 + c as f64 * res, bounds.1 + r as f64 * res);
+                        *z = h.map_or(f32::NAN, |h| h as f32);
+                    }
                 }
-            }
-        });
-        let per_row = cols.div_ceil(RUN);
-        let runs = (0..rows * per_row)
-            .into_par_iter()
-            .map(|k| {
-                let (r, c0) = (k / per_row, (k % per_row) * RUN);
-                let y = (bounds.1 + r as f64 * res) as f32;
-                bounding_box(
-                    (c0..(c0 + RUN).min(cols)).map(|c| [(bounds.0 + c as f64 * res) as f32, y, zs[r * cols + c]]),
-                )
-            })
-            .collect();
+                *bbox = bounding_box(zs.iter().enumerate().map(|(k, z)| {
+                    let (c, r) = node(k);
+                    [(bounds.0 + c as f64 * res) as f32, (bounds.1 + r as f64 * res) as f32, *z]
+                }));
+                *full = zs.iter().all(|z| z.is_finite());
+            },
+        );
+        let len = zs.len();
         SurfaceAccumulator {
             x0: bounds.0,
             y0: bounds.1,
             res,
             cols,
             rows,
+            bx,
             zs,
-            runs,
-            sum: vec![0.0; cols * rows],
-            count: vec![0; cols * rows],
+            boxes,
+            finite,
+            sum: vec![0.0; len],
+            count: vec![0; len],
         }
+    }
+
+    /// Where node (c, r) is stored.
+    #[inline]
+    fn index(&self, c: usize, r: usize) -> usize {
+        ((r / TILE) * self.bx + c / TILE) * TILE_PX + (r % TILE) * TILE + c % TILE
     }
 
     /// Raster rows and columns a frame can see (its footprint on the surface's height range).
@@ -431,29 +450,40 @@ impl SurfaceAccumulator {
         if !k.valid() {
             return;
         }
-        let cols = self.cols;
-        let per_row = cols.div_ceil(RUN);
-        let rows = r0 * cols..(r1 + 1) * cols;
-        let (x0, y0, res) = (self.x0, self.y0, self.res);
-        (self.zs[rows.clone()].par_chunks(cols))
-            .zip(self.sum[rows.clone()].par_chunks_mut(cols).zip(self.count[rows].par_chunks_mut(cols)))
-            .zip(self.runs[r0 * per_row..(r1 + 1) * per_row].par_chunks(per_row))
+        let (bx, res) = (self.bx, self.res);
+        let (x0, y0) = (self.x0, self.y0);
+        let (cols, band) = (c0 / TILE..=c1 / TILE, bx * TILE_PX);
+        let bands = r0 / TILE * band..(r1 / TILE + 1) * band;
+        let (zs, boxes, finite) = (&self.zs, &self.boxes, &self.finite);
+        (self.sum[bands.clone()].par_chunks_mut(band))
+            .zip(self.count[bands].par_chunks_mut(band))
             .enumerate()
-            .for_each(|(r, ((z, (sum, count)), runs))| {
-                let y = (y0 + (r0 + r) as f64 * res) as f32;
-                let seen = |q: usize| {
-                    let (lo, hi) = runs[q];
-                    lo[0] <= hi[0] && k.sees(lo, hi).is_some()
-                };
-                // What a frame sees of a row is one stretch (its footprint is convex at each
-                // height), so only the runs at the two ends are tested: the kernel checks each
-                // node anyway, and a gap inside the stretch costs time, not correctness.
-                let Some(first) = (c0 / RUN..=c1 / RUN).find(|q| seen(*q)) else { return };
-                let last = (first..=c1 / RUN).rev().find(|q| seen(*q)).unwrap_or(first);
-                let span = (first * RUN).max(c0)..((last + 1) * RUN).min(c1 + 1);
-                let x = (x0 + span.start as f64 * res) as f32;
-                let (sum, count) = (&mut sum[span.clone()], &mut count[span.clone()]);
-                k.sample_row([x, res as f32, y], &z[span], sum, count, sign);
+            .for_each(|(j, (sum, count))| {
+                let by = r0 / TILE + j;
+                let seen = cols.clone().filter_map(|bc| {
+                    let (lo, hi) = boxes[by * bx + bc];
+                    (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|s| (bc, s))).flatten()
+                });
+                // The next block's pixels are fetched while this one is sampled.
+                let mut seen = seen.peekable();
+                if let Some((_, (b, _))) = seen.peek() {
+                    k.prefetch(*b);
+                }
+                while let Some((bc, (_, inside))) = seen.next() {
+                    if let Some((_, (b, _))) = seen.peek() {
+                        k.prefetch(*b);
+                    }
+                    let b = by * bx + bc;
+                    let grid = [
+                        (x0 + (bc * TILE) as f64 * res) as f32,
+                        res as f32,
+                        (y0 + (by * TILE) as f64 * res) as f32,
+                        res as f32,
+                    ];
+                    let span = bc * TILE_PX..(bc + 1) * TILE_PX;
+                    let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
+                    k.sample_grid(grid, z, &mut sum[span.clone()], &mut count[span], sign, inside && finite[b]);
+                }
             });
     }
 
@@ -476,7 +506,7 @@ impl SurfaceAccumulator {
                 for (dc, dr, w) in
                     [(0, 0, (1.0 - fx) * (1.0 - fy)), (1, 0, fx * (1.0 - fy)), (0, 1, (1.0 - fx) * fy), (1, 1, fx * fy)]
                 {
-                    let i = (r + dr) * self.cols + c + dc;
+                    let i = self.index(c + dc, r + dr);
                     if self.count[i] > 0 {
                         acc += w * self.sum[i] / self.count[i] as f32;
                         wsum += w;
@@ -626,6 +656,52 @@ mod tests {
         let slid = win.render(&view);
         let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
         assert!(r > 0.97, "sliding window vs direct: {r}");
+    }
+
+    #[test]
+    fn raster_nodes_hold_exactly_the_frames_samples() {
+        // Fractal terrain with a no-data patch; a raster whose sides are not whole blocks.
+        let mut dem = Dem::fractal(30.0, 0.5, 2.0, 20.0, 3).unwrap();
+        for r in 20..24 {
+            for c in 30..37 {
+                dem.heights[r * dem.cols + c] = f32::NAN;
+            }
+        }
+        let surface = FocalSurface::Dem(Arc::new(dem));
+        let pin = Pinhole { size: 96, f_factor: 1.0 };
+        let mut acc = SurfaceAccumulator::new(&surface, (-12.0, -11.0, 13.3, 12.1), 0.13);
+        assert!(!acc.cols.is_multiple_of(TILE) && !acc.rows.is_multiple_of(TILE));
+        let frame =
+            |k: usize| Frame { size: 96, data: (0..96 * 96).map(|i| ((i * (k + 3)) as f32 * 0.01).sin()).collect() };
+        let poses: Vec<CameraPose> = (0..3)
+            .map(|k| CameraPose::nadir(Vector3::new(-3.0 + 3.0 * k as f64, 1.0, 22.0), 0.3 * k as f64, 0.02, -0.01))
+            .collect();
+        let frames: Vec<Frame> = (0..3).map(frame).collect();
+        let z_range = (-2.5, 2.5);
+        for (f, p) in frames.iter().zip(&poses) {
+            acc.apply(f, p, &pin, z_range, 1);
+        }
+        acc.apply(&frames[0], &poses[0], &pin, z_range, -1);
+        // The scalar projection and sample of every node, frames 1 and 2.
+        let kernels: Vec<FrameKernel> =
+            frames.iter().zip(&poses).map(|(f, p)| FrameKernel::new(&Projector::new(p, &pin), f)).collect();
+        let (mut seen, mut partly) = (0, 0);
+        for r in 0..acc.rows {
+            for c in 0..acc.cols {
+                let i = acc.index(c, r);
+                let (x, y, z) = ((acc.x0 + c as f64 * acc.res) as f32, (acc.y0 + r as f64 * acc.res) as f32, acc.zs[i]);
+                let samples: Vec<f32> = kernels[1..]
+                    .iter()
+                    .filter_map(|k| k.project(x, y, z).and_then(|(u, v)| k.sample_at(u, v)))
+                    .collect();
+                assert_eq!(acc.count[i], samples.len() as i32, "node ({c}, {r})");
+                let want: f32 = samples.iter().sum();
+                assert!((acc.sum[i] - want).abs() < 1e-4, "node ({c}, {r}): {} vs {want}", acc.sum[i]);
+                seen += usize::from(samples.len() == 2);
+                partly += usize::from(samples.len() == 1);
+            }
+        }
+        assert!(seen > 10_000 && partly > 1_000, "{seen} nodes in both frames, {partly} in one");
     }
 
     #[test]
