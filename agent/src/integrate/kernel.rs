@@ -88,61 +88,55 @@ impl<'a> FrameKernel<'a> {
         Some(([x0.max(0.0), y0.max(0.0), x1.min(self.lim), y1.min(self.lim)], inside))
     }
 
-    /// Asks the CPU to bring the frame's pixels of `bbox` (from [`Self::sees_within`]) into the L1
-    /// cache: the gathers then wait on L1, not on L2 or L3.
-    pub(super) fn prefetch(&self, bbox: [f32; 4]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-            let (x0, x1) = (bbox[0] as usize, (bbox[2] as usize + 1).min(self.n - 1));
-            let (y0, y1) = (bbox[1] as usize, (bbox[3] as usize + 1).min(self.n - 1));
-            for y in y0..=y1 {
-                let row = &self.data[y * self.n..y * self.n + x1 + 1];
-                // One touch per 64-byte line (16 floats), and the row's last.
-                for x in (x0..=x1).step_by(16).chain(std::iter::once(x1)) {
-                    // SAFETY: a prefetch does not fault and reads nothing into the program; the
-                    // pointer is inside `row`.
-                    unsafe { _mm_prefetch::<_MM_HINT_T0>(row.as_ptr().add(x).cast()) };
-                }
-            }
+    /// The lines of the frame's pixels in `bbox` (from [`Self::sees_within`]), to be brought
+    /// into the L1 cache a few at a time while another frame is sampled: the gathers then
+    /// wait on L1, not on L2 or L3. Issued in one burst, the hundred or so prefetches of a
+    /// tile filled the line-fill buffers and stalled the core for a tenth of its time.
+    pub(super) fn ahead(&self, bbox: [f32; 4]) -> Ahead<'a> {
+        let (x0, x1) = (bbox[0] as usize, (bbox[2] as usize + 1).min(self.n - 1));
+        let (y0, y1) = (bbox[1] as usize, (bbox[3] as usize + 1).min(self.n - 1));
+        Ahead { data: self.data, n: self.n, x0, x1, x: x0, y: y0, y1 }
+    }
+
+    /// Adds this frame's samples at the points `(xs[i], ys[i], zs[i])` into `sum[i]` and
+    /// `cnt[i]`, prefetching `ahead` as it goes. NaN points and non-finite samples are
+    /// skipped. `within`: the points are all finite and [`Self::sees_within`] found their box
+    /// inside the frame, so the per-point tests are left out.
+    pub(super) fn sample(
+        &self,
+        (xs, ys, zs): (&[f32], &[f32], &[f32]),
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        within: bool,
+        ahead: &mut Ahead,
+    ) {
+        let len = xs.len().min(ys.len());
+        let p = Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs };
+        if within {
+            self.run::<false, true>(simd(), p, sum, cnt, 1, ahead);
+        } else {
+            self.run::<false, false>(simd(), p, sum, cnt, 1, ahead);
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        let _ = bbox;
     }
 
-    /// Adds (`sign` 1) or removes (`sign` -1) this frame's samples at the points
-    /// `(xs[i], ys[i], zs[i])` into `sum[i]` and `cnt[i]`. NaN points and non-finite samples
-    /// are skipped.
-    pub(super) fn sample(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32], sign: i32) {
-        let len = xs.len().min(ys.len());
-        self.run::<false, false>(simd(), Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs }, sum, cnt, sign);
-    }
-
-    /// As [`Self::sample`] for points that are all finite and whose image [`Self::sees_within`]
-    /// found inside the frame: the per-point tests are left out.
-    pub(super) fn sample_within(&self, xs: &[f32], ys: &[f32], zs: &[f32], sum: &mut [f32], cnt: &mut [i32]) {
-        let len = xs.len().min(ys.len());
-        self.run::<false, true>(simd(), Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs }, sum, cnt, 1);
-    }
-
-    /// As [`Self::sample`] for a block of a regular raster `[x0, dx, y0, dy]`, [`GRID`] nodes
+    /// As [`Self::sample`], adding (`sign` 1) or removing (`sign` -1), for a block of a regular raster `[x0, dx, y0, dy]`, [`GRID`] nodes
     /// wide, row-major: point i at (`x0 + dx * (i % GRID)`, `y0 + dy * (i / GRID)`, `zs[i]`).
     /// The raster then stores heights only, and a frame streams fewer bytes. `within`: every
     /// height is finite and [`Self::sees_within`] found the block inside the frame.
     pub(super) fn sample_grid(
         &self,
-        grid: [f32; 4],
-        zs: &[f32],
+        (grid, zs): ([f32; 4], &[f32]),
         sum: &mut [f32],
         cnt: &mut [i32],
         sign: i32,
         within: bool,
+        ahead: &mut Ahead,
     ) {
         let p = Points { xs: zs, ys: zs, grid, zs };
         if within {
-            self.run::<true, true>(simd(), p, sum, cnt, sign);
+            self.run::<true, true>(simd(), p, sum, cnt, sign, ahead);
         } else {
-            self.run::<true, false>(simd(), p, sum, cnt, sign);
+            self.run::<true, false>(simd(), p, sum, cnt, sign, ahead);
         }
     }
 
@@ -155,6 +149,7 @@ impl<'a> FrameKernel<'a> {
         sum: &mut [f32],
         cnt: &mut [i32],
         sign: i32,
+        ahead: &mut Ahead,
     ) {
         if !self.valid() {
             return;
@@ -171,8 +166,8 @@ impl<'a> FrameKernel<'a> {
             // detection); the kernels read only inside the first `len` elements of each slice
             // and inside `data`.
             match level {
-                Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN>(p, sum, cnt, sign) },
-                Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN>(p, sum, cnt, sign) },
+                Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN>(p, sum, cnt, sign, ahead) },
+                Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN>(p, sum, cnt, sign, ahead) },
                 Simd::None => 0,
             }
         };
@@ -222,6 +217,7 @@ impl<'a> FrameKernel<'a> {
         sum: &mut [f32],
         cnt: &mut [i32],
         sign: i32,
+        ahead: &mut Ahead,
     ) -> usize {
         let Points { xs, ys, grid, zs } = p;
         // SAFETY: see the function's doc.
@@ -241,6 +237,7 @@ impl<'a> FrameKernel<'a> {
             let below = base.add(self.n);
             let mut i = 0;
             while i < len {
+                let _ = ahead.step();
                 let (px, py) = if ROW {
                     // GRID is a multiple of 8: the lanes share a raster row.
                     let col = _mm256_add_ps(_mm256_set1_ps((i % GRID) as f32), iota);
@@ -329,6 +326,7 @@ impl FrameKernel<'_> {
         sum: &mut [f32],
         cnt: &mut [i32],
         sign: i32,
+        ahead: &mut Ahead,
     ) -> usize {
         let Points { xs, ys, grid, zs } = p;
         // SAFETY: see the function's doc.
@@ -352,6 +350,7 @@ impl FrameKernel<'_> {
             let bot = self.data.as_ptr().add(self.n) as *const f64;
             let mut i = 0;
             while i < len {
+                let _ = (ahead.step(), ahead.step());
                 let (px, py) = if ROW {
                     // GRID is a multiple of 16: the lanes share a raster row.
                     let col = _mm512_add_ps(_mm512_set1_ps((i % GRID) as f32), iota);
@@ -412,6 +411,54 @@ impl FrameKernel<'_> {
             }
             len
         }
+    }
+}
+
+/// What is left to prefetch of a box of frame pixels ([`FrameKernel::ahead`]), row by row,
+/// one 64-byte line (16 pixels) per [`Ahead::step`].
+pub(super) struct Ahead<'a> {
+    data: &'a [f32],
+    n: usize,
+    x0: usize,
+    x1: usize,
+    x: usize,
+    y: usize,
+    y1: usize,
+}
+
+impl Ahead<'_> {
+    /// Nothing to prefetch.
+    pub(super) fn none() -> Ahead<'static> {
+        Ahead { data: &[], n: 0, x0: 0, x1: 0, x: 0, y: 1, y1: 0 }
+    }
+
+    /// Prefetches the next line, if any; returns the pixel offset asked for.
+    #[inline(always)]
+    pub(super) fn step(&mut self) -> Option<usize> {
+        if self.y > self.y1 {
+            return None;
+        }
+        let at = self.y * self.n + self.x;
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            // SAFETY: a prefetch does not fault and reads nothing into the program; the
+            // offset is inside `data` (x and y are at most n - 1), and wrapping_add makes no
+            // claim about it.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(self.data.as_ptr().wrapping_add(at).cast()) };
+        }
+        // Every 16th pixel of the row, and its last.
+        if self.x == self.x1 {
+            (self.x, self.y) = (self.x0, self.y + 1);
+        } else {
+            self.x = (self.x + 16).min(self.x1);
+        }
+        Some(at)
+    }
+
+    /// Prefetches every line left.
+    pub(super) fn rest(&mut self) {
+        while self.step().is_some() {}
     }
 }
 
@@ -525,15 +572,39 @@ mod tests {
         for level in Simd::available() {
             let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
             let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
             assert_eq!(c1, c2, "{level:?}");
             for i in 0..m {
                 assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{level:?} {i}: {} vs {}", s1[i], s2[i]);
             }
             // Removing restores the start.
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, -1);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, -1, &mut Ahead::none());
             assert!(c1.iter().all(|c| *c == 2), "{level:?}");
             assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3), "{level:?}");
+        }
+    }
+
+    #[test]
+    fn the_lines_asked_for_cover_the_box_and_stay_in_the_frame() {
+        let n = 100u32;
+        let frame = Frame { size: n, data: vec![0.0; (n * n) as usize] };
+        let pose = CameraPose::nadir(Vector3::new(0.0, 0.0, 20.0), 0.0, 0.0, 0.0);
+        let k = FrameKernel::new(&Projector::new(&pose, &Pinhole { size: n, f_factor: 1.0 }), &frame);
+        for bbox in [[3.2, 7.9, 61.5, 20.1], [0.0, 0.0, 98.999, 98.999], [50.0, 50.0, 50.5, 50.5]] {
+            let mut ahead = k.ahead(bbox);
+            let asked: Vec<usize> = std::iter::from_fn(|| ahead.step()).collect();
+            assert!(ahead.step().is_none(), "done stays done");
+            // Every pixel a bilinear sample of the box reads, within a 64-byte line asked for.
+            for y in bbox[1] as usize..=(bbox[3] as usize + 1).min(99) {
+                for x in bbox[0] as usize..=(bbox[2] as usize + 1).min(99) {
+                    let p = y * 100 + x;
+                    assert!(asked.iter().any(|a| *a <= p && p < a + 16), "{bbox:?}: pixel ({x}, {y})");
+                }
+            }
+            assert!(asked.iter().all(|a| *a < 100 * 100), "{bbox:?}");
+            let rows = (bbox[3] as usize + 1).min(99) - bbox[1] as usize + 1;
+            let per_row = ((bbox[2] as usize + 1).min(99) - bbox[0] as usize) / 16 + 2;
+            assert!(asked.len() <= rows * per_row, "{bbox:?}: {} asks", asked.len());
         }
     }
 
@@ -557,8 +628,8 @@ mod tests {
             let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
             let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
             let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1);
-            k.run::<false, true>(level, pts, &mut s2, &mut c2, 1);
+            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
+            k.run::<false, true>(level, pts, &mut s2, &mut c2, 1, &mut Ahead::none());
             assert!(c1.iter().all(|c| *c == 1), "{level:?}: every point is seen");
             assert_eq!(c1, c2, "{level:?}");
             assert_eq!(s1, s2, "{level:?}");
@@ -580,12 +651,12 @@ mod tests {
                 let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
                 for &sign in signs {
                     let listed = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs };
-                    k.run::<false, false>(level, listed, &mut s1, &mut c1, sign);
+                    k.run::<false, false>(level, listed, &mut s1, &mut c1, sign, &mut Ahead::none());
                     let block = Points { xs: zs, ys: zs, grid, zs };
                     if within {
-                        k.run::<true, true>(level, block, &mut s2, &mut c2, sign);
+                        k.run::<true, true>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
                     } else {
-                        k.run::<true, false>(level, block, &mut s2, &mut c2, sign);
+                        k.run::<true, false>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
                     }
                 }
                 assert_eq!(c1, c2, "{level:?}");

@@ -20,7 +20,7 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 mod kernel;
-use kernel::FrameKernel;
+use kernel::{Ahead, FrameKernel};
 
 /// The surface the integral is focused on.
 #[derive(Debug, Clone)]
@@ -322,28 +322,23 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
             let mut seen = kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|b| (k, b)));
             let mut next = seen.next();
             if let Some((k, (b, _))) = next {
-                k.prefetch(b);
+                k.ahead(b).rest();
             }
             let finite = view.finite[t];
             while let Some((k, (_, within))) = next {
                 next = seen.next();
-                if let Some((k1, (b1, _))) = next {
-                    k1.prefetch(b1);
-                }
-                if within && finite {
-                    k.sample_within(xs, ys, zs, &mut sum, &mut cnt);
-                } else {
-                    k.sample(xs, ys, zs, &mut sum, &mut cnt, 1);
-                }
+                let mut ahead = next.map_or(Ahead::none(), |(k1, (b1, _))| k1.ahead(b1));
+                k.sample((xs, ys, zs), &mut sum, &mut cnt, within && finite, &mut ahead);
+                ahead.rest();
             }
             let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
             for r in 0..vals.len() / n {
                 let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
+                // Branch-free, so that the compiler vectorises it (the values start NaN, the
+                // counts 0).
                 for ((v, c), (s, k)) in out.zip(sum[r * TILE..].iter().zip(&cnt[r * TILE..])) {
-                    if *k > 0 {
-                        *v = s / *k as f32;
-                        *c = (*k).min(i32::from(u16::MAX)) as u16;
-                    }
+                    *v = if *k > 0 { s / *k as f32 } else { f32::NAN };
+                    *c = (*k).clamp(0, i32::from(u16::MAX)) as u16;
                 }
             }
         }
@@ -467,12 +462,10 @@ impl SurfaceAccumulator {
                 // The next block's pixels are fetched while this one is sampled.
                 let mut seen = seen.peekable();
                 if let Some((_, (b, _))) = seen.peek() {
-                    k.prefetch(*b);
+                    k.ahead(*b).rest();
                 }
                 while let Some((bc, (_, inside))) = seen.next() {
-                    if let Some((_, (b, _))) = seen.peek() {
-                        k.prefetch(*b);
-                    }
+                    let mut ahead = seen.peek().map_or(Ahead::none(), |(_, (b, _))| k.ahead(*b));
                     let b = by * bx + bc;
                     let grid = [
                         (x0 + (bc * TILE) as f64 * res) as f32,
@@ -482,7 +475,15 @@ impl SurfaceAccumulator {
                     ];
                     let span = bc * TILE_PX..(bc + 1) * TILE_PX;
                     let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
-                    k.sample_grid(grid, z, &mut sum[span.clone()], &mut count[span], sign, inside && finite[b]);
+                    k.sample_grid(
+                        (grid, z),
+                        &mut sum[span.clone()],
+                        &mut count[span],
+                        sign,
+                        inside && finite[b],
+                        &mut ahead,
+                    );
+                    ahead.rest();
                 }
             });
     }
