@@ -8,7 +8,7 @@
 mod common;
 use common::median_ms;
 
-use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate};
+use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate, integrate_into};
 use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
 use agent::sim::render::render;
@@ -37,6 +37,15 @@ fn main() {
     println!(
         "  full integral: {:.2} ms  (virtual view over the DEM {view_ms:.2} ms + 30 frames {accum_ms:.2} ms)",
         view_ms + accum_ms
+    );
+    // As the onboard pipeline runs it: the view re-aimed and the integral written in the
+    // memory of the previous ones (allocating 4.5 MB afresh costs page faults, not work).
+    let (mut reused, mut out) = (view.clone(), integrate(&view, &pairs, &pin));
+    let rebuild_ms = median_ms(|| reused.rebuild(vpose, pin, &surface), 15);
+    let into_ms = median_ms(|| integrate_into(&reused, &pairs, &pin, &mut out), 15);
+    println!(
+        "  full integral, memory reused: {:.2} ms  (view re-aimed {rebuild_ms:.2} ms + 30 frames {into_ms:.2} ms)",
+        rebuild_ms + into_ms
     );
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");

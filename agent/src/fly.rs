@@ -250,6 +250,8 @@ pub fn run(
     let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None };
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
+    // One view, re-aimed for every window: no allocation per integral.
+    let mut view: Option<VirtualView> = None;
     loop {
         let Some((here, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
         if ap.state().battery_pct.is_some_and(|b| b <= setup.battery_reserve_pct) {
@@ -322,9 +324,15 @@ pub fn run(
         let mut integral = None;
         if frames.len() >= setup.min_frames {
             let vpose = frames[(frames.len() - 1) / 2].1;
-            let view = VirtualView::new(vpose, pin, &setup.surface);
+            let view = match &mut view {
+                Some(v) => {
+                    v.rebuild(vpose, pin, &setup.surface);
+                    v
+                }
+                None => view.insert(VirtualView::new(vpose, pin, &setup.surface)),
+            };
             let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().map(|(f, p)| (f, p)).collect();
-            let img = integrate(&view, &pairs, &pin);
+            let img = integrate(view, &pairs, &pin);
             window.valid_fraction = img.valid_fraction();
             let dets = crate::detect::supported(
                 detector.detect(&img.normalised(), img.size, search.cfg.weak)?,

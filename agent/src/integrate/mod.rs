@@ -109,6 +109,16 @@ pub struct VirtualView {
 
 impl VirtualView {
     pub fn new(pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> VirtualView {
+        let mut view =
+            VirtualView { pose, pin, x: vec![], y: vec![], z: vec![], boxes: vec![], finite: vec![], tiles: 0 };
+        view.rebuild(pose, pin, surface);
+        view
+    }
+
+    /// Re-aims the view in place, in the memory it already has: a new virtual camera per
+    /// frame costs no allocation (and no page faults: in a fresh 3 MB they took a third of
+    /// the build).
+    pub fn rebuild(&mut self, pose: CameraPose, pin: Pinhole, surface: &FocalSurface) {
         let n = pin.size as usize;
         let tiles = n.div_ceil(TILE);
         let c = pose.position();
@@ -151,11 +161,14 @@ impl VirtualView {
         }
         let exact32 = |i: usize, j: usize| exact(i as f64 + 0.5, j as f64 + 0.5).map(|p| p.cast::<f32>());
         let len = tiles * tiles * TILE_PX;
-        // Zeroed (calloc: no pass over the memory here); every point is written below, the
-        // padding of edge tiles with NaN.
-        let (mut x, mut y, mut z) = (vec![0f32; len], vec![0f32; len], vec![0f32; len]);
-        let mut boxes = vec![([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]); tiles * tiles];
-        let mut finite = vec![false; tiles * tiles];
+        // Every point, box and flag is written below (the padding of edge tiles with NaN).
+        let (x, y, z) = (&mut self.x, &mut self.y, &mut self.z);
+        for v in [&mut *x, &mut *y, &mut *z] {
+            v.resize(len, f32::NAN);
+        }
+        let (boxes, finite) = (&mut self.boxes, &mut self.finite);
+        boxes.resize(tiles * tiles, ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]));
+        finite.resize(tiles * tiles, false);
         x.par_chunks_mut(TILE_PX)
             .zip(y.par_chunks_mut(TILE_PX))
             .zip(z.par_chunks_mut(TILE_PX))
@@ -226,7 +239,7 @@ impl VirtualView {
                 *bx = tile_box([xs, ys, zs]);
                 *full = [&*xs, &*ys, &*zs].iter().all(|v| v.iter().all(|p| p.is_finite()));
             });
-        VirtualView { pose, pin, x, y, z, boxes, finite, tiles }
+        (self.pose, self.pin, self.tiles) = (pose, pin, tiles);
     }
 
     /// The focal-surface point under pixel (col, row); NaN where there is none.
@@ -300,11 +313,22 @@ impl Integral {
 
 /// The authors' direct method: integrate `frames` through the virtual view, a tile at a time.
 pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole) -> Integral {
+    let mut out = Integral { size: view.pin.size, values: vec![], count: vec![] };
+    integrate_into(view, frames, pin, &mut out);
+    out
+}
+
+/// [`integrate`] into the memory of an earlier integral: no allocation once the size is set.
+pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole, dst: &mut Integral) {
     let n = view.pin.size as usize;
     let kernels: Vec<FrameKernel> =
         frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect();
-    let mut values = vec![f32::NAN; n * n];
-    let mut count = vec![0u16; n * n];
+    dst.size = view.pin.size;
+    let (values, count) = (&mut dst.values, &mut dst.count);
+    values.clear();
+    values.resize(n * n, f32::NAN);
+    count.clear();
+    count.resize(n * n, 0);
     let band = n * TILE;
     values.par_chunks_mut(band).zip(count.par_chunks_mut(band)).enumerate().for_each(|(tj, (vals, cnts))| {
         let (mut sum, mut cnt) = ([0f32; TILE_PX], [0i32; TILE_PX]);
@@ -343,7 +367,6 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
             }
         }
     });
-    Integral { size: view.pin.size, values, count }
 }
 
 /// Sums and counts on a raster over the focal surface.
@@ -657,6 +680,31 @@ mod tests {
         let slid = win.render(&view);
         let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
         assert!(r > 0.97, "sliding window vs direct: {r}");
+    }
+
+    #[test]
+    fn a_view_reaimed_in_place_is_the_view_built_afresh() {
+        let dem = Dem::fractal(40.0, 0.5, 3.0, 25.0, 6).unwrap();
+        let surface = FocalSurface::Dem(Arc::new(dem));
+        let pin = Pinhole { size: 70, f_factor: 1.0 };
+        let (a, b) = (
+            CameraPose::nadir(Vector3::new(0.5, 0.0, 20.0), 0.1, 0.0, 0.0),
+            CameraPose::nadir(Vector3::new(-3.0, 2.0, 22.0), 1.1, 0.05, -0.03),
+        );
+        let mut view = VirtualView::new(a, Pinhole { size: 100, f_factor: 1.2 }, &surface);
+        view.rebuild(b, pin, &surface);
+        let fresh = VirtualView::new(b, pin, &surface);
+        let same = |p: Vector3<f32>, q: Vector3<f32>| p == q || (p.x.is_nan() && q.x.is_nan());
+        assert!(view.points().zip(fresh.points()).all(|(p, q)| same(p, q)));
+        assert_eq!((view.boxes.len(), view.finite.clone()), (fresh.boxes.len(), fresh.finite.clone()));
+        // And an integral written over an earlier one of another size is the one made afresh.
+        let frames = [Frame { size: 70, data: (0..70 * 70).map(|i| (i as f32 * 0.01).sin()).collect() }];
+        let pairs = [(&frames[0], &b)];
+        let mut out = integrate(&VirtualView::new(a, Pinhole { size: 100, f_factor: 1.2 }, &surface), &pairs, &pin);
+        integrate_into(&view, &pairs, &pin, &mut out);
+        let want = integrate(&fresh, &pairs, &pin);
+        assert_eq!((out.size, &out.count), (want.size, &want.count));
+        assert!(out.values.iter().zip(&want.values).all(|(p, q)| p == q || (p.is_nan() && q.is_nan())));
     }
 
     #[test]
