@@ -30,6 +30,7 @@ use argmin::core::{CostFunction, Executor};
 use argmin::solver::neldermead::NelderMead;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use proto::wire::EvidenceBundle;
+use rayon::prelude::*;
 
 /// Largest correction searched: per-frame shift (m) and drift (m/s; 0.3 m/s is also a 17°
 /// compass error at 1 m/s). Beyond these a "sharper" image is more likely noise aligned than a
@@ -170,9 +171,16 @@ impl Problem {
         let crop = &self.crops[i];
         let pose = self.pose(i, c);
         let inv = pose.0.inverse();
+        // The output pixels' ground points lie on a grid, so their camera coordinates are
+        // affine in (x, y): two additions per pixel instead of a quaternion rotation (the
+        // search evaluates this some 100 million times per finding).
+        let r = inv.rotation.to_rotation_matrix().into_inner();
+        let origin = inv.transform_point(&self.ground(0, 0)).coords;
+        let (step_x, step_y) = (r * Vector3::new(self.gsd, 0.0, 0.0), r * Vector3::new(0.0, -self.gsd, 0.0));
         for y in 0..self.size {
+            let row = origin + step_y * y as f64;
             for x in 0..self.size {
-                let pc = inv.transform_point(&self.ground(x, y));
+                let pc = Point3::from(row + step_x * x as f64);
                 let Some((u, v)) = self.pin.project(&pc) else { continue };
                 // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
                 let (fx, fy) = (u - crop.x0 - 0.5, v - crop.y0 - 0.5);
@@ -373,27 +381,35 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     // A fine grid over the drift first, at half resolution (the focus has narrow maxima
     // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
     let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
-    let mut grid: Vec<(f64, Vec<f64>)> = Vec::new();
-    let mut evaluations = 0;
     const GRID: i32 = 15;
-    for i in -GRID..=GRID {
-        for j in -GRID..=GRID {
+    // The grid points and the basins are independent: evaluated in parallel, collected in
+    // order (the result is the sequential one).
+    let mut grid = (-GRID..=GRID)
+        .flat_map(|i| (-GRID..=GRID).map(move |j| (i, j)))
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|(i, j)| {
             let mut p = start.to_vec();
             (p[0], p[1]) =
                 (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
             let c = Global { pr: &coarse, prior: true, basin: None }.cost(&p).map_err(|e| e.to_string())?;
-            evaluations += 1;
-            grid.push((c, p));
-        }
-    }
+            Ok((c, p))
+        })
+        .collect::<Result<Vec<(f64, Vec<f64>)>, String>>()?;
+    let mut evaluations = grid.len();
     grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let basins = (grid.iter().take(3).collect::<Vec<_>>().into_par_iter())
+        .map(|(_, p)| {
+            // Within two grid steps of the grid point: its basin.
+            let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
+            let (g, e) = minimise(Global { pr: &pr, prior: false, basin }, p, steps, 100)?;
+            let c = Global { pr: &pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
+            Ok((c, g, e))
+        })
+        .collect::<Result<Vec<(f64, Vec<f64>, usize)>, String>>()?;
     let mut best: Option<(f64, Vec<f64>)> = None;
-    for (_, p) in grid.iter().take(3) {
-        // Within two grid steps of the grid point: its basin.
-        let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
-        let (g, e) = minimise(Global { pr: &pr, prior: false, basin }, p, steps, 100)?;
+    for (c, g, e) in basins {
         evaluations += e;
-        let c = Global { pr: &pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
         if best.as_ref().is_none_or(|b| c < b.0) {
             best = Some((c, g));
         }
