@@ -463,50 +463,67 @@ impl SurfaceAccumulator {
 
     /// Adds (`sign` = 1) or removes (`sign` = -1) a frame: one frame's work, no allocation.
     pub fn apply(&mut self, frame: &Frame, pose: &CameraPose, pin: &Pinhole, z_range: (f64, f64), sign: i32) {
-        let Some((c0, r0, c1, r1)) = self.footprint(pose, pin, z_range) else { return };
-        let k = FrameKernel::new(&Projector::new(pose, pin), frame);
-        if !k.valid() {
+        self.apply_all(&[(frame, pose, sign)], pin, z_range);
+    }
+
+    /// [`Self::apply`] for several frames in one pass over the rows of blocks (a slide adds
+    /// the newest and removes the oldest): one parallel sweep instead of one per frame, each
+    /// row of blocks owned by one thread while every frame passes over it.
+    pub fn apply_all(&mut self, changes: &[(&Frame, &CameraPose, i32)], pin: &Pinhole, z_range: (f64, f64)) {
+        // Per frame: its kernel, sign, and the blocks its footprint covers.
+        let work: Vec<_> = changes
+            .iter()
+            .filter_map(|(frame, pose, sign)| {
+                let (c0, r0, c1, r1) = self.footprint(pose, pin, z_range)?;
+                let k = FrameKernel::new(&Projector::new(pose, pin), frame);
+                k.valid().then_some((k, *sign, c0 / TILE..=c1 / TILE, r0 / TILE..=r1 / TILE))
+            })
+            .collect();
+        let (Some(first), Some(last)) =
+            (work.iter().map(|w| *w.3.start()).min(), work.iter().map(|w| *w.3.end()).max())
+        else {
             return;
-        }
-        let (bx, res) = (self.bx, self.res);
+        };
+        let (bx, res, band) = (self.bx, self.res, self.bx * TILE_PX);
         let (x0, y0) = (self.x0, self.y0);
-        let (cols, band) = (c0 / TILE..=c1 / TILE, bx * TILE_PX);
-        let bands = r0 / TILE * band..(r1 / TILE + 1) * band;
+        let bands = first * band..(last + 1) * band;
         let (zs, boxes, finite) = (&self.zs, &self.boxes, &self.finite);
         (self.sum[bands.clone()].par_chunks_mut(band))
             .zip(self.count[bands].par_chunks_mut(band))
             .enumerate()
             .for_each(|(j, (sum, count))| {
-                let by = r0 / TILE + j;
-                let seen = cols.clone().filter_map(|bc| {
-                    let (lo, hi) = boxes[by * bx + bc];
-                    (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|s| (bc, s))).flatten()
-                });
-                // The next block's pixels are fetched while this one is sampled.
-                let mut seen = seen.peekable();
-                if let Some((_, (b, _))) = seen.peek() {
-                    k.ahead(*b).rest();
-                }
-                while let Some((bc, (_, inside))) = seen.next() {
-                    let mut ahead = seen.peek().map_or(Ahead::none(), |(_, (b, _))| k.ahead(*b));
-                    let b = by * bx + bc;
-                    let grid = [
-                        (x0 + (bc * TILE) as f64 * res) as f32,
-                        res as f32,
-                        (y0 + (by * TILE) as f64 * res) as f32,
-                        res as f32,
-                    ];
-                    let span = bc * TILE_PX..(bc + 1) * TILE_PX;
-                    let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
-                    k.sample_grid(
-                        (grid, z),
-                        &mut sum[span.clone()],
-                        &mut count[span],
-                        sign,
-                        inside && finite[b],
-                        &mut ahead,
-                    );
-                    ahead.rest();
+                let by = first + j;
+                for (k, sign, cols, _) in work.iter().filter(|w| w.3.contains(&by)) {
+                    let seen = cols.clone().filter_map(|bc| {
+                        let (lo, hi) = boxes[by * bx + bc];
+                        (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|s| (bc, s))).flatten()
+                    });
+                    // The next block's pixels are fetched while this one is sampled.
+                    let mut seen = seen.peekable();
+                    if let Some((_, (b, _))) = seen.peek() {
+                        k.ahead(*b).rest();
+                    }
+                    while let Some((bc, (_, inside))) = seen.next() {
+                        let mut ahead = seen.peek().map_or(Ahead::none(), |(_, (b, _))| k.ahead(*b));
+                        let b = by * bx + bc;
+                        let grid = [
+                            (x0 + (bc * TILE) as f64 * res) as f32,
+                            res as f32,
+                            (y0 + (by * TILE) as f64 * res) as f32,
+                            res as f32,
+                        ];
+                        let span = bc * TILE_PX..(bc + 1) * TILE_PX;
+                        let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
+                        k.sample_grid(
+                            (grid, z),
+                            &mut sum[span.clone()],
+                            &mut count[span],
+                            *sign,
+                            inside && finite[b],
+                            &mut ahead,
+                        );
+                        ahead.rest();
+                    }
                 }
             });
     }
@@ -574,14 +591,13 @@ impl SlidingWindow {
 
     /// Adds a frame; drops (and returns) the oldest when the window is full.
     pub fn push(&mut self, frame: Frame, pose: CameraPose) -> Option<(Frame, CameraPose)> {
-        self.acc.apply(&frame, &pose, &self.pin, self.z_range, 1);
-        self.frames.push_back((frame, pose));
-        if self.frames.len() > self.capacity {
-            let (f, p) = self.frames.pop_front().expect("non-empty");
-            self.acc.apply(&f, &p, &self.pin, self.z_range, -1);
-            return Some((f, p));
+        let gone = (self.frames.len() >= self.capacity).then(|| self.frames.pop_front()).flatten();
+        match &gone {
+            Some((f, p)) => self.acc.apply_all(&[(&frame, &pose, 1), (f, p, -1)], &self.pin, self.z_range),
+            None => self.acc.apply(&frame, &pose, &self.pin, self.z_range, 1),
         }
-        None
+        self.frames.push_back((frame, pose));
+        gone
     }
 
     pub fn len(&self) -> usize {
@@ -727,10 +743,11 @@ mod tests {
             .collect();
         let frames: Vec<Frame> = (0..3).map(frame).collect();
         let z_range = (-2.5, 2.5);
-        for (f, p) in frames.iter().zip(&poses) {
+        for (f, p) in frames.iter().zip(&poses).take(2) {
             acc.apply(f, p, &pin, z_range, 1);
         }
-        acc.apply(&frames[0], &poses[0], &pin, z_range, -1);
+        // A slide in one pass: the newest in, the oldest out.
+        acc.apply_all(&[(&frames[2], &poses[2], 1), (&frames[0], &poses[0], -1)], &pin, z_range);
         // The scalar projection and sample of every node, frames 1 and 2.
         let kernels: Vec<FrameKernel> =
             frames.iter().zip(&poses).map(|(f, p)| FrameKernel::new(&Projector::new(p, &pin), f)).collect();
