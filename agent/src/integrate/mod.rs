@@ -9,6 +9,9 @@
 //!   dropping the oldest costs one frame's work each; the view through any virtual camera is a
 //!   resampling of the surface (the paper's "continuous integral updating" future work).
 //!
+//! A pipeline that integrates window after window re-aims one view ([`VirtualView::rebuild`])
+//! and writes over its last integral ([`integrate_into`]): no allocation per window.
+//!
 //! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them.
 
 use crate::dem::Dem;
