@@ -374,7 +374,7 @@ pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin:
 
 /// Sums and counts on a raster over the focal surface.
 ///
-/// Stored in [`TILE`] x [`TILE`] blocks (row-major inside a block, blocks row-major), as the
+/// Stored in 32 x 32 blocks (row-major inside a block, blocks row-major), as the
 /// virtual view is: a frame then passes over one block at a time with the block's heights,
 /// sums and counts in the L1 cache and its pixels of the block fetched ahead, and blocks it
 /// sees whole skip the per-node tests. Row by row the same work took twice as long per node,
