@@ -13,13 +13,19 @@
 //! 2. per frame (2 parameters each, Nelder-Mead, one sweep): a residual ground shift, which
 //!    takes up GPS random walk and roll/pitch noise (a small tilt moves the ground point).
 //!
-//! Measured (residual registration error after / before; seeds 11-12 in
-//! `ground/tests/enhance.rs`, 13-18 by hand): on open ground it falls on 7 of 8 seeds and is
-//! at least halved on 6 (0.07-0.38x; on one seed that starts at 0.29 m it rises to 0.44 m);
-//! under 300 trees/ha it falls on 6 of 7 and is halved on 3; under 600 trees/ha (50-90 %
-//! single-frame occlusion) it falls on 2 of 7 and rises 1.3-2.7x on the others: the focus
-//! is higher with the frames' visible fragments of the person stacked onto each other than
-//! at the true poses. The drift prior ([`DRIFT_PRIOR_MPS`]) cut that damage from 1.6-7.2x.
+//! 3. a check: the drift is searched again on each half of the frames; where a half's lies
+//!    more than [`MAX_HALVES_GAP_MPS`] from the whole's, the focus maximum is not one
+//!    registration but fragments of a person stacked onto each other, and the drone's poses are
+//!    kept.
+//!
+//! Measured (residual registration error after / before; 30 frames of 64 x 64, seeds 11-26,
+//! the cases of `ground/tests/enhance.rs`): on open ground it falls on 14 of 16 seeds and is
+//! at least halved on 12 (one seed rises from 0.29 to 0.44 m; one is kept by the check).
+//! Under 600 trees/ha (50-90 % single-frame occlusion) the correction alone raised it 1.3-2.7x
+//! on 9 of 16 seeds, the focus being higher with the frames' visible fragments of the person
+//! stacked than at the true poses; with the check 2 of 16 rise by 1.3x and 2 by at most 5 %,
+//! 3 fall to 0.15-0.57x, and 9 keep the drone's poses. The drift prior (`DRIFT_PRIOR_MPS`) had already cut the
+//! damage from 1.6-7.2x.
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
 //! A shift common to all frames does not change focus and is not recoverable from the images;
@@ -44,6 +50,16 @@ const MAX_DRIFT_MPS: f64 = 0.3;
 /// basins (the grid and the choice among the refined three), while the refinement inside a
 /// basin maximises the focus alone, so the prior does not pull the answer towards zero.
 const DRIFT_PRIOR_MPS: f64 = 0.15;
+
+/// The most the drift found from either half of the frames may differ from the whole's before
+/// the corrections are refused and the drone's poses kept, m/s. Set on seeds 11-18 and checked
+/// on held-out seeds 19-26 (30 frames of 64 x 64, the cases of `ground/tests/enhance.rs`). On
+/// open ground the gap was 0.005-0.054 on 15 of 16 seeds (0.092 on one, whose good correction
+/// is now refused). Under 600 trees/ha, of the 9 seeds whose error the correction raised
+/// 1.3-2.7x, 7 had gaps of 0.068-0.121 (refused now; the other two, 0.026 and 0.046, still
+/// rise 1.3x); of the 4 it cut to 0.15-0.57x, 3 had 0.024-0.041 (accepted) and one 0.142. On
+/// the held-out seeds alone the check refused exactly the 4 that got worse by more than 5 %.
+pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
 
 /// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
 /// the vertical through it (rad).
@@ -93,6 +109,11 @@ pub struct Enhanced {
     /// Per frame, relative to their mean.
     pub corrections: Vec<Correction>,
     pub evaluations: usize,
+    /// How far the drift found from either half of the frames lies from the whole's, m/s.
+    pub halves_gap_mps: f64,
+    /// Whether the drone's own poses were kept: the halves disagreed (more than
+    /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
+    pub kept_drone_poses: bool,
     pub seconds: f64,
 }
 
@@ -377,50 +398,35 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     let focus_before = pr.focus(&sum0, &cnt0);
     let before = pr.image(&sum0, &cnt0);
 
-    let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[0.03, 0.03]);
-    // A fine grid over the drift first, at half resolution (the focus has narrow maxima
-    // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
-    let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
-    const GRID: i32 = 15;
-    // The grid points and the basins are independent: evaluated in parallel, collected in
-    // order (the result is the sequential one).
-    let mut grid = (-GRID..=GRID)
-        .flat_map(|i| (-GRID..=GRID).map(move |j| (i, j)))
-        .collect::<Vec<_>>()
-        .into_par_iter()
-        .map(|(i, j)| {
-            let mut p = start.to_vec();
-            (p[0], p[1]) =
-                (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
-            let c = Global { pr: &coarse, prior: true, basin: None }.cost(&p).map_err(|e| e.to_string())?;
-            Ok((c, p))
-        })
-        .collect::<Result<Vec<(f64, Vec<f64>)>, String>>()?;
-    let mut evaluations = grid.len();
-    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let basins = (grid.iter().take(3).collect::<Vec<_>>().into_par_iter())
-        .map(|(_, p)| {
-            // Within two grid steps of the grid point: its basin.
-            let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
-            let (g, e) = minimise(Global { pr: &pr, prior: false, basin }, p, steps, 100)?;
-            let c = Global { pr: &pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
-            Ok((c, g, e))
-        })
-        .collect::<Result<Vec<(f64, Vec<f64>, usize)>, String>>()?;
-    let mut best: Option<(f64, Vec<f64>)> = None;
-    for (c, g, e) in basins {
-        evaluations += e;
-        if best.as_ref().is_none_or(|b| c < b.0) {
-            best = Some((c, g));
-        }
+    let (g, mut evaluations) = drift(&pr)?;
+    // The drift from each half of the aperture, with the same time origin: a registration
+    // signal is found by both halves; stacked fragments of a person under canopy are not.
+    let h = n / 2;
+    let (a, ea) = drift(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() })?;
+    let (b, eb) = drift(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() })?;
+    evaluations += ea + eb;
+    let halves_gap_mps = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
+    if halves_gap_mps > MAX_HALVES_GAP_MPS {
+        return Ok(Enhanced {
+            size: pr.size,
+            after: before.clone(),
+            before,
+            focus_before,
+            focus_after: focus_before,
+            corrections: zero,
+            evaluations,
+            halves_gap_mps,
+            kept_drone_poses: true,
+            seconds: t0.elapsed().as_secs_f64(),
+        });
     }
-    let g = best.map(|b| b.1).unwrap_or_else(|| start.to_vec());
     let (mut cs, e) = refine(&pr, pr.global(&g), 1)?;
     evaluations += e;
     let (sum, cnt) = pr.accumulate(&cs);
     let mut focus_after = pr.focus(&sum, &cnt);
     let mut after = pr.image(&sum, &cnt);
-    if focus_after < focus_before {
+    let kept_drone_poses = focus_after < focus_before;
+    if kept_drone_poses {
         // Never worse than what the drone sent.
         (cs, focus_after, after) = (zero, focus_before, before.clone());
     }
@@ -434,6 +440,8 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         focus_after,
         corrections,
         evaluations,
+        halves_gap_mps,
+        kept_drone_poses,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
@@ -482,4 +490,46 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
             (Vec::new(), Vec::new(), serde_json::json!({ "error": e }))
         }
     }
+}
+
+/// The drift search: a grid at half resolution, then Nelder-Mead in the three best basins.
+fn drift(pr: &Problem) -> Result<(Vec<f64>, usize), String> {
+    let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[0.03, 0.03]);
+    // A fine grid over the drift first, at half resolution (the focus has narrow maxima
+    // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
+    let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
+    const GRID: i32 = 15;
+    // The grid points and the basins are independent: evaluated in parallel, collected in
+    // order (the result is the sequential one).
+    let mut grid = (-GRID..=GRID)
+        .flat_map(|i| (-GRID..=GRID).map(move |j| (i, j)))
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .map(|(i, j)| {
+            let mut p = start.to_vec();
+            (p[0], p[1]) =
+                (MAX_DRIFT_MPS * f64::from(i) / f64::from(GRID), MAX_DRIFT_MPS * f64::from(j) / f64::from(GRID));
+            let c = Global { pr: &coarse, prior: true, basin: None }.cost(&p).map_err(|e| e.to_string())?;
+            Ok((c, p))
+        })
+        .collect::<Result<Vec<(f64, Vec<f64>)>, String>>()?;
+    let mut evaluations = grid.len();
+    grid.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let basins = (grid.iter().take(3).collect::<Vec<_>>().into_par_iter())
+        .map(|(_, p)| {
+            // Within two grid steps of the grid point: its basin.
+            let basin = Some(([p[0], p[1]], 2.0 * MAX_DRIFT_MPS / f64::from(GRID)));
+            let (g, e) = minimise(Global { pr, prior: false, basin }, p, steps, 100)?;
+            let c = Global { pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
+            Ok((c, g, e))
+        })
+        .collect::<Result<Vec<(f64, Vec<f64>, usize)>, String>>()?;
+    let mut best: Option<(f64, Vec<f64>)> = None;
+    for (c, g, e) in basins {
+        evaluations += e;
+        if best.as_ref().is_none_or(|b| c < b.0) {
+            best = Some((c, g));
+        }
+    }
+    Ok((best.map(|b| b.1).unwrap_or_else(|| start.to_vec()), evaluations))
 }
