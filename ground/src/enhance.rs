@@ -402,8 +402,11 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     // The drift from each half of the aperture, with the same time origin: a registration
     // signal is found by both halves; stacked fragments of a person under canopy are not.
     let h = n / 2;
-    let (a, ea) = drift(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() })?;
-    let (b, eb) = drift(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() })?;
+    let (first, second) = rayon::join(
+        || drift(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() }),
+        || drift(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() }),
+    );
+    let ((a, ea), (b, eb)) = (first?, second?);
     evaluations += ea + eb;
     let halves_gap_mps = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
     if halves_gap_mps > MAX_HALVES_GAP_MPS {
