@@ -409,30 +409,17 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     let ((a, ea), (b, eb)) = (first?, second?);
     evaluations += ea + eb;
     let halves_gap_mps = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
-    if halves_gap_mps > MAX_HALVES_GAP_MPS {
-        return Ok(Enhanced {
-            size: pr.size,
-            after: before.clone(),
-            before,
-            focus_before,
-            focus_after: focus_before,
-            corrections: zero,
-            evaluations,
-            halves_gap_mps,
-            kept_drone_poses: true,
-            seconds: t0.elapsed().as_secs_f64(),
-        });
+    // Refused (the halves disagree), or no better than what the drone sent: its poses.
+    let mut corrected = None;
+    if halves_gap_mps <= MAX_HALVES_GAP_MPS {
+        let (cs, e) = refine(&pr, pr.global(&g), 1)?;
+        evaluations += e;
+        let (sum, cnt) = pr.accumulate(&cs);
+        let focus = pr.focus(&sum, &cnt);
+        corrected = (focus >= focus_before).then(|| (cs, focus, pr.image(&sum, &cnt)));
     }
-    let (mut cs, e) = refine(&pr, pr.global(&g), 1)?;
-    evaluations += e;
-    let (sum, cnt) = pr.accumulate(&cs);
-    let mut focus_after = pr.focus(&sum, &cnt);
-    let mut after = pr.image(&sum, &cnt);
-    let kept_drone_poses = focus_after < focus_before;
-    if kept_drone_poses {
-        // Never worse than what the drone sent.
-        (cs, focus_after, after) = (zero, focus_before, before.clone());
-    }
+    let kept_drone_poses = corrected.is_none();
+    let (cs, focus_after, after) = corrected.unwrap_or_else(|| (zero, focus_before, before.clone()));
     let (me, mn) = (cs.iter().map(|c| c.de).sum::<f64>() / n as f64, cs.iter().map(|c| c.dn).sum::<f64>() / n as f64);
     let corrections = cs.iter().map(|c| Correction { de: c.de - me, dn: c.dn - mn, dyaw: c.dyaw }).collect();
     Ok(Enhanced {

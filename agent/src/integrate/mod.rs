@@ -345,19 +345,12 @@ pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin:
             let (xs, ys, zs) = (&view.x[span.clone()], &view.y[span.clone()], &view.z[span]);
             sum.fill(0.0);
             cnt.fill(0);
-            // The next frame's pixels are fetched while this one is sampled.
-            let mut seen = kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|b| (k, b)));
-            let mut next = seen.next();
-            if let Some((k, (b, _))) = next {
-                k.ahead(b).rest();
-            }
             let finite = view.finite[t];
-            while let Some((k, (_, within))) = next {
-                next = seen.next();
-                let mut ahead = next.map_or(Ahead::none(), |(k1, (b1, _))| k1.ahead(b1));
-                k.sample((xs, ys, zs), &mut sum, &mut cnt, within && finite, &mut ahead);
-                ahead.rest();
-            }
+            let seen =
+                kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|(b, within)| ((k, within), k.ahead(b))));
+            with_lookahead(seen, |(k, within), ahead| {
+                k.sample((xs, ys, zs), &mut sum, &mut cnt, within && finite, ahead);
+            });
             let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
             for r in 0..vals.len() / n {
                 let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
@@ -370,6 +363,25 @@ pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin:
             }
         }
     });
+}
+
+/// Runs `f` on each item while the pixels of the next one are fetched (its [`Ahead`], a few
+/// lines per step of the kernel); the first item's are fetched at once.
+fn with_lookahead<'a, T>(mut items: impl Iterator<Item = (T, Ahead<'a>)>, mut f: impl FnMut(T, &mut Ahead<'a>)) {
+    let Some((mut item, mut first)) = items.next() else { return };
+    first.rest();
+    loop {
+        let (next, mut ahead) = match items.next() {
+            Some((t, a)) => (Some(t), a),
+            None => (None, Ahead::none()),
+        };
+        f(item, &mut ahead);
+        ahead.rest();
+        match next {
+            Some(t) => item = t,
+            None => return,
+        }
+    }
 }
 
 /// Sums and counts on a raster over the focal surface.
@@ -499,15 +511,11 @@ impl SurfaceAccumulator {
                 for (k, sign, cols, _) in work.iter().filter(|w| w.3.contains(&by)) {
                     let seen = cols.clone().filter_map(|bc| {
                         let (lo, hi) = boxes[by * bx + bc];
-                        (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|s| (bc, s))).flatten()
+                        (lo[0] <= hi[0])
+                            .then(|| k.sees_within(lo, hi).map(|(b, inside)| ((bc, inside), k.ahead(b))))
+                            .flatten()
                     });
-                    // The next block's pixels are fetched while this one is sampled.
-                    let mut seen = seen.peekable();
-                    if let Some((_, (b, _))) = seen.peek() {
-                        k.ahead(*b).rest();
-                    }
-                    while let Some((bc, (_, inside))) = seen.next() {
-                        let mut ahead = seen.peek().map_or(Ahead::none(), |(_, (b, _))| k.ahead(*b));
+                    with_lookahead(seen, |(bc, inside), ahead| {
                         let b = by * bx + bc;
                         let grid = [
                             (x0 + (bc * TILE) as f64 * res) as f32,
@@ -523,10 +531,9 @@ impl SurfaceAccumulator {
                             &mut count[span],
                             *sign,
                             inside && finite[b],
-                            &mut ahead,
+                            ahead,
                         );
-                        ahead.rest();
-                    }
+                    });
                 }
             });
     }
