@@ -23,10 +23,12 @@ rows = 3
 cols = 3
 # priors = [1, 1, 1, 1, 5, 1, 1, 1, 1]  # one weight per cell, row by row from the south-west
 
-[search]                             # the planner (defaults: the paper)
+[search]                             # the planner (defaults: the paper, but for `resampling`)
 mode = "adaptive"                    # predefined | adaptive | bayesian
 weak = 0.05
 confirm = 0.10
+resampling = "valued"                # immediate (the paper: right after the scan) | valued
+value_ref = 0.15                     # valued: the confidence at which a candidate is worth its cell
 stop_after_confirmed = 1             # 0 = search on until covered or out of path
 budget_m = 5000.0
 scan_speed_mps = 1.0
@@ -210,6 +212,9 @@ impl MissionFile {
         if !(0.0..=1.0).contains(&s.weak) || !(0.0..=1.0).contains(&s.confirm) || s.weak > s.confirm {
             bail!("[search] weak {} and confirm {} must be within 0..1 with weak <= confirm", s.weak, s.confirm);
         }
+        if !(s.value_ref > 0.0 && s.value_ref < 1.0) {
+            bail!("[search] value_ref {} must be within 0..1 (exclusive)", s.value_ref);
+        }
         if s.scan_speed_mps <= 0.0 || s.transit_speed_mps <= 0.0 || s.budget_m <= 0.0 {
             bail!("[search] speeds and budget_m must be > 0");
         }
@@ -244,6 +249,9 @@ mod tests {
         assert!(matches!(m.camera, CameraSection::Folder { model: CameraModel::FlirVuePro, .. }));
         let typo = EXAMPLE.replace("cell_size", "cellsize");
         assert!(toml::from_str::<MissionFile>(&typo).is_err());
+        let bad_ref = EXAMPLE.replace("value_ref = 0.15", "value_ref = 1.0");
+        let m: MissionFile = toml::from_str(&bad_ref).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("value_ref"));
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));

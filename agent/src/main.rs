@@ -361,6 +361,13 @@ enum Command {
         /// confirm (0 = the paper: any drop rejects).
         #[arg(long, default_value_t = agent::mission::SearchConfig::default().drop_tolerance)]
         drop_tolerance: f32,
+        /// When candidates are re-sampled: right after their scan (the paper), or when their
+        /// value in the potential field beats every cell's.
+        #[arg(long, value_enum, default_value_t = agent::mission::SearchConfig::default().resampling)]
+        resampling: agent::mission::Resampling,
+        /// Valued re-sampling: the confidence at which a candidate is worth its cell's prior.
+        #[arg(long, default_value_t = agent::mission::SearchConfig::default().value_ref)]
+        value_ref: f32,
         /// Write the rows as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
@@ -772,6 +779,8 @@ fn run(cli: Cli) -> Result<()> {
             distractors,
             clutter,
             drop_tolerance,
+            resampling,
+            value_ref,
             out,
         } => {
             let grid = proto::grid::GridSpec::new(0.0, 0.0, cell_size, rows, cols)
@@ -786,7 +795,14 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             anyhow::ensure!((0.0..=1.0).contains(&drop_tolerance), "--drop-tolerance must be within 0..1");
-            let cfg = agent::mission::SearchConfig { budget_m: budget, drop_tolerance, ..Default::default() };
+            anyhow::ensure!(value_ref > 0.0 && value_ref < 1.0, "--value-ref must be within 0..1 (exclusive)");
+            let cfg = agent::mission::SearchConfig {
+                budget_m: budget,
+                drop_tolerance,
+                resampling,
+                value_ref,
+                ..Default::default()
+            };
             let bar = indicatif::ProgressBar::new((scenarios * priors.len()) as u64).with_style(
                 indicatif::ProgressStyle::with_template(
                     "{msg} [{bar:40}] {pos}/{len} scenarios ({per_sec}, eta {eta})",

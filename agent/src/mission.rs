@@ -38,6 +38,28 @@ pub struct SearchConfig {
     pub pod: f64,
     pub scan_speed_mps: f64,
     pub transit_speed_mps: f64,
+    /// When candidates are re-sampled.
+    pub resampling: Resampling,
+    /// [`Resampling::Valued`]: the confidence at which a candidate is worth as much as its cell
+    /// was before the scan.
+    pub value_ref: f32,
+}
+
+/// When a candidate (a detection of at least `weak`) gets its re-sample.
+///
+/// Why `Valued` is the default: in `aos-agent study` (1,000 scenarios per kind, default sensor
+/// model with clutter and warm distractors) the paper's immediate re-samples of every weak
+/// detection cost more path than the potential field saves, so adaptive search flew 15-24 %
+/// further than the lawnmower and found fewer persons; valued re-sampling flew 5-12 % less and
+/// found more (figures in the issue note).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Resampling {
+    /// The paper: right after the scan that saw it, nearest first.
+    Immediate,
+    /// Beyond the paper: a candidate is a point of probability in the potential field, and is
+    /// re-sampled when its potential beats every cell's (see [`Search::next_task`]).
+    Valued,
 }
 
 impl Default for SearchConfig {
@@ -55,6 +77,8 @@ impl Default for SearchConfig {
             pod: 0.7,
             scan_speed_mps: 1.0,
             transit_speed_mps: 3.0,
+            resampling: Resampling::Valued,
+            value_ref: 0.15,
         }
     }
 }
@@ -161,6 +185,10 @@ pub struct Search {
     pub thresholds: Thresholds,
     pub candidates: Vec<Candidate>,
     queue: VecDeque<Task>,
+    /// [`Resampling::Valued`]: candidates waiting for their re-sample, with their value.
+    pending: Vec<(usize, f64)>,
+    /// Each candidate's value (valued re-sampling).
+    values: Vec<f64>,
     pub stop: Option<StopReason>,
     /// Path flown so far, metres (the driver adds to it).
     pub distance_m: f64,
@@ -175,6 +203,8 @@ impl Search {
             cfg,
             candidates: Vec::new(),
             queue: VecDeque::new(),
+            pending: Vec::new(),
+            values: Vec::new(),
             stop: None,
             distance_m: 0.0,
             apertures: 0,
@@ -223,6 +253,12 @@ impl Search {
     }
 
     /// The next aperture from `at` (mission east, north), or `None` with [`Search::stop`] set.
+    ///
+    /// Queued re-samples (the paper's immediate ones, and a candidate's follow-up when its
+    /// re-sample was undecided) come first. With [`Resampling::Valued`], a waiting candidate is
+    /// flown when its potential, Eq. 1 with its value for P, is at least the best cell's; once
+    /// every cell is scanned, the waiting ones are flown in order of potential before the search
+    /// counts as covered.
     pub fn next_task(&mut self, at: [f64; 2]) -> Option<Task> {
         if self.stop.is_some() {
             return None;
@@ -242,6 +278,13 @@ impl Search {
                 .expect("queue is not empty");
             return self.queue.remove(best);
         }
+        if let Some(k) = self.best_pending(at) {
+            let (c, _) = self.pending.swap_remove(k);
+            let cand = &self.candidates[c];
+            let axis = cand.looks.last().map_or(Axis::EastWest, |l| l.axis);
+            let aperture = self.planner.resample([cand.position[0], cand.position[1]], axis, at);
+            return Some(Task::Resample { candidate: c, aperture });
+        }
         match self.planner.next_scan(at) {
             Some(a) => Some(Task::Scan(a)),
             None => {
@@ -249,6 +292,30 @@ impl Search {
                 None
             }
         }
+    }
+
+    /// The waiting candidate whose potential (Eq. 1 with its value for P) beats every cell's
+    /// from `at`, if any; with no cell left, the best waiting one.
+    fn best_pending(&self, at: [f64; 2]) -> Option<usize> {
+        let g = &self.planner.grid;
+        let f = |p: &[f64; 3], v: f64| v * (-(p[0] - at[0]).hypot(p[1] - at[1]) / g.cell_size).exp();
+        let (k, best) = self
+            .pending
+            .iter()
+            .enumerate()
+            .map(|(k, (c, v))| (k, f(&self.candidates[*c].position, *v)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        let cells = self.planner.potential(at).into_iter().fold(0.0f64, f64::max);
+        (best >= cells).then_some(k)
+    }
+
+    /// A candidate's value in the potential field: the probability its cell had before the scan,
+    /// times how much more likely a person is than a false alarm to give its confidence. The odds
+    /// c / (1 - c) stand for that likelihood ratio (up to the constant set by `value_ref`), as a
+    /// calibrated confidence is the posterior at the training base rate.
+    fn value(&self, cell_p: f64, confidence: f32) -> f64 {
+        let odds = |c: f32| f64::from(c.clamp(1e-3, 0.999)) / f64::from(1.0 - c.clamp(1e-3, 0.999));
+        cell_p * odds(confidence) / odds(self.cfg.value_ref)
     }
 
     /// Ends the search early.
@@ -293,6 +360,7 @@ impl Search {
 
     pub fn halt(&mut self, why: StopReason) {
         self.queue.clear();
+        self.pending.clear();
         self.stop.get_or_insert(why);
     }
 
@@ -349,12 +417,23 @@ impl Search {
             };
             let resamples = cand.looks.len() as u8 - 1;
             updates.push(Update { candidate: c, sample: resamples });
-            if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
+            if self.cfg.resampling == Resampling::Valued
+                && verdict == Verdict::Rejected
+                && resamples < self.cfg.max_resamples
+            {
+                // Not seen again is evidence, not proof: the candidate waits with its value
+                // times the likelihood ratio of a miss, and is looked at again if it comes to lead.
+                let v = self.values[c] * (1.0 - self.planner.pod);
+                self.values[c] = v;
+                self.pending.push((c, v));
+            } else if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
                 let at = cand.position;
                 let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end);
                 self.queue.push_back(Task::Resample { candidate: c, aperture: a });
             }
-        } else if let Some(cell) = ap.cell {
+        }
+        let cell_p = ap.cell.and_then(|c| self.planner.p.get(usize::from(c.0))).copied().unwrap_or(0.0);
+        if let (Task::Scan(_), Some(cell)) = (task, ap.cell) {
             self.planner.record_scan(cell, pod);
         }
         // New objects: only from a cell scan, and only inside the scanned cell (the view
@@ -388,7 +467,12 @@ impl Search {
             });
             let c = self.candidates.len() - 1;
             updates.push(Update { candidate: c, sample: 0 });
-            if !predefined && queued < self.cfg.max_resamples_per_scan {
+            if !predefined && self.cfg.resampling == Resampling::Valued {
+                let v = self.value(cell_p, d.confidence);
+                self.pending.push((c, v));
+                self.values.resize(c + 1, 0.0);
+                self.values[c] = v;
+            } else if !predefined && queued < self.cfg.max_resamples_per_scan {
                 let a = self.planner.resample([d.position[0], d.position[1]], ap.axis, ap.end);
                 self.queue.push_back(Task::Resample { candidate: c, aperture: a });
                 queued += 1;
@@ -432,9 +516,111 @@ mod tests {
     use super::*;
     use proto::grid::GridSpec;
 
+    /// The paper's rule: every candidate re-sampled right after its scan.
     fn search(mode: Mode) -> Search {
         let g = GridSpec::new(0.0, 0.0, 30.0, 2, 2).unwrap();
-        Search::new(&CellPriors::uniform(g), SearchConfig { mode, ..SearchConfig::default() })
+        Search::new(
+            &CellPriors::uniform(g),
+            SearchConfig { mode, resampling: Resampling::Immediate, ..SearchConfig::default() },
+        )
+    }
+
+    fn valued(priors: Vec<f32>) -> Search {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 1, priors.len() as u16).unwrap();
+        Search::new(
+            &CellPriors::new(g, 1, priors).unwrap(),
+            SearchConfig { stop_after_confirmed: 0, ..SearchConfig::default() },
+        )
+    }
+
+    /// Flies tasks from `at` (no detections) until one is a re-sample, at most `n`; the scans'
+    /// cells in order.
+    fn scan_until_resample(s: &mut Search, mut at: [f64; 2], n: usize) -> (Vec<u16>, Option<(Task, [f64; 2])>) {
+        let mut cells = Vec::new();
+        for _ in 0..n {
+            let Some(t) = s.next_task(at) else { break };
+            if let Task::Resample { .. } = t {
+                return (cells, Some((t, at)));
+            }
+            cells.push(t.aperture().cell.unwrap().0);
+            at = t.aperture().end;
+            s.complete(&t, &[], 0.0, 30, None);
+        }
+        (cells, None)
+    }
+
+    #[test]
+    fn a_weak_detection_in_an_unlikely_cell_waits_for_the_likely_cells() {
+        let mut s = valued(vec![1.0, 20.0, 20.0]);
+        let scan = Task::Scan(s.planner.scan_of(CellId(0), [0.0, 15.0]).unwrap());
+        s.complete(&scan, &[det(15.0, 15.0, 0.08)], 30.0, 30, None);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Candidate);
+        let (cells, resample) = scan_until_resample(&mut s, scan.aperture().end, 10);
+        assert_eq!(cells, vec![1, 2], "the likely cells first");
+        let (Task::Resample { candidate: 0, aperture }, _) = resample.expect("then the candidate") else { panic!() };
+        assert_eq!(aperture.centre(), [15.0, 15.0]);
+        assert_eq!(aperture.axis, scan.aperture().axis.orthogonal());
+        s.complete(&resample.unwrap().0, &[], 90.0, 30, None);
+        // Missed: with no cell left, it gets its last look, then the search is covered.
+        let last = s.next_task(aperture.end).unwrap();
+        assert!(matches!(last, Task::Resample { candidate: 0, .. }), "{last:?}");
+        s.complete(&last, &[], 120.0, 30, None);
+        assert_eq!(s.next_task(last.aperture().end), None);
+        assert_eq!(s.stop, Some(StopReason::Covered));
+    }
+
+    #[test]
+    fn a_clear_detection_in_a_likely_cell_is_resampled_at_once() {
+        let mut s = valued(vec![1.0, 20.0, 20.0]);
+        let scan = Task::Scan(s.planner.scan_of(CellId(1), [30.0, 15.0]).unwrap());
+        s.complete(&scan, &[det(45.0, 15.0, 0.3)], 30.0, 30, None);
+        let (cells, resample) = scan_until_resample(&mut s, scan.aperture().end, 10);
+        assert!(cells.is_empty(), "{cells:?}");
+        assert!(matches!(resample, Some((Task::Resample { candidate: 0, .. }, _))));
+    }
+
+    #[test]
+    fn a_candidate_a_resample_missed_is_looked_at_again_later() {
+        let mut s = valued(vec![10.0, 10.0, 1.0]);
+        let scan = Task::Scan(s.planner.scan_of(CellId(0), [0.0, 15.0]).unwrap());
+        s.complete(&scan, &[det(15.0, 15.0, 0.2)], 30.0, 30, None);
+        let (cells, first) = scan_until_resample(&mut s, scan.aperture().end, 10);
+        assert!(cells.is_empty());
+        let (t, _) = first.unwrap();
+        s.complete(&t, &[], 60.0, 30, None);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Rejected);
+        // Seen at 20 % once and missed once: worth less now than the likely cell beside it,
+        // more than the unlikely one.
+        let (cells, again) = scan_until_resample(&mut s, t.aperture().end, 10);
+        assert_eq!(cells, vec![1]);
+        let (t, at) = again.expect("a second look");
+        assert!(matches!(t, Task::Resample { candidate: 0, .. }));
+        s.complete(&t, &[det(15.5, 14.0, 0.25)], 120.0, 30, None);
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Confirmed);
+        assert_eq!(s.candidates[0].looks.len(), 3);
+        // No third re-sample of anything: the last cell, then covered.
+        let (cells, none) = scan_until_resample(&mut s, at, 10);
+        assert_eq!((cells, none.is_none()), (vec![2], true));
+        assert_eq!(s.stop, Some(StopReason::Covered));
+    }
+
+    #[test]
+    fn re_samples_of_a_missed_candidate_are_bounded() {
+        let mut s = valued(vec![1.0]);
+        let scan = Task::Scan(s.planner.scan_of(CellId(0), [0.0, 15.0]).unwrap());
+        s.complete(&scan, &[det(15.0, 15.0, 0.3)], 30.0, 30, None);
+        let mut looks = 0;
+        let mut at = scan.aperture().end;
+        while let Some(t) = s.next_task(at) {
+            assert!(matches!(t, Task::Resample { candidate: 0, .. }));
+            at = t.aperture().end;
+            s.complete(&t, &[], 60.0, 30, None);
+            looks += 1;
+            assert!(looks <= 10, "unbounded");
+        }
+        assert_eq!(looks, usize::from(s.cfg.max_resamples));
+        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Rejected);
+        assert_eq!(s.stop, Some(StopReason::Covered));
     }
 
     fn det(e: f64, n: f64, c: f32) -> GeoDetection {

@@ -22,11 +22,14 @@
 //! confirmed false alarm is checked by the operator on its thumbnail and the search goes on, so
 //! false alerts cost the team's attention (counted) rather than ending the mission.
 //!
-//! What the study shows (200 scenarios per kind; figures in the issue notes): the potential
-//! field alone, with a clean sensor, flies about 27 % less than the lawnmower on smooth priors;
-//! with clutter, the paper's rule (re-sample everything at 5 % and above) spends about as much
-//! on re-samples and the transit to them as on the cell scans, and adaptive ends up longer than
-//! predefined. It also loses persons whose re-sample happens to miss them (a drop rejects).
+//! What the study shows (figures in the issue notes): the potential field alone, with a clean
+//! sensor, flies about a quarter less than the lawnmower on informative priors. With clutter, the
+//! paper's rule (re-sample every detection of 5 % and above right after its scan) spends about as
+//! much on re-samples and the transit to them as on the cell scans, so adaptive ends up longer
+//! than predefined, and it loses persons whose one re-sample misses them. Valued re-sampling
+//! ([`crate::mission::Resampling::Valued`], the default) waits with weak detections in unlikely
+//! cells and looks again at a candidate a re-sample missed; adaptive then flies about a tenth
+//! less than the lawnmower and finds as many persons.
 
 use crate::mission::{GeoDetection, Search, SearchConfig, StopReason};
 use crate::plan::Mode;
@@ -348,6 +351,7 @@ pub fn table(rows: &[Row]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mission::Resampling;
 
     #[test]
     fn priors_place_persons_where_they_are_likely() {
@@ -362,6 +366,22 @@ mod tests {
         }
         let smooth = random_priors(PriorKind::Smooth, g, &mut rng);
         assert!(smooth.values.iter().any(|x| (*x - smooth.values[0]).abs() > 1e-3), "smooth priors vary");
+    }
+
+    #[test]
+    fn valued_resampling_flies_less_and_finds_more_than_the_papers_with_clutter() {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
+        let model = SensorModel::default();
+        let adaptive = |resampling| {
+            let cfg = SearchConfig { resampling, ..SearchConfig::default() };
+            let rows = run(300, g, &[PriorKind::Smooth], &cfg, &model, 11, &|| {});
+            rows.into_iter().find(|r| r.mode == Mode::Adaptive).unwrap()
+        };
+        let (paper, valued) = (adaptive(Resampling::Immediate), adaptive(Resampling::Valued));
+        let d = |r: &Row| r.median_distance_all_m.unwrap_or(f64::INFINITY);
+        assert!(d(&valued) < 0.85 * d(&paper), "valued {valued:?}\npaper {paper:?}");
+        assert!(valued.found_pct >= paper.found_pct, "valued {valued:?}\npaper {paper:?}");
+        assert!(valued.false_alerts_per_mission <= paper.false_alerts_per_mission, "{valued:?}\n{paper:?}");
     }
 
     #[test]
