@@ -195,8 +195,11 @@ fn low_battery_ends_the_search_and_flies_home() {
         .unwrap();
     assert_eq!(log.stop, Some(StopReason::LowBattery));
     assert!(log.windows.len() < 4, "{} apertures", log.windows.len());
+    // The loop stops at 1 m by the noisy GPS fix; the true vehicle then still coasts while it
+    // brakes, further when a loaded machine is late to read the fix at 40x time (2.6 m seen once),
+    // so 4 m: home, not the last scan 20-100 m away.
     let home = v.truth.lock().unwrap().position;
-    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 2.5, "flew home: {home:?}");
+    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.0, "flew home: {home:?}");
 }
 
 #[test]
