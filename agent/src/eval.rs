@@ -17,6 +17,9 @@ pub struct Evaluated {
     pub frames: usize,
     pub scene: String,
     pub truth: Vec<Detection>,
+    /// Persons in view but hidden (below `--min-visibility`): as PASCAL VOC's "difficult"
+    /// objects, neither a person to find nor a false positive when found.
+    pub hidden: Vec<Detection>,
     pub found: Vec<Detection>,
 }
 
@@ -33,13 +36,15 @@ pub struct Score {
 
 /// Matches detections to persons greedily, best confidence first, each person at most once;
 /// returns for every detection (sorted by confidence, descending) whether it is a true positive.
+/// A detection that finds no visible person but a hidden one is left out (VOC's rule for
+/// "difficult" objects).
 fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
     let mut found = img.found.clone();
     found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
     let mut used = vec![false; img.truth.len()];
     found
         .iter()
-        .map(|d| {
+        .filter_map(|d| {
             let best = img
                 .truth
                 .iter()
@@ -51,9 +56,10 @@ fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
             match best {
                 Some((i, _)) => {
                     used[i] = true;
-                    (d.confidence, true)
+                    Some((d.confidence, true))
                 }
-                None => (d.confidence, false),
+                None if img.hidden.iter().any(|h| d.iou(h) >= IOU) => None,
+                None => Some((d.confidence, false)),
             }
         })
         .collect()
@@ -164,8 +170,10 @@ impl Report {
 /// Lowest confidence kept for the precision-recall curve.
 const CURVE_MIN: f32 = 0.01;
 
-/// Runs the detector over a test set from `aos-agent dataset`.
-pub fn on_dataset(dir: &Path, det: &mut dyn Detector) -> Result<Vec<Evaluated>> {
+/// Runs the detector over a test set from `aos-agent dataset`. Persons whose mean visible
+/// fraction over the window's frames is below `min_visibility` count as hidden (see
+/// [`Evaluated::hidden`]); 0 counts every person in view.
+pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Result<Vec<Evaluated>> {
     let m = crate::dataset::read_manifest(dir)?;
     let bar = indicatif::ProgressBar::new(m.samples.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),
@@ -179,12 +187,19 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector) -> Result<Vec<Evaluated>> 
         }
         let v: Vec<f32> = img.as_raw().iter().map(|p| f32::from(*p) / 255.0).collect();
         let found = det.detect(&v, img.width(), CURVE_MIN)?;
-        let truth = s
-            .persons
-            .iter()
-            .map(|b| Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
-            .collect();
-        out.push(Evaluated { frames: s.frames, scene: format!("s{:05} {}", s.scene, s.forest), truth, found });
+        let (truth, hidden): (Vec<_>, Vec<_>) = s.persons.iter().partition(|b| b.visibility >= min_visibility);
+        let boxes = |v: Vec<&crate::dataset::LabelBox>| -> Vec<Detection> {
+            v.iter()
+                .map(|b| Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
+                .collect()
+        };
+        out.push(Evaluated {
+            frames: s.frames,
+            scene: format!("s{:05} {}", s.scene, s.forest),
+            truth: boxes(truth),
+            hidden: boxes(hidden),
+            found,
+        });
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -215,7 +230,13 @@ pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -
             rec.integrate(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
         let found =
             crate::detect::supported(det.detect(&integral.normalised(), integral.size, CURVE_MIN)?, &integral, w);
-        out.push(Evaluated { frames: w, scene: format!("F6 line {line}"), truth: truth.clone(), found });
+        out.push(Evaluated {
+            frames: w,
+            scene: format!("F6 line {line}"),
+            truth: truth.clone(),
+            hidden: vec![],
+            found,
+        });
     }
     Ok(out)
 }
@@ -234,6 +255,7 @@ mod tests {
             frames: 30,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0), b(100.0, 100.0, 1.0)],
+            hidden: vec![],
             found: vec![b(1.0, 1.0, 0.9), b(101.0, 99.0, 0.8)],
         };
         let s = score(&[&img], 0.1);
@@ -260,6 +282,7 @@ mod tests {
             frames: 1,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
+            hidden: vec![],
             // Two on the same person: the second is a false positive. One shifted by 15 px:
             // IoU = 5*20 / (800 - 100) = 0.14 < 0.25.
             found: vec![b(0.0, 0.0, 0.9), b(1.0, 0.0, 0.8), b(15.0, 0.0, 0.7)],
@@ -270,11 +293,32 @@ mod tests {
     }
 
     #[test]
+    fn hidden_persons_are_neither_missed_nor_false_positives() {
+        let img = Evaluated {
+            frames: 30,
+            scene: "a".into(),
+            truth: vec![b(0.0, 0.0, 1.0)],
+            hidden: vec![b(200.0, 200.0, 1.0)],
+            // The visible one, the hidden one (ranked first), a false positive.
+            found: vec![b(201.0, 200.0, 0.9), b(1.0, 0.0, 0.8), b(400.0, 400.0, 0.7)],
+        };
+        let s = score(&[&img], 0.1);
+        assert_eq!((s.persons, s.tp, s.fp, s.ap), (1, 1, 1, 1.0));
+        // Counted as a person instead, it lowers recall when missed.
+        let all = Evaluated { truth: vec![b(0.0, 0.0, 1.0), b(200.0, 200.0, 1.0)], hidden: vec![], ..img.clone() };
+        let s = score(&[&all], 0.1);
+        assert_eq!((s.persons, s.tp, s.fp), (2, 2, 1));
+        let missed = Evaluated { found: vec![b(1.0, 0.0, 0.8)], ..all };
+        assert_eq!(score(&[&missed], 0.1).ap, 0.5);
+    }
+
+    #[test]
     fn report_groups_by_n_and_scene() {
         let mk = |n, scene: &str, hit: bool| Evaluated {
             frames: n,
             scene: scene.into(),
             truth: vec![b(0.0, 0.0, 1.0)],
+            hidden: vec![],
             found: if hit { vec![b(0.0, 0.0, 0.5)] } else { vec![] },
         };
         let r = report(&[mk(1, "a", false), mk(30, "a", true), mk(30, "b", true)], 0.1);

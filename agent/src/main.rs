@@ -208,6 +208,11 @@ enum Command {
         det: DetectArgs,
         #[arg(long, default_value_t = 0.10)]
         threshold: f32,
+        /// --dataset: persons seen on average by less than this fraction over the window's
+        /// frames are hidden: neither to be found nor a false positive when found (PASCAL VOC's
+        /// "difficult" objects; the paper labelled persons "if visible"). 0 counts every one.
+        #[arg(long, default_value_t = 0.0)]
+        min_visibility: f64,
         /// Write the full report (per N, per scene) as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
@@ -559,10 +564,11 @@ fn run(cli: Cli) -> Result<()> {
                 out.display()
             );
         }
-        Command::Eval { dataset, f6, line, windows, det, threshold, out } => {
+        Command::Eval { dataset, f6, line, windows, det, threshold, min_visibility, out } => {
+            anyhow::ensure!((0.0..=1.0).contains(&min_visibility), "--min-visibility must be within 0..1");
             let mut detector = det.load()?;
             let images = match (dataset, f6) {
-                (Some(d), _) => agent::eval::on_dataset(&d, &mut detector)?,
+                (Some(d), _) => agent::eval::on_dataset(&d, &mut detector, min_visibility)?,
                 (None, Some(f)) => agent::eval::on_f6(&f, line, &windows, &mut detector)?,
                 (None, None) => anyhow::bail!("give --dataset or --f6"),
             };

@@ -77,7 +77,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
 
     // The shipped model on these (unseen) scenes: at N = 30 it finds most labelled persons.
     let mut det = detector();
-    let images = on_dataset(a.path(), &mut det).unwrap();
+    let images = on_dataset(a.path(), &mut det, 0.0).unwrap();
     let n30: Vec<_> = images.iter().filter(|i| i.frames == 30).collect();
     let s = score(&n30, 0.10);
     eprintln!("simulated N = 30: {s:?}");
