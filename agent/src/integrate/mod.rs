@@ -219,9 +219,20 @@ impl VirtualView {
                     for (e, out) in
                         [&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]].into_iter().enumerate()
                     {
-                        for (k, seg) in out.chunks_mut(STEP).enumerate() {
+                        // Whole steps as fixed-size arrays (one vector operation each), then the rest.
+                        let mut segs = out.chunks_exact_mut(STEP);
+                        for (k, seg) in segs.by_ref().enumerate() {
                             let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
+                            let seg: &mut [f32; STEP] = seg.try_into().expect("a whole step");
                             for (o, t) in seg.iter_mut().zip(&FRACTIONS) {
+                                *o = a + (b - a) * t;
+                            }
+                        }
+                        let k = cols / STEP;
+                        let rest = segs.into_remainder();
+                        if !rest.is_empty() {
+                            let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
+                            for (o, t) in rest.iter_mut().zip(&FRACTIONS) {
                                 *o = a + (b - a) * t;
                             }
                         }
@@ -240,7 +251,9 @@ impl VirtualView {
                     }
                 }
                 *bx = tile_box([xs, ys, zs]);
-                *full = [&*xs, &*ys, &*zs].iter().all(|v| v.iter().all(|p| p.is_finite()));
+                // A point is finite in all three coordinates or in none, so x tells; counted
+                // without an early exit so that the compiler vectorises it.
+                *full = xs.iter().map(|p| u32::from(p.is_finite())).sum::<u32>() as usize == xs.len();
             });
         (self.pose, self.pin, self.tiles) = (pose, pin, tiles);
     }
