@@ -263,19 +263,28 @@ fn status_row(s: &proto::wire::Status) -> Result<StatusRow, StoreError> {
     })
 }
 
-/// An argon2id hash (PHC string, random salt) of a password of at least 10 characters.
-fn password_hash(password: &str) -> Result<String, StoreError> {
+/// An argon2id hash (PHC string, random salt) of a password of at least 10 characters. It is
+/// deliberately slow (tens of ms): the server computes it outside the link's lock and off the
+/// async threads, then stores it with [`Store::add_user_hashed`] / [`Store::set_password_hash`].
+pub fn password_hash(password: &str) -> Result<PasswordHash, StoreError> {
     use argon2::PasswordHasher;
     if password.chars().count() < 10 {
         return Err(StoreError::User("a password must have at least 10 characters".into()));
     }
     let salt = argon2::password_hash::SaltString::encode_b64(&rand::random::<[u8; 16]>())
         .map_err(|e| StoreError::User(e.to_string()))?;
-    Ok(argon2::Argon2::default()
-        .hash_password(password.as_bytes(), &salt)
-        .map_err(|e| StoreError::User(e.to_string()))?
-        .to_string())
+    Ok(PasswordHash(
+        argon2::Argon2::default()
+            .hash_password(password.as_bytes(), &salt)
+            .map_err(|e| StoreError::User(e.to_string()))?
+            .to_string(),
+    ))
 }
+
+/// A password's hash from [`password_hash`] (only it makes one, so nothing else is stored as
+/// a user's hash).
+#[derive(Debug, Clone)]
+pub struct PasswordHash(String);
 
 /// A user's role and password hash, as read by [`Store::credentials`].
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -290,7 +299,7 @@ pub struct Credentials {
 pub fn verify_password(user: Option<&Credentials>, password: &str) -> Option<Role> {
     use argon2::PasswordVerifier;
     static NOBODY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
-    let nobody = NOBODY.get_or_init(|| password_hash("no user has this password").expect("a long password"));
+    let nobody = NOBODY.get_or_init(|| password_hash("no user has this password").expect("a long password").0);
     let (role, hash) = user.map_or((None, nobody.as_str()), |c| (Some(c.role.as_str()), c.hash.as_str()));
     let parsed = argon2::PasswordHash::new(hash).ok()?;
     let ok = argon2::Argon2::default().verify_password(password.as_bytes(), &parsed).is_ok();
@@ -313,6 +322,9 @@ pub enum StoreError {
     Json(#[from] serde_json::Error),
     #[error("cannot seal: {0}")]
     Seal(String),
+    /// A failure of the server itself (a 500 in the API).
+    #[error("internal: {0}")]
+    Internal(String),
     /// Bad input from a user (a 400 in the API).
     #[error("{0}")]
     User(String),
@@ -505,13 +517,24 @@ impl Store {
 
     /// Adds a user with an argon2id password hash. Names are unique.
     pub fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), StoreError> {
+        Store::check_user_name(name)?;
+        self.add_user_hashed(name, role, &password_hash(password)?)
+    }
+
+    /// A user name of 1 to 64 characters.
+    pub fn check_user_name(name: &str) -> Result<(), StoreError> {
         if name.trim().is_empty() || name.len() > 64 {
             return Err(StoreError::User("a user name must be 1 to 64 characters".into()));
         }
-        let hash = password_hash(password)?;
+        Ok(())
+    }
+
+    /// [`Store::add_user`] with the hash made beforehand.
+    pub fn add_user_hashed(&self, name: &str, role: Role, hash: &PasswordHash) -> Result<(), StoreError> {
+        Store::check_user_name(name)?;
         let n = self.conn.execute(
             "INSERT OR IGNORE INTO users VALUES (?1, ?2, ?3, ?4)",
-            params![name, role.as_str(), hash, unix_now()],
+            params![name, role.as_str(), hash.0, unix_now()],
         )?;
         if n == 0 {
             return Err(StoreError::Conflict(format!("a user named {name:?} exists")));
@@ -544,9 +567,13 @@ impl Store {
 
     /// A new password for `name`; the user's sessions end (false when there is no such user).
     pub fn set_password(&self, name: &str, password: &str) -> Result<bool, StoreError> {
-        let hash = password_hash(password)?;
+        self.set_password_hash(name, &password_hash(password)?)
+    }
+
+    /// [`Store::set_password`] with the hash made beforehand.
+    pub fn set_password_hash(&self, name: &str, hash: &PasswordHash) -> Result<bool, StoreError> {
         let tx = self.conn.unchecked_transaction()?;
-        let n = tx.execute("UPDATE users SET hash = ?2 WHERE name = ?1", params![name, hash])?;
+        let n = tx.execute("UPDATE users SET hash = ?2 WHERE name = ?1", params![name, hash.0])?;
         tx.execute("DELETE FROM sessions WHERE name = ?1", [name])?;
         tx.commit()?;
         Ok(n == 1)

@@ -36,6 +36,17 @@ async fn list(State(st): State<Arc<AppState>>, headers: HeaderMap) -> Response {
     }
 }
 
+/// Hashes `password` off the async threads and outside the link's lock (argon2 takes tens of
+/// ms, and packet ingest needs that lock), then runs `store` with the hash.
+async fn hashed<T: Send + 'static>(
+    password: String,
+    store: impl FnOnce(crate::store::PasswordHash) -> Result<T, crate::store::StoreError> + Send + 'static,
+) -> Result<T, crate::store::StoreError> {
+    tokio::task::spawn_blocking(move || store(crate::store::password_hash(&password)?))
+        .await
+        .unwrap_or_else(|e| Err(crate::store::StoreError::Internal(format!("password hashing failed: {e}"))))
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct NewUser {
@@ -49,7 +60,13 @@ async fn add(State(st): State<Arc<AppState>>, headers: HeaderMap, Json(u): Json<
         Ok(n) => n,
         Err(r) => return r,
     };
-    match st.link.lock().expect("link").store.add_user(&u.name, u.role, &u.password) {
+    if let Err(e) = crate::store::Store::check_user_name(&u.name) {
+        return store_error(e);
+    }
+    let (st2, name, role) = (st.clone(), u.name.clone(), u.role);
+    let added =
+        hashed(u.password, move |h| st2.link.lock().expect("link").store.add_user_hashed(&name, role, &h)).await;
+    match added {
         Ok(()) => {
             tracing::info!("{by} added the user {:?} ({:?})", u.name, u.role);
             (StatusCode::CREATED, Json(json!({"name": u.name, "role": u.role}))).into_response()
@@ -97,7 +114,8 @@ async fn password(
     if !allowed {
         return (StatusCode::FORBIDDEN, "only an operator may set another user's password").into_response();
     }
-    match st.link.lock().expect("link").store.set_password(&name, &p.password) {
+    let st2 = st.clone();
+    match hashed(p.password, move |h| st2.link.lock().expect("link").store.set_password_hash(&name, &h)).await {
         Ok(true) => StatusCode::NO_CONTENT.into_response(),
         Ok(false) => (StatusCode::NOT_FOUND, "no such user").into_response(),
         Err(e) => store_error(e),

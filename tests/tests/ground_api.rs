@@ -446,6 +446,9 @@ fn operators_manage_users() {
     assert_eq!(s, 409, "{why}");
     let (s, why) = op.call("POST", "/api/users", Some(json!({"name": "x", "role": "team", "password": "short"})));
     assert!(s == 400 && why.contains("10 characters"), "{s} {why}");
+    let (s, why) =
+        op.call("POST", "/api/users", Some(json!({"name": " ", "role": "team", "password": "long enough pw"})));
+    assert!(s == 400 && why.contains("1 to 64 characters"), "{s} {why}");
     assert_eq!(
         op.call("POST", "/api/users", Some(json!({"name": "x", "role": "admin", "password": "long enough pw"}))).0,
         422
