@@ -71,6 +71,10 @@ pub struct Sample {
     pub occlusion: f64,
     pub valid_fraction: f64,
     pub persons: Vec<LabelBox>,
+    /// 8-bit PNG of how many frames saw each pixel (the integral's counts), for the support
+    /// rule in `eval`; absent in sets built before it was written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub counts: Option<String>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -261,6 +265,7 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
         let name = format!("s{index:05}-{k}");
         let image = format!("images/{name}.png");
         let label = format!("labels/{name}.txt");
+        let counts = format!("counts/{name}.png");
         let png = out.join(&image);
         let valid_fraction = match &integral {
             Some(integral) => {
@@ -268,6 +273,12 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
                     .context("integral size")?
                     .save(&png)
                     .with_context(|| format!("cannot write {}", png.display()))?;
+                let c: Vec<u8> = integral.count.iter().map(|c| (*c).min(255) as u8).collect();
+                let cpath = out.join(&counts);
+                image::GrayImage::from_raw(pin.size, pin.size, c)
+                    .context("integral size")?
+                    .save(&cpath)
+                    .with_context(|| format!("cannot write {}", cpath.display()))?;
                 integral.valid_fraction()
             }
             None if png.is_file() => f64::NAN,
@@ -295,6 +306,7 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
             occlusion,
             valid_fraction,
             persons: boxes,
+            counts: out.join(&counts).is_file().then_some(counts),
         });
     }
     Ok(samples)
@@ -315,7 +327,7 @@ fn write_record(done: &Path, samples: &[Sample]) -> Result<()> {
 /// Builds the whole set, skipping scenes already done; `tick` is called after each scene.
 pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> Result<Manifest> {
     use rayon::prelude::*;
-    for d in ["images", "labels", "scenes"] {
+    for d in ["images", "labels", "counts", "scenes"] {
         let p = out.join(d);
         std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))?;
     }

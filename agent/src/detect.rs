@@ -116,14 +116,19 @@ pub const MIN_SUPPORT: f64 = 0.5;
 /// Keeps the detections whose centre pixel at least `MIN_SUPPORT` of the `frames` integrated
 /// saw (see [`crate::integrate::Integral::count`]).
 pub fn supported(d: Vec<Detection>, integral: &crate::integrate::Integral, frames: usize) -> Vec<Detection> {
-    let n = integral.size as usize;
+    supported_by(d, &integral.count, integral.size, frames)
+}
+
+/// [`supported`] on counts of a `size` x `size` image, row by row.
+pub fn supported_by(d: Vec<Detection>, count: &[u16], size: u32, frames: usize) -> Vec<Detection> {
+    let n = size as usize;
     let need = (frames as f64 * MIN_SUPPORT).ceil().max(1.0) as u16;
     d.into_iter()
         .filter(|b| {
             let (cx, cy) = b.centre();
             let (i, j) =
                 (cx.floor().clamp(0.0, (n - 1) as f32) as usize, cy.floor().clamp(0.0, (n - 1) as f32) as usize);
-            integral.count.get(j * n + i).is_some_and(|c| *c >= need)
+            count.get(j * n + i).is_some_and(|c| *c >= need)
         })
         .collect()
 }
@@ -412,6 +417,18 @@ pub fn geolocate(d: &Detection, view_pose: &CameraPose, pin: &Pinhole, surface: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn detections_few_frames_saw_are_dropped() {
+        // 4 x 4 counts of a window of 10 frames: the left half seen by 10, the right by 4.
+        let count: Vec<u16> = (0..16).map(|k| if k % 4 < 2 { 10 } else { 4 }).collect();
+        let at = |x: f32| Detection { x, y: 1.0, w: 1.0, h: 1.0, confidence: 0.5 };
+        let kept = supported_by(vec![at(0.2), at(2.2), at(0.9)], &count, 4, 10);
+        assert_eq!(kept.iter().map(|d| d.x).collect::<Vec<_>>(), vec![0.2, 0.9], "the one centred at 2.7 px goes");
+        // 5 of 10 frames is enough (half).
+        let count5: Vec<u16> = count.iter().map(|c| (*c).min(5)).collect();
+        assert_eq!(supported_by(vec![at(0.2)], &count5, 4, 10).len(), 1);
+    }
 
     fn det(x: f32, y: f32, c: f32) -> Detection {
         Detection { x, y, w: 10.0, h: 10.0, confidence: c }

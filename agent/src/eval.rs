@@ -170,7 +170,8 @@ impl Report {
 /// Lowest confidence kept for the precision-recall curve.
 const CURVE_MIN: f32 = 0.01;
 
-/// Runs the detector over a test set from `aos-agent dataset`. Persons whose mean visible
+/// Runs the detector over a test set from `aos-agent dataset`, with the support rule of flight
+/// and replay ([`crate::detect::supported`]) where the set kept the counts. Persons whose mean visible
 /// fraction over the window's frames is below `min_visibility` count as hidden (see
 /// [`Evaluated::hidden`]); 0 counts every person in view.
 pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Result<Vec<Evaluated>> {
@@ -179,6 +180,7 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
         indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),
     );
     let mut out = Vec::with_capacity(m.samples.len());
+    let mut unsupported = 0;
     for s in &m.samples {
         let path = dir.join(&s.image);
         let img = image::open(&path).with_context(|| format!("cannot read {}", path.display()))?.into_luma8();
@@ -186,7 +188,21 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             bail!("{} is {}x{}, not square", path.display(), img.width(), img.height());
         }
         let v: Vec<f32> = img.as_raw().iter().map(|p| f32::from(*p) / 255.0).collect();
-        let found = det.detect(&v, img.width(), CURVE_MIN)?;
+        let mut found = det.detect(&v, img.width(), CURVE_MIN)?;
+        // The support rule, as in flight and replay, where the set has the counts.
+        match &s.counts {
+            Some(c) => {
+                let path = dir.join(c);
+                let counts =
+                    image::open(&path).with_context(|| format!("cannot read {}", path.display()))?.into_luma8();
+                if counts.dimensions() != img.dimensions() {
+                    bail!("{} is {:?}, its integral {:?}", path.display(), counts.dimensions(), img.dimensions());
+                }
+                let counts: Vec<u16> = counts.as_raw().iter().map(|c| u16::from(*c)).collect();
+                found = crate::detect::supported_by(found, &counts, img.width(), s.frames);
+            }
+            None => unsupported += 1,
+        }
         let (truth, hidden): (Vec<_>, Vec<_>) = s.persons.iter().partition(|b| b.visibility >= min_visibility);
         let boxes = |v: Vec<&crate::dataset::LabelBox>| -> Vec<Detection> {
             v.iter()
@@ -203,6 +219,12 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if unsupported > 0 {
+        eprintln!(
+            "warning: {unsupported} of {} samples have no per-pixel counts (built before they were kept): the support rule is not applied to them",
+            m.samples.len()
+        );
+    }
     Ok(out)
 }
 

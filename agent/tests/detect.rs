@@ -54,6 +54,11 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         assert!(x == y, "{} differs between two runs with one seed", s.image);
         let labels = std::fs::read_to_string(a.path().join(&s.label)).unwrap();
         assert_eq!(labels.lines().count(), s.persons.len());
+        // The counts for the support rule: how many of the window's frames saw each pixel.
+        let counts = image::open(a.path().join(s.counts.as_ref().expect("counts kept"))).unwrap().into_luma8();
+        assert_eq!(counts.dimensions(), (512, 512));
+        let max = *counts.as_raw().iter().max().unwrap();
+        assert!(usize::from(max) == s.frames, "{}: {max} frames at most, window of {}", s.image, s.frames);
     }
     // Resume: a scene whose record is gone is rebuilt identically, the other is kept.
     let first = a.path().join("scenes/s00000.json");
