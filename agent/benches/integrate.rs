@@ -43,9 +43,19 @@ fn main() {
     let (mut reused, mut out) = (view.clone(), integrate(&view, &pairs, &pin));
     let rebuild_ms = median_ms(|| reused.rebuild(vpose, pin, &surface), 15);
     let into_ms = median_ms(|| integrate_into(&reused, &pairs, &pin, &mut out), 15);
+    // The whole operation as the flight loop runs it, timed end to end: re-aim the view (to
+    // the next window's centre pose, then back), then the 30 frames.
+    let mut k = 0;
+    let full_ms = median_ms(
+        || {
+            k += 1;
+            reused.rebuild(poses[14 + k % 2], pin, &surface);
+            integrate_into(&reused, &pairs, &pin, &mut out);
+        },
+        51,
+    );
     println!(
-        "  full integral, memory reused: {:.2} ms  (view re-aimed {rebuild_ms:.2} ms + 30 frames {into_ms:.2} ms)",
-        rebuild_ms + into_ms
+        "  full integral, memory reused: {full_ms:.2} ms  (apart: view re-aimed {rebuild_ms:.2} ms, 30 frames {into_ms:.2} ms)"
     );
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");
