@@ -248,6 +248,10 @@ enum Command {
         priors: agent::study::PriorKind,
         #[arg(long, value_enum, default_value_t = agent::plan::Mode::Adaptive)]
         mode: agent::plan::Mode,
+        /// When candidates are re-sampled: right after their scan (the paper), or when their
+        /// value in the potential field beats every cell's.
+        #[arg(long, value_enum, default_value_t = agent::mission::SearchConfig::default().resampling)]
+        resampling: agent::mission::Resampling,
         /// Stop after this many confirmed persons (0: search every cell).
         #[arg(long, default_value_t = 0)]
         stop_after: usize,
@@ -629,6 +633,7 @@ fn run(cli: Cli) -> Result<()> {
             persons,
             priors,
             mode,
+            resampling,
             stop_after,
             flavour,
             speed,
@@ -654,6 +659,7 @@ fn run(cli: Cli) -> Result<()> {
                 priors,
                 search: agent::mission::SearchConfig {
                     mode,
+                    resampling,
                     stop_after_confirmed: stop_after,
                     ..agent::mission::SearchConfig::default()
                 },
