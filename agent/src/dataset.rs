@@ -6,6 +6,8 @@
 //! ```text
 //! DIR/images/s00012-3.png     8-bit integral, min-max normalised over valid pixels
 //! DIR/labels/s00012-3.txt     YOLO labels: `0 cx cy w h`, normalised to the image size
+//! DIR/counts/s00012-3.png     8-bit: how many of the window's frames saw each pixel (the
+//!                             support rule of `eval`)
 //! DIR/scenes/s00012.json      the scene's samples (written last: a scene with it is done)
 //! DIR/manifest.json           every sample, in scene order (rewritten at the end of each run)
 //! ```

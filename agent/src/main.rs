@@ -164,8 +164,8 @@ enum Command {
         command: SimCommand,
     },
     /// Build a labelled detector training or test set from simulated scenes (see
-    /// `agent::dataset`): integral images, YOLO label files and a JSON manifest. Deterministic
-    /// from --seed; an interrupted run resumes (finished scenes are kept).
+    /// `agent::dataset`): integral images, YOLO label files, per-pixel frame counts and a JSON
+    /// manifest. Deterministic from --seed; an interrupted run resumes (finished scenes are kept).
     Dataset {
         /// Number of scenes to render.
         #[arg(long)]
