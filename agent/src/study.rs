@@ -262,6 +262,36 @@ pub struct Row {
     /// Median distance to find over all missions, a miss counting as never found (infinite):
     /// `None` when half or more missed. Fair across modes that find different numbers.
     pub median_distance_all_m: Option<f64>,
+    /// 90 % interval of that median relative to predefined's (ratio), by a paired bootstrap
+    /// over the scenarios: how far the table's figure can be trusted at this many scenarios.
+    pub vs_predefined_90: Option<[f64; 2]>,
+}
+
+/// Median distance to find over `missions` (indices into `all`), misses counting as never.
+fn median_all(all: &[&Outcome], missions: impl Iterator<Item = usize>) -> Option<f64> {
+    Some(median(missions.map(|i| if all[i].found { all[i].distance_m } else { f64::INFINITY }).collect()))
+        .filter(|d| d.is_finite())
+}
+
+/// 5th and 95th percentiles of median_all(mode) / median_all(base) over `rounds` resamplings of
+/// the scenarios with replacement, the same scenarios for both (they are paired).
+fn paired_interval(base: &[&Outcome], mode: &[&Outcome], rounds: usize, seed: u64) -> Option<[f64; 2]> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let n = base.len();
+    let mut ratios: Vec<f64> = (0..rounds)
+        .filter_map(|_| {
+            let pick: Vec<usize> = (0..n).map(|_| rng.random_range(0..n)).collect();
+            let b = median_all(base, pick.iter().copied())?;
+            // A mode that misses half of a resample: as far as never.
+            Some(median_all(mode, pick.iter().copied()).map_or(f64::INFINITY, |m| m / b))
+        })
+        .collect();
+    if ratios.len() < rounds / 2 {
+        return None;
+    }
+    ratios.sort_by(f64::total_cmp);
+    let at = |q: f64| ratios[((ratios.len() - 1) as f64 * q).round() as usize];
+    Some([at(0.05), at(0.95)])
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -283,6 +313,7 @@ pub fn run(
     seed: u64,
     tick: &(dyn Fn() + Sync),
 ) -> Vec<Row> {
+    // Predefined first: the others are compared with it.
     let modes = [Mode::Predefined, Mode::Adaptive, Mode::Bayesian];
     let mut rows = Vec::new();
     for (k, kind) in kinds.iter().enumerate() {
@@ -295,6 +326,7 @@ pub fn run(
                 o
             })
             .collect();
+        let base: Vec<&Outcome> = outcomes.iter().map(|o| &o[0]).collect();
         for (mi, mode) in modes.iter().enumerate() {
             let os: Vec<&Outcome> = outcomes.iter().map(|o| &o[mi]).collect();
             let found: Vec<&&Outcome> = os.iter().filter(|o| o.found).collect();
@@ -307,20 +339,19 @@ pub fn run(
                 median_time_s: median(found.iter().map(|o| o.time_s).collect()),
                 false_alerts_per_mission: os.iter().map(|o| o.false_alerts as f64).sum::<f64>()
                     / os.len().max(1) as f64,
-                median_distance_all_m: Some(median(
-                    os.iter().map(|o| if o.found { o.distance_m } else { f64::INFINITY }).collect(),
-                ))
-                .filter(|d| d.is_finite()),
+                median_distance_all_m: median_all(&os, 0..os.len()),
+                vs_predefined_90: paired_interval(&base, &os, 500, seed ^ k as u64),
             });
         }
     }
     rows
 }
 
-/// The table as Markdown, with each mode's median distance relative to predefined.
+/// The table as Markdown, with each mode's median distance relative to predefined and its 90 %
+/// bootstrap interval (at 200 scenarios it spans about 40 points; at 1,000, about 20).
 pub fn table(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| priors | mode | found | median distance to find (all, misses = never) | vs predefined | median distance (found only) | median time (found only) | false alerts / mission |\n|---|---|---|---|---|---|---|---|\n",
+        "| priors | mode | found | median distance to find (all, misses = never) | vs predefined (90 % interval) | median distance (found only) | median time (found only) | false alerts / mission |\n|---|---|---|---|---|---|---|---|\n",
     );
     let fmt = |d: Option<f64>| d.map_or("not reached".to_string(), |d| format!("{d:.0} m"));
     for r in rows {
@@ -328,8 +359,13 @@ pub fn table(rows: &[Row]) -> String {
             .iter()
             .find(|b| b.priors == r.priors && b.mode == Mode::Predefined)
             .and_then(|b| b.median_distance_all_m);
+        let pct = |x: f64| if x.is_finite() { format!("{:+.0}", (x - 1.0) * 100.0) } else { "never".into() };
         let rel = match (base, r.median_distance_all_m) {
-            (Some(b), Some(d)) => format!("{:+.0} %", (d / b - 1.0) * 100.0),
+            (Some(_), Some(_)) if r.mode == Mode::Predefined => "+0 %".to_string(),
+            (Some(b), Some(d)) => match r.vs_predefined_90 {
+                Some([lo, hi]) => format!("{} % ({}..{})", pct(d / b), pct(lo), pct(hi)),
+                None => format!("{} %", pct(d / b)),
+            },
             _ => "-".into(),
         };
         s += &format!(
@@ -366,6 +402,31 @@ mod tests {
         }
         let smooth = random_priors(PriorKind::Smooth, g, &mut rng);
         assert!(smooth.values.iter().any(|x| (*x - smooth.values[0]).abs() > 1e-3), "smooth priors vary");
+    }
+
+    #[test]
+    fn the_interval_brackets_the_ratio_of_paired_medians() {
+        let o = |d: f64, found: bool| Outcome {
+            mode: Mode::Predefined,
+            found,
+            distance_m: d,
+            time_s: d,
+            false_alerts: 0,
+            apertures: 1,
+            stop: None,
+        };
+        let base: Vec<Outcome> = (1..=101).map(|i| o(f64::from(i) * 10.0, true)).collect();
+        let twice: Vec<Outcome> = base.iter().map(|b| o(b.distance_m * 2.0, true)).collect();
+        let (b, t): (Vec<&Outcome>, Vec<&Outcome>) = (base.iter().collect(), twice.iter().collect());
+        // Paired: every resample's ratio is exactly 2.
+        assert_eq!(paired_interval(&b, &t, 200, 1), Some([2.0, 2.0]));
+        // Unpaired noise widens it around the point ratio.
+        let shuffled: Vec<Outcome> = (0..101).map(|i| o(twice[(i * 37) % 101].distance_m, true)).collect();
+        let [lo, hi] = paired_interval(&b, &shuffled.iter().collect::<Vec<_>>(), 500, 1).unwrap();
+        assert!(lo < 2.0 && hi > 2.0 && lo > 1.3 && hi < 3.0, "{lo}..{hi}");
+        // A mode that misses most persons is never as short.
+        let missing: Vec<Outcome> = base.iter().map(|b| o(b.distance_m, b.distance_m < 300.0)).collect();
+        assert_eq!(paired_interval(&b, &missing.iter().collect::<Vec<_>>(), 100, 1), Some([f64::INFINITY; 2]));
     }
 
     #[test]
