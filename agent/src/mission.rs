@@ -423,9 +423,12 @@ impl Search {
             {
                 // Not seen again is evidence, not proof: the candidate waits with its value
                 // times the likelihood ratio of a miss, and is looked at again if it comes to lead.
-                let v = self.values[c] * (1.0 - self.planner.pod);
-                self.values[c] = v;
-                self.pending.push((c, v));
+                // Every candidate made under valued re-sampling has a value; `get_mut` only
+                // keeps a flight from panicking on one that somehow has not.
+                if let Some(v) = self.values.get_mut(c) {
+                    *v *= 1.0 - self.planner.pod;
+                    self.pending.push((c, *v));
+                }
             } else if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
                 let at = cand.position;
                 let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end);
