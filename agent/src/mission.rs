@@ -185,9 +185,9 @@ pub struct Search {
     pub thresholds: Thresholds,
     pub candidates: Vec<Candidate>,
     queue: VecDeque<Task>,
-    /// [`Resampling::Valued`]: candidates waiting for their re-sample, with their value.
-    pending: Vec<(usize, f64)>,
-    /// Each candidate's value (valued re-sampling).
+    /// [`Resampling::Valued`]: candidates waiting for their re-sample.
+    pending: Vec<usize>,
+    /// Each candidate's value, beside [`Search::candidates`] (read by valued re-sampling).
     values: Vec<f64>,
     pub stop: Option<StopReason>,
     /// Path flown so far, metres (the driver adds to it).
@@ -279,7 +279,7 @@ impl Search {
             return self.queue.remove(best);
         }
         if let Some(k) = self.best_pending(at) {
-            let (c, _) = self.pending.swap_remove(k);
+            let c = self.pending.swap_remove(k);
             let cand = &self.candidates[c];
             let axis = cand.looks.last().map_or(Axis::EastWest, |l| l.axis);
             let aperture = self.planner.resample([cand.position[0], cand.position[1]], axis, at);
@@ -297,16 +297,16 @@ impl Search {
     /// The waiting candidate whose potential (Eq. 1 with its value for P) beats every cell's
     /// from `at`, if any; with no cell left, the best waiting one.
     fn best_pending(&self, at: [f64; 2]) -> Option<usize> {
-        let g = &self.planner.grid;
-        let f = |p: &[f64; 3], v: f64| v * (-(p[0] - at[0]).hypot(p[1] - at[1]) / g.cell_size).exp();
         let (k, best) = self
             .pending
             .iter()
             .enumerate()
-            .map(|(k, (c, v))| (k, f(&self.candidates[*c].position, *v)))
+            .map(|(k, c)| {
+                let p = self.candidates[*c].position;
+                (k, self.planner.potential_of(self.values[*c], [p[0], p[1]], at))
+            })
             .max_by(|a, b| a.1.total_cmp(&b.1))?;
-        let cells = self.planner.potential(at).into_iter().fold(0.0f64, f64::max);
-        (best >= cells).then_some(k)
+        (best >= self.planner.best_potential(at)).then_some(k)
     }
 
     /// A candidate's value in the potential field: the probability its cell had before the scan,
@@ -423,12 +423,8 @@ impl Search {
             {
                 // Not seen again is evidence, not proof: the candidate waits with its value
                 // times the likelihood ratio of a miss, and is looked at again if it comes to lead.
-                // Every candidate made under valued re-sampling has a value; `get_mut` only
-                // keeps a flight from panicking on one that somehow has not.
-                if let Some(v) = self.values.get_mut(c) {
-                    *v *= 1.0 - self.planner.pod;
-                    self.pending.push((c, *v));
-                }
+                self.values[c] *= 1.0 - self.planner.pod;
+                self.pending.push(c);
             } else if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
                 let at = cand.position;
                 let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end);
@@ -470,11 +466,9 @@ impl Search {
             });
             let c = self.candidates.len() - 1;
             updates.push(Update { candidate: c, sample: 0 });
+            self.values.push(self.value(cell_p, d.confidence));
             if !predefined && self.cfg.resampling == Resampling::Valued {
-                let v = self.value(cell_p, d.confidence);
-                self.pending.push((c, v));
-                self.values.resize(c + 1, 0.0);
-                self.values[c] = v;
+                self.pending.push(c);
             } else if !predefined && queued < self.cfg.max_resamples_per_scan {
                 let a = self.planner.resample([d.position[0], d.position[1]], ap.axis, ap.end);
                 self.queue.push_back(Task::Resample { candidate: c, aperture: a });

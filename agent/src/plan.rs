@@ -116,8 +116,23 @@ impl Planner {
 
     /// Eq. 1 for every cell at the drone's position.
     pub fn potential(&self, at: [f64; 2]) -> Vec<f64> {
+        self.potentials(at).collect()
+    }
+
+    fn potentials(&self, at: [f64; 2]) -> impl Iterator<Item = f64> + '_ {
         let x = self.to_cells(at);
-        self.p.iter().zip(&self.centres).map(|(p, c)| p * (-(c[0] - x[0]).hypot(c[1] - x[1])).exp()).collect()
+        self.p.iter().zip(&self.centres).map(move |(p, c)| p * (-(c[0] - x[0]).hypot(c[1] - x[1])).exp())
+    }
+
+    /// The best cell's potential from `at` (0 when every cell is at zero).
+    pub fn best_potential(&self, at: [f64; 2]) -> f64 {
+        self.potentials(at).fold(0.0, f64::max)
+    }
+
+    /// Eq. 1 for a point of probability `p` at `point` (mission metres), e.g. a candidate.
+    pub fn potential_of(&self, p: f64, point: [f64; 2], at: [f64; 2]) -> f64 {
+        let (a, x) = (self.to_cells(point), self.to_cells(at));
+        p * (-(a[0] - x[0]).hypot(a[1] - x[1])).exp()
     }
 
     /// Eq. 2 over the ring of cells at Chebyshev distance exactly `radius` from cell `i`;

@@ -263,7 +263,8 @@ pub struct Row {
     /// `None` when half or more missed. Fair across modes that find different numbers.
     pub median_distance_all_m: Option<f64>,
     /// 90 % interval of that median relative to predefined's (ratio), by a paired bootstrap
-    /// over the scenarios: how far the table's figure can be trusted at this many scenarios.
+    /// over the scenarios: how far the table's figure can be trusted at this many scenarios
+    /// (`None` for predefined itself).
     pub vs_predefined_90: Option<[f64; 2]>,
 }
 
@@ -340,7 +341,9 @@ pub fn run(
                 false_alerts_per_mission: os.iter().map(|o| o.false_alerts as f64).sum::<f64>()
                     / os.len().max(1) as f64,
                 median_distance_all_m: median_all(&os, 0..os.len()),
-                vs_predefined_90: paired_interval(&base, &os, 500, seed ^ k as u64),
+                vs_predefined_90: (*mode != Mode::Predefined)
+                    .then(|| paired_interval(&base, &os, 500, seed ^ k as u64))
+                    .flatten(),
             });
         }
     }
@@ -361,7 +364,6 @@ pub fn table(rows: &[Row]) -> String {
             .and_then(|b| b.median_distance_all_m);
         let pct = |x: f64| if x.is_finite() { format!("{:+.0}", (x - 1.0) * 100.0) } else { "never".into() };
         let rel = match (base, r.median_distance_all_m) {
-            (Some(_), Some(_)) if r.mode == Mode::Predefined => "+0 %".to_string(),
             (Some(b), Some(d)) => match r.vs_predefined_90 {
                 Some([lo, hi]) => format!("{} % ({}..{})", pct(d / b), pct(lo), pct(hi)),
                 None => format!("{} %", pct(d / b)),

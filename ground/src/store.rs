@@ -517,6 +517,7 @@ impl Store {
 
     /// Adds a user with an argon2id password hash. Names are unique.
     pub fn add_user(&self, name: &str, role: Role, password: &str) -> Result<(), StoreError> {
+        // The name first: a bad one is refused without the slow hash.
         Store::check_user_name(name)?;
         self.add_user_hashed(name, role, &password_hash(password)?)
     }
