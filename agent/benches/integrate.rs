@@ -33,7 +33,7 @@ fn main() {
     let view_ms = median_ms(|| drop(VirtualView::new(vpose, pin, &surface)), 15);
     let view = VirtualView::new(vpose, pin, &surface);
     let pairs: Vec<_> = frames[..30].iter().zip(&poses[..30]).collect();
-    let accum_ms = median_ms(|| drop(integrate(&view, &pairs, &pin)), 15);
+    let accum_ms = median_ms(|| drop(integrate(&view, &pairs, &pin)), 41);
     println!(
         "  full integral: {:.2} ms  (virtual view over the DEM {view_ms:.2} ms + 30 frames {accum_ms:.2} ms)",
         view_ms + accum_ms
@@ -42,7 +42,7 @@ fn main() {
     // memory of the previous ones (allocating 4.5 MB afresh costs page faults, not work).
     let (mut reused, mut out) = (view.clone(), integrate(&view, &pairs, &pin));
     let rebuild_ms = median_ms(|| reused.rebuild(vpose, pin, &surface), 15);
-    let into_ms = median_ms(|| integrate_into(&reused, &pairs, &pin, &mut out), 15);
+    let into_ms = median_ms(|| integrate_into(&reused, &pairs, &pin, &mut out), 101);
     // The whole operation as the flight loop runs it, timed end to end: re-aim the view (to
     // the next window's centre pose, then back), then the 30 frames.
     let mut k = 0;
@@ -52,7 +52,7 @@ fn main() {
             reused.rebuild(poses[14 + k % 2], pin, &surface);
             integrate_into(&reused, &pairs, &pin, &mut out);
         },
-        51,
+        101,
     );
     println!(
         "  full integral, memory reused: {full_ms:.2} ms  (apart: view re-aimed {rebuild_ms:.2} ms, 30 frames {into_ms:.2} ms)"
@@ -68,7 +68,7 @@ fn main() {
     }
     // The frames arrive owned, as from the camera: each is copied just before its slide (warm
     // in the cache, as a frame fresh from preprocessing is), outside the timing.
-    let mut slides: Vec<f64> = (0..101)
+    let mut slides: Vec<f64> = (0..301)
         .map(|k| {
             let j = (30 + k) % frames.len();
             let f = frames[j].clone();

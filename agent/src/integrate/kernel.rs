@@ -207,7 +207,7 @@ impl<'a> FrameKernel<'a> {
     ///
     /// # Safety
     /// Needs AVX2 and FMA. Reads `data` only at `y0 * n + x0 + {0, 1, n, n + 1}` for lanes whose
-    /// (x, y) passed the `[0, lim]` test, so `x0 + 1 < n` and `y0 + 1 < n`; other lanes gather
+    /// (x, y) passed the `[0, lim]` test, so `x0 + 1 < n` and `y0 + 1 < n`; other lanes load
     /// index 0.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
@@ -273,17 +273,25 @@ impl<'a> FrameKernel<'a> {
                     let (fx, fy) = (_mm256_sub_ps(x, x0), _mm256_sub_ps(y, y0));
                     // y0 * n + x0 < 2^24, exact in f32.
                     let idx = _mm256_cvttps_epi32(_mm256_fmadd_ps(y0, nf, x0));
-                    // Each pixel's two horizontal neighbours are adjacent: one 64-bit gather
-                    // fetches both (four gathers of four pairs instead of four of eight). The
-                    // indices go in as [0 1 4 5] and [2 3 6 7] so that the shuffles that split
-                    // the pairs leave the lanes in order.
-                    let idx = _mm256_permute4x64_epi64::<0xD8>(idx);
-                    let (ilo, ihi) = (_mm256_castsi256_si128(idx), _mm256_extracti128_si256::<1>(idx));
-                    let (top, bot) = (base as *const f64, below as *const f64);
-                    let t0 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(top, ilo));
-                    let t1 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(top, ihi));
-                    let b0 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(bot, ilo));
-                    let b1 = _mm256_castpd_ps(_mm256_i32gather_pd::<4>(bot, ihi));
+                    // Each pixel's two horizontal neighbours are adjacent: one 64-bit load
+                    // fetches both. Scalar loads, not AVX2 gathers: on AMD Zen 3 the gathers
+                    // made the 30-frame integral about a fifth slower (7.9 against 6.5 ms), and
+                    // on the Intel cores that need the Gather Data Sampling fix they are slower
+                    // still. The pairs are placed as [0 1 4 5] and [2 3 6 7] so that the
+                    // shuffles that split them leave the lanes in order.
+                    let mut ix = [0i32; 8];
+                    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, idx);
+                    // Indices are of passing lanes (inside the frame) or 0, and non-negative.
+                    let pairs = |row: *const f32, a: usize, b: usize, c: usize, d: usize| {
+                        let at = |k: usize| row.add(ix[k] as usize) as *const f64;
+                        let lo = _mm_loadh_pd(_mm_load_sd(at(a)), at(b));
+                        let hi = _mm_loadh_pd(_mm_load_sd(at(c)), at(d));
+                        _mm256_castpd_ps(_mm256_set_m128d(hi, lo))
+                    };
+                    let t0 = pairs(base, 0, 1, 4, 5);
+                    let t1 = pairs(base, 2, 3, 6, 7);
+                    let b0 = pairs(below, 0, 1, 4, 5);
+                    let b1 = pairs(below, 2, 3, 6, 7);
                     let a = _mm256_shuffle_ps::<0x88>(t0, t1);
                     let b = _mm256_shuffle_ps::<0xDD>(t0, t1);
                     let cc = _mm256_shuffle_ps::<0x88>(b0, b1);
