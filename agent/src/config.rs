@@ -29,6 +29,7 @@ weak = 0.05
 confirm = 0.10
 resampling = "valued"                # immediate (the paper: right after the scan) | valued
 value_ref = 0.15                     # valued: the confidence at which a candidate is worth its cell
+pod = 0.7                            # bayesian: probability that one scan finds a person in its cell
 stop_after_confirmed = 1             # 0 = search on until covered or out of path
 budget_m = 5000.0
 scan_speed_mps = 1.0
@@ -215,6 +216,9 @@ impl MissionFile {
         if !(s.value_ref > 0.0 && s.value_ref < 1.0) {
             bail!("[search] value_ref {} must be within 0..1 (exclusive)", s.value_ref);
         }
+        if !(0.0..=1.0).contains(&s.pod) {
+            bail!("[search] pod {} must be within 0..1", s.pod);
+        }
         if s.scan_speed_mps <= 0.0 || s.transit_speed_mps <= 0.0 || s.budget_m <= 0.0 {
             bail!("[search] speeds and budget_m must be > 0");
         }
@@ -252,6 +256,9 @@ mod tests {
         let bad_ref = EXAMPLE.replace("value_ref = 0.15", "value_ref = 1.0");
         let m: MissionFile = toml::from_str(&bad_ref).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("value_ref"));
+        let bad_pod = EXAMPLE.replace("pod = 0.7", "pod = 1.5");
+        let m: MissionFile = toml::from_str(&bad_pod).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("pod"));
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));

@@ -377,6 +377,10 @@ enum Command {
         /// Valued re-sampling: the confidence at which a candidate is worth its cell's prior.
         #[arg(long, default_value_t = agent::mission::SearchConfig::default().value_ref)]
         value_ref: f32,
+        /// Bayesian mode: the probability that a scan finds a person in its cell, by which the
+        /// cell's probability is lowered; also how much a missed re-sample lowers a candidate.
+        #[arg(long, default_value_t = agent::mission::SearchConfig::default().pod)]
+        pod: f64,
         /// Write the rows as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
@@ -793,6 +797,7 @@ fn run(cli: Cli) -> Result<()> {
             drop_tolerance,
             resampling,
             value_ref,
+            pod,
             out,
         } => {
             let grid = proto::grid::GridSpec::new(0.0, 0.0, cell_size, rows, cols)
@@ -808,8 +813,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             anyhow::ensure!((0.0..=1.0).contains(&drop_tolerance), "--drop-tolerance must be within 0..1");
             anyhow::ensure!(value_ref > 0.0 && value_ref < 1.0, "--value-ref must be within 0..1 (exclusive)");
+            anyhow::ensure!((0.0..=1.0).contains(&pod), "--pod must be within 0..1");
             let cfg = agent::mission::SearchConfig {
                 budget_m: budget,
+                pod,
                 drop_tolerance,
                 resampling,
                 value_ref,
