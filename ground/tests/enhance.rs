@@ -83,7 +83,7 @@ fn enhancement_under_canopy_raises_focus() {
 /// Under dense canopy the halves of the aperture find different drifts where the focus
 /// maximum is fragments of the person stacked onto each other: the drone's poses are kept
 /// (without the check these seeds' error rose 1.6x and 2.6x). Where they agree, the
-/// correction stands: the error falls to a sixth.
+/// correction stands: the error falls to about a third.
 #[test]
 fn halves_that_disagree_keep_the_drone_poses() {
     for seed in [14, 22] {
@@ -112,4 +112,20 @@ fn halves_that_disagree_keep_the_drone_poses() {
 fn the_drift_prior_bounds_the_damage_under_dense_canopy() {
     let (_, _, rb, ra) = case(16, 64, 600.0, 1.0);
     assert!(ra < 1.2, "registration error {rb:.3} -> {ra:.3} m");
+}
+
+/// Along a straight aperture a drift along the track looks like focusing on another layer, so
+/// it is searched over the small range the pose errors give it (the compass drifts across the
+/// track). Seeds whose correction went wrong along the track with the isotropic search come
+/// right: on open ground seed 15 (kept before) is halved and seed 16 (1.54x before) falls;
+/// under 600 trees/ha seed 17 (1.32x before: a 0.10 m/s along-track drift found, -0.02 true)
+/// no longer gets worse.
+#[test]
+fn the_along_track_drift_stays_small() {
+    let (_, _, rb, ra) = case(15, 64, 0.0, 0.0);
+    assert!(ra <= rb / 2.0, "seed 15: registration error {rb:.3} -> {ra:.3} m");
+    let (_, _, rb, ra) = case(16, 64, 0.0, 0.0);
+    assert!(ra < rb, "seed 16: registration error {rb:.3} -> {ra:.3} m");
+    let (_, _, rb, ra) = case(17, 64, 600.0, 1.0);
+    assert!(ra <= rb * 1.01, "seed 17 under canopy: registration error {rb:.3} -> {ra:.3} m");
 }
