@@ -110,9 +110,12 @@ pub struct Problem {
     t_mid: f64,
     frame_var: f64,
     /// Unit direction of the aperture (east, north), from the first frame to the last; the
-    /// drift is searched along and across it. `None` when the frames hardly move (a hover):
-    /// then east and north, alike.
-    track: Option<[f64; 2]>,
+    /// drift is searched along and across it (east and north for a hover).
+    track: [f64; 2],
+    /// The drift's search half-range and its prior's standard deviation, along and across
+    /// the track (m/s): narrow along a line, alike for a hover.
+    drift_max: [f64; 2],
+    drift_sigma: [f64; 2],
 }
 
 /// What enhancement found.
@@ -186,8 +189,23 @@ impl Problem {
         let (first, last) = (crops[0].pose.position(), crops[crops.len() - 1].pose.position());
         let (de, dn) = (last.x - first.x, last.y - first.y);
         let len = de.hypot(dn);
-        let track = (len >= 1.0).then(|| [de / len, dn / len]);
-        Ok(Problem { size: w.max(h), gsd: height / pin.focal(), crops, pin, target, t_mid, frame_var, track })
+        let (track, drift_max, drift_sigma) = if len >= 1.0 {
+            ([de / len, dn / len], [MAX_ALONG_MPS, MAX_DRIFT_MPS], [ALONG_PRIOR_MPS, DRIFT_PRIOR_MPS])
+        } else {
+            ([1.0, 0.0], [MAX_DRIFT_MPS; 2], [DRIFT_PRIOR_MPS; 2])
+        };
+        Ok(Problem {
+            size: w.max(h),
+            gsd: height / pin.focal(),
+            crops,
+            pin,
+            target,
+            t_mid,
+            frame_var,
+            track,
+            drift_max,
+            drift_sigma,
+        })
     }
 
     pub fn frames(&self) -> usize {
@@ -309,7 +327,7 @@ impl Problem {
     /// The global model's per-frame corrections: a drift `p` (m/s) along and across the track
     /// (east and north for a hover).
     fn global(&self, p: &[f64]) -> Vec<Correction> {
-        let [ue, un] = self.track.unwrap_or([1.0, 0.0]);
+        let [ue, un] = self.track;
         let (ve, vn) = (p[0] * ue - p[1] * un, p[0] * un + p[1] * ue);
         self.crops
             .iter()
@@ -318,14 +336,6 @@ impl Problem {
                 Correction { de: ve * dt, dn: vn * dt, dyaw: 0.0 }
             })
             .collect()
-    }
-
-    /// The drift's search half-range and prior's standard deviation, along and across.
-    fn drift_bounds(&self) -> ([f64; 2], [f64; 2]) {
-        match self.track {
-            Some(_) => ([MAX_ALONG_MPS, MAX_DRIFT_MPS], [ALONG_PRIOR_MPS, DRIFT_PRIOR_MPS]),
-            None => ([MAX_DRIFT_MPS; 2], [DRIFT_PRIOR_MPS; 2]),
-        }
     }
 
     fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
@@ -345,7 +355,7 @@ impl CostFunction for Global<'_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, p: &Vec<f64>) -> Result<f64, argmin::core::Error> {
-        let (max, s) = self.pr.drift_bounds();
+        let (max, s) = (self.pr.drift_max, self.pr.drift_sigma);
         if p[0].abs() > max[0] || p[1].abs() > max[1] {
             return Ok(f64::MAX);
         }
@@ -520,7 +530,7 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
 
 /// The drift search: a grid at half resolution, then Nelder-Mead in the three best basins.
 fn drift(pr: &Problem) -> Result<(Vec<f64>, usize), String> {
-    let (max, _) = pr.drift_bounds();
+    let max = pr.drift_max;
     let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[max[0] / 10.0, max[1] / 10.0]);
     // A fine grid over the drift first, at half resolution (the focus has narrow maxima
     // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
