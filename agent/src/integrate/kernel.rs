@@ -235,85 +235,120 @@ impl<'a> FrameKernel<'a> {
             let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
             let base = self.data.as_ptr();
             let below = base.add(self.n);
+            // Two passes over chunks of CHUNK points: first every point's pixel index,
+            // weights and mask, then the loads and the sums. In one pass each group of eight
+            // is one long dependent chain (projection, divide, index, loads, blend) of 130-odd
+            // micro-ops, so the core could overlap few groups, and the compiler moved the
+            // indices to the loads with lane extracts. Split, each pass is short independent
+            // chains and the indices go through L1. On AMD Zen 3 the 30-frame integral took
+            // 15-20 % less time (7.0-8.7 against 5.5-6.1 ms, 2 threads, interleaved runs).
+            let mut ix = [0u32; CHUNK];
+            let mut wx = [0f32; CHUNK];
+            let mut wy = [0f32; CHUNK];
+            let mut okv = [0f32; CHUNK];
+            let mut any = [0i32; CHUNK / 8];
             let mut i = 0;
             while i < len {
-                let _ = ahead.step();
-                let (px, py) = if ROW {
-                    // GRID is a multiple of 8: the lanes share a raster row.
-                    let col = _mm256_add_ps(_mm256_set1_ps((i % GRID) as f32), iota);
-                    (_mm256_fmadd_ps(col, gdx, gx0), _mm256_set1_ps(grid[2] + grid[3] * (i / GRID) as f32))
-                } else {
-                    (_mm256_loadu_ps(xs.as_ptr().add(i)), _mm256_loadu_ps(ys.as_ptr().add(i)))
-                };
-                let pz = _mm256_loadu_ps(zs.as_ptr().add(i));
-                let qz = _mm256_fmadd_ps(r[6], px, _mm256_fmadd_ps(r[7], py, _mm256_fmadd_ps(r[8], pz, tz)));
-                let qx = _mm256_fmadd_ps(r[0], px, _mm256_fmadd_ps(r[1], py, _mm256_fmadd_ps(r[2], pz, tx)));
-                let qy = _mm256_fmadd_ps(r[3], px, _mm256_fmadd_ps(r[4], py, _mm256_fmadd_ps(r[5], pz, ty)));
-                let iz = _mm256_div_ps(f, qz);
-                let x = _mm256_fmadd_ps(qx, iz, c);
-                let y = _mm256_fmadd_ps(qy, iz, c);
-                // Ordered comparisons: NaN points fail every one.
-                let ok = if WITHIN {
-                    _mm256_castsi256_ps(_mm256_set1_epi32(-1))
-                } else {
-                    _mm256_and_ps(
-                        _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, near), _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero)),
+                let end = (i + CHUNK).min(len);
+                let mut j = i;
+                while j < end {
+                    let (px, py) = if ROW {
+                        // GRID is a multiple of 8: the lanes share a raster row.
+                        let col = _mm256_add_ps(_mm256_set1_ps((j % GRID) as f32), iota);
+                        (_mm256_fmadd_ps(col, gdx, gx0), _mm256_set1_ps(grid[2] + grid[3] * (j / GRID) as f32))
+                    } else {
+                        (_mm256_loadu_ps(xs.as_ptr().add(j)), _mm256_loadu_ps(ys.as_ptr().add(j)))
+                    };
+                    let pz = _mm256_loadu_ps(zs.as_ptr().add(j));
+                    let qz = _mm256_fmadd_ps(r[6], px, _mm256_fmadd_ps(r[7], py, _mm256_fmadd_ps(r[8], pz, tz)));
+                    let qx = _mm256_fmadd_ps(r[0], px, _mm256_fmadd_ps(r[1], py, _mm256_fmadd_ps(r[2], pz, tx)));
+                    let qy = _mm256_fmadd_ps(r[3], px, _mm256_fmadd_ps(r[4], py, _mm256_fmadd_ps(r[5], pz, ty)));
+                    let iz = _mm256_div_ps(f, qz);
+                    let x = _mm256_fmadd_ps(qx, iz, c);
+                    let y = _mm256_fmadd_ps(qy, iz, c);
+                    // Ordered comparisons: NaN points fail every one.
+                    let ok = if WITHIN {
+                        _mm256_castsi256_ps(_mm256_set1_epi32(-1))
+                    } else {
                         _mm256_and_ps(
-                            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(y, zero), _mm256_cmp_ps::<_CMP_LE_OQ>(x, lim)),
-                            _mm256_cmp_ps::<_CMP_LE_OQ>(y, lim),
-                        ),
-                    )
-                };
-                if _mm256_movemask_ps(ok) != 0 {
+                            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(qz, near), _mm256_cmp_ps::<_CMP_GE_OQ>(x, zero)),
+                            _mm256_and_ps(
+                                _mm256_and_ps(
+                                    _mm256_cmp_ps::<_CMP_GE_OQ>(y, zero),
+                                    _mm256_cmp_ps::<_CMP_LE_OQ>(x, lim),
+                                ),
+                                _mm256_cmp_ps::<_CMP_LE_OQ>(y, lim),
+                            ),
+                        )
+                    };
                     // Lanes that failed sample index 0, always inside the frame.
                     let x = _mm256_and_ps(x, ok);
                     let y = _mm256_and_ps(y, ok);
                     let x0 = _mm256_floor_ps(x);
                     let y0 = _mm256_floor_ps(y);
-                    let (fx, fy) = (_mm256_sub_ps(x, x0), _mm256_sub_ps(y, y0));
+                    let o = j - i;
+                    _mm256_storeu_ps(wx.as_mut_ptr().add(o), _mm256_sub_ps(x, x0));
+                    _mm256_storeu_ps(wy.as_mut_ptr().add(o), _mm256_sub_ps(y, y0));
+                    if !WITHIN {
+                        _mm256_storeu_ps(okv.as_mut_ptr().add(o), ok);
+                        *any.get_unchecked_mut(o / 8) = _mm256_movemask_ps(ok);
+                    }
                     // y0 * n + x0 < 2^24, exact in f32.
                     let idx = _mm256_cvttps_epi32(_mm256_fmadd_ps(y0, nf, x0));
-                    // Each pixel's two horizontal neighbours are adjacent: one 64-bit load
-                    // fetches both. Scalar loads, not AVX2 gathers: on AMD Zen 3 the gathers
-                    // made the 30-frame integral about a fifth slower (7.9 against 6.5 ms), and
-                    // on the Intel cores that need the Gather Data Sampling fix they are slower
-                    // still. The pairs are placed as [0 1 4 5] and [2 3 6 7] so that the
-                    // shuffles that split them leave the lanes in order.
-                    let mut ix = [0i32; 8];
-                    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, idx);
-                    // Indices are of passing lanes (inside the frame) or 0, and non-negative.
-                    let pairs = |row: *const f32, a: usize, b: usize, c: usize, d: usize| {
-                        let at = |k: usize| row.add(ix[k] as usize) as *const f64;
-                        let lo = _mm_loadh_pd(_mm_load_sd(at(a)), at(b));
-                        let hi = _mm_loadh_pd(_mm_load_sd(at(c)), at(d));
-                        _mm256_castpd_ps(_mm256_set_m128d(hi, lo))
-                    };
-                    let t0 = pairs(base, 0, 1, 4, 5);
-                    let t1 = pairs(base, 2, 3, 6, 7);
-                    let b0 = pairs(below, 0, 1, 4, 5);
-                    let b1 = pairs(below, 2, 3, 6, 7);
-                    let a = _mm256_shuffle_ps::<0x88>(t0, t1);
-                    let b = _mm256_shuffle_ps::<0xDD>(t0, t1);
-                    let cc = _mm256_shuffle_ps::<0x88>(b0, b1);
-                    let d = _mm256_shuffle_ps::<0xDD>(b0, b1);
-                    let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fx, a);
-                    let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, cc), fx, cc);
-                    let v = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fy, top);
-                    let m = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(v, abs), inf));
-                    let v = _mm256_and_ps(v, m);
-                    let s = sum.as_mut_ptr().add(i);
-                    let k = cnt.as_mut_ptr().add(i) as *mut __m256i;
-                    // A passing lane's mask is all ones, -1 as an integer.
-                    let mi = _mm256_castps_si256(m);
-                    if sign >= 0 {
-                        _mm256_storeu_ps(s, _mm256_add_ps(_mm256_loadu_ps(s), v));
-                        _mm256_storeu_si256(k, _mm256_sub_epi32(_mm256_loadu_si256(k), mi));
-                    } else {
-                        _mm256_storeu_ps(s, _mm256_sub_ps(_mm256_loadu_ps(s), v));
-                        _mm256_storeu_si256(k, _mm256_add_epi32(_mm256_loadu_si256(k), mi));
-                    }
+                    _mm256_storeu_si256(ix.as_mut_ptr().add(o) as *mut __m256i, idx);
+                    j += 8;
                 }
-                i += 8;
+                let mut j = i;
+                while j < end {
+                    let _ = ahead.step();
+                    let o = j - i;
+                    if WITHIN || *any.get_unchecked(o / 8) != 0 {
+                        // Each pixel's two horizontal neighbours are adjacent: one 64-bit load
+                        // fetches both. Scalar loads, not AVX2 gathers: on AMD Zen 3 the
+                        // gathers made the 30-frame integral about a fifth slower (7.9 against
+                        // 6.5 ms), and on the Intel cores that need the Gather Data Sampling
+                        // fix they are slower still. The pairs are placed as [0 1 4 5] and
+                        // [2 3 6 7] so that the shuffles that split them leave the lanes in
+                        // order.
+                        // Indices are of passing lanes (inside the frame) or 0.
+                        let pairs = |row: *const f32, a: usize, b: usize, c: usize, d: usize| {
+                            // o + k < CHUNK: o is a multiple of 8 below it.
+                            let at = |k: usize| row.add(*ix.get_unchecked(o + k) as usize) as *const f64;
+                            let lo = _mm_loadh_pd(_mm_load_sd(at(a)), at(b));
+                            let hi = _mm_loadh_pd(_mm_load_sd(at(c)), at(d));
+                            _mm256_castpd_ps(_mm256_set_m128d(hi, lo))
+                        };
+                        let t0 = pairs(base, 0, 1, 4, 5);
+                        let t1 = pairs(base, 2, 3, 6, 7);
+                        let b0 = pairs(below, 0, 1, 4, 5);
+                        let b1 = pairs(below, 2, 3, 6, 7);
+                        let a = _mm256_shuffle_ps::<0x88>(t0, t1);
+                        let b = _mm256_shuffle_ps::<0xDD>(t0, t1);
+                        let cc = _mm256_shuffle_ps::<0x88>(b0, b1);
+                        let d = _mm256_shuffle_ps::<0xDD>(b0, b1);
+                        let (fx, fy) = (_mm256_loadu_ps(wx.as_ptr().add(o)), _mm256_loadu_ps(wy.as_ptr().add(o)));
+                        let top = _mm256_fmadd_ps(_mm256_sub_ps(b, a), fx, a);
+                        let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, cc), fx, cc);
+                        let v = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fy, top);
+                        let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(v, abs), inf);
+                        let m =
+                            if WITHIN { finite } else { _mm256_and_ps(_mm256_loadu_ps(okv.as_ptr().add(o)), finite) };
+                        let v = _mm256_and_ps(v, m);
+                        let s = sum.as_mut_ptr().add(j);
+                        let k = cnt.as_mut_ptr().add(j) as *mut __m256i;
+                        // A passing lane's mask is all ones, -1 as an integer.
+                        let mi = _mm256_castps_si256(m);
+                        if sign >= 0 {
+                            _mm256_storeu_ps(s, _mm256_add_ps(_mm256_loadu_ps(s), v));
+                            _mm256_storeu_si256(k, _mm256_sub_epi32(_mm256_loadu_si256(k), mi));
+                        } else {
+                            _mm256_storeu_ps(s, _mm256_sub_ps(_mm256_loadu_ps(s), v));
+                            _mm256_storeu_si256(k, _mm256_add_epi32(_mm256_loadu_si256(k), mi));
+                        }
+                    }
+                    j += 8;
+                }
+                i = end;
             }
             len
         }
@@ -469,6 +504,9 @@ impl Ahead<'_> {
         while self.step().is_some() {}
     }
 }
+
+/// Points per pass of the AVX2 kernel's two passes (a multiple of 8).
+const CHUNK: usize = 64;
 
 /// Width of the raster blocks of [`FrameKernel::sample_grid`]: a multiple of every kernel's
 /// lane count, so that the lanes of one step share a raster row.
