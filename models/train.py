@@ -2,7 +2,7 @@
 """Trains the shipped person detector on simulated integral images and exports it to ONNX.
 
 A CenterNet-style single-class detector (heatmap + box size + centre offset at stride 4) with a
-small encoder-decoder, about 0.2 M parameters. Input: the 8-bit integral image as float in
+small encoder-decoder, 77,085 parameters at the default `--width 1.0` (the shipped model). Input: the 8-bit integral image as float in
 [0, 1], shape [1, 1, H, W] (H, W multiples of 16); the graph standardises it itself over valid
 (non-zero) pixels, so the absolute grey levels of min-max normalisation do not matter.
 Output `det` [1, 5, H/4, W/4]: confidence (sigmoid), box width and height in input pixels,
@@ -56,21 +56,24 @@ def down(cin, cout):
 
 
 class Detector(nn.Module):
-    def __init__(self):
+    def __init__(self, width=1.0):
         super().__init__()
-        self.stem = nn.Sequential(conv_bn(1, 16, 3, 2), conv_bn(16, 24, 3, 2))  # stride 4
-        self.b4 = DwBlock(24)
-        self.d8 = nn.Sequential(down(24, 48), DwBlock(48))  # stride 8
-        self.d16 = nn.Sequential(down(48, 64), DwBlock(64), DwBlock(64))  # stride 16
-        self.d32 = nn.Sequential(down(64, 96), DwBlock(96), DwBlock(96))  # stride 32: context
-        self.l16 = conv_bn(96, 64, 1)
-        self.u16 = DwBlock(64)
-        self.l8 = conv_bn(64, 48, 1)
-        self.u8 = DwBlock(48)
-        self.l4 = conv_bn(48, 24, 1)
-        self.u4 = DwBlock(24)
-        self.head = conv_bn(24, 32, 3)
-        self.out = nn.Conv2d(32, 5, 1)
+        # Channels at strides 2, 4, 8, 16, 32 and of the head; `width` scales them all
+        # (1.0 is the shipped model).
+        c2, c4, c8, c16, c32, ch = (max(8, int(round(c * width / 8)) * 8) for c in (16, 24, 48, 64, 96, 32))
+        self.stem = nn.Sequential(conv_bn(1, c2, 3, 2), conv_bn(c2, c4, 3, 2))  # stride 4
+        self.b4 = DwBlock(c4)
+        self.d8 = nn.Sequential(down(c4, c8), DwBlock(c8))  # stride 8
+        self.d16 = nn.Sequential(down(c8, c16), DwBlock(c16), DwBlock(c16))  # stride 16
+        self.d32 = nn.Sequential(down(c16, c32), DwBlock(c32), DwBlock(c32))  # stride 32: context
+        self.l16 = conv_bn(c32, c16, 1)
+        self.u16 = DwBlock(c16)
+        self.l8 = conv_bn(c16, c8, 1)
+        self.u8 = DwBlock(c8)
+        self.l4 = conv_bn(c8, c4, 1)
+        self.u4 = DwBlock(c4)
+        self.head = conv_bn(c4, ch, 3)
+        self.out = nn.Conv2d(ch, 5, 1)
         nn.init.constant_(self.out.bias, 0.0)
         with torch.no_grad():
             self.out.bias[0] = -2.19  # prior 0.1, as CenterNet starts its heatmap
@@ -225,6 +228,7 @@ def main():
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="start from this checkpoint (.pt) instead of random weights")
+    ap.add_argument("--width", type=float, default=1.0, help="channel multiplier (1.0: the shipped model)")
     a = ap.parse_args()
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
@@ -234,7 +238,7 @@ def main():
     images, boxes, _ = load_set(a.train, max_scene=split)
     vimages, vboxes, _ = load_set(a.train, min_scene=split)
     print(f"train {len(images)} images ({sum(len(b) for b in boxes)} persons), val {len(vimages)}", flush=True)
-    net = Detector()
+    net = Detector(a.width)
     if a.init:
         net.load_state_dict(torch.load(a.init, weights_only=True))
         print(f"initialised from {a.init}", flush=True)
@@ -295,11 +299,12 @@ def export(net, out):
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--export-random":
-        # A randomly initialised model, to time inference before training.
-        export(Detector(), sys.argv[2])
+        # `--export-random OUT.onnx [WIDTH]`: a randomly initialised model, to time inference
+        # before training.
+        export(Detector(float(sys.argv[3]) if len(sys.argv) > 3 else 1.0), sys.argv[2])
     elif len(sys.argv) > 1 and sys.argv[1] == "--export-checkpoint":
-        # `--export-checkpoint CKPT.pt OUT.onnx`: a checkpoint saved during training.
-        net = Detector()
+        # `--export-checkpoint CKPT.pt OUT.onnx [WIDTH]`: a checkpoint saved during training.
+        net = Detector(float(sys.argv[4]) if len(sys.argv) > 4 else 1.0)
         net.load_state_dict(torch.load(sys.argv[2], weights_only=True))
         export(net, sys.argv[3])
     else:
