@@ -237,8 +237,8 @@ impl<'a> FrameKernel<'a> {
             let below = base.add(self.n);
             // Two passes over chunks of CHUNK points: first every point's pixel index,
             // weights and mask, then the loads and the sums. In one pass each group of eight
-            // is one long dependent chain (projection, divide, index, loads, blend) of 130-odd
-            // micro-ops, so the core could overlap few groups, and the compiler moved the
+            // is one long dependent chain (projection, divide, index, loads, blend) of about 130
+            // instructions, so the core could overlap few groups, and the compiler moved the
             // indices to the loads with lane extracts. Split, each pass is short independent
             // chains and the indices go through L1. On AMD Zen 3 the 30-frame integral took
             // 15-20 % less time (7.0-8.7 against 5.5-6.1 ms, 2 threads, interleaved runs).
@@ -246,7 +246,6 @@ impl<'a> FrameKernel<'a> {
             let mut wx = [0f32; CHUNK];
             let mut wy = [0f32; CHUNK];
             let mut okv = [0f32; CHUNK];
-            let mut any = [0i32; CHUNK / 8];
             let mut i = 0;
             while i < len {
                 let end = (i + CHUNK).min(len);
@@ -291,7 +290,6 @@ impl<'a> FrameKernel<'a> {
                     _mm256_storeu_ps(wy.as_mut_ptr().add(o), _mm256_sub_ps(y, y0));
                     if !WITHIN {
                         _mm256_storeu_ps(okv.as_mut_ptr().add(o), ok);
-                        *any.get_unchecked_mut(o / 8) = _mm256_movemask_ps(ok);
                     }
                     // y0 * n + x0 < 2^24, exact in f32.
                     let idx = _mm256_cvttps_epi32(_mm256_fmadd_ps(y0, nf, x0));
@@ -302,7 +300,12 @@ impl<'a> FrameKernel<'a> {
                 while j < end {
                     let _ = ahead.step();
                     let o = j - i;
-                    if WITHIN || *any.get_unchecked(o / 8) != 0 {
+                    let ok = if WITHIN {
+                        _mm256_castsi256_ps(_mm256_set1_epi32(-1))
+                    } else {
+                        _mm256_loadu_ps(okv.as_ptr().add(o))
+                    };
+                    if WITHIN || _mm256_movemask_ps(ok) != 0 {
                         // Each pixel's two horizontal neighbours are adjacent: one 64-bit load
                         // fetches both. Scalar loads, not AVX2 gathers: on AMD Zen 3 the
                         // gathers made the 30-frame integral about a fifth slower (7.9 against
@@ -331,8 +334,7 @@ impl<'a> FrameKernel<'a> {
                         let bottom = _mm256_fmadd_ps(_mm256_sub_ps(d, cc), fx, cc);
                         let v = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fy, top);
                         let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(v, abs), inf);
-                        let m =
-                            if WITHIN { finite } else { _mm256_and_ps(_mm256_loadu_ps(okv.as_ptr().add(o)), finite) };
+                        let m = _mm256_and_ps(ok, finite);
                         let v = _mm256_and_ps(v, m);
                         let s = sum.as_mut_ptr().add(j);
                         let k = cnt.as_mut_ptr().add(j) as *mut __m256i;
