@@ -235,6 +235,9 @@ impl MissionFile {
         match (&self.terrain.dem, self.terrain.plane) {
             (Some(_), Some(_)) => bail!("[terrain]: give dem or plane, not both"),
             (None, None) => bail!("[terrain]: give dem (a GeoTIFF) or plane (a height)"),
+            (None, Some(z)) if !(z.is_finite() && z.abs() <= crate::replay::MAX_PLANE_M) => {
+                bail!("[terrain] plane {z}: give a height within ±{} m", crate::replay::MAX_PLANE_M)
+            }
             _ => {}
         }
         Ok(())
@@ -262,5 +265,12 @@ mod tests {
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
+        let flat = EXAMPLE.replace("dem = \"dem.tif\"", "plane = 12.5");
+        let m: MissionFile = toml::from_str(&flat).unwrap();
+        m.validate().unwrap();
+        for far in ["1e30", "nan", "inf"] {
+            let m: MissionFile = toml::from_str(&flat.replace("plane = 12.5", &format!("plane = {far}"))).unwrap();
+            assert!(m.validate().unwrap_err().to_string().contains("plane"), "{far}");
+        }
     }
 }

@@ -39,11 +39,13 @@ enum SimCommand {
         /// Start position: east, north, up (m, mission frame).
         #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = [-50.0, -50.0, 35.0])]
         start: Vec<f64>,
+        /// Which autopilot's conventions (modes, messages) the vehicle speaks.
         #[arg(long, value_enum, default_value_t = agent::autopilot::Flavour::ArduPilot)]
         flavour: agent::autopilot::Flavour,
         /// Simulated seconds per wall second.
         #[arg(long, default_value_t = 1.0)]
         speed: f64,
+        /// Seed of the GPS and compass errors and the noise.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Append each capture's true pose here (for `fly` with a simulated camera).
@@ -285,8 +287,10 @@ enum Command {
     /// landing out of range) to an `aos-ground serve --udp` port, until the ground has
     /// acknowledged all of it; what is left stays in the outbox for the next try.
     Deliver {
+        /// The drone's outbox file (what `fly` or `demo` kept unacknowledged).
         #[arg(long)]
         outbox: std::path::PathBuf,
+        /// The ground's link port (`aos-ground serve --udp ADDR`), as IP:PORT.
         #[arg(long)]
         ground_udp: std::net::SocketAddr,
         /// Mission key (64 hex digits) shared with the ground.
@@ -300,8 +304,10 @@ enum Command {
     /// evidence reassembly) over an emulated lossy link in virtual time and print one summary
     /// line.
     LinkSim {
+        /// Probability that a packet is lost, each direction.
         #[arg(long, default_value_t = 0.3)]
         loss: f64,
+        /// Probability that a delivered packet arrives twice.
         #[arg(long, default_value_t = 0.1)]
         dup: f64,
         /// Deliver out of order (within the jitter).
@@ -313,26 +319,31 @@ enum Command {
         /// ... starting at this time.
         #[arg(long, default_value_t = 100.0)]
         outage_at: f64,
+        /// Detection alerts the drone sends, one per second of virtual time.
         #[arg(long, default_value_t = 1000)]
         alerts: usize,
+        /// Evidence bundles (per-frame crops of a finding, sent in fragments).
         #[arg(long, default_value_t = 20)]
         bundles: usize,
+        /// Seed of the link's losses, duplicates and delays.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Link budget in bytes per second.
         #[arg(long, default_value_t = 4000.0)]
         rate: f64,
+        /// Largest packet on the wire, bytes.
         #[arg(long, default_value_t = 1200)]
         mtu: usize,
-        /// One-way delay and jitter, seconds.
+        /// One-way delay, seconds.
         #[arg(long, default_value_t = 0.5)]
         delay: f64,
+        /// Random extra delay on top of --delay, up to this many seconds.
         #[arg(long, default_value_t = 0.5)]
         jitter: f64,
         /// Kill and restart the drone's sender from its outbox file at this time.
         #[arg(long)]
         restart_at: Option<f64>,
-        /// The outbox file (default: a temporary one).
+        /// The outbox file, which must not exist yet (default: a temporary one).
         #[arg(long)]
         outbox: Option<std::path::PathBuf>,
     },
@@ -594,6 +605,12 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(origin.len() == 3, "--origin takes LAT,LON,ALT");
             anyhow::ensure!(start.len() == 3, "--start takes EAST,NORTH,UP");
+            anyhow::ensure!(
+                origin.iter().chain(&start).all(|v| v.is_finite())
+                    && origin[0].abs() <= 90.0
+                    && origin[1].abs() <= 180.0,
+                "--origin needs latitude -90..90 and longitude -180..180, and --start finite metres"
+            );
             let mut cfg = agent::sim::vehicle::VehicleConfig::new(
                 proto::geo::Wgs84::new(origin[0], origin[1], origin[2]),
                 [start[0], start[1], start[2]],
@@ -743,9 +760,26 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be within 0..1");
             anyhow::ensure!((0.0..=1.0).contains(&dup), "--dup must be within 0..1");
             anyhow::ensure!(rate > 0.0 && mtu >= 64, "--rate must be > 0 and --mtu >= 64");
+            for (name, v) in
+                [("--delay", delay), ("--jitter", jitter), ("--outage", outage), ("--outage-at", outage_at)]
+                    .into_iter()
+                    .chain(restart_at.map(|t| ("--restart-at", t)))
+            {
+                anyhow::ensure!(v.is_finite() && v >= 0.0, "{name} {v}: give a number of seconds >= 0");
+            }
+            anyhow::ensure!(alerts > 0, "--alerts must be > 0");
+            // A named outbox may be a real drone's: the simulation starts from an empty one and
+            // must not delete what is there.
+            if let Some(p) = &outbox {
+                anyhow::ensure!(
+                    !p.exists(),
+                    "--outbox {}: the file exists; link-sim starts from an empty outbox, so name a new file",
+                    p.display()
+                );
+            }
             let tmp = std::env::temp_dir().join(format!("aos-link-sim-{}.outbox", std::process::id()));
             let outbox_path = outbox.unwrap_or(tmp.clone());
-            let _ = std::fs::remove_file(&outbox_path);
+            let _ = std::fs::remove_file(&tmp);
             let cfg = agent::linksim::LinkSimConfig {
                 seed,
                 alerts,

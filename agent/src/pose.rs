@@ -43,6 +43,22 @@ impl CameraPose {
         m
     }
 
+    /// Why an AOS `M3x4` is not a camera pose, if it is not: a value not finite, or a left
+    /// 3x3 block that is no rotation (its rows not orthonormal to within 1e-3, or a
+    /// reflection). Recorded files are within 3e-7 of a rotation; [`Self::from_aos_m3x4`]
+    /// would turn anything into one, silently.
+    pub fn aos_m3x4_problem(m: &[[f64; 4]; 3]) -> Option<String> {
+        if m.iter().flatten().any(|v| !v.is_finite()) {
+            return Some("a value is not a finite number".into());
+        }
+        let r = Matrix3::from_fn(|i, j| m[i][j]);
+        let off = (r * r.transpose() - Matrix3::identity()).abs().max();
+        if off > 1e-3 {
+            return Some(format!("the rotation part is not orthonormal (R Rt deviates from I by {off:.3})"));
+        }
+        (r.determinant() < 0.0).then(|| "the rotation part is a reflection (determinant -1)".into())
+    }
+
     /// From an AOS `M3x4`; the rotation is re-orthonormalised (files carry 9 digits).
     pub fn from_aos_m3x4(m: &[[f64; 4]; 3]) -> CameraPose {
         let r = Matrix3::from_fn(|i, j| m[i][j]);
@@ -165,6 +181,23 @@ mod tests {
         let east = CameraPose::nadir(Vector3::new(0.0, 0.0, 35.0), std::f64::consts::FRAC_PI_2, 0.0, 0.0);
         let (u, _) = pin.project(&east.to_camera(&Point3::new(0.0, 10.0, 0.0))).unwrap();
         assert!(u < 256.0, "{u}");
+    }
+
+    #[test]
+    fn a_matrix_that_is_no_camera_pose_is_named() {
+        let good = CameraPose::nadir(Vector3::new(12.0, -3.0, 35.0), 0.7, 0.02, -0.03).to_aos_m3x4();
+        assert_eq!(CameraPose::aos_m3x4_problem(&good), None);
+        let zeros = [[0.0; 4]; 3];
+        assert!(CameraPose::aos_m3x4_problem(&zeros).unwrap().contains("orthonormal"));
+        let mut scaled = good;
+        scaled[1].iter_mut().take(3).for_each(|v| *v *= 1.01);
+        assert!(CameraPose::aos_m3x4_problem(&scaled).unwrap().contains("orthonormal"));
+        let mut mirrored = good;
+        mirrored[2].iter_mut().take(3).for_each(|v| *v = -*v);
+        assert!(CameraPose::aos_m3x4_problem(&mirrored).unwrap().contains("reflection"));
+        let mut nan = good;
+        nan[0][3] = f64::NAN;
+        assert!(CameraPose::aos_m3x4_problem(&nan).unwrap().contains("finite"));
     }
 
     #[test]

@@ -5,7 +5,7 @@ use crate::dem::Dem;
 use crate::integrate::{FocalSurface, Integral, VirtualView, integrate};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Preprocessor};
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result, bail, ensure};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -60,6 +60,9 @@ pub fn read_poses(path: &Path) -> Result<Vec<PoseEntry>> {
                 for (c, x) in row.iter_mut().enumerate() {
                     *x = v(r, c)?;
                 }
+            }
+            if let Some(why) = CameraPose::aos_m3x4_problem(&m) {
+                bail!("{}: entry {i} ({}): M3x4 is not a camera pose: {why}", path.display(), e.imagefile);
             }
             Ok(PoseEntry { imagefile: e.imagefile, pose: CameraPose::from_aos_m3x4(&m) })
         })
@@ -221,6 +224,10 @@ impl Recording {
 }
 
 /// A focal surface from the command line: a plane at AOS `z` (down, so height = -z), or a DEM.
+/// The farthest a focal plane may be from the poses' origin: 10 km, beyond any terrain a
+/// drone flies over in one mission frame.
+pub const MAX_PLANE_M: f64 = 10_000.0;
+
 pub fn surface_from_args(
     plane_z_aos: Option<f64>,
     dem: Option<&Path>,
@@ -228,7 +235,10 @@ pub fn surface_from_args(
 ) -> Result<FocalSurface> {
     match (plane_z_aos, dem) {
         (Some(_), Some(_)) => bail!("give either --plane or --dem, not both"),
-        (Some(z), None) => Ok(FocalSurface::Plane(-z)),
+        (Some(z), None) => {
+            ensure!(z.is_finite() && z.abs() <= MAX_PLANE_M, "--plane {z}: give a height within ±{MAX_PLANE_M} m");
+            Ok(FocalSurface::Plane(-z))
+        }
         (None, Some(path)) => {
             let d = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
                 Dem::from_obj(path, 0.5)?
@@ -290,4 +300,33 @@ pub fn read_f6_labels(path: &Path) -> Result<Vec<crate::detect::Detection>> {
             })
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pose_file_with_no_rotation_or_a_wild_plane_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("poses.json");
+        let good = CameraPose::nadir(nalgebra::Vector3::new(1.0, 2.0, 35.0), 0.3, 0.0, 0.0).to_aos_m3x4();
+        let file = |m: [[f64; 4]; 3]| serde_json::json!({"images": [{"imagefile": "a.png", "M3x4": m}, {"imagefile": "b.png", "M3x4": good}]});
+        std::fs::write(&path, file(good).to_string()).unwrap();
+        assert_eq!(read_poses(&path).unwrap().len(), 2);
+        std::fs::write(&path, file([[0.0; 4]; 3]).to_string()).unwrap();
+        let e = read_poses(&path).unwrap_err().to_string();
+        assert!(e.contains("entry 0 (a.png)") && e.contains("not a camera pose"), "{e}");
+        // Numeric strings parse to NaN too, and are refused.
+        let mut v = file(good);
+        v["images"][1]["M3x4"][0][3] = "NaN".into();
+        let text = v.to_string();
+        std::fs::write(&path, &text).unwrap();
+        assert!(read_poses(&path).unwrap_err().to_string().contains("finite"), "{text}");
+
+        assert!(matches!(surface_from_args(Some(280.0), None, None).unwrap(), FocalSurface::Plane(z) if z == -280.0));
+        for z in [f64::NAN, f64::INFINITY, 1e30] {
+            assert!(surface_from_args(Some(z), None, None).unwrap_err().to_string().contains("--plane"), "{z}");
+        }
+    }
 }

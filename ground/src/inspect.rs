@@ -17,18 +17,22 @@ pub enum Verdict {
 pub struct Inspector {
     opener: Opener,
     accepted: u64,
+    not_hex: u64,
 }
 
 impl Inspector {
     pub fn new(key: &MissionKey, direction: Direction) -> Self {
-        Inspector { opener: Opener::new(key, direction), accepted: 0 }
+        Inspector { opener: Opener::new(key, direction), accepted: 0, not_hex: 0 }
     }
 
     /// Decodes one packet given as hex (surrounding whitespace ignored).
     pub fn inspect_hex(&mut self, line: &str) -> Verdict {
         match hex::decode(line.trim()) {
             Ok(bytes) => self.inspect(&bytes),
-            Err(e) => Verdict::Rejected { rejected: format!("not hex: {e}") },
+            Err(e) => {
+                self.not_hex += 1;
+                Verdict::Rejected { rejected: format!("not hex: {e}") }
+            }
         }
     }
 
@@ -44,6 +48,11 @@ impl Inspector {
 
     pub fn accepted(&self) -> u64 {
         self.accepted
+    }
+
+    /// Lines that were not hex (never reached the opener, so not in [`Self::rejected`]).
+    pub fn not_hex(&self) -> u64 {
+        self.not_hex
     }
 
     pub fn rejected(&self) -> RejectCounts {
@@ -68,7 +77,7 @@ mod tests {
         let Verdict::Rejected { rejected } = i.inspect_hex(&line) else { panic!("replay accepted") };
         assert!(rejected.contains("replay"), "{rejected}");
         assert!(matches!(i.inspect_hex("zz"), Verdict::Rejected { .. }));
-        assert_eq!((i.accepted(), i.rejected().replayed), (1, 1));
+        assert_eq!((i.accepted(), i.rejected().replayed, i.not_hex()), (1, 1, 1));
         let json = serde_json::to_string(
             &i.inspect(
                 &Sealer::new(&key, DroneId(4), Direction::Downlink, 2)

@@ -25,10 +25,13 @@ enum Dir {
 enum UserCommand {
     /// Add a user; the password is read from stdin (one line).
     Add {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
+        /// Login name (1 to 64 characters).
         #[arg(long)]
         name: String,
+        /// operator: edits priors, sends commands, manages users; team: reads the map.
         #[arg(long, value_enum)]
         role: ground::store::Role,
         /// Read the password from stdin (required: passwords never go on the command line).
@@ -37,11 +40,13 @@ enum UserCommand {
     },
     /// List the users and their roles.
     List {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
     },
     /// Remove a user and end their sessions (not the last operator).
     Remove {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
         #[arg(long)]
@@ -49,6 +54,7 @@ enum UserCommand {
     },
     /// Set a user's password, read from stdin (one line); their sessions end.
     Passwd {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
         #[arg(long)]
@@ -62,8 +68,10 @@ enum UserCommand {
 enum MissionCommand {
     /// Create a mission: a grid of square cells over the mission frame at --origin.
     Add {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
+        /// The mission's name, as the map shows it (1 to 200 characters).
         #[arg(long)]
         name: String,
         /// Mission origin: LAT,LON,ALT (degrees, degrees, metres above the ellipsoid).
@@ -81,11 +89,13 @@ enum MissionCommand {
         /// The drone that flies it (its id on the link).
         #[arg(long, default_value_t = 1)]
         drone: u16,
+        /// How the drone searches the grid.
         #[arg(long, value_enum, default_value_t = Mode::Adaptive)]
         mode: Mode,
     },
     /// List missions as JSON lines.
     List {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
     },
@@ -93,8 +103,11 @@ enum MissionCommand {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum Mode {
+    /// A lawnmower over the cells, in order.
     Predefined,
+    /// The paper's potential field over the priors, re-sampling weak detections.
     Adaptive,
+    /// As adaptive, with the cells' probabilities updated by each scan instead of zeroed.
     Bayesian,
 }
 
@@ -134,6 +147,7 @@ enum Command {
     /// map tiles. Stops on Ctrl-C.
     Serve {
         /// The SQLite database (created, migrated).
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
         /// HTTP address.
@@ -149,8 +163,10 @@ enum Command {
         /// https://rockblock.rock7.com/rockblock/MT
         #[arg(long)]
         rockblock_mt: Option<String>,
+        /// RockBLOCK account user name for --rockblock-mt.
         #[arg(long, env = "AOS_ROCKBLOCK_USER", default_value = "")]
         rockblock_user: String,
+        /// RockBLOCK account password for --rockblock-mt (better from the environment).
         #[arg(long, env = "AOS_ROCKBLOCK_PASSWORD", hide_env_values = true, default_value = "")]
         rockblock_password: String,
         /// Root certificates (PEM) to trust for --rockblock-mt instead of the bundled public
@@ -182,6 +198,7 @@ enum Command {
     /// drone running the real agent over an SBD-like lossy link, and the web UI. Prints the
     /// operator's password and a team link; open the map, paint priors, watch the search.
     Demo {
+        /// HTTP address of the server (the map is at http://ADDR/).
         #[arg(long, default_value = "127.0.0.1:8080")]
         listen: std::net::SocketAddr,
         /// The database (default: a fresh one under --out).
@@ -196,6 +213,7 @@ enum Command {
         /// The web UI's folder (default target/web when built there).
         #[arg(long)]
         web: Option<std::path::PathBuf>,
+        /// Seed of the simulated forest, persons and link.
         #[arg(long, default_value_t = 7)]
         seed: u64,
         /// Search grid, ROWSxCOLS cells of 30 m.
@@ -223,10 +241,15 @@ enum Command {
     },
     /// Make a consistent copy of the database, also while the server runs.
     Backup {
+        /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
+        /// Where the copy goes (a new file, unless --force).
         #[arg(long)]
         to: std::path::PathBuf,
+        /// Replace --to if it exists (an older backup).
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -398,8 +421,9 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!(ground::store::Store::open(&db)?.set_password(&name, &password)?, "no user named {name:?}");
             println!("password of {name} set; their sessions ended");
         }
-        Command::Backup { db, to } => {
+        Command::Backup { db, to, force } => {
             anyhow::ensure!(db.exists(), "no database at {}", db.display());
+            anyhow::ensure!(force || !to.exists(), "{} exists; add --force to replace it", to.display());
             let store = ground::store::Store::open(&db)?;
             store.backup(&to)?;
             println!("{} -> {}", db.display(), to.display());
@@ -428,9 +452,10 @@ fn run(cli: Cli) -> Result<()> {
             }
             let r = inspector.rejected();
             eprintln!(
-                "accepted {} rejected {} (forged {}, replayed {}, truncated {}, oversize {}, unknown version {}, unknown kind {}, wrong direction {}, malformed {})",
+                "accepted {} rejected {} (not hex {}, forged {}, replayed {}, truncated {}, oversize {}, unknown version {}, unknown kind {}, wrong direction {}, malformed {})",
                 inspector.accepted(),
-                r.total(),
+                r.total() + inspector.not_hex(),
+                inspector.not_hex(),
                 r.forged,
                 r.replayed,
                 r.truncated,

@@ -1066,12 +1066,33 @@ impl Store {
         row.map(|(s, b, a, r)| Ok((s, b, a, serde_json::from_str(&r)?))).transpose()
     }
 
-    /// A consistent copy of the database while it is in use (SQLite's online backup).
+    /// A consistent copy of the database while it is in use (SQLite's `VACUUM INTO`).
+    /// The copy is written beside `to` and renamed onto it when complete, so an interrupted
+    /// backup never leaves a torn file where an older good one was. `to` must not be the
+    /// database itself.
     pub fn backup(&self, to: &Path) -> Result<(), StoreError> {
-        let mut dst = Connection::open(to)?;
-        let b = rusqlite::backup::Backup::new(&self.conn, &mut dst)?;
-        b.run_to_completion(256, std::time::Duration::from_millis(5), None)?;
-        Ok(())
+        let same = |a: &Path| match (std::fs::canonicalize(a), self.conn.path().map(std::fs::canonicalize)) {
+            (Ok(a), Some(Ok(b))) => a == b,
+            _ => false,
+        };
+        if same(to) {
+            return Err(StoreError::User(format!("{} is the database itself", to.display())));
+        }
+        let mut part = to.as_os_str().to_owned();
+        part.push(".partial");
+        let part = std::path::PathBuf::from(part);
+        let _ = std::fs::remove_file(&part);
+        let copy = || -> Result<(), StoreError> {
+            // One statement under one read snapshot (WAL: the server keeps writing). The
+            // online-backup API copies in steps, and a write by another connection between
+            // two steps restarts it: under steady ingest it might never end.
+            let name = part.to_str().ok_or_else(|| StoreError::User(format!("{} is not UTF-8", to.display())))?;
+            self.conn.execute("VACUUM INTO ?1", [name])?;
+            std::fs::rename(&part, to).map_err(|e| StoreError::User(format!("cannot write {}: {e}", to.display())))
+        };
+        copy().inspect_err(|_| {
+            let _ = std::fs::remove_file(&part);
+        })
     }
 }
 
@@ -1224,12 +1245,9 @@ mod tests {
 
     /// The newest report and coverage from the last rows equal what the whole path ends with,
     /// reports out of order and a grid of three coverage chunks included.
-    #[test]
-    fn the_latest_status_is_the_end_of_the_track() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut s = Store::open(&dir.path().join("g.db")).unwrap();
-        let cells = 5000;
-        let telemetry = proto::wire::Status {
+    /// A drone's status report at the origin, 35 m up, with no coverage.
+    fn telemetry() -> proto::wire::Status {
+        proto::wire::Status {
             time_ds: 0,
             east_dm: 0,
             north_dm: 0,
@@ -1244,7 +1262,73 @@ mod tests {
             detections: 0,
             confirmed: 0,
             coverage: proto::wire::CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+        }
+    }
+
+    #[test]
+    fn a_backup_while_packets_arrive_is_a_consistent_copy() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("g.db");
+        let s = Store::open(&db).unwrap();
+        let status = |t: u32| Message::Status(proto::wire::Status { time_ds: t, ..telemetry() });
+        let total = 3000u32;
+        // The server's connection writes bursts of 10 packets while the backup runs on another.
+        let writer = {
+            let db = db.clone();
+            std::thread::spawn(move || {
+                let mut w = Store::open(&db).unwrap();
+                for b in 0..total / 10 {
+                    let msgs: Vec<Message> = (0..10).map(|k| status(b * 10 + k)).collect();
+                    let items: Vec<Incoming> = (0..10u32)
+                        .map(|k| Incoming {
+                            drone: DroneId(1),
+                            seq: b * 10 + k + 1,
+                            raw: b"packet",
+                            msg: &msgs[k as usize],
+                            transport: "test",
+                            now_s: 0.0,
+                        })
+                        .collect();
+                    w.commit_batch(&items).unwrap();
+                }
+            })
         };
+        let copy = dir.path().join("copy.db");
+        let mut seen = Vec::new();
+        for _ in 0..200 {
+            s.backup(&copy).unwrap();
+            let c = Connection::open(&copy).unwrap();
+            let ok: String = c.query_row("PRAGMA integrity_check", [], |r| r.get(0)).unwrap();
+            assert_eq!(ok, "ok");
+            let (packets, status): (u32, u32) = c
+                .query_row("SELECT (SELECT COUNT(*) FROM packets), (SELECT COUNT(*) FROM status)", [], |r| {
+                    Ok((r.get(0)?, r.get(1)?))
+                })
+                .unwrap();
+            // Whole transactions only: every packet with its status row, in bursts of 10.
+            assert_eq!((packets, packets % 10), (status, 0));
+            seen.push(packets);
+            if writer.is_finished() {
+                break;
+            }
+        }
+        writer.join().unwrap();
+        assert!(seen.windows(2).all(|w| w[0] <= w[1]), "{seen:?}");
+        assert!(seen.iter().any(|n| 0 < *n && *n < total), "no backup overlapped the writes: {seen:?}");
+        s.backup(&copy).unwrap();
+        let c = Connection::open(&copy).unwrap();
+        assert_eq!(c.query_row("SELECT COUNT(*) FROM packets", [], |r| r.get::<_, u32>(0)).unwrap(), total);
+        assert!(!dir.path().join("copy.db.partial").exists());
+        let e = s.backup(&db).unwrap_err().to_string();
+        assert!(e.contains("database itself"), "{e}");
+    }
+
+    #[test]
+    fn the_latest_status_is_the_end_of_the_track() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Store::open(&dir.path().join("g.db")).unwrap();
+        let cells = 5000;
+        let telemetry = telemetry();
         let mut seq = 0;
         // Drone 2: 40 reports, the newest 20 with chunk 0 only (as after losses): the other
         // chunks are within the 64 newest rows. Drone 3: 100 reports, the newest 70 with chunk

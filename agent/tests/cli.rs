@@ -1,0 +1,43 @@
+//! The command line refuses bad input with a reason and exit status 2, and touches no file it
+//! was not asked to write.
+
+use std::process::Command;
+
+fn agent(args: &[&str]) -> (i32, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_aos-agent")).args(args).output().expect("run aos-agent");
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+#[test]
+fn link_sim_keeps_an_existing_outbox() {
+    let dir = tempfile::tempdir().unwrap();
+    let outbox = dir.path().join("drone.outbox");
+    std::fs::write(&outbox, "what a real drone left unacknowledged\n").unwrap();
+    let (rc, err) = agent(&["link-sim", "--alerts", "5", "--bundles", "0", "--outbox", outbox.to_str().unwrap()]);
+    assert_eq!(rc, 2, "{err}");
+    assert!(err.contains("exists"), "{err}");
+    assert_eq!(std::fs::read_to_string(&outbox).unwrap(), "what a real drone left unacknowledged\n");
+    let (rc, err) = agent(&["link-sim", "--alerts", "5", "--delay", "NaN"]);
+    assert!(rc == 2 && err.contains("--delay"), "{rc} {err}");
+}
+
+#[test]
+fn replay_names_a_pose_that_is_no_camera_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses = dir.path().join("poses.json");
+    let zero = [[0.0f64; 4]; 3];
+    std::fs::write(&poses, serde_json::json!({"images": [{"imagefile": "0.png", "M3x4": zero}]}).to_string()).unwrap();
+    let out = dir.path().join("out");
+    let (rc, err) = agent(&[
+        "replay",
+        "--images",
+        dir.path().to_str().unwrap(),
+        "--poses",
+        poses.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(rc, 2, "{err}");
+    assert!(err.contains("entry 0 (0.png)") && err.contains("orthonormal"), "{err}");
+    assert!(!out.exists(), "nothing is written for refused input");
+}
