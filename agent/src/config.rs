@@ -30,6 +30,7 @@ confirm = 0.10
 resampling = "valued"                # immediate (the paper: right after the scan) | valued
 value_ref = 0.15                     # valued: the confidence at which a candidate is worth its cell
 pod = 0.7                            # bayesian: probability that one scan finds a person in its cell
+resample_length_m = 20.0             # a re-sample's aperture, centred on the candidate
 stop_after_confirmed = 1             # 0 = search on until covered or out of path
 budget_m = 5000.0
 scan_speed_mps = 1.0
@@ -219,6 +220,13 @@ impl MissionFile {
         if !(0.0..=1.0).contains(&s.pod) {
             bail!("[search] pod {} must be within 0..1", s.pod);
         }
+        if !(s.resample_length_m >= 5.0 && s.resample_length_m <= 2.0 * self.grid.cell_size) {
+            bail!(
+                "[search] resample_length_m {} must be at least 5 m and at most two cells ({} m)",
+                s.resample_length_m,
+                2.0 * self.grid.cell_size
+            );
+        }
         if s.scan_speed_mps <= 0.0 || s.transit_speed_mps <= 0.0 || s.budget_m <= 0.0 {
             bail!("[search] speeds and budget_m must be > 0");
         }
@@ -262,6 +270,12 @@ mod tests {
         let bad_pod = EXAMPLE.replace("pod = 0.7", "pod = 1.5");
         let m: MissionFile = toml::from_str(&bad_pod).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("pod"));
+        for bad in ["2.0", "100.0", "nan"] {
+            let m: MissionFile =
+                toml::from_str(&EXAMPLE.replace("resample_length_m = 20.0", &format!("resample_length_m = {bad}")))
+                    .unwrap();
+            assert!(m.validate().unwrap_err().to_string().contains("resample_length_m"), "{bad}");
+        }
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));

@@ -175,12 +175,15 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: std::path::PathBuf,
+        /// Seed of the scenes: scene k draws from (seed, k) alone, so a larger set with the same
+        /// seed starts with the smaller one's scenes.
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Window sizes, one sample each per scene (e.g. `1,5,10,15,20,25,30` for a test set).
         /// Default: --samples-per-scene sizes drawn from 1..=30.
         #[arg(long, value_delimiter = ',')]
         windows: Vec<usize>,
+        /// Integrals per scene when --windows is not given.
         #[arg(long, default_value_t = 6)]
         samples_per_scene: usize,
         /// No rotation or DEM-offset augmentation (for test sets).
@@ -208,6 +211,7 @@ enum Command {
         windows: Vec<usize>,
         #[command(flatten)]
         det: DetectArgs,
+        /// Confidence at which TP and FP are counted (the paper's 10 %); AP uses every detection.
         #[arg(long, default_value_t = 0.10)]
         threshold: f32,
         /// --dataset: persons seen on average by less than this fraction over the window's
@@ -222,6 +226,7 @@ enum Command {
     /// Fly a mission from a mission file against a MAVLink autopilot with a camera source: plan,
     /// fly, integrate, detect, re-sample, report (`--example` prints a documented file).
     Fly {
+        /// The mission file (TOML; `--example` prints a documented one).
         #[arg(long, required_unless_present = "example")]
         config: Option<std::path::PathBuf>,
         /// Print an example mission file and exit.
@@ -235,28 +240,38 @@ enum Command {
     /// thermal camera, the real agent searching; writes a report (map, integrals, packets,
     /// summary) to --out.
     Demo {
+        /// Where the report goes (created).
         #[arg(long, default_value = "target/demo")]
         out: std::path::PathBuf,
+        /// Seed of the forest, the persons, the priors and the sensor noise.
         #[arg(long, default_value_t = 7)]
         seed: u64,
+        /// Search grid rows of 30 m cells.
         #[arg(long, default_value_t = 3)]
         rows: u16,
+        /// Search grid columns of 30 m cells.
         #[arg(long, default_value_t = 3)]
         cols: u16,
         /// Persons hidden (drawn from the priors).
         #[arg(long, default_value_t = 2)]
         persons: usize,
+        /// The operator's priors over the cells (the persons are drawn from them).
         #[arg(long, value_enum, default_value_t = agent::study::PriorKind::Smooth)]
         priors: agent::study::PriorKind,
+        /// How the drone searches the grid.
         #[arg(long, value_enum, default_value_t = agent::plan::Mode::Adaptive)]
         mode: agent::plan::Mode,
         /// When candidates are re-sampled: right after their scan (the paper), or when their
         /// value in the potential field beats every cell's.
         #[arg(long, value_enum, default_value_t = agent::mission::SearchConfig::default().resampling)]
         resampling: agent::mission::Resampling,
+        /// Length of a re-sample's aperture, metres.
+        #[arg(long, default_value_t = agent::mission::SearchConfig::default().resample_length_m)]
+        resample_length: f64,
         /// Stop after this many confirmed persons (0: search every cell).
         #[arg(long, default_value_t = 0)]
         stop_after: usize,
+        /// Which autopilot the simulated vehicle imitates (modes, messages).
         #[arg(long, value_enum, default_value_t = agent::autopilot::Flavour::ArduPilot)]
         flavour: agent::autopilot::Flavour,
         /// Simulated seconds per wall second.
@@ -355,14 +370,19 @@ enum Command {
         /// Scenarios per kind of priors.
         #[arg(long, default_value_t = 200)]
         scenarios: usize,
+        /// Search grid rows.
         #[arg(long, default_value_t = 8)]
         rows: u16,
+        /// Search grid columns.
         #[arg(long, default_value_t = 8)]
         cols: u16,
+        /// Cell edge, metres.
         #[arg(long, default_value_t = 30.0)]
         cell_size: f64,
+        /// Kinds of priors to study, comma-separated.
         #[arg(long, value_enum, value_delimiter = ',', default_values_t = [agent::study::PriorKind::Uniform, agent::study::PriorKind::Smooth, agent::study::PriorKind::Cluttered])]
         priors: Vec<agent::study::PriorKind>,
+        /// Seed of the scenarios (each mode flies the same ones).
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Path budget per mission, metres.
@@ -392,6 +412,9 @@ enum Command {
         /// cell's probability is lowered; also how much a missed re-sample lowers a candidate.
         #[arg(long, default_value_t = agent::mission::SearchConfig::default().pod)]
         pod: f64,
+        /// Length of a re-sample's aperture, metres.
+        #[arg(long, default_value_t = agent::mission::SearchConfig::default().resample_length_m)]
+        resample_length: f64,
         /// Write the rows as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
@@ -655,6 +678,7 @@ fn run(cli: Cli) -> Result<()> {
             priors,
             mode,
             resampling,
+            resample_length,
             stop_after,
             flavour,
             speed,
@@ -671,6 +695,10 @@ fn run(cli: Cli) -> Result<()> {
             };
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
+            anyhow::ensure!(
+                (5.0..=60.0).contains(&resample_length),
+                "--resample-length must be 5..60 m (at most two 30 m cells)"
+            );
             let mut detector = det.load()?;
             let cfg = agent::demo::DemoConfig {
                 seed,
@@ -681,6 +709,7 @@ fn run(cli: Cli) -> Result<()> {
                 search: agent::mission::SearchConfig {
                     mode,
                     resampling,
+                    resample_length_m: resample_length,
                     stop_after_confirmed: stop_after,
                     ..agent::mission::SearchConfig::default()
                 },
@@ -832,6 +861,7 @@ fn run(cli: Cli) -> Result<()> {
             resampling,
             value_ref,
             pod,
+            resample_length,
             out,
         } => {
             let grid = proto::grid::GridSpec::new(0.0, 0.0, cell_size, rows, cols)
@@ -848,9 +878,14 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!((0.0..=1.0).contains(&drop_tolerance), "--drop-tolerance must be within 0..1");
             anyhow::ensure!(value_ref > 0.0 && value_ref < 1.0, "--value-ref must be within 0..1 (exclusive)");
             anyhow::ensure!((0.0..=1.0).contains(&pod), "--pod must be within 0..1");
+            anyhow::ensure!(
+                resample_length >= 5.0 && resample_length <= 2.0 * cell_size,
+                "--resample-length must be at least 5 m and at most two cells"
+            );
             let cfg = agent::mission::SearchConfig {
                 budget_m: budget,
                 pod,
+                resample_length_m: resample_length,
                 drop_tolerance,
                 resampling,
                 value_ref,

@@ -36,6 +36,13 @@ pub struct SearchConfig {
     pub merge_radius_m: f64,
     /// Probability of detection per scan in Bayesian mode.
     pub pod: f64,
+    /// Length of a re-sample's aperture, metres (the paper leaves it open; the cell scans are a
+    /// cell long). Centred on the candidate, a re-sample of 20 frames finds about as much as one
+    /// of 30: the shipped detector's true positives at N = 20 are 98 % of those at N = 30, and
+    /// the paper's fit AP(N) gives 99 % (models/README.md). In `aos-agent study` (5,000
+    /// scenarios, seeds 2 and 3) 20 m instead of 30 m took 2-4 points more off adaptive's and
+    /// Bayesian's distance than the lawnmower's, finding as many persons.
+    pub resample_length_m: f64,
     pub scan_speed_mps: f64,
     pub transit_speed_mps: f64,
     /// When candidates are re-sampled.
@@ -75,6 +82,7 @@ impl Default for SearchConfig {
             max_resamples_per_scan: 3,
             merge_radius_m: 6.0,
             pod: 0.7,
+            resample_length_m: 20.0,
             scan_speed_mps: 1.0,
             transit_speed_mps: 3.0,
             resampling: Resampling::Valued,
@@ -282,7 +290,8 @@ impl Search {
             let c = self.pending.swap_remove(k);
             let cand = &self.candidates[c];
             let axis = cand.looks.last().map_or(Axis::EastWest, |l| l.axis);
-            let aperture = self.planner.resample([cand.position[0], cand.position[1]], axis, at);
+            let aperture =
+                self.planner.resample([cand.position[0], cand.position[1]], axis, at, self.cfg.resample_length_m);
             return Some(Task::Resample { candidate: c, aperture });
         }
         match self.planner.next_scan(at) {
@@ -427,7 +436,7 @@ impl Search {
                 self.pending.push(c);
             } else if verdict == Verdict::Undecided && resamples < self.cfg.max_resamples {
                 let at = cand.position;
-                let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end);
+                let a = self.planner.resample([at[0], at[1]], ap.axis, ap.end, self.cfg.resample_length_m);
                 self.queue.push_back(Task::Resample { candidate: c, aperture: a });
             }
         }
@@ -470,7 +479,8 @@ impl Search {
             if !predefined && self.cfg.resampling == Resampling::Valued {
                 self.pending.push(c);
             } else if !predefined && queued < self.cfg.max_resamples_per_scan {
-                let a = self.planner.resample([d.position[0], d.position[1]], ap.axis, ap.end);
+                let a =
+                    self.planner.resample([d.position[0], d.position[1]], ap.axis, ap.end, self.cfg.resample_length_m);
                 self.queue.push_back(Task::Resample { candidate: c, aperture: a });
                 queued += 1;
             }

@@ -245,11 +245,11 @@ impl Planner {
         self.scanned.iter().all(|s| *s > 0)
     }
 
-    /// The re-sample of a weak detection at `at` (mission metres): an aperture of the cell size,
-    /// orthogonal to the one that saw it, centred on the detection.
-    pub fn resample(&self, at: [f64; 2], seen_along: Axis, from: [f64; 2]) -> Aperture {
+    /// The re-sample of a weak detection at `at` (mission metres): an aperture `length` metres
+    /// long, orthogonal to the one that saw it, centred on the detection.
+    pub fn resample(&self, at: [f64; 2], seen_along: Axis, from: [f64; 2], length: f64) -> Aperture {
         let axis = seen_along.orthogonal();
-        let (start, end) = aperture_through(at, axis, self.grid.cell_size, from);
+        let (start, end) = aperture_through(at, axis, length, from);
         Aperture { start, end, axis, cell: self.grid.cell_at(at[0], at[1]), resample: true }
     }
 }
@@ -386,10 +386,12 @@ mod tests {
     #[test]
     fn resample_is_orthogonal_and_centred_on_the_detection() {
         let pl = Planner::new(&CellPriors::uniform(grid(2, 2)), Mode::Adaptive, 0.8);
-        let a = pl.resample([20.0, 40.0], Axis::EastWest, [0.0, 0.0]);
+        let a = pl.resample([20.0, 40.0], Axis::EastWest, [0.0, 0.0], 30.0);
         assert_eq!(a.axis, Axis::NorthSouth);
         assert_eq!(a.start, [20.0, 25.0], "entered from the end nearer the drone");
         assert_eq!(a.end, [20.0, 55.0]);
+        let short = pl.resample([20.0, 40.0], Axis::NorthSouth, [50.0, 40.0], 20.0);
+        assert_eq!((short.axis, short.start, short.end), (Axis::EastWest, [30.0, 40.0], [10.0, 40.0]));
         assert!(a.resample);
         assert_eq!(a.cell, pl.grid.cell_at(20.0, 40.0));
     }

@@ -16,7 +16,11 @@
 //! - persons have a visibility drawn from `person_visibility`; warm distractors (rocks, animals)
 //!   are persistent but weak (`distractor_visibility`), and each look adds Poisson clutter of weak
 //!   spurious detections;
-//! - detections are displaced by Gaussian geolocation error.
+//! - detections are displaced by Gaussian geolocation error;
+//! - an integral of fewer frames finds less: the probability and the confidence are scaled by
+//!   [`SensorModel::relative_recall`] of the aperture's length (1 m per frame), the shipped
+//!   detector's true positives at N frames against N = 30. Without it a shorter re-sample would
+//!   cost nothing in the model.
 //!
 //! Every mode flies until the *person* is confirmed (or coverage, or the path budget): a
 //! confirmed false alarm is checked by the operator on its thumbnail and the search goes on, so
@@ -117,6 +121,24 @@ pub struct SensorModel {
     pub geolocation_sigma_m: f64,
 }
 
+/// The shipped detector's true positives at the 10 % threshold on the held-out simulated scenes
+/// per window size N (models/README.md): N, true positives.
+const TRUE_POSITIVES_BY_N: [(f64, f64); 7] =
+    [(1.0, 98.0), (5.0, 116.0), (10.0, 134.0), (15.0, 142.0), (20.0, 148.0), (25.0, 151.0), (30.0, 151.0)];
+
+impl SensorModel {
+    /// How much an integral of `frames` frames finds relative to one of 30 (1 beyond 30),
+    /// interpolated in [`TRUE_POSITIVES_BY_N`].
+    pub fn relative_recall(frames: f64) -> f64 {
+        let t = &TRUE_POSITIVES_BY_N;
+        let full = t[t.len() - 1].1;
+        let n = frames.clamp(t[0].0, t[t.len() - 1].0);
+        t.windows(2)
+            .find(|w| n <= w[1].0)
+            .map_or(1.0, |w| (w[0].1 + (w[1].1 - w[0].1) * (n - w[0].0) / (w[1].0 - w[0].0)) / full)
+    }
+}
+
 impl Default for SensorModel {
     fn default() -> Self {
         SensorModel {
@@ -195,13 +217,15 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
         at = a.end;
         let c = a.centre();
         let half = g.cell_size / 2.0;
+        let frames = a.length().round().max(1.0);
+        let fewer = SensorModel::relative_recall(frames);
         let mut dets = Vec::new();
         let mut look = |p: [f64; 2], vis: f64, rng: &mut StdRng| {
             let r = ((p[0] - c[0]).abs().max((p[1] - c[1]).abs())) / half;
-            if r > 1.0 || !rng.random_bool((model.recall * (1.0 - 0.3 * r * r)).clamp(0.0, 1.0)) {
+            if r > 1.0 || !rng.random_bool((fewer * model.recall * (1.0 - 0.3 * r * r)).clamp(0.0, 1.0)) {
                 return;
             }
-            let conf = (vis * (1.0 - 0.7 * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
+            let conf = (fewer * vis * (1.0 - 0.7 * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
             dets.push(GeoDetection {
                 position: [p[0] + geo.sample(rng), p[1] + geo.sample(rng), 0.0],
                 confidence: conf,
@@ -218,7 +242,7 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
             let conf = rng.random_range(0.05..0.12);
             dets.push(GeoDetection { position: [p[0], p[1], 0.0], confidence: conf, box_w: 20.0, box_h: 30.0 });
         }
-        search.complete(&task, &dets, time, 30, None);
+        search.complete(&task, &dets, time, frames.min(255.0) as u8, None);
         if person_confirmed(&search, s.person, 5.0) {
             found_at = Some((search.distance_m, time));
             break;
@@ -404,6 +428,17 @@ mod tests {
         }
         let smooth = random_priors(PriorKind::Smooth, g, &mut rng);
         assert!(smooth.values.iter().any(|x| (*x - smooth.values[0]).abs() > 1e-3), "smooth priors vary");
+    }
+
+    #[test]
+    fn fewer_frames_find_less_as_the_shipped_detector_does() {
+        assert_eq!(SensorModel::relative_recall(30.0), 1.0);
+        assert_eq!(SensorModel::relative_recall(45.0), 1.0);
+        assert!((SensorModel::relative_recall(20.0) - 148.0 / 151.0).abs() < 1e-12);
+        assert!((SensorModel::relative_recall(12.5) - 138.0 / 151.0).abs() < 1e-12);
+        assert!((SensorModel::relative_recall(0.0) - 98.0 / 151.0).abs() < 1e-12);
+        let r: Vec<f64> = (1..=30).map(|n| SensorModel::relative_recall(f64::from(n))).collect();
+        assert!(r.windows(2).all(|w| w[0] <= w[1]), "{r:?}");
     }
 
     #[test]

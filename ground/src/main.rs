@@ -49,6 +49,7 @@ enum UserCommand {
         /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
+        /// The user to remove.
         #[arg(long)]
         name: String,
     },
@@ -57,8 +58,10 @@ enum UserCommand {
         /// The ground station's SQLite database.
         #[arg(long)]
         db: std::path::PathBuf,
+        /// The user whose password changes.
         #[arg(long)]
         name: String,
+        /// Read the new password from stdin (required: passwords never go on the command line).
         #[arg(long, required = true)]
         password_stdin: bool,
     },
