@@ -419,19 +419,6 @@ impl Search {
                 }
                 (cand.box_w, cand.box_h) = (d.box_w, d.box_h);
             }
-            // Two candidates seen first from neighbouring cells, each geolocated a few metres
-            // off at its view's edge, converge on the same object as their re-samples average
-            // the positions. One that lands by an object already confirmed is that object: it
-            // is not alerted again, nor looked at again. (In three `aos-agent demo` runs 2-3
-            // objects per mission had been confirmed twice; with this, 0-1.)
-            let at = self.candidates[c].position;
-            let seen = self.candidates.iter().enumerate().any(|(k, o)| {
-                k != c
-                    && o.state == proto::wire::Verdict::Confirmed
-                    && (o.position[0] - at[0]).hypot(o.position[1] - at[1]) <= r
-            });
-            let verdict = if seen { Verdict::Rejected } else { verdict };
-            let cand = &mut self.candidates[c];
             cand.state = match verdict {
                 Verdict::Confirmed => proto::wire::Verdict::Confirmed,
                 Verdict::Rejected => proto::wire::Verdict::Rejected,
@@ -439,9 +426,7 @@ impl Search {
             };
             let resamples = cand.looks.len() as u8 - 1;
             updates.push(Update { candidate: c, sample: resamples });
-            if seen {
-                // Settled: the confirmed one stands for it.
-            } else if self.cfg.resampling == Resampling::Valued
+            if self.cfg.resampling == Resampling::Valued
                 && verdict == Verdict::Rejected
                 && resamples < self.cfg.max_resamples
             {
@@ -668,36 +653,6 @@ mod tests {
         assert_eq!(s.alert(&u[0]).verdict, proto::wire::Verdict::Confirmed);
         assert!((s.candidates[0].position[0] - 10.5).abs() < 1e-9);
         assert_eq!(s.next_task([0.0, 0.0]), None);
-    }
-
-    #[test]
-    fn a_second_candidate_that_converges_on_a_confirmed_one_is_not_alerted_again() {
-        let mut s = search(Mode::Adaptive);
-        s.cfg.stop_after_confirmed = 0;
-        // Cell 0 sees an object near its east edge; its re-sample confirms it at (27, 10).
-        let scan = Task::Scan(s.planner.scan_of(CellId(0), [0.0, 10.0]).unwrap());
-        s.complete(&scan, &[det(26.0, 10.0, 0.3)], 30.0, 30, None);
-        let r = s.next_task([30.0, 10.0]).unwrap();
-        s.complete(&r, &[det(28.0, 10.0, 0.5)], 60.0, 20, None);
-        assert_eq!(s.candidates[0].state, proto::wire::Verdict::Confirmed);
-        // Cell 1 geolocates the same object 7 m away (beyond the merge radius): a candidate.
-        let scan = Task::Scan(s.planner.scan_of(CellId(1), [30.0, 10.0]).unwrap());
-        s.complete(&scan, &[det(34.0, 10.0, 0.3)], 90.0, 30, None);
-        assert_eq!(s.candidates.len(), 2);
-        // Its re-sample pulls it to (32, 10), 5 m from the confirmed one: the same object.
-        let r = s.next_task([60.0, 10.0]).unwrap();
-        let Task::Resample { candidate: 1, .. } = r else { panic!("{r:?}") };
-        let u = s.complete(&r, &[det(30.0, 10.0, 0.5)], 120.0, 20, None);
-        assert_eq!(u, vec![Update { candidate: 1, sample: 1 }]);
-        assert_eq!(s.candidates[1].state, proto::wire::Verdict::Rejected);
-        assert_eq!(s.confirmed(), 1);
-        assert!(!matches!(s.next_task([60.0, 10.0]), Some(Task::Resample { .. })), "not looked at again");
-        // Far from any confirmed object, the same looks confirm.
-        let scan = Task::Scan(s.planner.scan_of(CellId(3), [30.0, 40.0]).unwrap());
-        s.complete(&scan, &[det(45.0, 45.0, 0.3)], 150.0, 30, None);
-        let r = s.next_task([30.0, 40.0]).unwrap();
-        s.complete(&r, &[det(45.5, 45.0, 0.5)], 180.0, 20, None);
-        assert_eq!(s.confirmed(), 2);
     }
 
     #[test]
