@@ -312,7 +312,10 @@ impl<'a> FrameKernel<'a> {
                         // 6.5 ms), and on the Intel cores that need the Gather Data Sampling
                         // fix they are slower still. The pairs are placed as [0 1 4 5] and
                         // [2 3 6 7] so that the shuffles that split them leave the lanes in
-                        // order.
+                        // order. Two 8-wide loads and a permute per row, for the 82 % of groups
+                        // whose pixels lie in one run of eight, gained nothing as a branch: the
+                        // groups that cross a frame row mispredict (Zen 3, 5.4-5.8 against
+                        // 5.0-5.6 ms; 12 % faster only if every group could take it).
                         // Indices are of passing lanes (inside the frame) or 0.
                         let pairs = |row: *const f32, a: usize, b: usize, c: usize, d: usize| {
                             // o + k < CHUNK: o is a multiple of 8 below it.
