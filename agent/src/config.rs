@@ -227,18 +227,20 @@ impl MissionFile {
                 2.0 * self.grid.cell_size
             );
         }
-        if s.scan_speed_mps <= 0.0 || s.transit_speed_mps <= 0.0 || s.budget_m <= 0.0 {
-            bail!("[search] speeds and budget_m must be > 0");
+        // Written so that NaN (TOML has `nan`) fails too.
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(s.scan_speed_mps) && positive(s.transit_speed_mps) && positive(s.budget_m)) {
+            bail!("[search] speeds and budget_m must be finite and > 0");
         }
         let f = &self.flight;
         if !(5.0..=120.0).contains(&f.altitude_agl_m) {
             bail!("[flight] altitude_agl_m {} must be 5..120", f.altitude_agl_m);
         }
-        if f.frame_spacing_m <= 0.0 || f.frame_spacing_m > self.grid.cell_size / 2.0 {
+        if !(positive(f.frame_spacing_m) && f.frame_spacing_m <= self.grid.cell_size / 2.0) {
             bail!("[flight] frame_spacing_m {} must be > 0 and at most half a cell", f.frame_spacing_m);
         }
-        if self.autopilot.heartbeat_timeout_s <= 0.0 {
-            bail!("[autopilot] heartbeat_timeout_s must be > 0");
+        if !positive(self.autopilot.heartbeat_timeout_s) {
+            bail!("[autopilot] heartbeat_timeout_s must be finite and > 0");
         }
         match (&self.terrain.dem, self.terrain.plane) {
             (Some(_), Some(_)) => bail!("[terrain]: give dem or plane, not both"),
@@ -279,6 +281,16 @@ mod tests {
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
+        for (line, section) in [
+            ("budget_m = 5000.0", "[search]"),
+            ("scan_speed_mps = 1.0", "[search]"),
+            ("frame_spacing_m = 1.0", "[flight]"),
+            ("heartbeat_timeout_s = 3.0", "[autopilot]"),
+        ] {
+            let key = line.split(' ').next().unwrap();
+            let m: MissionFile = toml::from_str(&EXAMPLE.replace(line, &format!("{key} = nan"))).unwrap();
+            assert!(m.validate().unwrap_err().to_string().starts_with(section), "{key} = nan");
+        }
         let flat = EXAMPLE.replace("dem = \"dem.tif\"", "plane = 12.5");
         let m: MissionFile = toml::from_str(&flat).unwrap();
         m.validate().unwrap();

@@ -57,6 +57,13 @@ impl Dem {
                 "size {size}, resolution {res}, relief {relief}, max slope {max_slope_deg}"
             )));
         }
+        // As for meshes (`from_obj`): beyond this the raster is not memory but an abort.
+        let samples = (size / res + 1.0).powi(2);
+        if samples > 50e6 {
+            return Err(DemError::Params(format!(
+                "size {size} m at resolution {res} m gives {samples:.0} samples; choose a coarser one"
+            )));
+        }
         let half = size / 2.0;
         let mut dem = Dem::flat(-half, -half, half, half, res, 0.0);
         // Features of about 60 m: hills, not bumps, like the paper's sites.
@@ -396,6 +403,10 @@ mod tests {
             a.heights.iter().fold(f32::MIN, |m, h| m.max(*h)) - a.heights.iter().fold(f32::MAX, |m, h| m.min(*h));
         assert!(spread > 1.0, "terrain is not flat: {spread}");
         assert!(Dem::fractal(100.0, 0.0, 1.0, 30.0, 1).is_err());
+        assert!(Dem::fractal(f64::NAN, 1.0, 1.0, 30.0, 1).is_err());
+        // A raster too fine to allocate is refused, not an abort.
+        let e = Dem::fractal(90.0, 1e-4, 1.0, 30.0, 1).unwrap_err().to_string();
+        assert!(e.contains("coarser"), "{e}");
     }
 
     #[test]

@@ -187,6 +187,17 @@ fn bad_scene_files_say_which_key_and_why() {
     assert!(World::generate(&c).unwrap_err().to_string().contains("outside the terrain"));
     c.terrain = TerrainConfig::Geotiff { path: "/nonexistent.tif".into(), centre: [0.0, 0.0] };
     assert!(World::generate(&c).unwrap_err().to_string().contains("/nonexistent.tif"));
+    // Sizes that would not fit in memory are refused before anything is allocated.
+    c.persons.placed.clear();
+    c.terrain = TerrainConfig::Flat { size_m: 100_000.0 };
+    let e = World::generate(&c).unwrap_err().to_string();
+    assert!(e.contains("terrain.size_m"), "{e}");
+    (c.terrain, c.forest.density_per_ha) = (TerrainConfig::Flat { size_m: 5000.0 }, 3000.0);
+    let e = World::generate(&c).unwrap_err().to_string();
+    assert!(e.contains("trees") && e.contains("smaller area"), "{e}");
+    c.terrain = TerrainConfig::Fractal { size_m: 90.0, resolution_m: 1e-4, relief_m: 1.0, max_slope_deg: 30.0 };
+    let e = format!("{:#}", anyhow::Error::from(World::generate(&c).unwrap_err()));
+    assert!(e.contains("coarser") && e.matches("bad terrain parameters").count() == 1, "{e}");
 }
 
 #[test]

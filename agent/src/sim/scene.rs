@@ -298,6 +298,12 @@ impl SceneConfig {
             f.height_m[0] > 1.0 && f.height_m[1] >= f.height_m[0],
             format!("forest.height_m = {:?} must be [min, max] with min > 1", f.height_m),
         )?;
+        if let TerrainConfig::Fractal { size_m, .. } | TerrainConfig::Flat { size_m } = self.terrain {
+            check(
+                size_m.is_finite() && (1.0..=5000.0).contains(&size_m),
+                format!("terrain.size_m = {size_m} must be 1..5000"),
+            )?;
+        }
         let p = &self.persons;
         check(p.surface_c[0] <= p.surface_c[1], format!("persons.surface_c = {:?} must be [low, high]", p.surface_c))?;
         let c = &self.camera;
@@ -467,11 +473,22 @@ pub struct World {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
+    // Not `#[from]`: that makes the DEM error the source too, and the chain printed it twice.
     #[error("terrain: {0}")]
-    Dem(#[from] DemError),
+    Dem(DemError),
     #[error("scene: {0}")]
     Invalid(String),
 }
+
+impl From<DemError> for SceneError {
+    fn from(e: DemError) -> Self {
+        SceneError::Dem(e)
+    }
+}
+
+/// The most trees a scene may hold: past this a forest is not slow but an out-of-memory abort
+/// (a 100 km scene at 600 trees/ha would be 600 million).
+const MAX_TREES: f64 = 5e6;
 
 impl World {
     pub fn generate(cfg: &SceneConfig) -> Result<World, SceneError> {
@@ -488,6 +505,16 @@ impl World {
             TerrainConfig::Obj { path, resolution_m } => Dem::from_obj(path, *resolution_m)?,
         };
         let bounds = dem.bounds();
+        let trees = cfg.forest.density_per_ha * (bounds.2 - bounds.0) * (bounds.3 - bounds.1) / 1e4;
+        if trees > MAX_TREES {
+            return Err(SceneError::Invalid(format!(
+                "the terrain ({:.0} x {:.0} m) at forest.density_per_ha = {} would hold {trees:.0} trees, more than {MAX_TREES:.0}; \
+                 simulate a smaller area",
+                bounds.2 - bounds.0,
+                bounds.3 - bounds.1,
+                cfg.forest.density_per_ha
+            )));
+        }
         let t = &cfg.temperatures;
         let ground_k = t.ground_c + KELVIN;
         let h = |x: f64, y: f64| dem.height(x, y).unwrap_or(0.0);
