@@ -18,8 +18,9 @@ const PROJECTED_CRS: u16 = 3072;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemError {
-    #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    // `err`, not `source`: that name makes it the error's source too, printed twice in chains.
+    #[error("cannot read {path}: {err}")]
+    Io { path: String, err: std::io::Error },
     #[error("{path} is not a usable GeoTIFF: {why}")]
     GeoTiff { path: String, why: String },
     #[error("{path} is not a usable OBJ mesh: {why}")]
@@ -86,7 +87,7 @@ impl Dem {
     /// Reads a single-band GeoTIFF. `centre` (in the file's CRS) becomes the mission origin.
     pub fn from_geotiff(path: &Path, centre: (f64, f64)) -> Result<Dem, DemError> {
         let p = path.display().to_string();
-        let file = std::fs::File::open(path).map_err(|source| DemError::Io { path: p.clone(), source })?;
+        let file = std::fs::File::open(path).map_err(|err| DemError::Io { path: p.clone(), err })?;
         let bad = |why: String| DemError::GeoTiff { path: p.clone(), why };
         let mut dec = tiff::decoder::Decoder::new(std::io::BufReader::new(file)).map_err(|e| bad(e.to_string()))?;
         let (w, h) = dec.dimensions().map_err(|e| bad(e.to_string()))?;
@@ -135,7 +136,7 @@ impl Dem {
     /// A geographic CRS (degrees) is refused: heights over degrees give no slopes in metres.
     pub fn geotiff_epsg(path: &Path) -> Result<Option<u16>, DemError> {
         let p = path.display().to_string();
-        let file = std::fs::File::open(path).map_err(|source| DemError::Io { path: p.clone(), source })?;
+        let file = std::fs::File::open(path).map_err(|err| DemError::Io { path: p.clone(), err })?;
         let bad = |why: String| DemError::GeoTiff { path: p.clone(), why };
         let mut dec = tiff::decoder::Decoder::new(std::io::BufReader::new(file)).map_err(|e| bad(e.to_string()))?;
         let Ok(keys) = dec.get_tag_u16_vec(tiff::tags::Tag::GeoKeyDirectoryTag) else { return Ok(None) };
@@ -210,7 +211,7 @@ impl Dem {
         self.write_tiff(path, None)?;
         let info = serde_json::json!({ "centerGKM31": [0.0, 0.0], "note": "mission-frame DEM written by aos-agent" });
         std::fs::write(path.with_file_name("dem_info.json"), info.to_string())
-            .map_err(|source| DemError::Io { path: path.display().to_string(), source })
+            .map_err(|err| DemError::Io { path: path.display().to_string(), err })
     }
 
     /// Writes the raster as a GeoTIFF whose coordinates are in the projected CRS `EPSG:epsg`,
@@ -221,7 +222,7 @@ impl Dem {
 
     fn write_tiff(&self, path: &Path, epsg: Option<u16>) -> Result<(), DemError> {
         let p = path.display().to_string();
-        let io = |e: std::io::Error| DemError::Io { path: p.clone(), source: e };
+        let io = |e: std::io::Error| DemError::Io { path: p.clone(), err: e };
         let bad = |e: tiff::TiffError| DemError::GeoTiff { path: p.clone(), why: e.to_string() };
         let file = std::fs::File::create(path).map_err(io)?;
         let mut enc = tiff::encoder::TiffEncoder::new(std::io::BufWriter::new(file)).map_err(bad)?;
@@ -407,6 +408,10 @@ mod tests {
         // A raster too fine to allocate is refused, not an abort.
         let e = Dem::fractal(90.0, 1e-4, 1.0, 30.0, 1).unwrap_err().to_string();
         assert!(e.contains("coarser"), "{e}");
+        // The cause is said once, also where the error's chain is printed (anyhow's `{:#}`).
+        let e = Dem::from_geotiff(Path::new("/nonexistent/dem.tif"), (0.0, 0.0)).unwrap_err();
+        let chain = format!("{:#}", anyhow::Error::from(e));
+        assert_eq!(chain.matches("No such file").count(), 1, "{chain}");
     }
 
     #[test]

@@ -176,6 +176,12 @@ const CURVE_MIN: f32 = 0.01;
 /// [`Evaluated::hidden`]); 0 counts every person in view.
 pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Result<Vec<Evaluated>> {
     let m = crate::dataset::read_manifest(dir)?;
+    if m.samples.is_empty() {
+        bail!(
+            "{}: the manifest lists no images (an interrupted `aos-agent dataset` resumes when run again)",
+            dir.display()
+        );
+    }
     let bar = indicatif::ProgressBar::new(m.samples.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),
     );
@@ -269,6 +275,20 @@ mod tests {
 
     fn b(x: f32, y: f32, c: f32) -> Detection {
         Detection { x, y, w: 20.0, h: 20.0, confidence: c }
+    }
+
+    #[test]
+    fn a_test_set_without_images_is_an_error_not_an_empty_table() {
+        struct Never;
+        impl crate::detect::Detector for Never {
+            fn detect(&mut self, _: &[f32], _: u32, _: f32) -> Result<Vec<Detection>> {
+                unreachable!("no image to detect in")
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("manifest.json"), r#"{"seed": 1, "scenes": 2, "samples": []}"#).unwrap();
+        let e = on_dataset(dir.path(), &mut Never, 0.0).unwrap_err().to_string();
+        assert!(e.contains("no images"), "{e}");
     }
 
     #[test]

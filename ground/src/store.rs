@@ -312,14 +312,15 @@ fn token_hash(token: &str) -> Vec<u8> {
     blake2::Blake2s256::digest(token.as_bytes()).to_vec()
 }
 
+// The wrapped errors are in the messages, not `#[from]` sources too: anyhow printed them twice.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("database: {0}")]
-    Sql(#[from] rusqlite::Error),
+    Sql(rusqlite::Error),
     #[error("the database was written by a newer aos-ground (schema {found}, this one knows {known})")]
     TooNew { found: usize, known: usize },
     #[error("cannot encode: {0}")]
-    Json(#[from] serde_json::Error),
+    Json(serde_json::Error),
     #[error("cannot seal: {0}")]
     Seal(String),
     /// A failure of the server itself (a 500 in the API).
@@ -331,6 +332,18 @@ pub enum StoreError {
     /// The request is fine but clashes with what is stored (a 409 in the API).
     #[error("{0}")]
     Conflict(String),
+}
+
+impl From<rusqlite::Error> for StoreError {
+    fn from(e: rusqlite::Error) -> Self {
+        StoreError::Sql(e)
+    }
+}
+
+impl From<serde_json::Error> for StoreError {
+    fn from(e: serde_json::Error) -> Self {
+        StoreError::Json(e)
+    }
 }
 
 /// What committing a packet did.

@@ -128,12 +128,19 @@ pub struct SenderStats {
 
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
+    // In the message, not a `#[from]` source too: a chain printed it twice.
     #[error("cannot seal: {0}")]
-    Encode(#[from] EncodeError),
+    Encode(EncodeError),
     #[error("outbox store: {0}")]
     Store(String),
     #[error("a {kind:?} packet of {len} bytes exceeds the link's MTU of {mtu}")]
     TooLarge { kind: Kind, len: usize, mtu: usize },
+}
+
+impl From<EncodeError> for LinkError {
+    fn from(e: EncodeError) -> Self {
+        LinkError::Encode(e)
+    }
 }
 
 /// The sending half of a link.

@@ -76,12 +76,19 @@ pub fn split(priors: &CellPriors) -> Result<Vec<PriorsChunk>, EncodeError> {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PriorsError {
+    // In the message, not a `#[from]` source too: a chain printed it twice.
     #[error("priors chunk has a bad grid: {0}")]
-    Grid(#[from] GridError),
+    Grid(GridError),
     #[error("priors chunk {chunk}/{chunks} does not fit its grid")]
     Inconsistent { chunk: u16, chunks: u16 },
     #[error("priors revision {revision} arrived with two different grids or chunk counts")]
     Conflict { revision: u32 },
+}
+
+impl From<GridError> for PriorsError {
+    fn from(e: GridError) -> Self {
+        PriorsError::Grid(e)
+    }
 }
 
 /// Collects chunks (in any order, duplicates allowed) and yields each newer complete revision.
