@@ -26,6 +26,8 @@ pub enum GridError {
     WrongLength { got: usize, expected: usize },
     #[error("prior of cell {cell} is {value}: priors must be finite and >= 0")]
     BadValue { cell: usize, value: f64 },
+    #[error("every cell's prior is 0: the drone would have nowhere to search (give at least one cell a value > 0)")]
+    AllZero,
     #[error("cell {0} is outside the grid")]
     NoSuchCell(u32),
 }
@@ -143,6 +145,11 @@ impl CellPriors {
         if let Some((cell, v)) = self.values.iter().enumerate().find(|(_, v)| !(v.is_finite() && **v >= 0.0)) {
             return Err(GridError::BadValue { cell, value: f64::from(*v) });
         }
+        // Zero excludes a cell (a lake, a searched area); zero everywhere would end an adaptive
+        // search at once, as if the grid were covered.
+        if self.values.iter().all(|v| *v == 0.0) {
+            return Err(GridError::AllZero);
+        }
         Ok(())
     }
 
@@ -196,5 +203,6 @@ mod tests {
         assert!(matches!(CellPriors::new(g, 1, vec![1.0, -0.5, 0.0, 0.0]), Err(GridError::BadValue { cell: 1, .. })));
         let p = CellPriors::new(g, 1, vec![1.0, 3.0, 0.0, 0.0]).unwrap();
         assert_eq!(p.normalised(), vec![0.25, 0.75, 0.0, 0.0]);
+        assert!(matches!(CellPriors::new(g, 2, vec![0.0; 4]), Err(GridError::AllZero)));
     }
 }
