@@ -332,6 +332,10 @@ impl std::fmt::Debug for OrtDetector {
 
 impl OrtDetector {
     pub fn load(cfg: DetectorConfig) -> Result<OrtDetector> {
+        // Written so that NaN fails: an IoU outside (0, 1] let NMS keep or drop everything.
+        if !(cfg.nms_iou > 0.0 && cfg.nms_iou <= 1.0) {
+            bail!("NMS IoU {} must be within 0..1 (above 0)", cfg.nms_iou);
+        }
         if !cfg.model.is_file() {
             bail!("model {} not found", cfg.model.display());
         }

@@ -608,6 +608,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval { dataset, f6, line, windows, det, threshold, min_visibility, out } => {
             anyhow::ensure!((0.0..=1.0).contains(&min_visibility), "--min-visibility must be within 0..1");
+            anyhow::ensure!((0.0..=1.0).contains(&threshold), "--threshold {threshold} must be within 0..1");
             let mut detector = det.load()?;
             let images = match (dataset, f6) {
                 (Some(d), _) => agent::eval::on_dataset(&d, &mut detector, min_visibility)?,
@@ -963,6 +964,7 @@ fn sim_render(scene: &std::path::Path, out: &std::path::Path) -> Result<()> {
 }
 
 fn replay(a: &ReplayArgs) -> Result<()> {
+    anyhow::ensure!((0.0..=1.0).contains(&a.threshold), "--threshold {} must be within 0..1", a.threshold);
     use agent::preprocess::{CameraModel, Normalise, Preprocessor};
     use agent::replay::{Recording, VirtualChoice, surface_from_args};
     let model = match a.camera {

@@ -41,3 +41,18 @@ fn replay_names_a_pose_that_is_no_camera_pose() {
     assert!(err.contains("entry 0 (0.png)") && err.contains("orthonormal"), "{err}");
     assert!(!out.exists(), "nothing is written for refused input");
 }
+
+#[test]
+fn detector_settings_outside_their_range_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().to_str().unwrap();
+    for (args, key) in [
+        (vec!["eval", "--dataset", d, "--threshold=2"], "--threshold"),
+        (vec!["eval", "--dataset", d, "--nms-iou=-1"], "NMS IoU"),
+        (vec!["eval", "--dataset", d, "--nms-iou=NaN"], "NMS IoU"),
+        (vec!["replay", "--images", d, "--poses", d, "--out", d, "--threshold=-0.5"], "--threshold"),
+    ] {
+        let (rc, err) = agent(&args);
+        assert!(rc == 2 && err.contains(key), "{args:?}: {rc} {err}");
+    }
+}
