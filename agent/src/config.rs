@@ -220,12 +220,8 @@ impl MissionFile {
         if !(0.0..=1.0).contains(&s.pod) {
             bail!("[search] pod {} must be within 0..1", s.pod);
         }
-        if !(s.resample_length_m >= 5.0 && s.resample_length_m <= 2.0 * self.grid.cell_size) {
-            bail!(
-                "[search] resample_length_m {} must be at least 5 m and at most two cells ({} m)",
-                s.resample_length_m,
-                2.0 * self.grid.cell_size
-            );
+        if let Some(why) = s.resample_length_problem(self.grid.cell_size) {
+            bail!("[search] resample_length_m: {why}");
         }
         // Written so that NaN (TOML has `nan`) fails too.
         let positive = |v: f64| v.is_finite() && v > 0.0;
@@ -245,9 +241,7 @@ impl MissionFile {
         match (&self.terrain.dem, self.terrain.plane) {
             (Some(_), Some(_)) => bail!("[terrain]: give dem or plane, not both"),
             (None, None) => bail!("[terrain]: give dem (a GeoTIFF) or plane (a height)"),
-            (None, Some(z)) if !(z.is_finite() && z.abs() <= crate::replay::MAX_PLANE_M) => {
-                bail!("[terrain] plane {z}: give a height within ±{} m", crate::replay::MAX_PLANE_M)
-            }
+            (None, Some(z)) => crate::replay::check_plane(z).context("[terrain] plane")?,
             _ => {}
         }
         Ok(())

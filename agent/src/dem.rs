@@ -29,6 +29,9 @@ pub enum DemError {
     Params(String),
 }
 
+/// The most samples a raster built here may have: beyond this it is not memory but an abort.
+const MAX_SAMPLES: f64 = 50e6;
+
 /// A height raster. Sample (col, row) sits at `(x0 + col * res, y0 - row * res)`: rows run
 /// southwards from the north edge, as in GeoTIFF. `NaN` marks no data.
 #[derive(Debug, Clone)]
@@ -58,9 +61,8 @@ impl Dem {
                 "size {size}, resolution {res}, relief {relief}, max slope {max_slope_deg}"
             )));
         }
-        // As for meshes (`from_obj`): beyond this the raster is not memory but an abort.
         let samples = (size / res + 1.0).powi(2);
-        if samples > 50e6 {
+        if samples > MAX_SAMPLES {
             return Err(DemError::Params(format!(
                 "size {size} m at resolution {res} m gives {samples:.0} samples; choose a coarser one"
             )));
@@ -178,7 +180,7 @@ impl Dem {
             hi = hi.sup(v);
         }
         let cells = ((hi.x - lo.x) / res + 1.0) * ((hi.y - lo.y) / res + 1.0);
-        if res.is_nan() || res <= 0.0 || cells > 50e6 {
+        if res.is_nan() || res <= 0.0 || cells > MAX_SAMPLES {
             return Err(bad(format!("resolution {res} m gives {cells:.0} samples; choose a coarser one")));
         }
         let mut dem = Dem::flat(lo.x, lo.y, hi.x, hi.y, res, f32::NAN);

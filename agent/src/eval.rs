@@ -177,10 +177,7 @@ const CURVE_MIN: f32 = 0.01;
 pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Result<Vec<Evaluated>> {
     let m = crate::dataset::read_manifest(dir)?;
     if m.samples.is_empty() {
-        bail!(
-            "{}: the manifest lists no images (an interrupted `aos-agent dataset` resumes when run again)",
-            dir.display()
-        );
+        bail!("{}: the manifest lists no images, so there is nothing to evaluate", dir.display());
     }
     let bar = indicatif::ProgressBar::new(m.samples.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),

@@ -696,10 +696,16 @@ fn run(cli: Cli) -> Result<()> {
             };
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
-            anyhow::ensure!(
-                (5.0..=60.0).contains(&resample_length),
-                "--resample-length must be 5..60 m (at most two 30 m cells)"
-            );
+            let search = agent::mission::SearchConfig {
+                mode,
+                resampling,
+                resample_length_m: resample_length,
+                stop_after_confirmed: stop_after,
+                ..agent::mission::SearchConfig::default()
+            };
+            if let Some(why) = search.resample_length_problem(agent::demo::DemoConfig::default().cell_size) {
+                anyhow::bail!("--resample-length: {why}");
+            }
             let mut detector = det.load()?;
             let cfg = agent::demo::DemoConfig {
                 seed,
@@ -707,13 +713,7 @@ fn run(cli: Cli) -> Result<()> {
                 cols,
                 persons,
                 priors,
-                search: agent::mission::SearchConfig {
-                    mode,
-                    resampling,
-                    resample_length_m: resample_length,
-                    stop_after_confirmed: stop_after,
-                    ..agent::mission::SearchConfig::default()
-                },
+                search,
                 flavour,
                 speed,
                 time_limit_s: time_limit,
@@ -879,10 +879,6 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!((0.0..=1.0).contains(&drop_tolerance), "--drop-tolerance must be within 0..1");
             anyhow::ensure!(value_ref > 0.0 && value_ref < 1.0, "--value-ref must be within 0..1 (exclusive)");
             anyhow::ensure!((0.0..=1.0).contains(&pod), "--pod must be within 0..1");
-            anyhow::ensure!(
-                resample_length >= 5.0 && resample_length <= 2.0 * cell_size,
-                "--resample-length must be at least 5 m and at most two cells"
-            );
             let cfg = agent::mission::SearchConfig {
                 budget_m: budget,
                 pod,
@@ -892,6 +888,9 @@ fn run(cli: Cli) -> Result<()> {
                 value_ref,
                 ..Default::default()
             };
+            if let Some(why) = cfg.resample_length_problem(cell_size) {
+                anyhow::bail!("--resample-length: {why}");
+            }
             let bar = indicatif::ProgressBar::new((scenarios * priors.len()) as u64).with_style(
                 indicatif::ProgressStyle::with_template(
                     "{msg} [{bar:40}] {pos}/{len} scenarios ({per_sec}, eta {eta})",

@@ -69,6 +69,17 @@ pub enum Resampling {
     Valued,
 }
 
+impl SearchConfig {
+    /// Why `resample_length_m` does not suit cells of `cell_size` metres, if it does not: at
+    /// least 5 m (five frames), at most two cells.
+    pub fn resample_length_problem(&self, cell_size: f64) -> Option<String> {
+        let l = self.resample_length_m;
+        (!(l >= 5.0 && l <= 2.0 * cell_size)).then(|| {
+            format!("resample length {l} m must be at least 5 m and at most two cells ({} m)", 2.0 * cell_size)
+        })
+    }
+}
+
 impl Default for SearchConfig {
     fn default() -> Self {
         SearchConfig {

@@ -228,6 +228,12 @@ impl Recording {
 /// drone flies over in one mission frame.
 pub const MAX_PLANE_M: f64 = 10_000.0;
 
+/// A focal plane's height must be finite and within [`MAX_PLANE_M`].
+pub fn check_plane(z: f64) -> Result<()> {
+    ensure!(z.is_finite() && z.abs() <= MAX_PLANE_M, "{z}: give a height within ±{MAX_PLANE_M} m");
+    Ok(())
+}
+
 pub fn surface_from_args(
     plane_z_aos: Option<f64>,
     dem: Option<&Path>,
@@ -236,7 +242,7 @@ pub fn surface_from_args(
     match (plane_z_aos, dem) {
         (Some(_), Some(_)) => bail!("give either --plane or --dem, not both"),
         (Some(z), None) => {
-            ensure!(z.is_finite() && z.abs() <= MAX_PLANE_M, "--plane {z}: give a height within ±{MAX_PLANE_M} m");
+            check_plane(z).context("--plane")?;
             Ok(FocalSurface::Plane(-z))
         }
         (None, Some(path)) => {

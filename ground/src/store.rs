@@ -1084,11 +1084,9 @@ impl Store {
     /// backup never leaves a torn file where an older good one was. `to` must not be the
     /// database itself.
     pub fn backup(&self, to: &Path) -> Result<(), StoreError> {
-        let same = |a: &Path| match (std::fs::canonicalize(a), self.conn.path().map(std::fs::canonicalize)) {
-            (Ok(a), Some(Ok(b))) => a == b,
-            _ => false,
-        };
-        if same(to) {
+        if let (Ok(a), Some(Ok(b))) = (std::fs::canonicalize(to), self.conn.path().map(std::fs::canonicalize))
+            && a == b
+        {
             return Err(StoreError::User(format!("{} is the database itself", to.display())));
         }
         let mut part = to.as_os_str().to_owned();
