@@ -5,9 +5,10 @@
 //! invalid). Two CPU paths, both multi-threaded and allocation-free per frame:
 //! - [`integrate`]: the authors' direct method for one window (N frames of work), tile by tile
 //!   so that a tile's points and sums stay in the L1 cache while all N frames pass over it.
-//! - [`SlidingWindow`]: an accumulator on the focal surface itself, so adding a frame and
-//!   dropping the oldest costs one frame's work each; the view through any virtual camera is a
-//!   resampling of the surface (the paper's "continuous integral updating" future work).
+//! - [`SlidingWindow`]: an accumulator on the focal surface itself, so adding a frame costs one
+//!   frame's work and dropping the oldest a subtraction of the samples it added; the view
+//!   through any virtual camera is a resampling of the surface (the paper's "continuous
+//!   integral updating" future work).
 //!
 //! A pipeline that integrates window after window re-aims one view ([`VirtualView::rebuild`])
 //! and writes over its last integral ([`integrate_into`]): no allocation per window.
@@ -421,7 +422,8 @@ pub struct SurfaceAccumulator {
     /// Per block, whether every one of its nodes has a height.
     finite: Vec<bool>,
     sum: Vec<f32>,
-    count: Vec<i32>,
+    /// Frames per node; 16 bits, as the integral's counts are, so that a slide moves less memory.
+    count: Vec<u16>,
 }
 
 impl SurfaceAccumulator {
@@ -489,68 +491,6 @@ impl SurfaceAccumulator {
         Some((c0, r0, (c1 as usize).min(self.cols - 1), (r1 as usize).min(self.rows - 1)))
     }
 
-    /// Adds (`sign` = 1) or removes (`sign` = -1) a frame: one frame's work, no allocation.
-    pub fn apply(&mut self, frame: &Frame, pose: &CameraPose, pin: &Pinhole, z_range: (f64, f64), sign: i32) {
-        self.apply_all(&[(frame, pose, sign)], pin, z_range);
-    }
-
-    /// [`Self::apply`] for several frames in one pass over the rows of blocks (a slide adds
-    /// the newest and removes the oldest): one parallel sweep instead of one per frame, each
-    /// row of blocks owned by one thread while every frame passes over it.
-    pub fn apply_all(&mut self, changes: &[(&Frame, &CameraPose, i32)], pin: &Pinhole, z_range: (f64, f64)) {
-        // Per frame: its kernel, sign, and the blocks its footprint covers.
-        let work: Vec<_> = changes
-            .iter()
-            .filter_map(|(frame, pose, sign)| {
-                let (c0, r0, c1, r1) = self.footprint(pose, pin, z_range)?;
-                let k = FrameKernel::new(&Projector::new(pose, pin), frame);
-                k.valid().then_some((k, *sign, c0 / TILE..=c1 / TILE, r0 / TILE..=r1 / TILE))
-            })
-            .collect();
-        let (Some(first), Some(last)) =
-            (work.iter().map(|w| *w.3.start()).min(), work.iter().map(|w| *w.3.end()).max())
-        else {
-            return;
-        };
-        let (bx, res, band) = (self.bx, self.res, self.bx * TILE_PX);
-        let (x0, y0) = (self.x0, self.y0);
-        let bands = first * band..(last + 1) * band;
-        let (zs, boxes, finite) = (&self.zs, &self.boxes, &self.finite);
-        (self.sum[bands.clone()].par_chunks_mut(band))
-            .zip(self.count[bands].par_chunks_mut(band))
-            .enumerate()
-            .for_each(|(j, (sum, count))| {
-                let by = first + j;
-                for (k, sign, cols, _) in work.iter().filter(|w| w.3.contains(&by)) {
-                    let seen = cols.clone().filter_map(|bc| {
-                        let (lo, hi) = boxes[by * bx + bc];
-                        (lo[0] <= hi[0])
-                            .then(|| k.sees_within(lo, hi).map(|(b, inside)| ((bc, inside), k.ahead(b))))
-                            .flatten()
-                    });
-                    with_lookahead(seen, |(bc, inside), ahead| {
-                        let b = by * bx + bc;
-                        let grid = [
-                            (x0 + (bc * TILE) as f64 * res) as f32,
-                            res as f32,
-                            (y0 + (by * TILE) as f64 * res) as f32,
-                            res as f32,
-                        ];
-                        let span = bc * TILE_PX..(bc + 1) * TILE_PX;
-                        let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
-                        k.sample_grid(
-                            (grid, z),
-                            &mut sum[span.clone()],
-                            &mut count[span],
-                            *sign,
-                            inside && finite[b],
-                            ahead,
-                        );
-                    });
-                }
-            });
-    }
-
     /// The integral through a virtual view: bilinear over the raster nodes that have samples.
     pub fn render(&self, view: &VirtualView) -> Integral {
         let n = view.pin.size as usize;
@@ -566,20 +506,20 @@ impl SurfaceAccumulator {
                 }
                 let (c, r) = (cf as usize, rf as usize);
                 let (fx, fy) = ((cf - c as f64) as f32, (rf - r as f64) as f32);
-                let (mut acc, mut wsum, mut best) = (0.0f32, 0.0f32, 0i32);
+                let (mut acc, mut wsum, mut best) = (0.0f32, 0.0f32, 0u16);
                 for (dc, dr, w) in
                     [(0, 0, (1.0 - fx) * (1.0 - fy)), (1, 0, fx * (1.0 - fy)), (0, 1, (1.0 - fx) * fy), (1, 1, fx * fy)]
                 {
                     let i = self.index(c + dc, r + dr);
                     if self.count[i] > 0 {
-                        acc += w * self.sum[i] / self.count[i] as f32;
+                        acc += w * self.sum[i] / f32::from(self.count[i]);
                         wsum += w;
                         best = best.max(self.count[i]);
                     }
                 }
                 if wsum > 1e-6 {
                     *v = acc / wsum;
-                    *k = best.min(i32::from(u16::MAX)) as u16;
+                    *k = best;
                 }
             }
         });
@@ -587,12 +527,132 @@ impl SurfaceAccumulator {
     }
 }
 
+/// What one frame added to a [`SurfaceAccumulator`] in a [`SurfaceAccumulator::slide`]: its
+/// sample at every node of the blocks of its footprint, so that a later slide takes it out
+/// again exactly.
+#[derive(Debug, Default)]
+struct Samples {
+    /// The rectangle of blocks recorded: block rows and block columns of the raster.
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    /// Per block of the rectangle (row-major), whether the frame saw any node of it.
+    seen: Vec<bool>,
+    /// Per block of the rectangle, its [`TILE_PX`] samples in the raster's order, NaN where
+    /// the frame gave none; only blocks `seen` are written.
+    values: Vec<f32>,
+}
+
+impl SurfaceAccumulator {
+    /// A slide in one sweep over the rows of blocks: takes out what `old` recorded (a stream
+    /// over its blocks, no projection and no frame pixels), then projects and samples `frame`
+    /// at every node of its footprint, adds it and records its samples in `rec`, reusing its
+    /// memory (it allocates only to grow). Each row of blocks is owned by one thread for both, so its sums and
+    /// counts come from memory once.
+    fn slide(
+        &mut self,
+        (frame, pose): (&Frame, &CameraPose),
+        rec: &mut Samples,
+        old: Option<&Samples>,
+        pin: &Pinhole,
+        z_range: (f64, f64),
+    ) {
+        (rec.rows, rec.cols) = (0..0, 0..0);
+        let k = FrameKernel::new(&Projector::new(pose, pin), frame);
+        if let Some((c0, r0, c1, r1)) = self.footprint(pose, pin, z_range).filter(|_| k.valid()) {
+            (rec.rows, rec.cols) = (r0 / TILE..r1 / TILE + 1, c0 / TILE..c1 / TILE + 1);
+        }
+        let empty = Samples::default();
+        let old = old.filter(|o| !o.rows.is_empty() && !o.cols.is_empty()).unwrap_or(&empty);
+        let (rows, cols, w, ow) = (rec.rows.clone(), rec.cols.clone(), rec.cols.len(), old.cols.len());
+        let span = |r: &std::ops::Range<usize>| (!r.is_empty()).then_some((r.start, r.end));
+        let Some((first, end)) =
+            [span(&rows), span(&old.rows)].into_iter().flatten().reduce(|a, b| (a.0.min(b.0), a.1.max(b.1)))
+        else {
+            return;
+        };
+        rec.seen.clear();
+        rec.seen.resize(rows.len() * w, false);
+        // Not cleared: every block marked seen is written whole below.
+        rec.values.resize(rows.len() * w * TILE_PX, f32::NAN);
+        // Per row of blocks from `first`: the new frame's record row and the old one's, if any.
+        fn pad<T: Send>(n: usize) -> impl IndexedParallelIterator<Item = Option<T>> {
+            (0..n).into_par_iter().map(|_| None)
+        }
+        let new_rows = pad(rows.start.saturating_sub(first))
+            .chain(rec.values.par_chunks_mut(TILE_PX * w.max(1)).zip(rec.seen.par_chunks_mut(w.max(1))).map(Some))
+            .chain(pad(end.saturating_sub(rows.end.max(first))));
+        let old_rows = pad(old.rows.start.saturating_sub(first))
+            .chain(old.values.par_chunks(TILE_PX * ow.max(1)).zip(old.seen.par_chunks(ow.max(1))).map(Some))
+            .chain(pad(end.saturating_sub(old.rows.end.max(first))));
+        let (bx, res, band) = (self.bx, self.res, self.bx * TILE_PX);
+        let (x0, y0) = (self.x0, self.y0);
+        let (zs, boxes, finite) = (&self.zs, &self.boxes, &self.finite);
+        let bands = first * band..end * band;
+        (self.sum[bands.clone()].par_chunks_mut(band))
+            .zip(self.count[bands].par_chunks_mut(band))
+            .zip(new_rows.zip(old_rows))
+            .enumerate()
+            .for_each(|(j, ((sum, count), (new, gone)))| {
+                let by = first + j;
+                if let Some((values, seen)) = gone {
+                    for (i, bc) in old.cols.clone().enumerate().filter(|(i, _)| seen[*i]) {
+                        let span = bc * TILE_PX..(bc + 1) * TILE_PX;
+                        let nodes = sum[span.clone()].iter_mut().zip(&mut count[span]);
+                        // Branch-free, so that the compiler vectorises it; NaN marks no sample.
+                        for ((sum, count), v) in nodes.zip(&values[i * TILE_PX..(i + 1) * TILE_PX]) {
+                            let got = !v.is_nan();
+                            *sum -= if got { *v } else { 0.0 };
+                            *count = count.wrapping_sub(u16::from(got));
+                        }
+                    }
+                }
+                let Some((values, seen)) = new else { return };
+                let blocks = cols.clone().enumerate().filter_map(|(i, bc)| {
+                    let (lo, hi) = boxes[by * bx + bc];
+                    (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|(b, inside)| ((i, bc, inside), k.ahead(b))))?
+                });
+                // The kernel adds into zeros here, so a node's sum is its sample, bit for bit.
+                let (mut s, mut c) = ([0f32; TILE_PX], [0i32; TILE_PX]);
+                with_lookahead(blocks, |(i, bc, inside), ahead| {
+                    let b = by * bx + bc;
+                    let grid = [
+                        (x0 + (bc * TILE) as f64 * res) as f32,
+                        res as f32,
+                        (y0 + (by * TILE) as f64 * res) as f32,
+                        res as f32,
+                    ];
+                    s.fill(0.0);
+                    c.fill(0);
+                    let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
+                    k.sample_grid((grid, z), &mut s, &mut c, 1, inside && finite[b], ahead);
+                    seen[i] = true;
+                    let span = bc * TILE_PX..(bc + 1) * TILE_PX;
+                    let out = values[i * TILE_PX..(i + 1) * TILE_PX].iter_mut().zip(&mut sum[span.clone()]);
+                    // Branch-free, so that the compiler vectorises it.
+                    for (((v, sum), count), (s, c)) in out.zip(&mut count[span]).zip(s.iter().zip(&c)) {
+                        *v = if *c > 0 { *s } else { f32::NAN };
+                        *sum += *s;
+                        // 0 or 1: the kernel added one frame into zeros.
+                        *count = count.wrapping_add(*c as u16);
+                    }
+                });
+            });
+    }
+}
+
 /// A sliding window of the last `capacity` frames over a surface raster.
+///
+/// Each frame in the window keeps the samples it added to the raster (4 bytes a
+/// node over its footprint, about 1.2 MB for a 512x512 frame at its ground sampling distance),
+/// so that dropping it is a subtraction streamed over that footprint instead of a second
+/// projection and sampling, which cost as much as adding it.
 #[derive(Debug)]
 pub struct SlidingWindow {
     pub capacity: usize,
     pub pin: Pinhole,
-    frames: VecDeque<(Frame, CameraPose)>,
+    frames: VecDeque<(Frame, CameraPose, Samples)>,
+    /// The samples of the frame dropped last: their memory holds the next frame's.
+    spare: Samples,
     acc: SurfaceAccumulator,
     z_range: (f64, f64),
 }
@@ -609,18 +669,23 @@ impl SlidingWindow {
         let zs = acc.zs.iter().filter(|z| z.is_finite()).map(|z| f64::from(*z));
         let z_range = zs.clone().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
         let z_range = if z_range.0.is_finite() { z_range } else { (0.0, 0.0) };
-        SlidingWindow { capacity: capacity.max(1), pin, frames: VecDeque::with_capacity(capacity + 1), acc, z_range }
+        let capacity = capacity.max(1);
+        let frames = VecDeque::with_capacity(capacity + 1);
+        SlidingWindow { capacity, pin, frames, spare: Samples::default(), acc, z_range }
     }
 
-    /// Adds a frame; drops (and returns) the oldest when the window is full.
+    /// Adds a frame; drops (and returns) the oldest when the window is full. Once the window
+    /// has been full, no allocation: the dropped frame's samples' memory takes the next one's.
     pub fn push(&mut self, frame: Frame, pose: CameraPose) -> Option<(Frame, CameraPose)> {
         let gone = (self.frames.len() >= self.capacity).then(|| self.frames.pop_front()).flatten();
-        match &gone {
-            Some((f, p)) => self.acc.apply_all(&[(&frame, &pose, 1), (f, p, -1)], &self.pin, self.z_range),
-            None => self.acc.apply(&frame, &pose, &self.pin, self.z_range, 1),
-        }
-        self.frames.push_back((frame, pose));
-        gone
+        let mut samples = std::mem::take(&mut self.spare);
+        let old = gone.as_ref().map(|g| &g.2);
+        self.acc.slide((&frame, &pose), &mut samples, old, &self.pin, self.z_range);
+        self.frames.push_back((frame, pose, samples));
+        gone.map(|(f, p, samples)| {
+            self.spare = samples;
+            (f, p)
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -757,8 +822,6 @@ mod tests {
         }
         let surface = FocalSurface::Dem(Arc::new(dem));
         let pin = Pinhole { size: 96, f_factor: 1.0 };
-        let mut acc = SurfaceAccumulator::new(&surface, (-12.0, -11.0, 13.3, 12.1), 0.13);
-        assert!(!acc.cols.is_multiple_of(TILE) && !acc.rows.is_multiple_of(TILE));
         let frame =
             |k: usize| Frame { size: 96, data: (0..96 * 96).map(|i| ((i * (k + 3)) as f32 * 0.01).sin()).collect() };
         let poses: Vec<CameraPose> = (0..3)
@@ -766,31 +829,46 @@ mod tests {
             .collect();
         let frames: Vec<Frame> = (0..3).map(frame).collect();
         let z_range = (-2.5, 2.5);
-        for (f, p) in frames.iter().zip(&poses).take(2) {
-            acc.apply(f, p, &pin, z_range, 1);
+        // As a sliding window does it: each frame's samples recorded, the oldest subtracted.
+        let mut slid = SurfaceAccumulator::new(&surface, (-12.0, -11.0, 13.3, 12.1), 0.13);
+        assert!(!slid.cols.is_multiple_of(TILE) && !slid.rows.is_multiple_of(TILE));
+        let mut recs: Vec<Samples> = (0..2).map(|_| Samples::default()).collect();
+        for k in 0..2 {
+            slid.slide((&frames[k], &poses[k]), &mut recs[k], None, &pin, z_range);
         }
-        // A slide in one pass: the newest in, the oldest out.
-        acc.apply_all(&[(&frames[2], &poses[2], 1), (&frames[0], &poses[0], -1)], &pin, z_range);
+        // Into memory that held a bigger footprint's samples, as a reused record does.
+        let mut reused = Samples { values: vec![7.0; 500 * TILE_PX], seen: vec![true; 500], ..Samples::default() };
+        slid.slide((&frames[2], &poses[2]), &mut reused, Some(&recs[0]), &pin, z_range);
         // The scalar projection and sample of every node, frames 1 and 2.
         let kernels: Vec<FrameKernel> =
             frames.iter().zip(&poses).map(|(f, p)| FrameKernel::new(&Projector::new(p, &pin), f)).collect();
         let (mut seen, mut partly) = (0, 0);
-        for r in 0..acc.rows {
-            for c in 0..acc.cols {
-                let i = acc.index(c, r);
-                let (x, y, z) = ((acc.x0 + c as f64 * acc.res) as f32, (acc.y0 + r as f64 * acc.res) as f32, acc.zs[i]);
+        for r in 0..slid.rows {
+            for c in 0..slid.cols {
+                let i = slid.index(c, r);
+                let (x, y, z) =
+                    ((slid.x0 + c as f64 * slid.res) as f32, (slid.y0 + r as f64 * slid.res) as f32, slid.zs[i]);
                 let samples: Vec<f32> = kernels[1..]
                     .iter()
                     .filter_map(|k| k.project(x, y, z).and_then(|(u, v)| k.sample_at(u, v)))
                     .collect();
-                assert_eq!(acc.count[i], samples.len() as i32, "node ({c}, {r})");
+                assert_eq!(usize::from(slid.count[i]), samples.len(), "node ({c}, {r})");
                 let want: f32 = samples.iter().sum();
-                assert!((acc.sum[i] - want).abs() < 1e-4, "node ({c}, {r}): {} vs {want}", acc.sum[i]);
+                assert!((slid.sum[i] - want).abs() < 1e-4, "node ({c}, {r}): {} vs {want}", slid.sum[i]);
                 seen += usize::from(samples.len() == 2);
                 partly += usize::from(samples.len() == 1);
             }
         }
         assert!(seen > 10_000 && partly > 1_000, "{seen} nodes in both frames, {partly} in one");
+        // Taking out the last two for frames that see none of the raster leaves nothing.
+        let away = CameraPose::nadir(Vector3::new(500.0, 0.0, 22.0), 0.0, 0.0, 0.0);
+        let mut none = Samples::default();
+        for old in [&recs[1], &reused] {
+            slid.slide((&frames[0], &away), &mut none, Some(old), &pin, z_range);
+            assert!(none.rows.is_empty());
+        }
+        assert!(slid.count.iter().all(|c| *c == 0));
+        assert!(slid.sum.iter().all(|s| s.abs() < 1e-5));
     }
 
     #[test]
