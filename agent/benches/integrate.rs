@@ -81,7 +81,8 @@ fn main() {
         .collect();
     slides.sort_by(f64::total_cmp);
     let slide_ms = slides[slides.len() / 2];
-    let render_ms = median_ms(|| drop(win.render(&view)), 15);
+    let mut seen = win.render(&view);
+    let render_ms = median_ms(|| win.render_into(&view, &mut seen), 31);
     println!(
         "  sliding window ({:.1} cm raster): slide (add newest + drop oldest) {slide_ms:.2} ms, view of it {render_ms:.2} ms",
         gsd * 100.0

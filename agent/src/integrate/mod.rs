@@ -309,6 +309,18 @@ pub struct Integral {
 }
 
 impl Integral {
+    /// Empties the image to `size` x `size` invalid pixels in the memory it has (it allocates
+    /// only to grow), and hands out its values and counts to be written.
+    fn reset(&mut self, size: u32) -> (&mut Vec<f32>, &mut Vec<u16>) {
+        let n = size as usize * size as usize;
+        self.size = size;
+        self.values.clear();
+        self.values.resize(n, f32::NAN);
+        self.count.clear();
+        self.count.resize(n, 0);
+        (&mut self.values, &mut self.count)
+    }
+
     pub fn valid_fraction(&self) -> f64 {
         self.count.iter().filter(|c| **c > 0).count() as f64 / self.count.len() as f64
     }
@@ -340,12 +352,7 @@ pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin:
     let n = view.pin.size as usize;
     let kernels: Vec<FrameKernel> =
         frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect();
-    dst.size = view.pin.size;
-    let (values, count) = (&mut dst.values, &mut dst.count);
-    values.clear();
-    values.resize(n * n, f32::NAN);
-    count.clear();
-    count.resize(n * n, 0);
+    let (values, count) = dst.reset(view.pin.size);
     let band = n * TILE;
     values.par_chunks_mut(band).zip(count.par_chunks_mut(band)).enumerate().for_each(|(tj, (vals, cnts))| {
         let (mut sum, mut cnt) = ([0f32; TILE_PX], [0i32; TILE_PX]);
@@ -493,9 +500,15 @@ impl SurfaceAccumulator {
 
     /// The integral through a virtual view: bilinear over the raster nodes that have samples.
     pub fn render(&self, view: &VirtualView) -> Integral {
+        let mut out = Integral { size: view.pin.size, values: vec![], count: vec![] };
+        self.render_into(view, &mut out);
+        out
+    }
+
+    /// [`Self::render`] into the memory of an earlier integral: no allocation once the size is set.
+    pub fn render_into(&self, view: &VirtualView, dst: &mut Integral) {
         let n = view.pin.size as usize;
-        let mut values = vec![f32::NAN; n * n];
-        let mut count = vec![0u16; n * n];
+        let (values, count) = dst.reset(view.pin.size);
         values.par_chunks_mut(n).zip(count.par_chunks_mut(n)).enumerate().for_each(|(j, (vals, cnt))| {
             for (i, (v, k)) in vals.iter_mut().zip(cnt.iter_mut()).enumerate() {
                 let p = view.point(i, j);
@@ -523,7 +536,6 @@ impl SurfaceAccumulator {
                 }
             }
         });
-        Integral { size: view.pin.size, values, count }
     }
 }
 
@@ -699,6 +711,11 @@ impl SlidingWindow {
     pub fn render(&self, view: &VirtualView) -> Integral {
         self.acc.render(view)
     }
+
+    /// [`Self::render`] into the memory of an earlier integral.
+    pub fn render_into(&self, view: &VirtualView, dst: &mut Integral) {
+        self.acc.render_into(view, dst);
+    }
 }
 
 /// The homography taking virtual-view pixels to frame pixels for a plane focal surface, in
@@ -782,6 +799,11 @@ mod tests {
         let last6: Vec<(&Frame, &CameraPose)> = pairs[4..].to_vec();
         let direct6 = integrate(&view, &last6, &pin);
         let slid = win.render(&view);
+        // Into the memory of a bigger, older integral, as a pipeline does: the same image.
+        let mut reused = Integral { size: 7, values: vec![3.0; 200_000], count: vec![9; 200_000] };
+        win.render_into(&view, &mut reused);
+        assert_eq!((reused.size, &reused.count), (slid.size, &slid.count));
+        assert!(reused.values.iter().zip(&slid.values).all(|(a, b)| a.to_bits() == b.to_bits()));
         let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
         assert!(r > 0.97, "sliding window vs direct: {r}");
     }
