@@ -30,7 +30,7 @@ pub enum DemError {
 }
 
 /// The most samples a raster built here may have: beyond this it is not memory but an abort.
-const MAX_SAMPLES: f64 = 50e6;
+pub const MAX_SAMPLES: f64 = 50e6;
 
 /// A height raster. Sample (col, row) sits at `(x0 + col * res, y0 - row * res)`: rows run
 /// southwards from the north edge, as in GeoTIFF. `NaN` marks no data.

@@ -106,6 +106,12 @@ struct ReplayArgs {
     /// path, saying so, when no adapter is found.
     #[arg(long)]
     gpu: bool,
+    /// Integrate incrementally: each window adds its newest frame to a raster of the focal
+    /// surface and drops its oldest (one frame's work, not N), then renders its virtual view.
+    /// Resamples through a raster at the frames' ground sampling distance, so it differs a
+    /// little from the direct method (the default, the authors' own).
+    #[arg(long, conflicts_with = "gpu")]
+    sliding: bool,
     /// Output folder for integral-<K>.png and integral-<K>.json (and detections.json).
     #[arg(long)]
     out: std::path::PathBuf,
@@ -1009,12 +1015,12 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         _ => None,
     };
     let mut found = Vec::new();
-    for end in w..=n {
-        let (integral, report) = rec.integrate_with(end - w..end, choice, &surface, &engine)?;
+    let mut emit = |integral: &agent::integrate::Integral, report: agent::replay::WindowReport| -> Result<()> {
+        let end = report.window;
         if let Some(d) = detector.as_mut() {
             use agent::detect::Detector;
             let dets = d.detect(&integral.normalised(), integral.size, 0.05)?;
-            for det in agent::detect::supported(dets, &integral, w) {
+            for det in agent::detect::supported(dets, integral, w) {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);
                 let wgs84 = world.zip(frame.as_ref()).map(|(p, f)| {
                     let g = f.to_wgs84(&proto::geo::Enu::new(p.x, p.y, p.z));
@@ -1042,6 +1048,15 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         std::fs::write(&json, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("cannot write {}", json.display()))?;
         bar.inc(1);
+        Ok(())
+    };
+    if a.sliding {
+        rec.integrate_sliding(w, choice, &surface, emit)?;
+    } else {
+        for end in w..=n {
+            let (integral, report) = rec.integrate_with(end - w..end, choice, &surface, &engine)?;
+            emit(&integral, report)?;
+        }
     }
     bar.finish_and_clear();
     println!("{} window(s) of {w} frames -> {} ({})", n - w + 1, a.out.display(), surface.describe());

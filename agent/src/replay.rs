@@ -2,7 +2,7 @@
 //! the cvlab F6 line): pose files, frames, windows, integral images.
 
 use crate::dem::Dem;
-use crate::integrate::{FocalSurface, Integral, VirtualView, integrate};
+use crate::integrate::{FocalSurface, Integral, SlidingWindow, VirtualView, integrate};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Preprocessor};
 use anyhow::{Context, Result, bail, ensure};
@@ -195,13 +195,7 @@ impl Recording {
         surface: &FocalSurface,
         engine: &Engine,
     ) -> Result<(Integral, WindowReport)> {
-        let n = range.len();
-        let v = match choice {
-            VirtualChoice::Centre => (n.max(1) - 1) / 2,
-            VirtualChoice::Index(i) if i < n => i,
-            VirtualChoice::Index(i) => bail!("--virtual {i} is outside a window of {n} frames"),
-        };
-        let vpose = self.poses[range.start + v];
+        let vpose = self.poses[range.start + virtual_index(choice, range.len())?];
         let view = VirtualView::new(vpose, self.pin, surface);
         let pairs: Vec<(&Frame, &CameraPose)> = range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
         let integral = match engine {
@@ -209,17 +203,100 @@ impl Recording {
             #[cfg(feature = "gpu")]
             Engine::Gpu(g) => g.integrate(&view, &pairs, &self.pin)?,
         };
-        let report = WindowReport {
+        let report = self.report(range, choice, surface, &integral)?;
+        Ok((integral, report))
+    }
+
+    fn report(
+        &self,
+        range: std::ops::Range<usize>,
+        choice: VirtualChoice,
+        surface: &FocalSurface,
+        integral: &Integral,
+    ) -> Result<WindowReport> {
+        let v = range.start + virtual_index(choice, range.len())?;
+        Ok(WindowReport {
             window: range.end,
-            frames: n,
-            images: self.names[range.clone()].to_vec(),
-            virtual_image: self.names[range.start + v].clone(),
-            virtual_m3x4: vpose.to_aos_m3x4(),
-            virtual_pose: vpose,
+            frames: range.len(),
+            images: self.names[range].to_vec(),
+            virtual_image: self.names[v].clone(),
+            virtual_m3x4: self.poses[v].to_aos_m3x4(),
+            virtual_pose: self.poses[v],
             focal_surface: surface.describe(),
             valid_fraction: integral.valid_fraction(),
-        };
-        Ok((integral, report))
+        })
+    }
+
+    /// Every window of `w` frames, sliding by one, integrated incrementally: each window adds
+    /// its newest frame to a [`SlidingWindow`] on a raster of `surface` over the recording's
+    /// footprint (at the frames' ground sampling distance) and drops the oldest, then renders
+    /// the view of its virtual camera. One frame's work per window instead of `w` frames', at
+    /// the cost of a resampling through the raster. `each` gets the windows in order.
+    pub fn integrate_sliding(
+        &self,
+        w: usize,
+        choice: VirtualChoice,
+        surface: &FocalSurface,
+        mut each: impl FnMut(&Integral, WindowReport) -> Result<()>,
+    ) -> Result<()> {
+        let n = self.frames.len();
+        ensure!((1..=n).contains(&w), "a window of {w} frames in a recording of {n}");
+        virtual_index(choice, w)?;
+        let (bounds, gsd) = self.footprint(surface).context("no frame's view meets the focal surface")?;
+        let nodes = (bounds.2 - bounds.0) / gsd * (bounds.3 - bounds.1) / gsd;
+        ensure!(
+            nodes <= crate::dem::MAX_SAMPLES,
+            "the recording's footprint ({:.0} x {:.0} m at {:.1} cm) needs {:.0} million raster nodes, more than \
+             {:.0} million: integrate it without --sliding",
+            bounds.2 - bounds.0,
+            bounds.3 - bounds.1,
+            gsd * 100.0,
+            nodes / 1e6,
+            crate::dem::MAX_SAMPLES / 1e6,
+        );
+        let mut win = SlidingWindow::new(w, self.pin, surface, bounds, gsd);
+        let mut view = VirtualView::new(self.poses[virtual_index(choice, w)?], self.pin, surface);
+        let mut integral = Integral { size: self.pin.size, values: vec![], count: vec![] };
+        for (k, (frame, pose)) in self.frames.iter().zip(&self.poses).enumerate() {
+            win.push(frame.clone(), *pose);
+            if k + 1 < w {
+                continue;
+            }
+            let range = k + 1 - w..k + 1;
+            view.rebuild(self.poses[range.start + virtual_index(choice, w)?], self.pin, surface);
+            win.render_into(&view, &mut integral);
+            each(&integral, self.report(range, choice, surface, &integral)?)?;
+        }
+        Ok(())
+    }
+
+    /// The ground rectangle (x0, y0, x1, y1) where the frames' image corners meet `surface`,
+    /// and the finest ground sampling distance of a frame's centre pixel there.
+    fn footprint(&self, surface: &FocalSurface) -> Option<((f64, f64, f64, f64), f64)> {
+        let s = f64::from(self.pin.size);
+        let mut bounds = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+        let mut gsd = f64::INFINITY;
+        for pose in &self.poses {
+            let at = |u, v| surface.intersect(&pose.position(), &(pose.0.rotation * self.pin.ray(u, v)));
+            for p in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)].into_iter().filter_map(|(u, v)| at(u, v)) {
+                bounds = (bounds.0.min(p.x), bounds.1.min(p.y), bounds.2.max(p.x), bounds.3.max(p.y));
+            }
+            if let Some(c) = at(s / 2.0, s / 2.0) {
+                gsd = gsd.min((c - pose.position()).norm() / self.pin.focal());
+            }
+        }
+        // A metre's margin: over a DEM the edges between the corners may bulge out.
+        let bounds = (bounds.0 - 1.0, bounds.1 - 1.0, bounds.2 + 1.0, bounds.3 + 1.0);
+        (bounds.0 < bounds.2 && bounds.1 < bounds.3 && gsd.is_finite() && gsd > 0.0).then_some((bounds, gsd))
+    }
+}
+
+/// The frame of a window of `n` that is its virtual camera.
+fn virtual_index(choice: VirtualChoice, n: usize) -> Result<usize> {
+    match choice {
+        VirtualChoice::Centre => Ok((n.max(1) - 1) / 2),
+        VirtualChoice::Index(i) if i < n => Ok(i),
+        VirtualChoice::Index(i) => bail!("--virtual {i} is outside a window of {n} frames"),
     }
 }
 

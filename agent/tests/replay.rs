@@ -92,12 +92,17 @@ fn box_contrast(img: &[f32], b: (f64, f64, f64, f64)) -> f64 {
     (mi - mr) / sd.max(1e-9)
 }
 
+/// Line 1 of flight F6 as the authors preprocess it (FLIR Vue Pro, mean-normalised).
+fn f6_line1(d: &std::path::Path) -> Recording {
+    let f6 = d.join("cvlab-f6-line1");
+    let pre = Preprocessor::new(CameraModel::FlirVuePro, Pinhole::FLIR_VUE_PRO, Normalise::Mean);
+    Recording::load(&f6.join("Images/1"), &f6.join("Poses/1.json"), &pre).unwrap()
+}
+
 #[test]
 fn f6_persons_stand_out_in_the_integral_more_than_in_the_centre_frame() {
     let Some(d) = data() else { return };
-    let f6 = d.join("cvlab-f6-line1");
-    let pre = Preprocessor::new(CameraModel::FlirVuePro, Pinhole::FLIR_VUE_PRO, Normalise::Mean);
-    let rec = Recording::load(&f6.join("Images/1"), &f6.join("Poses/1.json"), &pre).unwrap();
+    let rec = f6_line1(&d);
     assert_eq!(rec.frames.len(), 30);
     assert_eq!(rec.names[15], "20191108_104707.tiff", "the labelled centre frame");
     let (integral, _) = rec.integrate(0..30, VirtualChoice::Index(15), &FocalSurface::Plane(0.0)).unwrap();
@@ -129,4 +134,25 @@ fn f0_layout_with_string_numbers_and_png_frames_replays() {
     assert_eq!(report.virtual_image, rec.names[14]);
     assert!(integral.valid_fraction() > 0.9, "{}", integral.valid_fraction());
     assert!(integral.count.iter().any(|c| *c >= 20), "most frames overlap the centre view");
+}
+
+#[test]
+fn f6_windows_integrated_incrementally_match_the_direct_method() {
+    let Some(d) = data() else { return };
+    let rec = f6_line1(&d);
+    let surface = FocalSurface::Plane(0.0);
+    let mut seen = Vec::new();
+    rec.integrate_sliding(10, VirtualChoice::Centre, &surface, |slid, report| {
+        let (direct, want) = rec.integrate(report.window - 10..report.window, VirtualChoice::Centre, &surface)?;
+        assert_eq!((report.frames, &report.virtual_image), (10, &want.virtual_image));
+        let r = pearson(&slid.values, &direct.values, |i| slid.count[i] > 0 && direct.count[i] > 0);
+        seen.push((report.window, r, report.valid_fraction - want.valid_fraction));
+        Ok(())
+    })
+    .unwrap();
+    eprintln!("window, correlation, valid fraction sliding - direct: {seen:.5?}");
+    assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), (10..=30).collect::<Vec<_>>());
+    // Measured 0.9997-0.9998 when written; the direct windows one frame off (same virtual
+    // camera) correlate only 0.988-0.995 with these, so a window that slid wrong fails.
+    assert!(seen.iter().all(|s| s.1 > 0.999 && s.2.abs() < 0.005), "{seen:.5?}");
 }
