@@ -62,7 +62,7 @@ fn main() {
 
     // The raster at the frames' ground sampling distance: finer adds nodes, not detail.
     let gsd = cfg.flight.altitude_agl_m / pin.focal();
-    let mut win = SlidingWindow::new(30, pin, &surface, world.dem.bounds(), gsd);
+    let mut win = SlidingWindow::new(30, pin, &surface, world.dem.bounds(), gsd).expect("raster");
     for i in 0..30 {
         win.push(frames[i].clone(), poses[i]);
     }

@@ -287,6 +287,13 @@ impl Dem {
         Some(Vector3::new(-gx, -gy, 1.0).normalize())
     }
 
+    /// The lowest and highest finite sample; `None` when none is finite.
+    pub fn height_range(&self) -> Option<(f64, f64)> {
+        let finite = self.heights.iter().copied().filter(|h| h.is_finite());
+        let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), h| (a.min(h), b.max(h)));
+        (lo <= hi).then(|| (f64::from(lo), f64::from(hi)))
+    }
+
     /// Extent as (x_min, y_min, x_max, y_max).
     pub fn bounds(&self) -> (f64, f64, f64, f64) {
         let (x1, y1) = self.position(self.cols - 1, self.rows - 1);

@@ -195,27 +195,27 @@ impl Recording {
         surface: &FocalSurface,
         engine: &Engine,
     ) -> Result<(Integral, WindowReport)> {
-        let vpose = self.poses[range.start + virtual_index(choice, range.len())?];
-        let view = VirtualView::new(vpose, self.pin, surface);
+        let v = range.start + virtual_index(choice, range.len())?;
+        let view = VirtualView::new(self.poses[v], self.pin, surface);
         let pairs: Vec<(&Frame, &CameraPose)> = range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
         let integral = match engine {
             Engine::Cpu => integrate(&view, &pairs, &self.pin),
             #[cfg(feature = "gpu")]
             Engine::Gpu(g) => g.integrate(&view, &pairs, &self.pin)?,
         };
-        let report = self.report(range, choice, surface, &integral)?;
+        let report = self.report(range, v, surface, &integral);
         Ok((integral, report))
     }
 
+    /// What is written beside the integral of frames `range` seen from frame `v`.
     fn report(
         &self,
         range: std::ops::Range<usize>,
-        choice: VirtualChoice,
+        v: usize,
         surface: &FocalSurface,
         integral: &Integral,
-    ) -> Result<WindowReport> {
-        let v = range.start + virtual_index(choice, range.len())?;
-        Ok(WindowReport {
+    ) -> WindowReport {
+        WindowReport {
             window: range.end,
             frames: range.len(),
             images: self.names[range].to_vec(),
@@ -224,7 +224,7 @@ impl Recording {
             virtual_pose: self.poses[v],
             focal_surface: surface.describe(),
             valid_fraction: integral.valid_fraction(),
-        })
+        }
     }
 
     /// Every window of `w` frames, sliding by one, integrated incrementally: each window adds
@@ -241,52 +241,41 @@ impl Recording {
     ) -> Result<()> {
         let n = self.frames.len();
         ensure!((1..=n).contains(&w), "a window of {w} frames in a recording of {n}");
-        virtual_index(choice, w)?;
+        let v = virtual_index(choice, w)?;
         let (bounds, gsd) = self.footprint(surface).context("no frame's view meets the focal surface")?;
-        let nodes = (bounds.2 - bounds.0) / gsd * (bounds.3 - bounds.1) / gsd;
-        ensure!(
-            nodes <= crate::dem::MAX_SAMPLES,
-            "the recording's footprint ({:.0} x {:.0} m at {:.1} cm) needs {:.0} million raster nodes, more than \
-             {:.0} million: integrate it without --sliding",
-            bounds.2 - bounds.0,
-            bounds.3 - bounds.1,
-            gsd * 100.0,
-            nodes / 1e6,
-            crate::dem::MAX_SAMPLES / 1e6,
-        );
-        let mut win = SlidingWindow::new(w, self.pin, surface, bounds, gsd);
-        let mut view = VirtualView::new(self.poses[virtual_index(choice, w)?], self.pin, surface);
-        let mut integral = Integral { size: self.pin.size, values: vec![], count: vec![] };
+        let mut win = SlidingWindow::new(w, self.pin, surface, bounds, gsd)
+            .map_err(anyhow::Error::msg)
+            .context("the recording's footprint is too big for --sliding: integrate it without")?;
+        let mut view = VirtualView::new(self.poses[v], self.pin, surface);
+        let mut integral = Integral::default();
         for (k, (frame, pose)) in self.frames.iter().zip(&self.poses).enumerate() {
             win.push(frame.clone(), *pose);
-            if k + 1 < w {
-                continue;
+            if let Some(start) = (k + 1).checked_sub(w) {
+                view.rebuild(self.poses[start + v], self.pin, surface);
+                win.render_into(&view, &mut integral);
+                each(&integral, self.report(start..k + 1, start + v, surface, &integral))?;
             }
-            let range = k + 1 - w..k + 1;
-            view.rebuild(self.poses[range.start + virtual_index(choice, w)?], self.pin, surface);
-            win.render_into(&view, &mut integral);
-            each(&integral, self.report(range, choice, surface, &integral)?)?;
         }
         Ok(())
     }
 
-    /// The ground rectangle (x0, y0, x1, y1) where the frames' image corners meet `surface`,
-    /// and the finest ground sampling distance of a frame's centre pixel there.
+    /// The ground rectangle (x0, y0, x1, y1) holding what the frames see of `surface` (each
+    /// frame's [`Pinhole::footprint`] over the surface's height range), and the finest ground
+    /// sampling distance of a frame's centre pixel there.
     fn footprint(&self, surface: &FocalSurface) -> Option<((f64, f64, f64, f64), f64)> {
-        let s = f64::from(self.pin.size);
+        let (z_lo, z_hi) = surface.height_range()?;
+        let centre = f64::from(self.pin.size) / 2.0;
         let mut bounds = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
         let mut gsd = f64::INFINITY;
         for pose in &self.poses {
-            let at = |u, v| surface.intersect(&pose.position(), &(pose.0.rotation * self.pin.ray(u, v)));
-            for p in [(0.0, 0.0), (s, 0.0), (0.0, s), (s, s)].into_iter().filter_map(|(u, v)| at(u, v)) {
-                bounds = (bounds.0.min(p.x), bounds.1.min(p.y), bounds.2.max(p.x), bounds.3.max(p.y));
+            if let Some((x0, y0, x1, y1)) = self.pin.footprint(pose, z_lo, z_hi) {
+                bounds = (bounds.0.min(x0), bounds.1.min(y0), bounds.2.max(x1), bounds.3.max(y1));
             }
-            if let Some(c) = at(s / 2.0, s / 2.0) {
+            let c = surface.intersect(&pose.position(), &(pose.0.rotation * self.pin.ray(centre, centre)));
+            if let Some(c) = c {
                 gsd = gsd.min((c - pose.position()).norm() / self.pin.focal());
             }
         }
-        // A metre's margin: over a DEM the edges between the corners may bulge out.
-        let bounds = (bounds.0 - 1.0, bounds.1 - 1.0, bounds.2 + 1.0, bounds.3 + 1.0);
         (bounds.0 < bounds.2 && bounds.1 < bounds.3 && gsd.is_finite() && gsd > 0.0).then_some((bounds, gsd))
     }
 }

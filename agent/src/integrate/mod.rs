@@ -60,6 +60,14 @@ impl FocalSurface {
         }
     }
 
+    /// The lowest and highest height of the surface; `None` for a DEM without any.
+    pub fn height_range(&self) -> Option<(f64, f64)> {
+        match self {
+            FocalSurface::Plane(z) => Some((*z, *z)),
+            FocalSurface::Dem(d) => d.height_range(),
+        }
+    }
+
     pub fn describe(&self) -> String {
         match self {
             FocalSurface::Plane(z) => format!("plane at height {} m", z + 0.0),
@@ -301,7 +309,7 @@ fn bounding_box(points: impl Iterator<Item = [f32; 3]>) -> ([f32; 3], [f32; 3]) 
 }
 
 /// An integral image: mean per pixel, NaN where no frame saw the point (count 0).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Integral {
     pub size: u32,
     pub values: Vec<f32>,
@@ -342,7 +350,7 @@ impl Integral {
 
 /// The authors' direct method: integrate `frames` through the virtual view, a tile at a time.
 pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole) -> Integral {
-    let mut out = Integral { size: view.pin.size, values: vec![], count: vec![] };
+    let mut out = Integral::default();
     integrate_into(view, frames, pin, &mut out);
     out
 }
@@ -435,7 +443,20 @@ pub struct SurfaceAccumulator {
 
 impl SurfaceAccumulator {
     /// A raster with spacing `res` over `[x0, x1] x [y0, y1]`; row 0 at y0.
-    pub fn new(surface: &FocalSurface, bounds: (f64, f64, f64, f64), res: f64) -> SurfaceAccumulator {
+    /// A raster of `surface` over `bounds` (x0, y0, x1, y1) at `res` metres; refused beyond
+    /// [`crate::dem::MAX_SAMPLES`] nodes, where it is not memory but an abort.
+    pub fn new(surface: &FocalSurface, bounds: (f64, f64, f64, f64), res: f64) -> Result<SurfaceAccumulator, String> {
+        let nodes = ((bounds.2 - bounds.0) / res + 1.0) * ((bounds.3 - bounds.1) / res + 1.0);
+        if !(res > 0.0 && bounds.0 <= bounds.2 && bounds.1 <= bounds.3 && nodes <= crate::dem::MAX_SAMPLES) {
+            return Err(format!(
+                "a {:.0} x {:.0} m raster at {:.1} cm needs {:.0} million nodes; at most {:.0} million",
+                bounds.2 - bounds.0,
+                bounds.3 - bounds.1,
+                res * 100.0,
+                nodes / 1e6,
+                crate::dem::MAX_SAMPLES / 1e6
+            ));
+        }
         let cols = ((bounds.2 - bounds.0) / res).ceil() as usize + 1;
         let rows = ((bounds.3 - bounds.1) / res).ceil() as usize + 1;
         let (bx, by) = (cols.div_ceil(TILE), rows.div_ceil(TILE));
@@ -461,7 +482,7 @@ impl SurfaceAccumulator {
             },
         );
         let len = zs.len();
-        SurfaceAccumulator {
+        Ok(SurfaceAccumulator {
             x0: bounds.0,
             y0: bounds.1,
             res,
@@ -473,7 +494,7 @@ impl SurfaceAccumulator {
             finite,
             sum: vec![0.0; len],
             count: vec![0; len],
-        }
+        })
     }
 
     /// Where node (c, r) is stored.
@@ -500,7 +521,7 @@ impl SurfaceAccumulator {
 
     /// The integral through a virtual view: bilinear over the raster nodes that have samples.
     pub fn render(&self, view: &VirtualView) -> Integral {
-        let mut out = Integral { size: view.pin.size, values: vec![], count: vec![] };
+        let mut out = Integral::default();
         self.render_into(view, &mut out);
         out
     }
@@ -676,14 +697,14 @@ impl SlidingWindow {
         surface: &FocalSurface,
         bounds: (f64, f64, f64, f64),
         res: f64,
-    ) -> SlidingWindow {
-        let acc = SurfaceAccumulator::new(surface, bounds, res);
+    ) -> Result<SlidingWindow, String> {
+        let acc = SurfaceAccumulator::new(surface, bounds, res)?;
         let zs = acc.zs.iter().filter(|z| z.is_finite()).map(|z| f64::from(*z));
         let z_range = zs.clone().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), z| (a.min(z), b.max(z)));
         let z_range = if z_range.0.is_finite() { z_range } else { (0.0, 0.0) };
         let capacity = capacity.max(1);
         let frames = VecDeque::with_capacity(capacity + 1);
-        SlidingWindow { capacity, pin, frames, spare: Samples::default(), acc, z_range }
+        Ok(SlidingWindow { capacity, pin, frames, spare: Samples::default(), acc, z_range })
     }
 
     /// Adds a frame; drops (and returns) the oldest when the window is full. Once the window
@@ -791,7 +812,7 @@ mod tests {
         let direct = integrate(&view, &pairs, &pin);
         assert!(direct.valid_fraction() > 0.95);
         assert!(direct.count.contains(&10));
-        let mut win = SlidingWindow::new(6, pin, &surface, world.dem.bounds(), 0.15);
+        let mut win = SlidingWindow::new(6, pin, &surface, world.dem.bounds(), 0.15).unwrap();
         for (f, p) in imgs.iter().zip(&frames) {
             win.push(f.clone(), p.true_pose);
         }
@@ -852,7 +873,9 @@ mod tests {
         let frames: Vec<Frame> = (0..3).map(frame).collect();
         let z_range = (-2.5, 2.5);
         // As a sliding window does it: each frame's samples recorded, the oldest subtracted.
-        let mut slid = SurfaceAccumulator::new(&surface, (-12.0, -11.0, 13.3, 12.1), 0.13);
+        let err = SurfaceAccumulator::new(&surface, (0.0, 0.0, 1000.0, 1000.0), 0.01).unwrap_err();
+        assert!(err.contains("10000 million nodes"), "{err}");
+        let mut slid = SurfaceAccumulator::new(&surface, (-12.0, -11.0, 13.3, 12.1), 0.13).unwrap();
         assert!(!slid.cols.is_multiple_of(TILE) && !slid.rows.is_multiple_of(TILE));
         let mut recs: Vec<Samples> = (0..2).map(|_| Samples::default()).collect();
         for k in 0..2 {

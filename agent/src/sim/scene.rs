@@ -753,8 +753,7 @@ impl World {
             }
         }
         let splats = SplatGrid::build(splats, bounds, 4.0);
-        let z_min = dem.heights.iter().copied().filter(|h| h.is_finite()).fold(f32::INFINITY, f32::min);
-        let z_min = if z_min.is_finite() { f64::from(z_min) } else { 0.0 };
+        let z_min = dem.height_range().map_or(0.0, |(lo, _)| lo);
         Ok(World { dem, ground, splats, objects, sky_k: (t.sky_c + KELVIN) as f32, z_min, object_points })
     }
 }
