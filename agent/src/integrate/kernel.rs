@@ -536,7 +536,7 @@ fn grid_node(grid: [f32; 4], i: usize) -> (f32, f32) {
 
 /// The kernels, widest first.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Simd {
+pub(super) enum Simd {
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     Avx512,
     #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
@@ -564,7 +564,7 @@ impl Simd {
 
 /// The widest kernel this CPU runs. `AOS_SIMD=avx2|none` caps it (to compare the paths).
 #[inline]
-fn simd() -> Simd {
+pub(super) fn simd() -> Simd {
     static ON: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
     *ON.get_or_init(|| {
         let cap = match std::env::var("AOS_SIMD").as_deref() {

@@ -13,7 +13,8 @@
 //! A pipeline that integrates window after window re-aims one view ([`VirtualView::rebuild`])
 //! and writes over its last integral ([`integrate_into`]): no allocation per window.
 //!
-//! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them.
+//! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them; the
+//! view through a sliding window reads the raster in AVX2 too ([`raster`]).
 
 use crate::dem::Dem;
 use crate::pose::{CameraPose, Pinhole};
@@ -23,7 +24,9 @@ use rayon::prelude::*;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
+mod block;
 mod kernel;
+mod raster;
 use kernel::{Ahead, FrameKernel};
 
 /// The surface the integral is focused on.
@@ -497,10 +500,18 @@ impl SurfaceAccumulator {
         })
     }
 
-    /// Where node (c, r) is stored.
-    #[inline]
-    fn index(&self, c: usize, r: usize) -> usize {
-        ((r / TILE) * self.bx + c / TILE) * TILE_PX + (r % TILE) * TILE + c % TILE
+    /// The raster's nodes as a lookup reads them.
+    fn raster(&self) -> raster::Raster<'_> {
+        raster::Raster {
+            x0: self.x0 as f32,
+            y0: self.y0 as f32,
+            inv_res: (1.0 / self.res) as f32,
+            cols: self.cols,
+            rows: self.rows,
+            bx: self.bx,
+            sum: &self.sum,
+            count: &self.count,
+        }
     }
 
     /// Raster rows and columns a frame can see (its footprint on the surface's height range).
@@ -529,32 +540,15 @@ impl SurfaceAccumulator {
     /// [`Self::render`] into the memory of an earlier integral: no allocation once the size is set.
     pub fn render_into(&self, view: &VirtualView, dst: &mut Integral) {
         let n = view.pin.size as usize;
+        let raster = self.raster();
         let (values, count) = dst.reset(view.pin.size);
         values.par_chunks_mut(n).zip(count.par_chunks_mut(n)).enumerate().for_each(|(j, (vals, cnt))| {
-            for (i, (v, k)) in vals.iter_mut().zip(cnt.iter_mut()).enumerate() {
-                let p = view.point(i, j);
-                let cf = (f64::from(p.x) - self.x0) / self.res;
-                let rf = (f64::from(p.y) - self.y0) / self.res;
-                if !(cf >= 0.0 && rf >= 0.0) || cf as usize + 1 >= self.cols || rf as usize + 1 >= self.rows {
-                    continue;
-                }
-                let (c, r) = (cf as usize, rf as usize);
-                let (fx, fy) = ((cf - c as f64) as f32, (rf - r as f64) as f32);
-                let (mut acc, mut wsum, mut best) = (0.0f32, 0.0f32, 0u16);
-                for (dc, dr, w) in
-                    [(0, 0, (1.0 - fx) * (1.0 - fy)), (1, 0, fx * (1.0 - fy)), (0, 1, (1.0 - fx) * fy), (1, 1, fx * fy)]
-                {
-                    let i = self.index(c + dc, r + dr);
-                    if self.count[i] > 0 {
-                        acc += w * self.sum[i] / f32::from(self.count[i]);
-                        wsum += w;
-                        best = best.max(self.count[i]);
-                    }
-                }
-                if wsum > 1e-6 {
-                    *v = acc / wsum;
-                    *k = best;
-                }
+            // The view's points are stored by tiles: a row is TILE points at a time.
+            for ti in 0..view.tiles {
+                let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
+                let k = ((j / TILE) * view.tiles + ti) * TILE_PX + (j % TILE) * TILE;
+                let (xs, ys) = (&view.x[k..k + w], &view.y[k..k + w]);
+                raster.read(xs, ys, &mut vals[i0..i0 + w], &mut cnt[i0..i0 + w]);
             }
         });
     }
@@ -630,13 +624,8 @@ impl SurfaceAccumulator {
                 if let Some((values, seen)) = gone {
                     for (i, bc) in old.cols.clone().enumerate().filter(|(i, _)| seen[*i]) {
                         let span = bc * TILE_PX..(bc + 1) * TILE_PX;
-                        let nodes = sum[span.clone()].iter_mut().zip(&mut count[span]);
-                        // Branch-free, so that the compiler vectorises it; NaN marks no sample.
-                        for ((sum, count), v) in nodes.zip(&values[i * TILE_PX..(i + 1) * TILE_PX]) {
-                            let got = !v.is_nan();
-                            *sum -= if got { *v } else { 0.0 };
-                            *count = count.wrapping_sub(u16::from(got));
-                        }
+                        let v = &values[i * TILE_PX..(i + 1) * TILE_PX];
+                        block::take_out(&mut sum[span.clone()], &mut count[span], v);
                     }
                 }
                 let Some((values, seen)) = new else { return };
@@ -660,14 +649,8 @@ impl SurfaceAccumulator {
                     k.sample_grid((grid, z), &mut s, &mut c, 1, inside && finite[b], ahead);
                     seen[i] = true;
                     let span = bc * TILE_PX..(bc + 1) * TILE_PX;
-                    let out = values[i * TILE_PX..(i + 1) * TILE_PX].iter_mut().zip(&mut sum[span.clone()]);
-                    // Branch-free, so that the compiler vectorises it.
-                    for (((v, sum), count), (s, c)) in out.zip(&mut count[span]).zip(s.iter().zip(&c)) {
-                        *v = if *c > 0 { *s } else { f32::NAN };
-                        *sum += *s;
-                        // 0 or 1: the kernel added one frame into zeros.
-                        *count = count.wrapping_add(*c as u16);
-                    }
+                    let rec = &mut values[i * TILE_PX..(i + 1) * TILE_PX];
+                    block::put_in(&mut sum[span.clone()], &mut count[span], rec, (&s, &c));
                 });
             });
     }
@@ -890,7 +873,7 @@ mod tests {
         let (mut seen, mut partly) = (0, 0);
         for r in 0..slid.rows {
             for c in 0..slid.cols {
-                let i = slid.index(c, r);
+                let i = slid.raster().index(c, r);
                 let (x, y, z) =
                     ((slid.x0 + c as f64 * slid.res) as f32, (slid.y0 + r as f64 * slid.res) as f32, slid.zs[i]);
                 let samples: Vec<f32> = kernels[1..]
