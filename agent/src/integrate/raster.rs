@@ -2,7 +2,7 @@
 //! bilinear mean of the four raster nodes around it that have samples.
 //!
 //! Hand-written AVX2 (std::arch) for the same reason as [`super::kernel`]: the loop is four
-//! gathers of sums and four of counts per point, which the compiler does not vectorise, and it
+//! lookups of sums and four of counts per point, which the compiler does not vectorise, and it
 //! is the sliding path's other per-frame cost beside the slide. Both paths do the same f32
 //! operations in the same order, so they give the same bits (a test checks it).
 #![allow(unsafe_code)] // std::arch intrinsics; the kernel's Safety section says what keeps it in bounds.
@@ -139,26 +139,32 @@ impl Raster<'_> {
                 // then one load per lane fetches both (half the loads, which bound this loop).
                 let ends = _mm256_cmpeq_epi32(_mm256_and_si256(c, low5), low5);
                 let nodes: [(__m256, __m256i); 4] = if _mm256_movemask_ps(_mm256_castsi256_ps(ends)) == 0 {
-                    let sums = |at: __m256i| {
-                        let pairs = sum.cast::<i64>();
-                        let a = _mm256_castsi256_ps(_mm256_i32gather_epi64::<4>(pairs, _mm256_castsi256_si128(at)));
-                        let b =
-                            _mm256_castsi256_ps(_mm256_i32gather_epi64::<4>(pairs, _mm256_extracti128_si256::<1>(at)));
-                        // Evens and odds of the pairs, lanes back in order (0, 1, 4, 5 | 2, 3, 6, 7 after
-                        // the in-lane shuffle).
-                        let order =
-                            |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)));
-                        (
-                            order(_mm256_shuffle_ps::<0b10_00_10_00>(a, b)),
-                            order(_mm256_shuffle_ps::<0b11_01_11_01>(a, b)),
-                        )
+                    // Scalar loads, not gathers, as in the kernel: faster on AMD Zen 3.
+                    let lanes = |v: __m256i| {
+                        let mut ix = [0u32; 8];
+                        _mm256_storeu_si256(ix.as_mut_ptr().cast(), v);
+                        ix
                     };
-                    let counts = |at: __m256i| {
-                        let pair = _mm256_i32gather_epi32::<2>(count, at);
+                    let sums = |ix: &[u32; 8]| {
+                        // Pairs placed [0 1 4 5] and [2 3 6 7]: the in-lane shuffles that split
+                        // them leave the lanes in order.
+                        let at = |k: usize| sum.add(ix[k] as usize).cast::<f64>();
+                        let pairs = |a: usize, b: usize, c: usize, d: usize| {
+                            let lo = _mm_loadh_pd(_mm_load_sd(at(a)), at(b));
+                            let hi = _mm_loadh_pd(_mm_load_sd(at(c)), at(d));
+                            _mm256_castpd_ps(_mm256_set_m128d(hi, lo))
+                        };
+                        let (t0, t1) = (pairs(0, 1, 4, 5), pairs(2, 3, 6, 7));
+                        (_mm256_shuffle_ps::<0x88>(t0, t1), _mm256_shuffle_ps::<0xDD>(t0, t1))
+                    };
+                    let counts = |ix: &[u32; 8]| {
+                        let at = |k: usize| count.cast::<u16>().add(ix[k] as usize).cast::<i32>().read_unaligned();
+                        let pair = _mm256_setr_epi32(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7));
                         (_mm256_and_si256(pair, low16), _mm256_srli_epi32::<16>(pair))
                     };
-                    let ((s00, s10), (s01, s11)) = (sums(top), sums(bottom));
-                    let ((k00, k10), (k01, k11)) = (counts(top), counts(bottom));
+                    let (top, bottom) = (lanes(top), lanes(bottom));
+                    let ((s00, s10), (s01, s11)) = (sums(&top), sums(&bottom));
+                    let ((k00, k10), (k01, k11)) = (counts(&top), counts(&bottom));
                     [(s00, k00), (s10, k10), (s01, k01), (s11, k11)]
                 } else {
                     [top, index(c1, r), bottom, index(c1, r1)].map(|at| {
