@@ -1,4 +1,5 @@
-//! Planner decision time: one Eq. 1 + Eq. 2 choice of the next cell over 10,000 cells
+//! Planner decision time: one Eq. 1 + Eq. 2 choice of the next cell, and the direction to scan
+//! it in, over 10,000 cells
 //! (100 x 100 cells of 30 m, 9 km²) with smooth random priors, and the same with a uniform grid
 //! where Eq. 1 ties are common; the paper's on-board planner took 1 ms.
 //!
@@ -33,14 +34,23 @@ fn main() {
                 at = a.end;
             }
             // Adaptive and Bayesian choices do not change the planner: no clone needed.
-            let us = 1e3
+            let cell_us = 1e3
                 * median_ms(
                     || {
                         std::hint::black_box(p.next_cell(at));
                     },
                     201,
                 );
-            println!("  {name}, {mode:?}: {us:.0} us per decision");
+            let us = 1e3
+                * median_ms(
+                    || {
+                        std::hint::black_box(p.next_scan(at));
+                    },
+                    201,
+                );
+            println!(
+                "  {name}, {mode:?}: {us:.0} us per decision (the cell alone {cell_us:.0} us, then its scan direction)"
+            );
         }
     }
 }

@@ -7,6 +7,15 @@
 //! a cell 30 m further away 10^13 times less attractive, so probabilities would never matter; in
 //! cell units a neighbour must be e (2.7) times as likely to beat the cell one step closer, which
 //! reproduces the paper's Fig. 5 / Movie S4 behaviour (greedy, but drawn to likely regions).
+//!
+//! The paper scans a cell "horizontally or vertically" without saying which: here the scan
+//! is the one of the four (either axis, from either end) that ends where Eq. 1 is highest for
+//! the cell after it, less the transit to its start ([`Planner::scan_ahead`]). On `aos-agent
+//! study` (5,000 scenarios per kind, seeds 2-6 and 8-10, smooth and cluttered priors) that made
+//! adaptive search 2.6 points shorter on average against the lawnmower than entering at the
+//! nearest edge (better in 13 of 16 comparisons), and it found as many persons. Choosing the
+//! direction that minimises the transit to the next cell instead made it longer: the exit
+//! also decides which cell Eq. 1 picks next.
 
 use proto::grid::{CellPriors, GridSpec};
 use proto::ids::CellId;
@@ -74,6 +83,15 @@ pub fn aperture_through(centre: [f64; 2], axis: Axis, length: f64, from: [f64; 2
     if d(a) <= d(b) { (a, b) } else { (b, a) }
 }
 
+/// Distance between two points in cell units. Not `hypot`: its guard against overflow is not
+/// needed for distances of at most 65,535 cells, and costs several times a square root in the
+/// planner's per-cell loops.
+#[inline]
+fn apart(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    (dx * dx + dy * dy).sqrt()
+}
+
 /// The planner's state: the grid, each cell's current probability, which cells were scanned.
 #[derive(Debug, Clone)]
 pub struct Planner {
@@ -121,7 +139,7 @@ impl Planner {
 
     fn potentials(&self, at: [f64; 2]) -> impl Iterator<Item = f64> + '_ {
         let x = self.to_cells(at);
-        self.p.iter().zip(&self.centres).map(move |(p, c)| p * (-(c[0] - x[0]).hypot(c[1] - x[1])).exp())
+        self.p.iter().zip(&self.centres).map(move |(p, c)| p * (-apart(*c, x)).exp())
     }
 
     /// The best cell's potential from `at` (0 when every cell is at zero).
@@ -132,7 +150,7 @@ impl Planner {
     /// Eq. 1 for a point of probability `p` at `point` (mission metres), e.g. a candidate.
     pub fn potential_of(&self, p: f64, point: [f64; 2], at: [f64; 2]) -> f64 {
         let (a, x) = (self.to_cells(point), self.to_cells(at));
-        p * (-(a[0] - x[0]).hypot(a[1] - x[1])).exp()
+        p * (-apart(a, x)).exp()
     }
 
     /// Eq. 2 over the ring of cells at Chebyshev distance exactly `radius` from cell `i`;
@@ -147,7 +165,7 @@ impl Planner {
             if (0..rows).contains(&rr) && (0..cols).contains(&cc) {
                 let j = (rr * cols + cc) as usize;
                 let cj = self.centres[j];
-                sum += self.p[j] / (ci[0] - cj[0]).hypot(ci[1] - cj[1]);
+                sum += self.p[j] / apart(ci, cj);
             }
         };
         for cc in c - k..=c + k {
@@ -209,10 +227,80 @@ impl Planner {
         Some(Aperture { start, end, axis, cell: Some(cell), resample: false })
     }
 
-    /// The next scan from `at` (cell choice + orientation).
+    /// The scan of `cell` from `at` that leaves the drone best placed: of the four (either
+    /// axis, from either end), the one whose exit sees the highest potential of Eq. 1 once
+    /// this cell is scanned, discounted by the transit to its start as Eq. 1 discounts distance
+    /// (e^-d, d in cells). The paper leaves the direction open ("horizontally or vertically").
+    pub fn scan_ahead(&self, cell: CellId, at: [f64; 2]) -> Option<Aperture> {
+        let c = self.grid.center(cell)?;
+        let i = usize::from(cell.0);
+        let after = match self.mode {
+            Mode::Bayesian => self.p[i] * (1.0 - self.pod),
+            _ => 0.0,
+        };
+        let len = self.grid.cell_size;
+        let p = |j: usize| if j == i { after } else { self.p[j] };
+
+        // Every exit lies half a cell from the centre, so a cell's potential from an exit is
+        // within e^0.5 of its potential from the centre: only cells within e^1 of the best one
+        // from the centre can be best from some exit. Those lie within `reach` cells of the
+        // centre, where even the likeliest cell's potential is still e^-1 of the best
+        // neighbour's, so only a window of the grid is evaluated (all of it when every
+        // neighbour is spent).
+        let (r0, c0) = self.grid.row_col(cell)?;
+        let (rows, cols) = (i32::from(self.grid.rows), i32::from(self.grid.cols));
+        let (r0, c0) = (i32::from(r0), i32::from(c0));
+        let x = self.centres[i];
+        let from_centre = |rr: i32, cc: i32| {
+            let j = (rr * cols + cc) as usize;
+            let cj = self.centres[j];
+            (j, p(j) * (-apart(cj, x)).exp())
+        };
+        let window = |k: i32| (r0 - k).max(0)..=(r0 + k).min(rows - 1);
+        let columns = |k: i32| (c0 - k).max(0)..=(c0 + k).min(cols - 1);
+        let neighbours = window(1).flat_map(|rr| columns(1).map(move |cc| (rr, cc)));
+        let lower = neighbours.map(|(rr, cc)| from_centre(rr, cc).1).fold(0.0f64, f64::max);
+        let pmax = self.p.iter().copied().fold(after, f64::max);
+        let span = rows.max(cols);
+        let reach = if lower > 0.0 { ((pmax / lower).ln() + 1.0).ceil().min(f64::from(span)) as i32 + 1 } else { span };
+        let candidates: Vec<(usize, f64)> =
+            window(reach).flat_map(|rr| columns(reach).map(move |cc| from_centre(rr, cc))).collect();
+        let top = candidates.iter().fold(0.0f64, |m, (_, f)| m.max(*f));
+        let near: Vec<usize> = candidates
+            .iter()
+            .filter(|(_, f)| *f > 0.0 && *f >= top * (-1.0f64).exp() * (1.0 - 1e-9))
+            .map(|(j, _)| *j)
+            .collect();
+        let mut best: Option<(f64, Aperture)> = None;
+        for axis in [Axis::EastWest, Axis::NorthSouth] {
+            let (a, b) = aperture_through([c.e, c.n], axis, len, at);
+            for (start, end) in [(a, b), (b, a)] {
+                let x = self.to_cells(end);
+                let next = near
+                    .iter()
+                    .map(|j| {
+                        let cj = self.centres[*j];
+                        p(*j) * (-apart(cj, x)).exp()
+                    })
+                    .fold(0.0, f64::max);
+                let transit = (start[0] - at[0]).hypot(start[1] - at[1]) / len;
+                let score = next * (-transit).exp();
+                if best.as_ref().is_none_or(|(s, _)| score > *s * (1.0 + 1e-9)) {
+                    best = Some((score, Aperture { start, end, axis, cell: Some(cell), resample: false }));
+                }
+            }
+        }
+        best.map(|(_, a)| a)
+    }
+
+    /// The next scan from `at`: the cell of Eq. 1, and for adaptive and Bayesian search the
+    /// direction of [`Self::scan_ahead`] (the lawnmower keeps [`Self::scan_of`]'s rows).
     pub fn next_scan(&mut self, at: [f64; 2]) -> Option<Aperture> {
         let cell = self.next_cell(at)?;
-        self.scan_of(cell, at)
+        if self.mode == Mode::Predefined {
+            return self.scan_of(cell, at);
+        }
+        self.scan_ahead(cell, at)
     }
 
     /// Records a finished scan of `cell`. Adaptive: P = 0. Bayesian: P' = P (1 - POD) / (1 - P POD)
@@ -338,6 +426,29 @@ mod tests {
         // neighbours each (3.41 / 12), 5 and 7 only two since the corner 8 is gone (2.41 / 12),
         // so the tie narrows to 1 and 3; they stay equal by symmetry, the lower id is taken.
         assert_eq!(pl.next_cell([45.0, 45.0]), Some(CellId(1)));
+    }
+
+    #[test]
+    fn a_scan_ends_where_the_next_cell_is_worth_most() {
+        // 2 x 3 grid: the south-west cell 0 most likely, then the one north of it (3).
+        let g = grid(2, 3);
+        let v = vec![10.0, 1.0, 1.0, 5.0, 1.0, 1.0];
+        let mut pl = Planner::new(&priors(g, v.clone()), Mode::Adaptive, 0.8);
+        // From the south-west corner both entries of cell 0 are 15 m away; the nearest-entry
+        // rule takes the east-west scan, which ends at the east edge, away from cell 3.
+        let a = pl.next_scan([0.0, 0.0]).unwrap();
+        assert_eq!(a.cell, Some(CellId(0)));
+        assert_eq!((a.axis, a.start, a.end), (Axis::NorthSouth, [15.0, 0.0], [15.0, 30.0]));
+        assert_eq!(pl.scan_of(CellId(0), [0.0, 0.0]).unwrap().end, [30.0, 15.0]);
+        pl.record_scan(CellId(0), None);
+        // The exit is cell 3's southern entry: no transit.
+        let b = pl.next_scan(a.end).unwrap();
+        assert_eq!((b.cell, b.start), (Some(CellId(3)), [15.0, 30.0]));
+        // Bayesian alike; the lawnmower keeps its rows.
+        let mut bay = Planner::new(&priors(g, v.clone()), Mode::Bayesian, 0.8);
+        assert_eq!(bay.next_scan([0.0, 0.0]).unwrap().end, [15.0, 30.0]);
+        let mut lawn = Planner::new(&priors(g, v), Mode::Predefined, 0.8);
+        assert_eq!(lawn.next_scan([0.0, 0.0]).unwrap().end, [30.0, 15.0]);
     }
 
     #[test]

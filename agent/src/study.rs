@@ -32,8 +32,8 @@
 //! much on re-samples and the transit to them as on the cell scans, so adaptive ends up longer
 //! than predefined, and it loses persons whose one re-sample misses them. Valued re-sampling
 //! ([`crate::mission::Resampling::Valued`], the default) waits with weak detections in unlikely
-//! cells and looks again at a candidate a re-sample missed; adaptive then flies about a tenth
-//! less than the lawnmower and finds as many persons.
+//! cells and looks again at a candidate a re-sample missed; adaptive then flies 13-19 % less
+//! than the lawnmower (5,000 scenarios per kind, seeds 2-6 and 8-10) and finds as many persons.
 
 use crate::mission::{GeoDetection, Search, SearchConfig, StopReason};
 use crate::plan::Mode;
@@ -487,7 +487,8 @@ mod tests {
         // A clean sensor (no distractors, no clutter): the planner's own effect.
         let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
         let model = SensorModel { distractors_per_cell: 0.0, clutter_per_look: 0.0, ..SensorModel::default() };
-        let rows = run(100, g, &[PriorKind::Cluttered], &SearchConfig::default(), &model, 7, &|| {});
+        // 1,000 scenarios: at 100 the median's 90 % interval spans about 50 points.
+        let rows = run(1000, g, &[PriorKind::Cluttered], &SearchConfig::default(), &model, 7, &|| {});
         let get = |m: Mode| rows.iter().find(|r| r.mode == m).unwrap();
         let (pre, ada) = (get(Mode::Predefined), get(Mode::Adaptive));
         let (p, a) = (pre.median_distance_all_m.unwrap(), ada.median_distance_all_m.unwrap());
