@@ -34,8 +34,18 @@
 //! ([`crate::mission::Resampling::Valued`], the default) waits with weak detections in unlikely
 //! cells and looks again at a candidate a re-sample missed; adaptive then flies 13-19 % less
 //! than the lawnmower (5,000 scenarios per kind, seeds 2-6 and 8-10) and finds as many persons.
+//!
+//! The table's last column separates the planner from the sensor: the median distance until
+//! the person's cell was first scanned. With informative priors adaptive gets there 34-40 %
+//! sooner than the lawnmower (5,000 scenarios per kind, seeds 2-5), yet finds only 13-19 %
+//! sooner. One scan detects the
+//! person about 77 % of the time, and neither the lawnmower nor the paper's zeroing looks at a
+//! cell twice, so about a quarter of the missions never find the person; the median over all
+//! missions then lies near the 66th percentile of the finds, late in the search, where the
+//! potential field's lead has shrunk and its transits have grown. Bayesian search revisits
+//! cells and finds 86-88 %.
 
-use crate::mission::{GeoDetection, Search, SearchConfig, StopReason};
+use crate::mission::{GeoDetection, Search, SearchConfig, StopReason, Task};
 use crate::plan::Mode;
 use proto::grid::{CellPriors, GridSpec};
 use rand::rngs::StdRng;
@@ -193,6 +203,9 @@ pub struct Outcome {
     /// Distance and time until the person was confirmed (or the whole mission if not).
     pub distance_m: f64,
     pub time_s: f64,
+    /// Distance flown when the first scan of the person's cell ended (`None`: never scanned).
+    /// The planner's own effect: how soon it brings the camera over the person.
+    pub reached_m: Option<f64>,
     pub false_alerts: usize,
     pub apertures: usize,
     pub stop: Option<StopReason>,
@@ -206,6 +219,8 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
     let mut at = [g.origin_e, g.origin_n];
     let mut time = 0.0;
     let mut found_at = None;
+    let mut reached_m = None;
+    let person_cell = g.cell_at(s.person[0], s.person[1]);
     let noise = LogNormal::new(0.0, 0.2).expect("sigma > 0");
     let geo = Normal::new(0.0, model.geolocation_sigma_m.max(1e-9)).expect("sigma > 0");
     let clutter = Poisson::new(model.clutter_per_look.max(1e-9)).expect("rate > 0");
@@ -243,6 +258,9 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
             dets.push(GeoDetection { position: [p[0], p[1], 0.0], confidence: conf, box_w: 20.0, box_h: 30.0 });
         }
         search.complete(&task, &dets, time, frames.min(255.0) as u8, None);
+        if reached_m.is_none() && matches!(task, Task::Scan(_)) && a.cell.is_some() && a.cell == person_cell {
+            reached_m = Some(search.distance_m);
+        }
         if person_confirmed(&search, s.person, 5.0) {
             found_at = Some((search.distance_m, time));
             break;
@@ -260,6 +278,7 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
         found: found_at.is_some(),
         distance_m,
         time_s,
+        reached_m,
         false_alerts,
         apertures: search.apertures,
         stop: search.stop,
@@ -290,6 +309,9 @@ pub struct Row {
     /// over the scenarios: how far the table's figure can be trusted at this many scenarios
     /// (`None` for predefined itself).
     pub vs_predefined_90: Option<[f64; 2]>,
+    /// Median distance until the person's cell was first scanned, over all missions (never
+    /// scanned counting as infinite): the planner alone, whatever the sensor then made of it.
+    pub median_reached_m: Option<f64>,
 }
 
 /// Median distance to find over `missions` (indices into `all`), misses counting as never.
@@ -368,6 +390,8 @@ pub fn run(
                 vs_predefined_90: (*mode != Mode::Predefined)
                     .then(|| paired_interval(&base, &os, 500, seed ^ k as u64))
                     .flatten(),
+                median_reached_m: Some(median(os.iter().map(|o| o.reached_m.unwrap_or(f64::INFINITY)).collect()))
+                    .filter(|d| d.is_finite()),
             });
         }
     }
@@ -378,14 +402,12 @@ pub fn run(
 /// bootstrap interval (at 200 scenarios it spans about 40 points; at 1,000, about 20).
 pub fn table(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| priors | mode | found | median distance to find (all, misses = never) | vs predefined (90 % interval) | median distance (found only) | median time (found only) | false alerts / mission |\n|---|---|---|---|---|---|---|---|\n",
+        "| priors | mode | found | median distance to find (all, misses = never) | vs predefined (90 % interval) | median distance (found only) | median time (found only) | false alerts / mission | median distance to the person's cell scan (all) |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     let fmt = |d: Option<f64>| d.map_or("not reached".to_string(), |d| format!("{d:.0} m"));
     for r in rows {
-        let base = rows
-            .iter()
-            .find(|b| b.priors == r.priors && b.mode == Mode::Predefined)
-            .and_then(|b| b.median_distance_all_m);
+        let base_row = rows.iter().find(|b| b.priors == r.priors && b.mode == Mode::Predefined);
+        let base = base_row.and_then(|b| b.median_distance_all_m);
         let pct = |x: f64| if x.is_finite() { format!("{:+.0}", (x - 1.0) * 100.0) } else { "never".into() };
         let rel = match (base, r.median_distance_all_m) {
             (Some(b), Some(d)) => match r.vs_predefined_90 {
@@ -394,8 +416,12 @@ pub fn table(rows: &[Row]) -> String {
             },
             _ => "-".into(),
         };
+        let reached = match (r.median_reached_m, base_row.and_then(|b| b.median_reached_m)) {
+            (Some(d), Some(b)) => format!("{d:.0} m ({} %)", pct(d / b)),
+            (d, _) => fmt(d),
+        };
         s += &format!(
-            "| {:?} | {:?} | {:.1} % of {} | {} | {} | {:.0} m | {:.0} s | {:.2} |\n",
+            "| {:?} | {:?} | {:.1} % of {} | {} | {} | {:.0} m | {:.0} s | {:.2} | {} |\n",
             r.priors,
             r.mode,
             r.found_pct,
@@ -404,7 +430,8 @@ pub fn table(rows: &[Row]) -> String {
             rel,
             r.median_distance_m,
             r.median_time_s,
-            r.false_alerts_per_mission
+            r.false_alerts_per_mission,
+            reached
         );
     }
     s
@@ -448,6 +475,7 @@ mod tests {
             found,
             distance_m: d,
             time_s: d,
+            reached_m: Some(d),
             false_alerts: 0,
             apertures: 1,
             stop: None,
@@ -496,5 +524,21 @@ mod tests {
         assert!(ada.found_pct >= pre.found_pct - 10.0, "{}", table(&rows));
         // Bayesian revisits cells: it finds more than the paper's zeroing.
         assert!(get(Mode::Bayesian).found_pct > ada.found_pct, "{}", table(&rows));
+        // The planner alone brings the camera over the person much sooner (37-45 % at seeds 3-5
+        // and 7); the median to find gains less, as it sits where the planner's lead is smaller.
+        let reach = |r: &Row| r.median_reached_m.unwrap();
+        assert!(reach(ada) < 0.75 * reach(pre), "{}", table(&rows));
+        for r in &rows {
+            assert!(reach(r) <= r.median_distance_all_m.unwrap(), "found before reached? {}", table(&rows));
+        }
+        // The lawnmower confirms on its first look: it finds where it reaches.
+        for i in 0..50 {
+            let s = Scenario::random(PriorKind::Cluttered, g, &model, 100 + i);
+            let o = run_mission(&s, Mode::Predefined, &SearchConfig::default(), &model);
+            assert!(o.reached_m.is_some(), "{o:?}");
+            if o.found {
+                assert_eq!(o.reached_m, Some(o.distance_m), "{o:?}");
+            }
+        }
     }
 }
