@@ -83,9 +83,9 @@ pub fn aperture_through(centre: [f64; 2], axis: Axis, length: f64, from: [f64; 2
     if d(a) <= d(b) { (a, b) } else { (b, a) }
 }
 
-/// Distance between two points in cell units. Not `hypot`: its guard against overflow is not
-/// needed for distances of at most 65,535 cells, and costs several times a square root in the
-/// planner's per-cell loops.
+/// Euclidean distance between two points (in cells or metres). Not `hypot`: its guard against
+/// overflow is not needed for grids of at most 65,535 cells a side, and costs several times a
+/// square root in the planner's per-cell loops.
 #[inline]
 fn apart(a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
@@ -283,7 +283,7 @@ impl Planner {
                         p(*j) * (-apart(cj, x)).exp()
                     })
                     .fold(0.0, f64::max);
-                let transit = (start[0] - at[0]).hypot(start[1] - at[1]) / len;
+                let transit = apart(start, at) / len;
                 let score = next * (-transit).exp();
                 if best.as_ref().is_none_or(|(s, _)| score > *s * (1.0 + 1e-9)) {
                     best = Some((score, Aperture { start, end, axis, cell: Some(cell), resample: false }));

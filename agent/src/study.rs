@@ -38,12 +38,11 @@
 //! The table's last column separates the planner from the sensor: the median distance until
 //! the person's cell was first scanned. With informative priors adaptive gets there 34-40 %
 //! sooner than the lawnmower (5,000 scenarios per kind, seeds 2-5), yet finds only 13-19 %
-//! sooner. One scan detects the
-//! person about 77 % of the time, and neither the lawnmower nor the paper's zeroing looks at a
-//! cell twice, so about a quarter of the missions never find the person; the median over all
-//! missions then lies near the 66th percentile of the finds, late in the search, where the
-//! potential field's lead has shrunk and its transits have grown. Bayesian search revisits
-//! cells and finds 86-88 %.
+//! sooner. One scan detects the person about 77 % of the time, and neither the lawnmower nor
+//! the paper's zeroing looks at a cell twice, so about a quarter of the missions never find the
+//! person; the median over all missions then lies near the 66th percentile of the finds, late
+//! in the search, where the potential field's lead has shrunk and its transits have grown.
+//! Bayesian search revisits cells and finds 86-88 %.
 
 use crate::mission::{GeoDetection, Search, SearchConfig, StopReason, Task};
 use crate::plan::Mode;
@@ -258,7 +257,7 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
             dets.push(GeoDetection { position: [p[0], p[1], 0.0], confidence: conf, box_w: 20.0, box_h: 30.0 });
         }
         search.complete(&task, &dets, time, frames.min(255.0) as u8, None);
-        if reached_m.is_none() && matches!(task, Task::Scan(_)) && a.cell.is_some() && a.cell == person_cell {
+        if reached_m.is_none() && matches!(task, Task::Scan(_)) && person_cell.is_some_and(|c| a.cell == Some(c)) {
             reached_m = Some(search.distance_m);
         }
         if person_confirmed(&search, s.person, 5.0) {
@@ -316,8 +315,12 @@ pub struct Row {
 
 /// Median distance to find over `missions` (indices into `all`), misses counting as never.
 fn median_all(all: &[&Outcome], missions: impl Iterator<Item = usize>) -> Option<f64> {
-    Some(median(missions.map(|i| if all[i].found { all[i].distance_m } else { f64::INFINITY }).collect()))
-        .filter(|d| d.is_finite())
+    median_or_never(missions.map(|i| all[i].found.then_some(all[i].distance_m)))
+}
+
+/// Median of distances where `None` is never (infinite): `None` when half or more are.
+fn median_or_never(distances: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    Some(median(distances.map(|d| d.unwrap_or(f64::INFINITY)).collect())).filter(|d| d.is_finite())
 }
 
 /// 5th and 95th percentiles of median_all(mode) / median_all(base) over `rounds` resamplings of
@@ -390,8 +393,7 @@ pub fn run(
                 vs_predefined_90: (*mode != Mode::Predefined)
                     .then(|| paired_interval(&base, &os, 500, seed ^ k as u64))
                     .flatten(),
-                median_reached_m: Some(median(os.iter().map(|o| o.reached_m.unwrap_or(f64::INFINITY)).collect()))
-                    .filter(|d| d.is_finite()),
+                median_reached_m: median_or_never(os.iter().map(|o| o.reached_m)),
             });
         }
     }
