@@ -123,7 +123,10 @@ def load_set(root, min_scene=None, max_scene=None):
         if max_scene is not None and s["scene"] >= max_scene:
             continue
         images.append(np.asarray(Image.open(os.path.join(root, s["image"])).convert("L"), dtype=np.uint8))
-        boxes.append(np.array([[b["x"], b["y"], b["w"], b["h"]] for b in s["persons"]], dtype=np.float32).reshape(-1, 4))
+        # Persons (class 0), then the distractors the set records (class 1: hard negatives).
+        rows = [[b["x"], b["y"], b["w"], b["h"], 0] for b in s["persons"]]
+        rows += [[b["x"], b["y"], b["w"], b["h"], 1] for b in s.get("distractors", [])]
+        boxes.append(np.array(rows, dtype=np.float32).reshape(-1, 5))
         meta.append(s)
     return images, boxes, meta
 
@@ -148,7 +151,7 @@ def augment(img, bx, rng, crop):
         b[:, 1] = crop - b[:, 1] - b[:, 3]
     if rng.random() < 0.5:  # transpose = 90-degree turn with a flip
         im = im.T
-        b = b[:, [1, 0, 3, 2]]
+        b = b[:, [1, 0, 3, 2, 4]]
     im = np.ascontiguousarray(im)
     valid = im > 0
     if rng.random() < 0.8:
@@ -166,13 +169,18 @@ def augment(img, bx, rng, crop):
 
 
 def targets(b, size):
-    """CenterNet targets: Gaussian heatmap peaks, and size/offset at each centre cell."""
+    """CenterNet targets: Gaussian heatmap peaks, and size/offset at each centre cell, for the
+    persons (class 0); and the cells the distractors (class 1) cover, for their weight."""
     s = size // STRIDE
     heat = np.zeros((s, s), np.float32)
     reg = np.zeros((4, s, s), np.float32)
     mask = np.zeros((s, s), np.float32)
+    hard = np.zeros((s, s), np.float32)
+    for x, y, w, h, _ in b[b[:, 4] == 1]:
+        c0, r0 = max(0, int(x / STRIDE)), max(0, int(y / STRIDE))
+        hard[r0 : int((y + h) / STRIDE) + 1, c0 : int((x + w) / STRIDE) + 1] = 1.0
     ys, xs = np.mgrid[0:s, 0:s]
-    for x, y, w, h in b:
+    for x, y, w, h, _ in b[b[:, 4] == 0]:
         cx, cy = (x + w / 2) / STRIDE, (y + h / 2) / STRIDE
         ix, iy = min(int(cx), s - 1), min(int(cy), s - 1)
         sigma = max(0.8, max(w, h) / STRIDE / 5.0)
@@ -181,35 +189,42 @@ def targets(b, size):
         heat[iy, ix] = 1.0
         reg[:, iy, ix] = [math.log(max(w, 1.0)), math.log(max(h, 1.0)), cx - ix, cy - iy]
         mask[iy, ix] = 1.0
-    return heat, reg, mask
+    return heat, reg, mask, hard
 
 
-def focal_loss(logit, heat):
+def focal_loss(logit, heat, neg_weight):
     p = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
     pos = heat.eq(1).float()
     neg = 1 - pos
     pos_loss = torch.log(p) * (1 - p) ** 2 * pos
-    neg_loss = torch.log(1 - p) * p**2 * (1 - heat) ** 4 * neg
+    neg_loss = torch.log(1 - p) * p**2 * (1 - heat) ** 4 * neg * neg_weight
     n = pos.sum().clamp(min=1.0)
     return -(pos_loss.sum() + neg_loss.sum()) / n
 
 
 def batch(images, boxes, idx, rng, crop):
-    xs, hs, rs, ms = [], [], [], []
+    xs, hs, rs, ms, ds = [], [], [], [], []
     for i in idx:
         im, b = augment(images[i], boxes[i], rng, crop)
-        heat, reg, mask = targets(b, crop)
+        heat, reg, mask, hard = targets(b, crop)
         xs.append(im[None])
         hs.append(heat[None])
         rs.append(reg)
         ms.append(mask[None])
+        ds.append(hard[None])
     t = lambda a: torch.from_numpy(np.stack(a))
-    return t(xs), t(hs), t(rs), t(ms)
+    return t(xs), t(hs), t(rs), t(ms), t(ds)
 
 
-def loss_fn(net, x, heat, reg, mask):
+# Weight of the heatmap's negative term on the cells of distractors (warm rocks, stumps,
+# animals, sunlit patches): they were most of the confident false positives of a model trained
+# without it (`aos-agent eval` names what each false positive lies on). Set by `--distractor-weight`.
+DISTRACTOR_WEIGHT = [1.0]
+
+
+def loss_fn(net, x, heat, reg, mask, hard):
     r = net(x)
-    lh = focal_loss(r[:, 0:1], heat)
+    lh = focal_loss(r[:, 0:1], heat, 1.0 + (DISTRACTOR_WEIGHT[0] - 1.0) * hard)
     n = mask.sum().clamp(min=1.0)
     lwh = (F.l1_loss(r[:, 1:3], reg[:, 0:2], reduction="none") * mask).sum() / n
     loff = (F.l1_loss(torch.sigmoid(r[:, 3:5]), reg[:, 2:4], reduction="none") * mask).sum() / n
@@ -229,7 +244,14 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="start from this checkpoint (.pt) instead of random weights")
     ap.add_argument("--width", type=float, default=1.0, help="channel multiplier (1.0: the shipped model)")
+    ap.add_argument(
+        "--distractor-weight",
+        type=float,
+        default=1.0,
+        help="weight of false confidence on the distractors the set records, against 1 elsewhere (hard negatives)",
+    )
     a = ap.parse_args()
+    DISTRACTOR_WEIGHT[0] = a.distractor_weight
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     rng = random.Random(a.seed)
@@ -237,7 +259,9 @@ def main():
     split = manifest["scenes"] - a.val_scenes
     images, boxes, _ = load_set(a.train, max_scene=split)
     vimages, vboxes, _ = load_set(a.train, min_scene=split)
-    print(f"train {len(images)} images ({sum(len(b) for b in boxes)} persons), val {len(vimages)}", flush=True)
+    persons = sum(int((b[:, 4] == 0).sum()) for b in boxes)
+    distractors = sum(int((b[:, 4] == 1).sum()) for b in boxes)
+    print(f"train {len(images)} images ({persons} persons, {distractors} distractors), val {len(vimages)}", flush=True)
     net = Detector(a.width)
     if a.init:
         net.load_state_dict(torch.load(a.init, weights_only=True))
@@ -248,8 +272,7 @@ def main():
     t0 = time.time()
     warm = 20
     for step in range(warm):
-        x, h, r, m = batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
-        loss, _ = loss_fn(net, x, h, r, m)
+        loss, _ = loss_fn(net, *batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop))
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -262,8 +285,7 @@ def main():
     best = None
     for step in range(warm, steps):
         net.train()
-        x, h, r, m = batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
-        loss, parts = loss_fn(net, x, h, r, m)
+        loss, parts = loss_fn(net, *batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop))
         opt.zero_grad()
         loss.backward()
         opt.step()

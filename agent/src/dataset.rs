@@ -58,6 +58,20 @@ pub struct LabelBox {
     pub pose: String,
 }
 
+/// A warm thing in a sample that is not a person (a warm rock, a stump, an animal, a sunlit
+/// patch of ground), placed as the persons are: so that `eval` can say what its false
+/// positives lie on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DistractorBox {
+    /// `warm_rock`, `stump`, `animal` or `sunlit_patch`.
+    pub kind: ObjectKind,
+    /// COCO box in integral-image pixels.
+    pub x: f64,
+    pub y: f64,
+    pub w: f64,
+    pub h: f64,
+}
+
 /// One integral image of the set.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Sample {
@@ -73,6 +87,10 @@ pub struct Sample {
     pub occlusion: f64,
     pub valid_fraction: f64,
     pub persons: Vec<LabelBox>,
+    /// The distractors in view; empty in sets built before they were recorded (`--relabel`
+    /// adds them).
+    #[serde(default)]
+    pub distractors: Vec<DistractorBox>,
     /// 8-bit PNG of how many frames saw each pixel (the integral's counts), for the support
     /// rule in `eval`; absent in sets built before it was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -204,6 +222,20 @@ fn label_box(
     Some((cx0, cy0, cx1 - cx0, cy1 - cy0))
 }
 
+/// Points of a sunlit patch, which warms the ground itself and so has no surface points of its
+/// own: its elliptic outline (the extent of the warming, as the scene draws it) and centre, on
+/// the terrain.
+fn patch_outline(o: &crate::sim::scene::Object, dem: &Dem) -> Vec<[f32; 3]> {
+    let (s, co) = o.heading_deg.to_radians().sin_cos();
+    let [a, b, _] = o.size;
+    let at = |u: f64, v: f64| {
+        let (x, y) = (o.position[0] + u * a * s + v * b * co, o.position[1] + u * a * co - v * b * s);
+        [x as f32, y as f32, dem.height(x, y).unwrap_or(o.position[2]) as f32]
+    };
+    let outline = (0..32).map(|k| f64::from(k) * std::f64::consts::TAU / 32.0).map(|t| at(t.cos(), t.sin()));
+    std::iter::once(at(0.0, 0.0)).chain(outline).collect()
+}
+
 /// Renders scene `index` and writes its samples; returns them.
 pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<Sample>> {
     let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
@@ -230,6 +262,15 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
     };
     let persons: Vec<(usize, &crate::sim::scene::Object)> =
         world.objects.iter().enumerate().filter(|(_, o)| o.kind == ObjectKind::Person).collect();
+    let distractors: Vec<(ObjectKind, Vec<[f32; 3]>)> = world
+        .objects
+        .iter()
+        .zip(&world.object_points)
+        .filter(|(o, _)| o.kind != ObjectKind::Person)
+        .map(|(o, pts)| {
+            (o.kind, if o.kind == ObjectKind::SunlitPatch { patch_outline(o, &world.dem) } else { pts.clone() })
+        })
+        .collect();
     let mut samples = Vec::new();
     for (k, &n) in sizes.iter().enumerate() {
         let n = n.clamp(1, total);
@@ -264,6 +305,13 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
             let pose = o.pose.map_or_else(|| "unknown".into(), |p| format!("{p:?}").to_lowercase());
             boxes.push(LabelBox { x, y, w, h, visibility: vis, pose });
         }
+        let distractors = distractors
+            .iter()
+            .filter_map(|(kind, pts)| {
+                let (x, y, w, h) = label_box(pts, &window, &vpose, &surface, &pin)?;
+                Some(DistractorBox { kind: *kind, x, y, w, h })
+            })
+            .collect();
         let name = format!("s{index:05}-{k}");
         let image = format!("images/{name}.png");
         let label = format!("labels/{name}.txt");
@@ -308,6 +356,7 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
             occlusion,
             valid_fraction,
             persons: boxes,
+            distractors,
             counts: out.join(&counts).is_file().then_some(counts),
         });
     }

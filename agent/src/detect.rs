@@ -33,7 +33,8 @@ impl Detection {
     }
 
     /// Area shared with `o`.
-    fn intersection(&self, o: &Detection) -> f32 {
+    /// Area of the overlap with `o`, square pixels.
+    pub fn intersection(&self, o: &Detection) -> f32 {
         let ix = ((self.x + self.w).min(o.x + o.w) - self.x.max(o.x)).max(0.0);
         let iy = ((self.y + self.h).min(o.y + o.h) - self.y.max(o.y)).max(0.0);
         ix * iy

@@ -3,6 +3,7 @@
 //! confidence threshold, per window size N, per scene and overall.
 
 use crate::detect::{Detection, Detector};
+use crate::sim::scene::ObjectKind;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -20,10 +21,63 @@ pub struct Evaluated {
     /// Persons in view but hidden (below `--min-visibility`): as PASCAL VOC's "difficult"
     /// objects, neither a person to find nor a false positive when found.
     pub hidden: Vec<Detection>,
+    /// Warm things that are not persons, where the set records them (simulated sets): only to
+    /// say what false positives lie on.
+    pub distractors: Vec<(ObjectKind, Detection)>,
     pub found: Vec<Detection>,
 }
 
-#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+/// What a false positive lies on: a person it did not find (a second box on one, or one placed
+/// too far off for IoU 0.25), a distractor of the scene, or nothing known.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LiesOn {
+    Person,
+    Distractor(ObjectKind),
+    Elsewhere,
+}
+
+impl LiesOn {
+    pub fn name(self) -> &'static str {
+        match self {
+            LiesOn::Person => "person",
+            LiesOn::Distractor(ObjectKind::WarmRock) => "warm_rock",
+            LiesOn::Distractor(ObjectKind::Stump) => "stump",
+            LiesOn::Distractor(ObjectKind::Animal) => "animal",
+            LiesOn::Distractor(ObjectKind::SunlitPatch) => "sunlit_patch",
+            LiesOn::Distractor(ObjectKind::Person) => "person",
+            LiesOn::Elsewhere => "elsewhere",
+        }
+    }
+}
+
+/// The columns of [`Report::table`]'s account of false positives, in order.
+const LIES_ON: [&str; 6] = ["person", "warm_rock", "stump", "animal", "sunlit_patch", "elsewhere"];
+
+/// Whether the smaller of two boxes lies at least half inside the other: a detection on a
+/// rock smaller than its box, or on part of a sunlit patch larger than it.
+fn lies_on(d: &Detection, t: &Detection) -> bool {
+    let small = (d.w * d.h).min(t.w * t.h);
+    small > 0.0 && d.intersection(t) >= 0.5 * small
+}
+
+/// What a false positive `d` of `img` lies on; persons first, then the distractor it overlaps
+/// most.
+fn what_under(img: &Evaluated, d: &Detection) -> LiesOn {
+    if img.truth.iter().any(|t| lies_on(d, t) || d.iou(t) > 0.0) {
+        return LiesOn::Person;
+    }
+    img.distractors
+        .iter()
+        .filter(|(_, t)| lies_on(d, t))
+        .max_by(|a, b| d.intersection(&a.1).total_cmp(&d.intersection(&b.1)))
+        .map_or(LiesOn::Elsewhere, |(k, _)| LiesOn::Distractor(*k))
+}
+
+/// One detection of an image in ranked order: its confidence, and `None` when it found a
+/// person, else what the false positive lies on.
+type Ranked = (f32, Option<LiesOn>);
+
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct Score {
     pub images: usize,
     pub persons: usize,
@@ -32,13 +86,19 @@ pub struct Score {
     /// At the confidence threshold.
     pub tp: usize,
     pub fp: usize,
+    /// The false positives at the threshold by what they lie on ([`LiesOn::name`]); kinds
+    /// with none left out.
+    pub fp_on: BTreeMap<&'static str, usize>,
+    /// AP with the detections that lie on distractors left out, as those on hidden persons are:
+    /// how the detector ranks persons against the background alone. `ap` when the set records
+    /// no distractors.
+    pub ap_without_distractors: f64,
 }
 
 /// Matches detections to persons greedily, best confidence first, each person at most once;
-/// returns for every detection (sorted by confidence, descending) whether it is a true positive.
-/// A detection that finds no visible person but a hidden one is left out (VOC's rule for
-/// "difficult" objects).
-fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
+/// returns every detection (sorted by confidence, descending) as [`Ranked`]. A detection that
+/// finds no visible person but a hidden one is left out (VOC's rule for "difficult" objects).
+fn matches(img: &Evaluated) -> Vec<Ranked> {
     let mut found = img.found.clone();
     found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
     let mut used = vec![false; img.truth.len()];
@@ -56,10 +116,10 @@ fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
             match best {
                 Some((i, _)) => {
                     used[i] = true;
-                    Some((d.confidence, true))
+                    Some((d.confidence, None))
                 }
                 None if img.hidden.iter().any(|h| d.iou(h) >= IOU) => None,
-                None => Some((d.confidence, false)),
+                None => Some((d.confidence, Some(what_under(img, d)))),
             }
         })
         .collect()
@@ -68,20 +128,28 @@ fn matches(img: &Evaluated) -> Vec<(f32, bool)> {
 /// Scores a set of images together.
 pub fn score(images: &[&Evaluated], threshold: f32) -> Score {
     let persons: usize = images.iter().map(|i| i.truth.len()).sum();
-    let mut all: Vec<(f32, bool)> = images.iter().flat_map(|i| matches(i)).collect();
-    let tp = all.iter().filter(|(c, t)| *c >= threshold && *t).count();
-    let fp = all.iter().filter(|(c, t)| *c >= threshold && !*t).count();
+    let mut all: Vec<Ranked> = images.iter().flat_map(|i| matches(i)).collect();
+    let kept = all.iter().filter(|(c, _)| *c >= threshold);
+    let tp = kept.clone().filter(|(_, on)| on.is_none()).count();
+    let mut fp_on = BTreeMap::new();
+    for on in kept.filter_map(|(_, on)| *on) {
+        *fp_on.entry(on.name()).or_insert(0) += 1;
+    }
+    let fp = fp_on.values().sum();
     all.sort_by(|a, b| b.0.total_cmp(&a.0));
     let ap = if persons == 0 { 0.0 } else { average_precision(&all, persons) };
-    Score { images: images.len(), persons, ap, tp, fp }
+    let background: Vec<Ranked> =
+        all.iter().copied().filter(|(_, on)| !matches!(on, Some(LiesOn::Distractor(_)))).collect();
+    let ap_without_distractors = if persons == 0 { 0.0 } else { average_precision(&background, persons) };
+    Score { images: images.len(), persons, ap, tp, fp, fp_on, ap_without_distractors }
 }
 
 /// All-point interpolation: precision made monotone from the right, summed over recall steps.
-fn average_precision(ranked: &[(f32, bool)], persons: usize) -> f64 {
+fn average_precision(ranked: &[Ranked], persons: usize) -> f64 {
     let (mut tp, mut fp) = (0usize, 0usize);
     let mut curve: Vec<(f64, f64)> = Vec::with_capacity(ranked.len());
-    for (_, t) in ranked {
-        if *t {
+    for (_, on) in ranked {
+        if on.is_none() {
             tp += 1
         } else {
             fp += 1
@@ -105,6 +173,8 @@ fn average_precision(ranked: &[(f32, bool)], persons: usize) -> f64 {
 pub struct Report {
     pub threshold: f32,
     pub iou: f32,
+    /// Whether the images record distractors, so that `fp_on` can name them.
+    pub distractors: bool,
     pub overall: Score,
     pub by_frames: BTreeMap<usize, Score>,
     pub by_scene: BTreeMap<String, Score>,
@@ -121,6 +191,7 @@ pub fn report(images: &[Evaluated], threshold: f32) -> Report {
     Report {
         threshold,
         iou: IOU,
+        distractors: images.iter().any(|i| !i.distractors.is_empty()),
         overall: score(&all, threshold),
         by_frames: ns.iter().map(|n| (*n, group(&|i| i.frames == *n))).collect(),
         by_scene: scenes.iter().map(|s| (s.clone(), group(&|i| &i.scene == s))).collect(),
@@ -163,6 +234,25 @@ impl Report {
             s += &row(n.to_string(), sc, format!("{:.1}%", paper_ap(*n) * 100.0));
         }
         s += &row("all".into(), &self.overall, String::new());
+        if self.distractors {
+            s += &format!(
+                "\nfalse positives at {:.0} % by what they lie on (person: a second or misplaced box on one)\n{:>4}",
+                self.threshold * 100.0,
+                "N"
+            );
+            for k in LIES_ON {
+                s += &format!(" {k:>12}");
+            }
+            s += &format!(" {:>22}\n", "AP w/o distractor FPs");
+            let row = |n: String, sc: &Score| {
+                let cells: String = LIES_ON.iter().map(|k| format!(" {:>12}", sc.fp_on.get(k).unwrap_or(&0))).collect();
+                format!("{n:>4}{cells} {:>21.1}%\n", sc.ap_without_distractors * 100.0)
+            };
+            for (n, sc) in &self.by_frames {
+                s += &row(n.to_string(), sc);
+            }
+            s += &row("all".into(), &self.overall);
+        }
         s
     }
 }
@@ -212,11 +302,17 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
                 .map(|b| Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
                 .collect()
         };
+        let distractors = (s.distractors.iter())
+            .map(|b| {
+                (b.kind, Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
+            })
+            .collect();
         out.push(Evaluated {
             frames: s.frames,
             scene: format!("s{:05} {}", s.scene, s.forest),
             truth: boxes(truth),
             hidden: boxes(hidden),
+            distractors,
             found,
         });
         bar.inc(1);
@@ -260,6 +356,7 @@ pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -
             scene: format!("F6 line {line}"),
             truth: truth.clone(),
             hidden: vec![],
+            distractors: vec![],
             found,
         });
     }
@@ -295,6 +392,7 @@ mod tests {
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0), b(100.0, 100.0, 1.0)],
             hidden: vec![],
+            distractors: vec![],
             found: vec![b(1.0, 1.0, 0.9), b(101.0, 99.0, 0.8)],
         };
         let s = score(&[&img], 0.1);
@@ -322,6 +420,7 @@ mod tests {
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],
+            distractors: vec![],
             // Two on the same person: the second is a false positive. One shifted by 15 px:
             // IoU = 5*20 / (800 - 100) = 0.14 < 0.25.
             found: vec![b(0.0, 0.0, 0.9), b(1.0, 0.0, 0.8), b(15.0, 0.0, 0.7)],
@@ -338,6 +437,7 @@ mod tests {
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![b(200.0, 200.0, 1.0)],
+            distractors: vec![],
             // The visible one, the hidden one (ranked first), a false positive.
             found: vec![b(201.0, 200.0, 0.9), b(1.0, 0.0, 0.8), b(400.0, 400.0, 0.7)],
         };
@@ -352,12 +452,49 @@ mod tests {
     }
 
     #[test]
+    fn false_positives_are_told_apart_by_what_they_lie_on() {
+        let rock = Detection { x: 205.0, y: 205.0, w: 8.0, h: 8.0, confidence: 1.0 };
+        let patch = Detection { x: 300.0, y: 300.0, w: 80.0, h: 60.0, confidence: 1.0 };
+        let img = Evaluated {
+            frames: 30,
+            scene: "a".into(),
+            truth: vec![b(0.0, 0.0, 1.0)],
+            hidden: vec![],
+            distractors: vec![(ObjectKind::WarmRock, rock), (ObjectKind::SunlitPatch, patch)],
+            found: vec![
+                b(200.0, 200.0, 0.95), // around the small rock
+                b(320.0, 310.0, 0.9),  // inside the large patch
+                b(1.0, 0.0, 0.8),      // the person
+                b(12.0, 0.0, 0.7),     // a second box on the person, IoU 0.29 with the first but 0.23 with the truth
+                b(290.0, 350.0, 0.6),  // a quarter on the patch: not on it
+                b(100.0, 400.0, 0.05), // below the threshold
+            ],
+        };
+        let s = score(&[&img], 0.1);
+        assert_eq!((s.tp, s.fp), (1, 4));
+        let on: Vec<_> = s.fp_on.iter().map(|(k, v)| (*k, *v)).collect();
+        assert_eq!(on, [("elsewhere", 1), ("person", 1), ("sunlit_patch", 1), ("warm_rock", 1)]);
+        // Ranked: FP rock, FP patch, TP, FP person, FP elsewhere, FP elsewhere: precision 1/3
+        // at full recall. With the two on distractors left out the person ranks first.
+        assert!((s.ap - 1.0 / 3.0).abs() < 1e-12, "{s:?}");
+        assert_eq!(s.ap_without_distractors, 1.0);
+        let r = report(std::slice::from_ref(&img), 0.1);
+        assert!(r.table().contains("sunlit_patch"), "{}", r.table());
+        // Without distractor records the account is not printed and nothing is left out.
+        let plain = Evaluated { distractors: vec![], ..img };
+        let s = score(&[&plain], 0.1);
+        assert_eq!((s.fp_on.get("elsewhere"), s.ap_without_distractors), (Some(&3), s.ap));
+        assert!(!report(&[plain], 0.1).table().contains("sunlit_patch"));
+    }
+
+    #[test]
     fn report_groups_by_n_and_scene() {
         let mk = |n, scene: &str, hit: bool| Evaluated {
             frames: n,
             scene: scene.into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],
+            distractors: vec![],
             found: if hit { vec![b(0.0, 0.0, 0.5)] } else { vec![] },
         };
         let r = report(&[mk(1, "a", false), mk(30, "a", true), mk(30, "b", true)], 0.1);

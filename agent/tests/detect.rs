@@ -79,6 +79,16 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         std::fs::read(b.path().join(&ma.samples[0].image)).unwrap()
     );
     assert_eq!(read_manifest(a.path()).unwrap().samples.len(), 4);
+    // The distractors in view are placed as the persons are, inside the image.
+    let placed: Vec<_> = ma.samples.iter().flat_map(|s| &s.distractors).collect();
+    let kinds: std::collections::HashSet<_> = placed.iter().map(|d| d.kind).collect();
+    assert!(kinds.len() >= 2, "the scenes' distractors in view: {placed:?}");
+    for d in &placed {
+        assert!(
+            d.w > 0.0 && d.h > 0.0 && d.x >= 0.0 && d.y >= 0.0 && d.x + d.w <= 512.0 && d.y + d.h <= 512.0,
+            "{d:?}"
+        );
+    }
 
     // The shipped model on these (unseen) scenes: at N = 30 it finds most labelled persons.
     let mut det = detector();
@@ -88,6 +98,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
     eprintln!("simulated N = 30: {s:?}");
     assert!(s.persons > 0, "the seed should place persons in view");
     assert!(s.tp * 2 >= s.persons, "found {} of {} persons", s.tp, s.persons);
+    assert!(images.iter().any(|i| !i.distractors.is_empty()), "eval carries the distractors");
 }
 
 #[test]
