@@ -8,7 +8,7 @@ small encoder-decoder, 77,085 parameters at the default `--width 1.0` (the shipp
 Output `det` [1, 5, H/4, W/4]: confidence (sigmoid), box width and height in input pixels,
 centre offset x and y within the stride-4 cell (in cells). `agent::detect` decodes it.
 
-    python models/train.py --train DIR --val-fraction 0.08 --out models/person-centernet.onnx
+    python models/train.py --train DIR --val-scenes 80 --out models/person-centernet.onnx
 
 Datasets come from `aos-agent dataset` (see agent/src/dataset.rs). CPU only; about an hour on
 two cores with the defaults. Deterministic for a given seed and thread count.
@@ -237,6 +237,7 @@ def main():
     ap.add_argument("--val-scenes", type=int, default=80, help="last scenes of the set kept for validation")
     ap.add_argument("--out", required=True)
     ap.add_argument("--minutes", type=float, default=60.0, help="training time budget")
+    ap.add_argument("--steps", type=int, help="a fixed number of steps instead of the time budget (to compare runs)")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--crop", type=int, default=256)
     ap.add_argument("--lr", type=float, default=3e-3)
@@ -277,7 +278,9 @@ def main():
         loss.backward()
         opt.step()
     per_step = (time.time() - t0) / warm
-    steps = max(warm + 1, int(a.minutes * 60 / per_step))
+    steps = a.steps if a.steps else max(warm + 1, int(a.minutes * 60 / per_step))
+    if steps <= warm:
+        sys.exit(f"--steps must be more than the {warm} warm-up steps")
     print(f"{per_step:.2f} s/step -> {steps} steps", flush=True)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps - warm, pct_start=0.05)
     vrng = random.Random(1)
