@@ -60,10 +60,10 @@ fn lies_on(d: &Detection, t: &Detection) -> bool {
     small > 0.0 && d.intersection(t) >= 0.5 * small
 }
 
-/// What a false positive `d` of `img` lies on; persons first, then the distractor it overlaps
-/// most.
+/// What a false positive `d` of `img` lies on: a person when it overlaps one at all, else the
+/// distractor it overlaps most among those it lies on.
 fn what_under(img: &Evaluated, d: &Detection) -> LiesOn {
-    if img.truth.iter().any(|t| lies_on(d, t) || d.iou(t) > 0.0) {
+    if img.truth.iter().any(|t| d.intersection(t) > 0.0) {
         return LiesOn::Person;
     }
     img.distractors
