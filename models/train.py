@@ -216,15 +216,13 @@ def batch(images, boxes, idx, rng, crop):
     return t(xs), t(hs), t(rs), t(ms), t(ds)
 
 
-# Weight of the heatmap's negative term on the cells of distractors (warm rocks, stumps,
-# animals, sunlit patches): they were most of the confident false positives of a model trained
-# without it (`aos-agent eval` names what each false positive lies on). Set by `--distractor-weight`.
-DISTRACTOR_WEIGHT = [1.0]
-
-
-def loss_fn(net, x, heat, reg, mask, hard):
+def loss_fn(net, x, heat, reg, mask, hard, distractor_weight=1.0):
+    """`distractor_weight`: the weight of the heatmap's negative term on the cells of
+    distractors (warm rocks, stumps, animals, sunlit patches), which are about half the false
+    positives from N = 10 on (`aos-agent eval` says what each lies on); 5 cost AP
+    (models/README.md)."""
     r = net(x)
-    lh = focal_loss(r[:, 0:1], heat, 1.0 + (DISTRACTOR_WEIGHT[0] - 1.0) * hard)
+    lh = focal_loss(r[:, 0:1], heat, 1.0 + (distractor_weight - 1.0) * hard)
     n = mask.sum().clamp(min=1.0)
     lwh = (F.l1_loss(r[:, 1:3], reg[:, 0:2], reduction="none") * mask).sum() / n
     loff = (F.l1_loss(torch.sigmoid(r[:, 3:5]), reg[:, 2:4], reduction="none") * mask).sum() / n
@@ -252,7 +250,9 @@ def main():
         help="weight of false confidence on the distractors the set records, against 1 elsewhere (hard negatives)",
     )
     a = ap.parse_args()
-    DISTRACTOR_WEIGHT[0] = a.distractor_weight
+    warm = 20
+    if a.steps is not None and a.steps <= warm:
+        sys.exit(f"--steps must be more than the {warm} warm-up steps")
     torch.manual_seed(a.seed)
     torch.set_num_threads(a.threads)
     rng = random.Random(a.seed)
@@ -271,16 +271,14 @@ def main():
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
     # Time-budgeted cosine schedule: measure the step time first, then fix the step count.
     t0 = time.time()
-    warm = 20
+    draw = lambda: batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
     for step in range(warm):
-        loss, _ = loss_fn(net, *batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop))
+        loss, _ = loss_fn(net, *draw(), a.distractor_weight)
         opt.zero_grad()
         loss.backward()
         opt.step()
     per_step = (time.time() - t0) / warm
-    steps = a.steps if a.steps else max(warm + 1, int(a.minutes * 60 / per_step))
-    if steps <= warm:
-        sys.exit(f"--steps must be more than the {warm} warm-up steps")
+    steps = a.steps if a.steps is not None else max(warm + 1, int(a.minutes * 60 / per_step))
     print(f"{per_step:.2f} s/step -> {steps} steps", flush=True)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps - warm, pct_start=0.05)
     vrng = random.Random(1)
@@ -288,7 +286,7 @@ def main():
     best = None
     for step in range(warm, steps):
         net.train()
-        loss, parts = loss_fn(net, *batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop))
+        loss, parts = loss_fn(net, *draw(), a.distractor_weight)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -296,7 +294,7 @@ def main():
         if step % 200 == 0 or step == steps - 1:
             net.eval()
             with torch.no_grad():
-                vl = sum(loss_fn(net, *b)[0].item() for b in vb) / len(vb)
+                vl = sum(loss_fn(net, *b, a.distractor_weight)[0].item() for b in vb) / len(vb)
             print(f"step {step}/{steps} loss {loss.item():.3f} (heat {parts[0]:.3f} wh {parts[1]:.3f} off {parts[2]:.3f}) val {vl:.3f} [{(time.time() - t0) / 60:.1f} min]", flush=True)
             if best is None or vl < best:
                 best = vl

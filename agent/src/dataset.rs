@@ -26,6 +26,7 @@ use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -262,13 +263,18 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
     };
     let persons: Vec<(usize, &crate::sim::scene::Object)> =
         world.objects.iter().enumerate().filter(|(_, o)| o.kind == ObjectKind::Person).collect();
-    let distractors: Vec<(ObjectKind, Vec<[f32; 3]>)> = world
+    let distractors: Vec<(ObjectKind, Cow<[[f32; 3]]>)> = world
         .objects
         .iter()
         .zip(&world.object_points)
         .filter(|(o, _)| o.kind != ObjectKind::Person)
         .map(|(o, pts)| {
-            (o.kind, if o.kind == ObjectKind::SunlitPatch { patch_outline(o, &world.dem) } else { pts.clone() })
+            let pts = if o.kind == ObjectKind::SunlitPatch {
+                Cow::Owned(patch_outline(o, &world.dem))
+            } else {
+                Cow::Borrowed(&pts[..])
+            };
+            (o.kind, pts)
         })
         .collect();
     let mut samples = Vec::new();

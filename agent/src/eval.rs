@@ -51,7 +51,14 @@ impl LiesOn {
 }
 
 /// The columns of [`Report::table`]'s account of false positives, in order.
-const LIES_ON: [&str; 6] = ["person", "warm_rock", "stump", "animal", "sunlit_patch", "elsewhere"];
+const LIES_ON: [LiesOn; 6] = [
+    LiesOn::Person,
+    LiesOn::Distractor(ObjectKind::WarmRock),
+    LiesOn::Distractor(ObjectKind::Stump),
+    LiesOn::Distractor(ObjectKind::Animal),
+    LiesOn::Distractor(ObjectKind::SunlitPatch),
+    LiesOn::Elsewhere,
+];
 
 /// Whether the smaller of two boxes lies at least half inside the other: a detection on a
 /// rock smaller than its box, or on part of a sunlit patch larger than it.
@@ -241,11 +248,12 @@ impl Report {
                 "N"
             );
             for k in LIES_ON {
-                s += &format!(" {k:>12}");
+                s += &format!(" {:>12}", k.name());
             }
             s += &format!(" {:>22}\n", "AP w/o distractor FPs");
             let row = |n: String, sc: &Score| {
-                let cells: String = LIES_ON.iter().map(|k| format!(" {:>12}", sc.fp_on.get(k).unwrap_or(&0))).collect();
+                let cells: String =
+                    LIES_ON.iter().map(|k| format!(" {:>12}", sc.fp_on.get(k.name()).unwrap_or(&0))).collect();
                 format!("{n:>4}{cells} {:>21.1}%\n", sc.ap_without_distractors * 100.0)
             };
             for (n, sc) in &self.by_frames {
@@ -297,16 +305,18 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             None => unsupported += 1,
         }
         let (truth, hidden): (Vec<_>, Vec<_>) = s.persons.iter().partition(|b| b.visibility >= min_visibility);
-        let boxes = |v: Vec<&crate::dataset::LabelBox>| -> Vec<Detection> {
-            v.iter()
-                .map(|b| Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
-                .collect()
+        // A labelled box as a detection of confidence 1, for the IoU and overlap tests.
+        let label = |x: f64, y: f64, w: f64, h: f64| Detection {
+            x: x as f32,
+            y: y as f32,
+            w: w as f32,
+            h: h as f32,
+            confidence: 1.0,
         };
-        let distractors = (s.distractors.iter())
-            .map(|b| {
-                (b.kind, Detection { x: b.x as f32, y: b.y as f32, w: b.w as f32, h: b.h as f32, confidence: 1.0 })
-            })
-            .collect();
+        let boxes = |v: Vec<&crate::dataset::LabelBox>| -> Vec<Detection> {
+            v.iter().map(|b| label(b.x, b.y, b.w, b.h)).collect()
+        };
+        let distractors = s.distractors.iter().map(|b| (b.kind, label(b.x, b.y, b.w, b.h))).collect();
         out.push(Evaluated {
             frames: s.frames,
             scene: format!("s{:05} {}", s.scene, s.forest),

@@ -92,6 +92,12 @@ fn apart(a: [f64; 2], b: [f64; 2]) -> f64 {
     (dx * dx + dy * dy).sqrt()
 }
 
+/// Eq. 1: the potential of a cell of probability `p` at `c` from `x`, both in cells.
+#[inline]
+fn eq1(p: f64, c: [f64; 2], x: [f64; 2]) -> f64 {
+    p * (-apart(c, x)).exp()
+}
+
 /// The planner's state: the grid, each cell's current probability, which cells were scanned.
 #[derive(Debug, Clone)]
 pub struct Planner {
@@ -139,7 +145,7 @@ impl Planner {
 
     fn potentials(&self, at: [f64; 2]) -> impl Iterator<Item = f64> + '_ {
         let x = self.to_cells(at);
-        self.p.iter().zip(&self.centres).map(move |(p, c)| p * (-apart(*c, x)).exp())
+        self.p.iter().zip(&self.centres).map(move |(p, c)| eq1(*p, *c, x))
     }
 
     /// The best cell's potential from `at` (0 when every cell is at zero).
@@ -150,7 +156,7 @@ impl Planner {
     /// Eq. 1 for a point of probability `p` at `point` (mission metres), e.g. a candidate.
     pub fn potential_of(&self, p: f64, point: [f64; 2], at: [f64; 2]) -> f64 {
         let (a, x) = (self.to_cells(point), self.to_cells(at));
-        p * (-apart(a, x)).exp()
+        eq1(p, a, x)
     }
 
     /// Eq. 2 over the ring of cells at Chebyshev distance exactly `radius` from cell `i`;
@@ -253,8 +259,7 @@ impl Planner {
         let x = self.centres[i];
         let from_centre = |rr: i32, cc: i32| {
             let j = (rr * cols + cc) as usize;
-            let cj = self.centres[j];
-            (j, p(j) * (-apart(cj, x)).exp())
+            (j, eq1(p(j), self.centres[j], x))
         };
         let window = |k: i32| (r0 - k).max(0)..=(r0 + k).min(rows - 1);
         let columns = |k: i32| (c0 - k).max(0)..=(c0 + k).min(cols - 1);
@@ -276,13 +281,7 @@ impl Planner {
             let (a, b) = aperture_through([c.e, c.n], axis, len, at);
             for (start, end) in [(a, b), (b, a)] {
                 let x = self.to_cells(end);
-                let next = near
-                    .iter()
-                    .map(|j| {
-                        let cj = self.centres[*j];
-                        p(*j) * (-apart(cj, x)).exp()
-                    })
-                    .fold(0.0, f64::max);
+                let next = near.iter().map(|j| eq1(p(*j), self.centres[*j], x)).fold(0.0, f64::max);
                 let transit = apart(start, at) / len;
                 let score = next * (-transit).exp();
                 if best.as_ref().is_none_or(|(s, _)| score > *s * (1.0 + 1e-9)) {
