@@ -39,6 +39,7 @@ transit_speed_mps = 3.0
 [flight]
 altitude_agl_m = 35.0
 frame_spacing_m = 1.0
+battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
 # time_limit_s = 1200.0
 
 [autopilot]
@@ -91,12 +92,14 @@ pub struct GridSection {
 pub struct FlightSection {
     pub altitude_agl_m: f64,
     pub frame_spacing_m: f64,
+    /// Battery percentage at which the search ends and the vehicle flies home.
+    pub battery_reserve_pct: u8,
     pub time_limit_s: Option<f64>,
 }
 
 impl Default for FlightSection {
     fn default() -> Self {
-        FlightSection { altitude_agl_m: 35.0, frame_spacing_m: 1.0, time_limit_s: None }
+        FlightSection { altitude_agl_m: 35.0, frame_spacing_m: 1.0, battery_reserve_pct: 20, time_limit_s: None }
     }
 }
 
@@ -235,6 +238,10 @@ impl MissionFile {
         if !(positive(f.frame_spacing_m) && f.frame_spacing_m <= self.grid.cell_size / 2.0) {
             bail!("[flight] frame_spacing_m {} must be > 0 and at most half a cell", f.frame_spacing_m);
         }
+        // Above 90 % the search would end before it began.
+        if f.battery_reserve_pct > 90 {
+            bail!("[flight] battery_reserve_pct {} must be 0..90", f.battery_reserve_pct);
+        }
         if !positive(self.autopilot.heartbeat_timeout_s) {
             bail!("[autopilot] heartbeat_timeout_s must be finite and > 0");
         }
@@ -275,6 +282,13 @@ mod tests {
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
+        let bad = EXAMPLE.replace("battery_reserve_pct = 20", "battery_reserve_pct = 95");
+        let m: MissionFile = toml::from_str(&bad).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("battery_reserve_pct"));
+        assert!(
+            toml::from_str::<MissionFile>(&EXAMPLE.replace("battery_reserve_pct = 20", "battery_reserve_pct = -1"))
+                .is_err()
+        );
         for (line, section) in [
             ("budget_m = 5000.0", "[search]"),
             ("scan_speed_mps = 1.0", "[search]"),

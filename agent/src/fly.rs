@@ -121,6 +121,8 @@ enum Interrupt {
     Lost,
     PilotTookOver,
     TimeLimit,
+    /// The battery reached the reserve while flying a task.
+    LowBattery,
     Stalled(String),
 }
 
@@ -130,6 +132,9 @@ struct Driver<'a> {
     t0_ms: u32,
     log: FlightLog,
     last: Option<[f64; 3]>,
+    /// Whether `fly_to` ends at the battery reserve (off for the flight home, which the reserve
+    /// is for).
+    watch_battery: bool,
 }
 
 impl Driver<'_> {
@@ -210,6 +215,11 @@ impl Driver<'_> {
             if (p[0] - target[0]).hypot(p[1] - target[1]) <= arrive_m && (p[2] - target[2]).abs() <= 1.5 {
                 return Ok(());
             }
+            // Checked with every fix, not only between tasks: a 30 s scan started just above
+            // the reserve would otherwise spend the flight home.
+            if self.watch_battery && self.ap.state().battery_pct.is_some_and(|b| b <= self.setup.battery_reserve_pct) {
+                return Err(Interrupt::LowBattery);
+            }
             let now = self.now_s();
             if self.setup.time_limit_s.is_some_and(|l| now >= l) {
                 return Err(Interrupt::TimeLimit);
@@ -247,7 +257,7 @@ pub fn run(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
-    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None };
+    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, watch_battery: true };
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
@@ -274,13 +284,17 @@ pub fn run(
         let outcome = d
             .fly_to([ap_.start[0], ap_.start[1], z], search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {})
             .and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
-        let captures = match outcome {
+        let (captures, cut_short) = match outcome {
             Ok(c) => c,
             Err(i) => {
                 search.halt(match i {
                     Interrupt::Lost => StopReason::AutopilotLost,
                     Interrupt::PilotTookOver => StopReason::PilotTookOver,
                     Interrupt::TimeLimit => StopReason::Operator,
+                    Interrupt::LowBattery => {
+                        tracing::warn!("battery at the reserve in transit: ending the search");
+                        StopReason::LowBattery
+                    }
                     Interrupt::Stalled(why) => {
                         tracing::error!("{why}");
                         StopReason::AutopilotLost
@@ -402,12 +416,20 @@ pub fn run(
                 tracing::warn!("recording aperture {index}: {e:#}");
             }
         }
+        if cut_short {
+            tracing::warn!(
+                "battery at the reserve during aperture {index}: integrated its {} frames, ending the search",
+                frames.len()
+            );
+            search.halt(StopReason::LowBattery);
+        }
         d.log.windows.push(window);
         d.log.time_s = time_s;
         d.log.stop = search.stop;
         hook(search, &d.log);
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
+    d.watch_battery = false;
     if let (true, false, Some(h)) = (setup.return_home, failsafe, home)
         && d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err()
     {
@@ -427,14 +449,16 @@ pub fn run(
     Ok(d.log)
 }
 
-/// Flies one aperture, triggering a frame every `frame_spacing_m`; returns its captures.
+/// Flies one aperture, triggering a frame every `frame_spacing_m`; returns its captures, and
+/// whether the battery reserve cut the aperture short (its frames so far are still returned:
+/// they were paid for).
 fn scan(
     d: &mut Driver,
     camera: &mut dyn Camera,
     ap_: &crate::plan::Aperture,
     z: f64,
     speed: f64,
-) -> Result<Vec<Capture>, Interrupt> {
+) -> Result<(Vec<Capture>, bool), Interrupt> {
     let len = ap_.length();
     let dir = [(ap_.end[0] - ap_.start[0]) / len, (ap_.end[1] - ap_.start[1]) / len];
     let spacing = d.setup.frame_spacing_m;
@@ -445,7 +469,7 @@ fn scan(
     let mut captures: Vec<Capture> = Vec::new();
     let mut failed = None;
     // Fly the end exactly (the controller settles on it), so the last frame is taken.
-    d.fly_to([ap_.end[0], ap_.end[1], z], speed, 0.25, &mut |drv, p| {
+    let flown = d.fly_to([ap_.end[0], ap_.end[1], z], speed, 0.25, &mut |drv, p| {
         let s = (p[0] - ap_.start[0]) * dir[0] + (p[1] - ap_.start[1]) * dir[1];
         while next < marks.len() && s >= marks[next] {
             match drv.ap.trigger() {
@@ -458,7 +482,12 @@ fn scan(
             camera.captured(&c);
             captures.push(c);
         }
-    })?;
+    });
+    let cut_short = match flown {
+        Ok(()) => false,
+        Err(Interrupt::LowBattery) => true,
+        Err(i) => return Err(i),
+    };
     if let Some(e) = failed {
         tracing::warn!("camera trigger failed: {e}");
     }
@@ -477,7 +506,7 @@ fn scan(
     if captures.len() < triggered.len() {
         tracing::warn!("{} of {} captures were not reported", triggered.len() - captures.len(), triggered.len());
     }
-    Ok(captures)
+    Ok((captures, cut_short))
 }
 
 fn status(d: &Driver, search: &Search, mode: FlightMode) -> Vec<Status> {

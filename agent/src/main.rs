@@ -537,6 +537,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.altitude_agl_m = m.flight.altitude_agl_m;
     setup.frame_spacing_m = m.flight.frame_spacing_m;
     setup.time_limit_s = m.flight.time_limit_s;
+    setup.battery_reserve_pct = m.flight.battery_reserve_pct;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());

@@ -194,7 +194,14 @@ fn low_battery_ends_the_search_and_flies_home() {
     let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
         .unwrap();
     assert_eq!(log.stop, Some(StopReason::LowBattery));
-    assert!(log.windows.len() < 4, "{} apertures", log.windows.len());
+    // A scan the reserve cut short is still integrated and logged, with fewer frames.
+    let whole = log.windows.iter().filter(|w| w.frames == 30).count();
+    assert!(whole < 4, "{whole} whole apertures of {}", log.windows.len());
+    // The reserve (20 % of 120 s: at 96 s) is kept while flying, not only between tasks: the
+    // search ends within seconds of it, cutting a scan short, instead of starting a 30 s scan
+    // at 21 % and landing at 0 % (seen at 123 s before the check moved into the flight).
+    let last = log.windows.last().map_or(0.0, |w| w.time_s);
+    assert!(last <= 96.0 + 4.0, "the last aperture ended at {last:.1} s");
     // The loop stops at 1 m by the noisy GPS fix; the true vehicle then still coasts while it
     // brakes, further when a loaded machine is late to read the fix at 40x time (2.6 m seen once),
     // so 4 m: home, not the last scan 20-100 m away.
