@@ -28,7 +28,7 @@ mode = "adaptive"                    # predefined | adaptive | bayesian
 weak = 0.05
 confirm = 0.10
 resampling = "valued"                # immediate (the paper: right after the scan) | valued
-value_ref = 0.15                     # valued: the confidence at which a candidate is worth its cell
+value_ref = 0.25                     # valued: the confidence at which a candidate is worth its cell
 pod = 0.7                            # bayesian: probability that one scan finds a person in its cell
 resample_length_m = 20.0             # a re-sample's aperture, centred on the candidate
 stop_after_confirmed = 1             # 0 = search on until covered or out of path
@@ -267,7 +267,7 @@ mod tests {
         assert!(matches!(m.camera, CameraSection::Folder { model: CameraModel::FlirVuePro, .. }));
         let typo = EXAMPLE.replace("cell_size", "cellsize");
         assert!(toml::from_str::<MissionFile>(&typo).is_err());
-        let bad_ref = EXAMPLE.replace("value_ref = 0.15", "value_ref = 1.0");
+        let bad_ref = EXAMPLE.replace("value_ref = 0.25", "value_ref = 1.0");
         let m: MissionFile = toml::from_str(&bad_ref).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("value_ref"));
         let bad_pod = EXAMPLE.replace("pod = 0.7", "pod = 1.5");

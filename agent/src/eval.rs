@@ -16,6 +16,8 @@ pub const IOU: f32 = 0.25;
 #[derive(Debug, Clone)]
 pub struct Evaluated {
     pub frames: usize,
+    /// Edge of the (square) image, pixels.
+    pub size: u32,
     pub scene: String,
     pub truth: Vec<Detection>,
     /// Persons in view but hidden (below `--min-visibility`): as PASCAL VOC's "difficult"
@@ -106,30 +108,112 @@ pub struct Score {
 /// returns every detection (sorted by confidence, descending) as [`Ranked`]. A detection that
 /// finds no visible person but a hidden one is left out (VOC's rule for "difficult" objects).
 fn matches(img: &Evaluated) -> Vec<Ranked> {
+    matched(img).0
+}
+
+/// [`matches`], and for each person the confidence of the detection matched to it.
+fn matched(img: &Evaluated) -> (Vec<Ranked>, Vec<Option<f32>>) {
     let mut found = img.found.clone();
     found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-    let mut used = vec![false; img.truth.len()];
-    found
+    let mut used = vec![None; img.truth.len()];
+    let ranked = found
         .iter()
         .filter_map(|d| {
             let best = img
                 .truth
                 .iter()
                 .enumerate()
-                .filter(|(i, _)| !used[*i])
+                .filter(|(i, _)| used[*i].is_none())
                 .map(|(i, t)| (i, d.iou(t)))
                 .filter(|(_, iou)| *iou >= IOU)
                 .max_by(|a, b| a.1.total_cmp(&b.1));
             match best {
                 Some((i, _)) => {
-                    used[i] = true;
+                    used[i] = Some(d.confidence);
                     Some((d.confidence, None))
                 }
                 None if img.hidden.iter().any(|h| d.iou(h) >= IOU) => None,
                 None => Some((d.confidence, Some(what_under(img, d)))),
             }
         })
-        .collect()
+        .collect();
+    (ranked, used)
+}
+
+/// Bands of a person's offset from the image centre, as a fraction of the half-width
+/// (max(|dx|, |dy|), the study's r: the view spans about 1.1 cells).
+pub const OFFSET_BANDS: [f32; 4] = [0.25, 0.5, 0.75, 1.0];
+
+/// What one look (one integral) sees, for the planning study's sensor model
+/// (`agent::study::SensorModel`): per offset band, how often a person is detected and how
+/// confidently; per image, the false positives.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct Looks {
+    pub images: usize,
+    /// Per band of [`OFFSET_BANDS`] (band k: r in [OFFSET_BANDS[k-1], OFFSET_BANDS[k])).
+    pub persons: [usize; 4],
+    /// Persons matched at IoU 0.25 by a detection of at least `weak` / the threshold.
+    pub detected_weak: [usize; 4],
+    pub detected: [usize; 4],
+    /// Median confidence of the matched detections of at least `weak` (0 without any).
+    pub median_confidence: [f32; 4],
+    /// Quartiles of those confidences over all bands: the spread the study's person
+    /// visibility stands for.
+    pub confidence_quartiles: [f32; 3],
+    /// False positives per image at least `weak` / the threshold, and their median
+    /// confidence at least `weak`.
+    pub fp_weak_per_image: f64,
+    pub fp_per_image: f64,
+    pub fp_median_confidence: f32,
+}
+
+/// The value `q` of the way up the sorted values (0 without any).
+fn quantile(v: &[f32], q: f64) -> f32 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mut v = v.to_vec();
+    v.sort_by(f32::total_cmp);
+    v[((v.len() as f64 * q) as usize).min(v.len() - 1)]
+}
+
+fn median(v: Vec<f32>) -> f32 {
+    quantile(&v, 0.5)
+}
+
+/// Measures [`Looks`] over `images` (persons beyond the half-width, in the corners, are left
+/// out: the study's view is the square under the aperture).
+pub fn looks(images: &[&Evaluated], weak: f32, threshold: f32) -> Looks {
+    let mut l = Looks { images: images.len(), ..Looks::default() };
+    let mut conf: [Vec<f32>; 4] = Default::default();
+    let (mut fp_conf, mut fp) = (Vec::new(), 0usize);
+    for img in images {
+        let (ranked, per_person) = matched(img);
+        let half = img.size as f32 / 2.0;
+        for (t, c) in img.truth.iter().zip(per_person) {
+            let (cx, cy) = t.centre();
+            let r = (cx - half).abs().max((cy - half).abs()) / half;
+            let Some(k) = OFFSET_BANDS.iter().position(|b| r < *b) else { continue };
+            l.persons[k] += 1;
+            if let Some(c) = c.filter(|c| *c >= weak) {
+                l.detected_weak[k] += 1;
+                l.detected[k] += usize::from(c >= threshold);
+                conf[k].push(c);
+            }
+        }
+        for (c, _) in ranked.iter().filter(|(c, on)| on.is_some() && *c >= weak) {
+            fp_conf.push(*c);
+            fp += usize::from(*c >= threshold);
+        }
+    }
+    let n = images.len().max(1) as f64;
+    let all: Vec<f32> = conf.iter().flatten().copied().collect();
+    l.confidence_quartiles = [0.25, 0.5, 0.75].map(|q| quantile(&all, q));
+    l.median_confidence = conf.map(median);
+    l.fp_weak_per_image = fp_conf.len() as f64 / n;
+    l.fp_per_image = fp as f64 / n;
+    l.fp_median_confidence = median(fp_conf);
+    l
 }
 
 /// Scores a set of images together.
@@ -186,6 +270,8 @@ pub struct Report {
     pub by_frames: BTreeMap<usize, Score>,
     pub by_scene: BTreeMap<String, Score>,
     pub by_scene_frames: BTreeMap<String, BTreeMap<usize, Score>>,
+    /// What one look sees per N, at the search's weak-detection trigger and the threshold.
+    pub looks: BTreeMap<usize, Looks>,
 }
 
 pub fn report(images: &[Evaluated], threshold: f32) -> Report {
@@ -205,6 +291,13 @@ pub fn report(images: &[Evaluated], threshold: f32) -> Report {
         by_scene_frames: scenes
             .iter()
             .map(|s| (s.clone(), ns.iter().map(|n| (*n, group(&|i| &i.scene == s && i.frames == *n))).collect()))
+            .collect(),
+        looks: ns
+            .iter()
+            .map(|n| {
+                let of_n: Vec<&Evaluated> = images.iter().filter(|i| i.frames == *n).collect();
+                (*n, looks(&of_n, crate::mission::SearchConfig::default().weak, threshold))
+            })
             .collect(),
     }
 }
@@ -260,6 +353,39 @@ impl Report {
                 s += &row(n.to_string(), sc);
             }
             s += &row("all".into(), &self.overall);
+        }
+        let weak = crate::mission::SearchConfig::default().weak;
+        s += &format!(
+            "\none look (for the study's sensor model): persons detected at {:.0} % / {:.0} % (median confidence) by offset r from the centre, false positives per image\n{:>4}",
+            weak * 100.0,
+            self.threshold * 100.0,
+            "N"
+        );
+        let mut lo = 0.0;
+        for hi in OFFSET_BANDS {
+            s += &format!(" {:>22}", format!("r {lo:.2}-{hi:.2}"));
+            lo = hi;
+        }
+        s += &format!(" {:>20} {:>20}\n", "FP/image (median)", "person conf. quart.");
+        for (n, l) in &self.looks {
+            s += &format!("{n:>4}");
+            for k in 0..OFFSET_BANDS.len() {
+                let pct = |d: usize| 100.0 * d as f64 / l.persons[k].max(1) as f64;
+                let cell = format!(
+                    "{:.0}/{:.0}% ({:.2}) of {}",
+                    pct(l.detected_weak[k]),
+                    pct(l.detected[k]),
+                    l.median_confidence[k],
+                    l.persons[k]
+                );
+                s += &format!(" {cell:>22}");
+            }
+            let [q1, q2, q3] = l.confidence_quartiles;
+            s += &format!(
+                " {:>20} {:>20}\n",
+                format!("{:.2}/{:.2} ({:.2})", l.fp_weak_per_image, l.fp_per_image, l.fp_median_confidence),
+                format!("{q1:.2} {q2:.2} {q3:.2}")
+            );
         }
         s
     }
@@ -319,6 +445,7 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
         let distractors = s.distractors.iter().map(|b| (b.kind, label(b.x, b.y, b.w, b.h))).collect();
         out.push(Evaluated {
             frames: s.frames,
+            size: img.width(),
             scene: format!("s{:05} {}", s.scene, s.forest),
             truth: boxes(truth),
             hidden: boxes(hidden),
@@ -363,6 +490,7 @@ pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -
             crate::detect::supported(det.detect(&integral.normalised(), integral.size, CURVE_MIN)?, &integral, w);
         out.push(Evaluated {
             frames: w,
+            size: integral.size,
             scene: format!("F6 line {line}"),
             truth: truth.clone(),
             hidden: vec![],
@@ -399,6 +527,7 @@ mod tests {
     fn perfect_detections_score_one_and_misses_lower_it() {
         let img = Evaluated {
             frames: 30,
+            size: 512,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0), b(100.0, 100.0, 1.0)],
             hidden: vec![],
@@ -427,6 +556,7 @@ mod tests {
     fn a_person_is_matched_once_and_iou_below_a_quarter_misses() {
         let img = Evaluated {
             frames: 1,
+            size: 512,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],
@@ -444,6 +574,7 @@ mod tests {
     fn hidden_persons_are_neither_missed_nor_false_positives() {
         let img = Evaluated {
             frames: 30,
+            size: 512,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![b(200.0, 200.0, 1.0)],
@@ -467,6 +598,7 @@ mod tests {
         let patch = Detection { x: 300.0, y: 300.0, w: 80.0, h: 60.0, confidence: 1.0 };
         let img = Evaluated {
             frames: 30,
+            size: 512,
             scene: "a".into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],
@@ -498,9 +630,33 @@ mod tests {
     }
 
     #[test]
+    fn one_look_counts_persons_by_offset_and_false_positives_per_image() {
+        // Persons at the centre (r 0), halfway out (r 0.5) and at the rim (r 0.9); the rim one
+        // found only weakly, the halfway one not at all; one false positive.
+        let img = Evaluated {
+            frames: 30,
+            size: 512,
+            scene: "a".into(),
+            truth: vec![b(251.0, 251.0, 1.0), b(379.0, 251.0, 1.0), b(251.0, 22.0, 1.0)],
+            hidden: vec![],
+            distractors: vec![],
+            found: vec![b(251.0, 252.0, 0.6), b(251.0, 23.0, 0.07), b(100.0, 400.0, 0.3)],
+        };
+        let l = looks(&[&img], 0.05, 0.1);
+        assert_eq!(l.persons, [1, 0, 1, 1]);
+        assert_eq!(l.detected_weak, [1, 0, 0, 1]);
+        assert_eq!(l.detected, [1, 0, 0, 0]);
+        assert_eq!(l.median_confidence, [0.6, 0.0, 0.0, 0.07]);
+        assert_eq!(l.confidence_quartiles, [0.07, 0.6, 0.6]);
+        assert_eq!((l.fp_weak_per_image, l.fp_per_image, l.fp_median_confidence), (1.0, 1.0, 0.3));
+        assert!(report(&[img], 0.1).table().contains("one look"));
+    }
+
+    #[test]
     fn report_groups_by_n_and_scene() {
         let mk = |n, scene: &str, hit: bool| Evaluated {
             frames: n,
+            size: 512,
             scene: scene.into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],

@@ -397,6 +397,15 @@ enum Command {
         /// Sensor model: probability that an object in view is detected at all.
         #[arg(long, default_value_t = agent::study::SensorModel::default().recall)]
         recall: f64,
+        /// Sensor model: how much a person off the view's centre loses, as a scale of the
+        /// model's r^2 terms (1: 0.3 of the probability and 0.7 of the confidence at the rim;
+        /// 0: none).
+        #[arg(long, default_value_t = agent::study::SensorModel::default().falloff)]
+        falloff: f64,
+        /// Sensor model: range of a person's visibility (a look's confidence before noise and
+        /// falloff), LO,HI within 0..1.
+        #[arg(long, value_delimiter = ',', default_values_t = agent::study::SensorModel::default().person_visibility)]
+        person_visibility: Vec<f64>,
         /// Sensor model: warm distractors (rocks, animals) per cell.
         #[arg(long, default_value_t = agent::study::SensorModel::default().distractors_per_cell)]
         distractors: f64,
@@ -863,6 +872,8 @@ fn run(cli: Cli) -> Result<()> {
             seed,
             budget,
             recall,
+            falloff,
+            person_visibility,
             distractors,
             clutter,
             drop_tolerance,
@@ -877,8 +888,18 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!(scenarios > 0, "--scenarios must be > 0");
             anyhow::ensure!((0.0..=1.0).contains(&recall), "--recall must be within 0..1");
             anyhow::ensure!(distractors >= 0.0 && clutter >= 0.0, "--distractors and --clutter must be >= 0");
+            anyhow::ensure!((0.0..=1.0).contains(&falloff), "--falloff must be within 0..1");
+            let &[vis_lo, vis_hi] = person_visibility.as_slice() else {
+                anyhow::bail!("--person-visibility takes LO,HI")
+            };
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&vis_lo) && (vis_lo..=1.0).contains(&vis_hi),
+                "--person-visibility {vis_lo},{vis_hi}: need 0 <= LO <= HI <= 1"
+            );
             let model = agent::study::SensorModel {
                 recall,
+                falloff,
+                person_visibility: [vis_lo, vis_hi],
                 distractors_per_cell: distractors,
                 clutter_per_look: clutter,
                 ..Default::default()

@@ -48,17 +48,21 @@ pub struct SearchConfig {
     /// When candidates are re-sampled.
     pub resampling: Resampling,
     /// [`Resampling::Valued`]: the confidence at which a candidate is worth as much as its cell
-    /// was before the scan.
+    /// was before the scan. 0.25: the shipped detector gives persons about 0.5 (quartiles
+    /// 0.45-0.55, `aos-agent eval`'s one-look table) and most false positives under 0.1; in
+    /// `aos-agent study` with that sensor (5,000 scenarios per kind, seeds 6 and 7, where it was
+    /// chosen) 0.25 flew 2-4 points less than 0.15 and 10 less than 0.1 (seed 6), with fewer
+    /// false alerts; 0.2-0.3 lay within 3 points of each other.
     pub value_ref: f32,
 }
 
 /// When a candidate (a detection of at least `weak`) gets its re-sample.
 ///
-/// Why `Valued` is the default: in `aos-agent study` (1,000 scenarios per kind, default sensor
-/// model with clutter and warm distractors) the paper's immediate re-samples of every weak
-/// detection cost more path than the potential field saves, so adaptive search flew 15-24 %
-/// further than the lawnmower and found fewer persons; valued re-sampling flew 5-12 % less and
-/// found more (figures in the issue note).
+/// Why `Valued` is the default: in `aos-agent study` (1,000 scenarios per kind, seed 11, the
+/// sensor model with clutter and warm distractors) the paper's immediate re-samples of every
+/// weak detection cost about as much path as the potential field saves: adaptive search flew
+/// +14 % (smooth priors) and -1 % (cluttered) against the lawnmower and found 80 % and 78 % of
+/// the persons; valued re-sampling flew -33 % and -35 % and found 90 % and 88 %.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Resampling {
@@ -97,7 +101,7 @@ impl Default for SearchConfig {
             scan_speed_mps: 1.0,
             transit_speed_mps: 3.0,
             resampling: Resampling::Valued,
-            value_ref: 0.15,
+            value_ref: 0.25,
         }
     }
 }
@@ -601,19 +605,19 @@ mod tests {
     fn a_candidate_a_resample_missed_is_looked_at_again_later() {
         let mut s = valued(vec![10.0, 10.0, 1.0]);
         let scan = Task::Scan(s.planner.scan_of(CellId(0), [0.0, 15.0]).unwrap());
-        s.complete(&scan, &[det(15.0, 15.0, 0.2)], 30.0, 30, None);
+        s.complete(&scan, &[det(15.0, 15.0, 0.3)], 30.0, 30, None);
         let (cells, first) = scan_until_resample(&mut s, scan.aperture().end, 10);
         assert!(cells.is_empty());
         let (t, _) = first.unwrap();
         s.complete(&t, &[], 60.0, 30, None);
         assert_eq!(s.candidates[0].state, proto::wire::Verdict::Rejected);
-        // Seen at 20 % once and missed once: worth less now than the likely cell beside it,
+        // Seen at 30 % once and missed once: worth less now than the likely cell beside it,
         // more than the unlikely one.
         let (cells, again) = scan_until_resample(&mut s, t.aperture().end, 10);
         assert_eq!(cells, vec![1]);
         let (t, at) = again.expect("a second look");
         assert!(matches!(t, Task::Resample { candidate: 0, .. }));
-        s.complete(&t, &[det(15.5, 14.0, 0.25)], 120.0, 30, None);
+        s.complete(&t, &[det(15.5, 14.0, 0.35)], 120.0, 30, None);
         assert_eq!(s.candidates[0].state, proto::wire::Verdict::Confirmed);
         assert_eq!(s.candidates[0].looks.len(), 3);
         // No third re-sample of anything: the last cell, then covered.

@@ -9,10 +9,11 @@
 //! - an integral covers the cell-sized square under the aperture's centre (the virtual view at
 //!   35 m AGL spans about 33 m);
 //! - an object at normalised offset r = max(|dx|, |dy|) / (cell / 2) from the view centre is
-//!   detected with probability `recall * (1 - 0.3 r^2)`, with confidence
-//!   `visibility * (1 - 0.7 r^2)` times log-normal noise (sigma 0.2): off-centre it is seen by
-//!   fewer frames of the aperture and near the view's edge, so it looks weaker; a re-sample
-//!   centred on it looks stronger (the effect the paper's re-sampling exploits);
+//!   detected with probability `recall * (1 - 0.3 falloff r^2)`, with confidence
+//!   `visibility * (1 - 0.7 falloff r^2)` times log-normal noise (sigma 0.2). The falloff is 0
+//!   by default: the shipped detector finds persons at the rim of the view as often and as
+//!   confidently as at its centre (below). `--falloff 1` is the pessimistic sensor the study
+//!   used before it was measured;
 //! - persons have a visibility drawn from `person_visibility`; warm distractors (rocks, animals)
 //!   are persistent but weak (`distractor_visibility`), and each look adds Poisson clutter of weak
 //!   spurious detections;
@@ -22,27 +23,47 @@
 //!   detector's true positives at N frames against N = 30. Without it a shorter re-sample would
 //!   cost nothing in the model.
 //!
+//! The person's side of the model is measured: `aos-agent eval --dataset TEST` on the held-out
+//! simulated scenes prints what one look (one integral) sees. At N = 30 it detects 93 % of the
+//! persons in view at 5 % confidence (151 of 163), 100/89/91/97 % by quarter of the view's
+//! half-width from the centre, with confidence quartiles 0.45/0.51/0.55 (on the real F6 line 1,
+//! `eval --f6`: 10 of 10 at every offset, quartiles 0.39/0.44/0.47). Its false-positive side
+//! is not taken from there: those scenes carry warm rocks, stumps, animals and sunlit patches on
+//! purpose, for training, and give 2.45 false positives per integral at 10 % (6.9 at 5 %), where
+//! the paper's eight predefined flights made one false alert in all and F6 line 1 one per
+//! integral. The defaults (0.15 distractors per cell, 0.3 clutter per look) are of the real
+//! flights' order.
+//!
 //! Every mode flies until the *person* is confirmed (or coverage, or the path budget): a
 //! confirmed false alarm is checked by the operator on its thumbnail and the search goes on, so
 //! false alerts cost the team's attention (counted) rather than ending the mission.
 //!
-//! What the study shows (figures in the issue notes): the potential field alone, with a clean
-//! sensor, flies about a quarter less than the lawnmower on informative priors. With clutter, the
-//! paper's rule (re-sample every detection of 5 % and above right after its scan) spends about as
-//! much on re-samples and the transit to them as on the cell scans, so adaptive ends up longer
-//! than predefined, and it loses persons whose one re-sample misses them. Valued re-sampling
-//! ([`crate::mission::Resampling::Valued`], the default) waits with weak detections in unlikely
-//! cells and looks again at a candidate a re-sample missed; adaptive then flies 13-19 % less
-//! than the lawnmower (5,000 scenarios per kind, seeds 2-6 and 8-10) and finds as many persons.
+//! What the study shows (`--scenarios 5000 --priors smooth,cluttered --seed S`, S = 2-5;
+//! figures in the issue notes):
+//! - with informative priors adaptive search finds the person in 31-34 % less distance than the
+//!   lawnmower at the median (smooth -34/-34/-31/-33 %, cluttered -31/-32/-34/-32 %), and finds
+//!   as many persons (89.2-89.9 % against 89.2-90.5 %, within -1.0..+0.3 points per seed);
+//!   Bayesian search flies 28-34 % less and finds 95.5-96.5 %, as it looks again at cells a
+//!   scan missed;
+//! - with uniform priors there is nothing to exploit: adaptive flies 1-3 % more (its re-samples);
+//! - the table's last column, the median distance until the person's cell was first scanned,
+//!   is the planner's own effect: 38-42 % sooner than the lawnmower;
+//! - valued re-sampling ([`crate::mission::Resampling::Valued`], the default) is what makes the
+//!   re-samples pay: the paper's immediate re-sample of every weak detection flies +14/-1 %
+//!   against the lawnmower and finds 80/78 % of the persons (seed 11, 1,000 scenarios,
+//!   smooth/cluttered), as it spends about as much path on re-samples of clutter as the
+//!   potential field saves; valued re-sampling flies -33/-35 % and finds 90/88 %;
+//! - the result rests on the false-positive rate. With about the clutter of the simulated test
+//!   scenes (`--distractors 1.5 --clutter 3`; seed 2, 2,000 scenarios, smooth/cluttered)
+//!   adaptive flies -23/+3 % against the lawnmower at the default `value_ref` 0.25, +25/+50 % at
+//!   0.15 and -27/-8 % at 0.3, and finds 85-86 % of the persons against 91 %, while sparing the
+//!   team most of the lawnmower's 53 false alerts per mission (10-11). What a cluttered forest
+//!   costs is the detector's false positives (issue 5) more than the planner.
 //!
-//! The table's last column separates the planner from the sensor: the median distance until
-//! the person's cell was first scanned. With informative priors adaptive gets there 34-40 %
-//! sooner than the lawnmower (5,000 scenarios per kind, seeds 2-5), yet finds only 13-19 %
-//! sooner. One scan detects the person about 77 % of the time, and neither the lawnmower nor
-//! the paper's zeroing looks at a cell twice, so about a quarter of the missions never find the
-//! person; the median over all missions then lies near the 66th percentile of the finds, late
-//! in the search, where the potential field's lead has shrunk and its transits have grown.
-//! Bayesian search revisits cells and finds 86-88 %.
+//! With the pessimistic sensor of before (`--falloff 1 --recall 0.9 --person-visibility
+//! 0.15,0.8 --value-ref 0.15`), one look detected the person about 77 % of the time; neither the
+//! lawnmower nor the paper's zeroing looks at a cell twice, so the median over all missions lay
+//! late in the search and adaptive gained only 13-19 %.
 
 use crate::mission::{GeoDetection, Search, SearchConfig, StopReason, Task};
 use crate::plan::Mode;
@@ -123,6 +144,11 @@ pub fn sample_from_priors(priors: &CellPriors, margin: f64, rng: &mut impl Rng) 
 #[derive(Debug, Clone, Serialize)]
 pub struct SensorModel {
     pub recall: f64,
+    /// How much an object off the view's centre loses: the probability is scaled by
+    /// `1 - 0.3 falloff r^2` and the confidence by `1 - 0.7 falloff r^2` (1: the terms above; 0:
+    /// no loss, as the shipped detector measures on simulated scenes, `aos-agent eval`'s
+    /// one-look table).
+    pub falloff: f64,
     pub person_visibility: [f64; 2],
     pub distractors_per_cell: f64,
     pub distractor_visibility: [f64; 2],
@@ -151,8 +177,16 @@ impl SensorModel {
 impl Default for SensorModel {
     fn default() -> Self {
         SensorModel {
-            recall: 0.9,
-            person_visibility: [0.15, 0.8],
+            // The person's side as the shipped detector measures it (`aos-agent eval`'s
+            // one-look table on the held-out simulated scenes, N = 30): 93 % of persons in view
+            // detected at 5 % (151 of 163), with no trend from the centre to the rim
+            // (100/89/91/97 % by quarter of the half-width), confidence quartiles
+            // 0.45/0.51/0.55, which a visibility of 0.45-0.55 times the log-normal noise
+            // gives. Until 2026-12 these were guesses: recall 0.9, falloff 1, visibility
+            // 0.15-0.8, one look detecting the person about 77 % of the time.
+            recall: 0.93,
+            falloff: 0.0,
+            person_visibility: [0.45, 0.55],
             distractors_per_cell: 0.15,
             distractor_visibility: [0.04, 0.2],
             clutter_per_look: 0.3,
@@ -236,10 +270,11 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
         let mut dets = Vec::new();
         let mut look = |p: [f64; 2], vis: f64, rng: &mut StdRng| {
             let r = ((p[0] - c[0]).abs().max((p[1] - c[1]).abs())) / half;
-            if r > 1.0 || !rng.random_bool((fewer * model.recall * (1.0 - 0.3 * r * r)).clamp(0.0, 1.0)) {
+            if r > 1.0 || !rng.random_bool((fewer * model.recall * (1.0 - 0.3 * model.falloff * r * r)).clamp(0.0, 1.0))
+            {
                 return;
             }
-            let conf = (fewer * vis * (1.0 - 0.7 * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
+            let conf = (fewer * vis * (1.0 - 0.7 * model.falloff * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
             dets.push(GeoDetection {
                 position: [p[0] + geo.sample(rng), p[1] + geo.sample(rng), 0.0],
                 confidence: conf,
@@ -497,6 +532,21 @@ mod tests {
     }
 
     #[test]
+    fn without_falloff_persons_off_centre_are_found_as_often() {
+        let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
+        let found = |falloff| {
+            let model = SensorModel { falloff, ..SensorModel::default() };
+            let rows = run(300, g, &[PriorKind::Smooth], &SearchConfig::default(), &model, 5, &|| {});
+            rows.into_iter().find(|r| r.mode == Mode::Predefined).unwrap().found_pct
+        };
+        // The lawnmower looks once, so it finds what one look finds: off-centre persons are
+        // missed, or seen below the 10 % confirmation, with the falloff, and
+        // not without it (78 % against 90 % found here).
+        let (with, without) = (found(1.0), found(0.0));
+        assert!(without > with + 3.0, "found {with} % with the falloff, {without} % without");
+    }
+
+    #[test]
     fn valued_resampling_flies_less_and_finds_more_than_the_papers_with_clutter() {
         let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
         let model = SensorModel::default();
@@ -510,6 +560,31 @@ mod tests {
         assert!(d(&valued) < 0.85 * d(&paper), "valued {valued:?}\npaper {paper:?}");
         assert!(valued.found_pct >= paper.found_pct, "valued {valued:?}\npaper {paper:?}");
         assert!(valued.false_alerts_per_mission <= paper.false_alerts_per_mission, "{valued:?}\n{paper:?}");
+    }
+
+    #[test]
+    fn with_the_measured_sensor_adaptive_search_is_a_third_shorter() {
+        // The default sensor model, clutter and distractors included; seed 8 was used neither
+        // to choose value_ref (6, 7) nor for the reported figures (2-5). Measured here: -31 %
+        // and -36 % (90 % intervals about -36..-25 and -41..-31), 87.9/88.6 % of the persons
+        // found against 90.1/90.0 %.
+        let g = GridSpec::new(0.0, 0.0, 30.0, 8, 8).unwrap();
+        let rows = run(
+            1000,
+            g,
+            &[PriorKind::Smooth, PriorKind::Cluttered],
+            &SearchConfig::default(),
+            &SensorModel::default(),
+            8,
+            &|| {},
+        );
+        for kind in [PriorKind::Smooth, PriorKind::Cluttered] {
+            let get = |m: Mode| rows.iter().find(|r| r.priors == kind && r.mode == m).unwrap();
+            let (pre, ada) = (get(Mode::Predefined), get(Mode::Adaptive));
+            let (p, a) = (pre.median_distance_all_m.unwrap(), ada.median_distance_all_m.unwrap());
+            assert!(a < 0.78 * p, "{}", table(&rows));
+            assert!(ada.found_pct >= pre.found_pct - 3.0, "{}", table(&rows));
+        }
     }
 
     #[test]
