@@ -270,11 +270,14 @@ pub struct Report {
     pub by_frames: BTreeMap<usize, Score>,
     pub by_scene: BTreeMap<String, Score>,
     pub by_scene_frames: BTreeMap<String, BTreeMap<usize, Score>>,
-    /// What one look sees per N, at the search's weak-detection trigger and the threshold.
+    /// The search's weak-detection trigger, at which `looks` counts a detection.
+    pub weak: f32,
+    /// What one look sees per N, at `weak` and the threshold.
     pub looks: BTreeMap<usize, Looks>,
 }
 
 pub fn report(images: &[Evaluated], threshold: f32) -> Report {
+    let weak = crate::mission::SearchConfig::default().weak;
     let all: Vec<&Evaluated> = images.iter().collect();
     let group = |key: &dyn Fn(&Evaluated) -> bool| -> Score {
         score(&images.iter().filter(|i| key(i)).collect::<Vec<_>>(), threshold)
@@ -284,6 +287,7 @@ pub fn report(images: &[Evaluated], threshold: f32) -> Report {
     Report {
         threshold,
         iou: IOU,
+        weak,
         distractors: images.iter().any(|i| !i.distractors.is_empty()),
         overall: score(&all, threshold),
         by_frames: ns.iter().map(|n| (*n, group(&|i| i.frames == *n))).collect(),
@@ -296,7 +300,7 @@ pub fn report(images: &[Evaluated], threshold: f32) -> Report {
             .iter()
             .map(|n| {
                 let of_n: Vec<&Evaluated> = images.iter().filter(|i| i.frames == *n).collect();
-                (*n, looks(&of_n, crate::mission::SearchConfig::default().weak, threshold))
+                (*n, looks(&of_n, weak, threshold))
             })
             .collect(),
     }
@@ -354,10 +358,9 @@ impl Report {
             }
             s += &row("all".into(), &self.overall);
         }
-        let weak = crate::mission::SearchConfig::default().weak;
         s += &format!(
             "\none look (for the study's sensor model): persons detected at {:.0} % / {:.0} % (median confidence) by offset r from the centre, false positives per image\n{:>4}",
-            weak * 100.0,
+            self.weak * 100.0,
             self.threshold * 100.0,
             "N"
         );
