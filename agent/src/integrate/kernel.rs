@@ -113,36 +113,32 @@ impl<'a> FrameKernel<'a> {
         let len = xs.len().min(ys.len());
         let p = Points { xs: &xs[..len], ys: &ys[..len], grid: [0.0; 4], zs };
         if within {
-            self.run::<false, true>(simd(), p, sum, cnt, 1, ahead);
+            self.run::<false, true, false>(simd(), p, sum, cnt, 1, ahead);
         } else {
-            self.run::<false, false>(simd(), p, sum, cnt, 1, ahead);
+            self.run::<false, false, false>(simd(), p, sum, cnt, 1, ahead);
         }
     }
 
-    /// As [`Self::sample`], adding (`sign` 1) or removing (`sign` -1), for a block of a regular raster `[x0, dx, y0, dy]`, [`GRID`] nodes
-    /// wide, row-major: point i at (`x0 + dx * (i % GRID)`, `y0 + dy * (i / GRID)`, `zs[i]`).
-    /// The raster then stores heights only, and a frame streams fewer bytes. `within`: every
-    /// height is finite and [`Self::sees_within`] found the block inside the frame.
-    pub(super) fn sample_grid(
-        &self,
-        (grid, zs): ([f32; 4], &[f32]),
-        sum: &mut [f32],
-        cnt: &mut [i32],
-        sign: i32,
-        within: bool,
-        ahead: &mut Ahead,
-    ) {
+    /// As [`Self::sample`], for a block of a regular raster `[x0, dx, y0, dy]`, [`GRID`] nodes
+    /// wide, row-major: point i at (`x0 + dx * (i % GRID)`, `y0 + dy * (i / GRID)`, `zs[i]`),
+    /// *recording* each node's sample in `rec` (NaN where the frame gives none) instead of
+    /// adding it: what a slide keeps to take the frame out again, written once, without sums
+    /// and counts to zero, load and read back. The raster stores heights only, so a frame
+    /// streams fewer bytes. `within`: every height is finite and [`Self::sees_within`] found
+    /// the block inside the frame.
+    pub(super) fn record_grid(&self, (grid, zs): ([f32; 4], &[f32]), rec: &mut [f32], within: bool, ahead: &mut Ahead) {
         let p = Points { xs: zs, ys: zs, grid, zs };
         if within {
-            self.run::<true, true>(simd(), p, sum, cnt, sign, ahead);
+            self.run::<true, true, true>(simd(), p, rec, &mut [], 1, ahead);
         } else {
-            self.run::<true, false>(simd(), p, sum, cnt, sign, ahead);
+            self.run::<true, false, true>(simd(), p, rec, &mut [], 1, ahead);
         }
     }
 
-    /// `level` must be one the CPU runs ([`simd`], or one of [`Simd::available`]).
+    /// `level` must be one the CPU runs ([`simd`], or one of [`Simd::available`]). `REC`: `sum`
+    /// is a record, set to each point's sample or NaN, and `cnt` is not used.
     #[inline(always)]
-    fn run<const ROW: bool, const WITHIN: bool>(
+    fn run<const ROW: bool, const WITHIN: bool, const REC: bool>(
         &self,
         level: Simd,
         p: Points,
@@ -151,30 +147,37 @@ impl<'a> FrameKernel<'a> {
         sign: i32,
         ahead: &mut Ahead,
     ) {
+        let Points { xs, ys, grid, zs } = p;
+        let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len());
+        let len = if REC { len } else { len.min(cnt.len()) };
         if !self.valid() {
+            if REC {
+                sum[..len].fill(f32::NAN);
+            }
             return;
         }
-        let Points { xs, ys, grid, zs } = p;
-        let len = xs.len().min(ys.len()).min(zs.len()).min(sum.len()).min(cnt.len());
         #[cfg(not(target_arch = "x86_64"))]
         let done = 0;
         #[cfg(target_arch = "x86_64")]
         let done = {
             let p = Points { xs: &xs[..len], ys: &ys[..len], grid, zs: &zs[..len] };
-            let (sum, cnt) = (&mut sum[..len], &mut cnt[..len]);
+            let (sum, cnt) = (&mut sum[..len], if REC { &mut cnt[..0] } else { &mut cnt[..len] });
             // SAFETY: the instructions each kernel needs are present (`level` comes from CPU
             // detection); the kernels read only inside the first `len` elements of each slice
             // and inside `data`.
             match level {
-                Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN>(p, sum, cnt, sign, ahead) },
-                Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN>(p, sum, cnt, sign, ahead) },
+                Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN, REC>(p, sum, cnt, sign, ahead) },
+                Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN, REC>(p, sum, cnt, sign, ahead) },
                 Simd::None => 0,
             }
         };
         let sf = sign as f32;
         for i in done..len {
             let (x, y) = if ROW { grid_node(grid, i) } else { (xs[i], ys[i]) };
-            if let Some(v) = self.project(x, y, zs[i]).and_then(|(x, y)| self.bilinear(x, y)) {
+            let v = self.project(x, y, zs[i]).and_then(|(x, y)| self.bilinear(x, y));
+            if REC {
+                sum[i] = v.unwrap_or(f32::NAN);
+            } else if let Some(v) = v {
                 sum[i] += sf * v;
                 cnt[i] += sign;
             }
@@ -203,15 +206,16 @@ impl<'a> FrameKernel<'a> {
         v.is_finite().then_some(v)
     }
 
-    /// Eight points at a time; returns how many it did (a multiple of eight).
+    /// Eight points at a time; returns how many it did (a multiple of eight). `REC` as in
+    /// [`Self::run`].
     ///
     /// # Safety
-    /// Needs AVX2 and FMA. Reads `data` only at `y0 * n + x0 + {0, 1, n, n + 1}` for lanes whose
-    /// (x, y) passed the `[0, lim]` test, so `x0 + 1 < n` and `y0 + 1 < n`; other lanes load
-    /// index 0.
+    /// Needs AVX2 and FMA; with `REC`, `cnt` is never touched (it may be empty). Reads `data`
+    /// only at `y0 * n + x0 + {0, 1, n, n + 1}` for lanes whose (x, y) passed the `[0, lim]`
+    /// test, so `x0 + 1 < n` and `y0 + 1 < n`; other lanes load index 0.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn sample_avx2<const ROW: bool, const WITHIN: bool>(
+    unsafe fn sample_avx2<const ROW: bool, const WITHIN: bool, const REC: bool>(
         &self,
         p: Points,
         sum: &mut [f32],
@@ -232,6 +236,7 @@ impl<'a> FrameKernel<'a> {
             let (zero, lim, near) = (_mm256_setzero_ps(), _mm256_set1_ps(self.lim), _mm256_set1_ps(1e-3));
             let nf = _mm256_set1_ps(self.n as f32);
             let inf = _mm256_set1_ps(f32::INFINITY);
+            let nan = _mm256_set1_ps(f32::NAN);
             let abs = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
             let base = self.data.as_ptr();
             let below = base.add(self.n);
@@ -305,7 +310,11 @@ impl<'a> FrameKernel<'a> {
                     } else {
                         _mm256_loadu_ps(okv.as_ptr().add(o))
                     };
-                    if WITHIN || _mm256_movemask_ps(ok) != 0 {
+                    if !WITHIN && _mm256_movemask_ps(ok) == 0 {
+                        if REC {
+                            _mm256_storeu_ps(sum.as_mut_ptr().add(j), nan);
+                        }
+                    } else {
                         // Each pixel's two horizontal neighbours are adjacent: one 64-bit load
                         // fetches both. Scalar loads, not AVX2 gathers: on AMD Zen 3 the
                         // gathers made the 30-frame integral about a fifth slower (7.9 against
@@ -338,8 +347,13 @@ impl<'a> FrameKernel<'a> {
                         let v = _mm256_fmadd_ps(_mm256_sub_ps(bottom, top), fy, top);
                         let finite = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(v, abs), inf);
                         let m = _mm256_and_ps(ok, finite);
-                        let v = _mm256_and_ps(v, m);
                         let s = sum.as_mut_ptr().add(j);
+                        if REC {
+                            _mm256_storeu_ps(s, _mm256_blendv_ps(nan, v, m));
+                            j += 8;
+                            continue;
+                        }
+                        let v = _mm256_and_ps(v, m);
                         let k = cnt.as_mut_ptr().add(j) as *mut __m256i;
                         // A passing lane's mask is all ones, -1 as an integer.
                         let mi = _mm256_castps_si256(m);
@@ -362,13 +376,15 @@ impl<'a> FrameKernel<'a> {
 
 impl FrameKernel<'_> {
     /// Sixteen points at a time with AVX-512 masks; returns how many it did (a multiple of 16).
+    /// `REC` as in [`Self::run`].
     ///
     /// # Safety
-    /// Needs AVX-512F. Gathers only for lanes whose (x, y) passed the `[0, lim]` test (masked
-    /// gathers), so `x0 + 1 < n` and `y0 + 1 < n`.
+    /// Needs AVX-512F; with `REC`, `cnt` is never touched (it may be empty). Gathers only for
+    /// lanes whose (x, y) passed the `[0, lim]` test (masked gathers), so `x0 + 1 < n` and
+    /// `y0 + 1 < n`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn sample_avx512<const ROW: bool, const WITHIN: bool>(
+    unsafe fn sample_avx512<const ROW: bool, const WITHIN: bool, const REC: bool>(
         &self,
         p: Points,
         sum: &mut [f32],
@@ -390,6 +406,7 @@ impl FrameKernel<'_> {
             let (zero, lim, near) = (_mm512_setzero_ps(), _mm512_set1_ps(self.lim), _mm512_set1_ps(1e-3));
             let nf = _mm512_set1_ps(self.n as f32);
             let inf = _mm512_set1_ps(f32::INFINITY);
+            let nan = _mm512_set1_ps(f32::NAN);
             let one = _mm512_set1_epi32(1);
             // Pairs (a, b) of 16 lanes from two gathers of eight: evens and odds.
             let evens = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
@@ -445,6 +462,11 @@ impl FrameKernel<'_> {
                     let v = _mm512_fmadd_ps(_mm512_sub_ps(bottom, top_v), fy, top_v);
                     let m = ok & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps(v), inf);
                     let s = sum.as_mut_ptr().add(i);
+                    if REC {
+                        _mm512_storeu_ps(s, _mm512_mask_blend_ps(m, nan, v));
+                        i += 16;
+                        continue;
+                    }
                     let k = cnt.as_mut_ptr().add(i);
                     let (sv, kv) = (_mm512_loadu_ps(s), _mm512_loadu_epi32(k));
                     if sign >= 0 {
@@ -454,6 +476,8 @@ impl FrameKernel<'_> {
                         _mm512_storeu_ps(s, _mm512_mask_sub_ps(sv, m, sv, v));
                         _mm512_storeu_epi32(k, _mm512_mask_sub_epi32(kv, m, kv, one));
                     }
+                } else if REC {
+                    _mm512_storeu_ps(sum.as_mut_ptr().add(i), nan);
                 }
                 i += 16;
             }
@@ -513,7 +537,7 @@ impl Ahead<'_> {
 /// Points per pass of the AVX2 kernel's two passes (a multiple of 8).
 const CHUNK: usize = 64;
 
-/// Width of the raster blocks of [`FrameKernel::sample_grid`]: a multiple of every kernel's
+/// Width of the raster blocks of [`FrameKernel::record_grid`]: a multiple of every kernel's
 /// lane count, so that the lanes of one step share a raster row.
 pub(super) const GRID: usize = super::TILE;
 const _: () = assert!(GRID.is_multiple_of(16));
@@ -623,13 +647,13 @@ mod tests {
         for level in Simd::available() {
             let (mut s1, mut c1) = (vec![1.0f32; m], vec![2i32; m]);
             let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
+            k.run::<false, false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
             assert_eq!(c1, c2, "{level:?}");
             for i in 0..m {
                 assert!((s1[i] - s2[i]).abs() <= 1e-4 * s2[i].abs().max(1.0), "{level:?} {i}: {} vs {}", s1[i], s2[i]);
             }
             // Removing restores the start.
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, -1, &mut Ahead::none());
+            k.run::<false, false, false>(level, pts, &mut s1, &mut c1, -1, &mut Ahead::none());
             assert!(c1.iter().all(|c| *c == 2), "{level:?}");
             assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3), "{level:?}");
         }
@@ -679,8 +703,8 @@ mod tests {
             let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
             let (mut s1, mut c1) = (vec![0.0f32; m], vec![0i32; m]);
             let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
-            k.run::<false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
-            k.run::<false, true>(level, pts, &mut s2, &mut c2, 1, &mut Ahead::none());
+            k.run::<false, false, false>(level, pts, &mut s1, &mut c1, 1, &mut Ahead::none());
+            k.run::<false, true, false>(level, pts, &mut s2, &mut c2, 1, &mut Ahead::none());
             assert!(c1.iter().all(|c| *c == 1), "{level:?}: every point is seen");
             assert_eq!(c1, c2, "{level:?}");
             assert_eq!(s1, s2, "{level:?}");
@@ -702,12 +726,12 @@ mod tests {
                 let (mut s2, mut c2) = (vec![0.0f32; m], vec![0i32; m]);
                 for &sign in signs {
                     let listed = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs };
-                    k.run::<false, false>(level, listed, &mut s1, &mut c1, sign, &mut Ahead::none());
+                    k.run::<false, false, false>(level, listed, &mut s1, &mut c1, sign, &mut Ahead::none());
                     let block = Points { xs: zs, ys: zs, grid, zs };
                     if within {
-                        k.run::<true, true>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
+                        k.run::<true, true, false>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
                     } else {
-                        k.run::<true, false>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
+                        k.run::<true, false, false>(level, block, &mut s2, &mut c2, sign, &mut Ahead::none());
                     }
                 }
                 assert_eq!(c1, c2, "{level:?}");
@@ -731,5 +755,50 @@ mod tests {
         assert!(k.sees_within(lo, hi).expect("in view").1, "the block lies inside the frame");
         check(grid, &zs, true, &[1]);
         check(grid, &zs, true, &[1, -1]);
+    }
+
+    #[test]
+    fn a_record_holds_each_nodes_sample_or_nan() {
+        let n = 64u32;
+        let frame = Frame { size: n, data: (0..n * n).map(|k| (k as f32 * 0.017).sin() * 4.0 + 1.0).collect() };
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        let pose = CameraPose::nadir(Vector3::new(0.2, -0.1, 20.0), 0.7, 0.01, 0.0);
+        let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
+        let m = GRID * 5;
+        let nan_every = |i: usize| if i % 37 == 5 { f32::NAN } else { (i as f32 * 0.07).cos() };
+        // Crossing the frame's edges with NaN heights, and wholly inside.
+        for (grid, zs, within) in [
+            ([-15.0, 0.9, 2.5, -0.7], (0..m).map(nan_every).collect::<Vec<_>>(), false),
+            ([-3.0, 0.2, -1.0, 0.3], (0..m).map(|i| (i as f32 * 0.07).cos()).collect(), true),
+        ] {
+            for level in Simd::available() {
+                let (mut s, mut c) = (vec![0.0f32; m], vec![0i32; m]);
+                let block = Points { xs: &zs, ys: &zs, grid, zs: &zs };
+                k.run::<true, false, false>(level, block, &mut s, &mut c, 1, &mut Ahead::none());
+                let mut rec = vec![7.0f32; m];
+                if within {
+                    k.run::<true, true, true>(level, block, &mut rec, &mut [], 1, &mut Ahead::none());
+                } else {
+                    k.run::<true, false, true>(level, block, &mut rec, &mut [], 1, &mut Ahead::none());
+                }
+                let seen = c.iter().filter(|c| **c == 1).count();
+                assert!(within == (seen == m) && seen > 20, "{level:?}: {seen} of {m} seen");
+                for i in 0..m {
+                    let want = if c[i] == 1 { s[i] } else { f32::NAN };
+                    assert!(
+                        rec[i].to_bits() == want.to_bits() || (rec[i].is_nan() && want.is_nan()),
+                        "{level:?} node {i}: {} against {want}",
+                        rec[i]
+                    );
+                }
+            }
+        }
+        // A frame without data records nothing, everywhere.
+        let empty = Frame { size: n, data: vec![] };
+        let k = FrameKernel::new(&Projector::new(&pose, &pin), &empty);
+        let mut rec = vec![7.0f32; GRID];
+        let zs = vec![0.0f32; GRID];
+        k.record_grid(([0.0, 0.1, 0.0, 0.1], &zs), &mut rec, false, &mut Ahead::none());
+        assert!(rec.iter().all(|v| v.is_nan()));
     }
 }

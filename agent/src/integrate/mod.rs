@@ -633,8 +633,6 @@ impl SurfaceAccumulator {
                     let (lo, hi) = boxes[by * bx + bc];
                     (lo[0] <= hi[0]).then(|| k.sees_within(lo, hi).map(|(b, inside)| ((i, bc, inside), k.ahead(b))))?
                 });
-                // The kernel adds into zeros here, so a node's sum is its sample, bit for bit.
-                let (mut s, mut c) = ([0f32; TILE_PX], [0i32; TILE_PX]);
                 with_lookahead(blocks, |(i, bc, inside), ahead| {
                     let b = by * bx + bc;
                     let grid = [
@@ -643,14 +641,14 @@ impl SurfaceAccumulator {
                         (y0 + (by * TILE) as f64 * res) as f32,
                         res as f32,
                     ];
-                    s.fill(0.0);
-                    c.fill(0);
                     let z = &zs[b * TILE_PX..(b + 1) * TILE_PX];
-                    k.sample_grid((grid, z), &mut s, &mut c, 1, inside && finite[b], ahead);
+                    let rec = &mut values[i * TILE_PX..(i + 1) * TILE_PX];
+                    // Recorded first, then added from the record: what is taken out later is
+                    // what went in, bit for bit.
+                    k.record_grid((grid, z), rec, inside && finite[b], ahead);
                     seen[i] = true;
                     let span = bc * TILE_PX..(bc + 1) * TILE_PX;
-                    let rec = &mut values[i * TILE_PX..(i + 1) * TILE_PX];
-                    block::put_in(&mut sum[span.clone()], &mut count[span], rec, (&s, &c));
+                    block::put_in(&mut sum[span.clone()], &mut count[span], rec);
                 });
             });
     }
