@@ -167,18 +167,17 @@ pub struct Looks {
     pub fp_median_confidence: f32,
 }
 
-/// The value `q` of the way up the sorted values (0 without any).
-fn quantile(v: &[f32], q: f64) -> f32 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mut v = v.to_vec();
+fn sorted(mut v: Vec<f32>) -> Vec<f32> {
     v.sort_by(f32::total_cmp);
-    v[((v.len() as f64 * q) as usize).min(v.len() - 1)]
+    v
 }
 
-fn median(v: Vec<f32>) -> f32 {
-    quantile(&v, 0.5)
+/// The value `q` of the way up `sorted` (0 without any).
+fn quantile(sorted: &[f32], q: f64) -> f32 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() as f64 * q) as usize).min(sorted.len() - 1)]
 }
 
 /// Measures [`Looks`] over `images` (persons beyond the half-width, in the corners, are left
@@ -207,12 +206,12 @@ pub fn looks(images: &[&Evaluated], weak: f32, threshold: f32) -> Looks {
         }
     }
     let n = images.len().max(1) as f64;
-    let all: Vec<f32> = conf.iter().flatten().copied().collect();
+    let all = sorted(conf.iter().flatten().copied().collect());
     l.confidence_quartiles = [0.25, 0.5, 0.75].map(|q| quantile(&all, q));
-    l.median_confidence = conf.map(median);
+    l.median_confidence = conf.map(|v| quantile(&sorted(v), 0.5));
     l.fp_weak_per_image = fp_conf.len() as f64 / n;
     l.fp_per_image = fp as f64 / n;
-    l.fp_median_confidence = median(fp_conf);
+    l.fp_median_confidence = quantile(&sorted(fp_conf), 0.5);
     l
 }
 

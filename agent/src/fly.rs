@@ -145,6 +145,11 @@ impl Driver<'_> {
         Some(([e.e, e.n, e.u], p.time_boot_ms))
     }
 
+    /// Whether the battery is at the reserve kept for the flight home.
+    fn at_reserve(&self) -> bool {
+        self.ap.state().battery_pct.is_some_and(|b| b <= self.setup.battery_reserve_pct)
+    }
+
     fn now_s(&self) -> f64 {
         self.ap.state().position.map_or(0.0, |p| f64::from(p.time_boot_ms.saturating_sub(self.t0_ms)) / 1e3)
     }
@@ -217,7 +222,7 @@ impl Driver<'_> {
             }
             // Checked with every fix, not only between tasks: a 30 s scan started just above
             // the reserve would otherwise spend the flight home.
-            if self.watch_battery && self.ap.state().battery_pct.is_some_and(|b| b <= self.setup.battery_reserve_pct) {
+            if self.watch_battery && self.at_reserve() {
                 return Err(Interrupt::LowBattery);
             }
             let now = self.now_s();
@@ -264,7 +269,7 @@ pub fn run(
     let mut view: Option<VirtualView> = None;
     loop {
         let Some((here, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
-        if ap.state().battery_pct.is_some_and(|b| b <= setup.battery_reserve_pct) {
+        if d.at_reserve() {
             tracing::warn!("battery at the reserve: ending the search");
             search.halt(StopReason::LowBattery);
         }

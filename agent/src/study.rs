@@ -270,11 +270,11 @@ pub fn run_mission(s: &Scenario, mode: Mode, cfg: &SearchConfig, model: &SensorM
         let mut dets = Vec::new();
         let mut look = |p: [f64; 2], vis: f64, rng: &mut StdRng| {
             let r = ((p[0] - c[0]).abs().max((p[1] - c[1]).abs())) / half;
-            if r > 1.0 || !rng.random_bool((fewer * model.recall * (1.0 - 0.3 * model.falloff * r * r)).clamp(0.0, 1.0))
-            {
+            let r2 = model.falloff * r * r;
+            if r > 1.0 || !rng.random_bool((fewer * model.recall * (1.0 - 0.3 * r2)).clamp(0.0, 1.0)) {
                 return;
             }
-            let conf = (fewer * vis * (1.0 - 0.7 * model.falloff * r * r) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
+            let conf = (fewer * vis * (1.0 - 0.7 * r2) * noise.sample(rng)).clamp(0.0, 1.0) as f32;
             dets.push(GeoDetection {
                 position: [p[0] + geo.sample(rng), p[1] + geo.sample(rng), 0.0],
                 confidence: conf,
