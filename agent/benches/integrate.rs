@@ -13,6 +13,8 @@ use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
 use agent::sim::render::render;
 use agent::sim::{EXAMPLE_SCENE, SceneConfig, World};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 use std::sync::Arc;
 
 fn main() {
@@ -22,7 +24,10 @@ fn main() {
     cfg.flight.start = [0.0, -19.5];
     let world = World::generate(&cfg).expect("world");
     let pin = Pinhole::FLIR_VUE_PRO;
-    let flight = agent::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut rand::rng());
+    // Seeded, so that every run integrates the same pose errors (the compass's 2-degree steps
+    // decide how many groups of pixels lie along a frame row).
+    let flight =
+        agent::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut StdRng::seed_from_u64(cfg.seed));
     let frames: Vec<Frame> =
         flight.iter().map(|f| Frame { size: 512, data: render(&world, &f.true_pose, &pin).temp_k }).collect();
     let poses: Vec<_> = flight.iter().map(|f| f.known_pose).collect();

@@ -379,11 +379,12 @@ impl FrameKernel<'_> {
     /// `REC` as in [`Self::run`].
     ///
     /// # Safety
-    /// Needs AVX-512F; with `REC`, `cnt` is never touched (it may be empty). Gathers only for
-    /// lanes whose (x, y) passed the `[0, lim]` test (masked gathers), so `x0 + 1 < n` and
-    /// `y0 + 1 < n`.
+    /// Needs AVX-512F and AVX-512BW; with `REC`, `cnt` is never touched (it may be empty).
+    /// Gathers only for lanes whose (x, y) passed the `[0, lim]` test (masked gathers), so
+    /// `x0 + 1 < n` and `y0 + 1 < n`; a group read from whole rows reads `data` from its
+    /// first pixel to 32 past it on each of its two or three rows, checked to end inside.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,avx512bw")]
     unsafe fn sample_avx512<const ROW: bool, const WITHIN: bool, const REC: bool>(
         &self,
         p: Points,
@@ -445,18 +446,74 @@ impl FrameKernel<'_> {
                     let x0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
                     let y0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
                     let (fx, fy) = (_mm512_sub_ps(x, x0), _mm512_sub_ps(y, y0));
-                    let idx = _mm512_cvttps_epi32(_mm512_fmadd_ps(y0, nf, x0));
-                    let (ilo, ihi) = (_mm512_castsi512_si256(idx), _mm512_extracti64x4_epi64::<1>(idx));
-                    let (klo, khi) = ((ok & 0xff) as u8, (ok >> 8) as u8);
-                    let z = _mm512_setzero_pd();
-                    let t0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, top));
-                    let t1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, top));
-                    let b0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, bot));
-                    let b1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, bot));
-                    let a = _mm512_permutex2var_ps(t0, evens, t1);
-                    let b = _mm512_permutex2var_ps(t0, odds, t1);
-                    let cc = _mm512_permutex2var_ps(b0, evens, b1);
-                    let d = _mm512_permutex2var_ps(b0, odds, b1);
+                    // The four neighbours of every lane: (a, b) on the pixel's row, (cc, d) on
+                    // the next. Where the 16 pixels lie within 31 columns and two rows of
+                    // the frame, as they do where the virtual camera is aimed along the
+                    // frames' rows (every integral the drone makes), they come from 16-wide
+                    // loads of those rows and permutes instead of gathers: the
+                    // gathers were half the integral's time (a probe that replaced them by
+                    // plain loads ran the 30 frames in 0.55x the time).
+                    let (xi, yi) = (_mm512_cvttps_epi32(x0), _mm512_cvttps_epi32(y0));
+                    let key = _mm512_or_si512(_mm512_slli_epi32::<16>(yi), xi);
+                    // The group's anchor: the smaller column and row of its first and last
+                    // lanes (a group runs along a line). Every lane then checked to lie
+                    // within 30 columns right of it and on its row or the next, on the two
+                    // 16-bit halves of one subtraction (a lane left of or above it wraps
+                    // to a large value and fails).
+                    let first = _mm_cvtsi128_si32(_mm512_castsi512_si128(key)) as u32;
+                    let last = _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(key)) as u32;
+                    let (x_at, y_at) = ((first & 0xffff).min(last & 0xffff), (first >> 16).min(last >> 16));
+                    let rel = _mm512_sub_epi16(key, _mm512_set1_epi32(((y_at << 16) | x_at) as i32));
+                    let fits = (WITHIN || ok == 0xffff)
+                        && _mm512_cmpgt_epu16_mask(rel, _mm512_set1_epi32((1 << 16) | 30)) == 0;
+                    // Lanes on the anchor's next row.
+                    let low = _mm512_test_epi32_mask(rel, _mm512_set1_epi32(0xffff_0000_u32 as i32));
+                    let rows = if low == 0 { 2 } else { 3 };
+                    let at = y_at as usize * self.n + x_at as usize;
+                    let (a, b, cc, d) = if fits && at + (rows - 1) * self.n + 32 <= self.data.len() {
+                        #[cfg(test)]
+                        taken(rows - 1);
+                        let p = self.data.as_ptr().add(at);
+                        let row =
+                            |k: usize| (_mm512_loadu_ps(p.add(k * self.n)), _mm512_loadu_ps(p.add(k * self.n + 16)));
+                        // The column offsets: the low half of `rel`, which is all the permutes
+                        // read (5 bits).
+                        let dx = rel;
+                        let dx1 = _mm512_add_epi32(dx, one);
+                        let pick = |(l, h): (__m512, __m512)| {
+                            (_mm512_permutex2var_ps(l, dx, h), _mm512_permutex2var_ps(l, dx1, h))
+                        };
+                        let (r0, r1) = (pick(row(0)), pick(row(1)));
+                        if low == 0 {
+                            (r0.0, r0.1, r1.0, r1.1)
+                        } else {
+                            // Lanes on the next row take their pixels one row further down.
+                            let r2 = pick(row(2));
+                            (
+                                _mm512_mask_blend_ps(low, r0.0, r1.0),
+                                _mm512_mask_blend_ps(low, r0.1, r1.1),
+                                _mm512_mask_blend_ps(low, r1.0, r2.0),
+                                _mm512_mask_blend_ps(low, r1.1, r2.1),
+                            )
+                        }
+                    } else {
+                        #[cfg(test)]
+                        taken(0);
+                        let idx = _mm512_cvttps_epi32(_mm512_fmadd_ps(y0, nf, x0));
+                        let (ilo, ihi) = (_mm512_castsi512_si256(idx), _mm512_extracti64x4_epi64::<1>(idx));
+                        let (klo, khi) = ((ok & 0xff) as u8, (ok >> 8) as u8);
+                        let z = _mm512_setzero_pd();
+                        let t0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, top));
+                        let t1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, top));
+                        let b0 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, klo, ilo, bot));
+                        let b1 = _mm512_castpd_ps(_mm512_mask_i32gather_pd::<4>(z, khi, ihi, bot));
+                        (
+                            _mm512_permutex2var_ps(t0, evens, t1),
+                            _mm512_permutex2var_ps(t0, odds, t1),
+                            _mm512_permutex2var_ps(b0, evens, b1),
+                            _mm512_permutex2var_ps(b0, odds, b1),
+                        )
+                    };
                     let top_v = _mm512_fmadd_ps(_mm512_sub_ps(b, a), fx, a);
                     let bottom = _mm512_fmadd_ps(_mm512_sub_ps(d, cc), fx, cc);
                     let v = _mm512_fmadd_ps(_mm512_sub_ps(bottom, top_v), fy, top_v);
@@ -484,6 +541,22 @@ impl FrameKernel<'_> {
             len
         }
     }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Groups of 16 the AVX-512 kernel sampled on this thread: by gathers, from one pair of
+    /// rows, from three rows.
+    static PATHS: std::cell::Cell<[usize; 3]> = const { std::cell::Cell::new([0; 3]) };
+}
+
+#[cfg(test)]
+fn taken(path: usize) {
+    PATHS.with(|p| {
+        let mut v = p.get();
+        v[path] += 1;
+        p.set(v);
+    });
 }
 
 /// What is left to prefetch of a box of frame pixels ([`FrameKernel::ahead`]), row by row,
@@ -575,7 +648,7 @@ impl Simd {
         {
             use std::arch::is_x86_feature_detected as has;
             let avx2 = has!("avx2") && has!("fma");
-            let avx512 = avx2 && has!("avx512f");
+            let avx512 = avx2 && has!("avx512f") && has!("avx512bw");
             [(avx512, Simd::Avx512), (avx2, Simd::Avx2), (true, Simd::None)]
                 .into_iter()
                 .filter_map(|(ok, s)| ok.then_some(s))
@@ -657,6 +730,72 @@ mod tests {
             assert!(c1.iter().all(|c| *c == 2), "{level:?}");
             assert!(s1.iter().all(|s| (s - 1.0).abs() < 1e-3), "{level:?}");
         }
+    }
+
+    /// The AVX-512 kernel reads the rows of a group aimed along the frame's rows whole; its
+    /// samples must be the gathers' (the scalar path's), on one row pair and across a row
+    /// boundary, and the groups at the frame's last rows (where whole rows would read past
+    /// the data) and the slanted ones must still be gathered.
+    #[test]
+    fn groups_read_from_whole_rows_sample_what_the_gathers_do() {
+        if !Simd::available().contains(&Simd::Avx512) {
+            eprintln!("SKIPPED groups_read_from_whole_rows_sample_what_the_gathers_do: this CPU has no AVX-512");
+            return;
+        }
+        let n = 128u32;
+        let data: Vec<f32> = (0..n * n)
+            .map(|k| if k % 89 == 7 { f32::NAN } else { ((k % n) as f32 * 0.37).sin() * 10.0 + (k / n) as f32 })
+            .collect();
+        let frame = Frame { size: n, data };
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        // Nearly aligned with the points' rows: a group of 16 drops 0.3 px over its run.
+        let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.02, 0.0, 0.0);
+        let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
+        // 0.14 m is 0.9 px: 16 points span 14 columns. 160 points a row, 130 rows, past the
+        // frame's edges (9.85 m from its centre); two rows in 7 head off at a slant, and
+        // every 5th is stretched so that a group spans about the 31 columns two loads hold.
+        let (cols, rows) = (160, 130);
+        let m = cols * rows;
+        let (mut xs, mut ys) = (vec![0f32; m], vec![0f32; m]);
+        for i in 0..m {
+            let (c, r) = ((i % cols) as f32 - 80.0, (i / cols) as f32 - 65.0);
+            // Steep (a group spans 7 rows) and shallow (2 or 3 rows).
+            let slant = match (i / cols) % 7 {
+                3 => 0.5,
+                5 => 0.15,
+                _ => 0.0,
+            };
+            xs[i] = c * if (i / cols) % 5 == 1 { 0.14 * 2.25 } else { 0.14 };
+            ys[i] = r * 0.17 + c * 0.14 * slant;
+        }
+        let zs: Vec<f32> = (0..m).map(|i| if i % 173 == 9 { f32::NAN } else { 0.3 }).collect();
+        let (mut want, mut wc) = (vec![0f32; m], vec![0i32; m]);
+        for i in 0..m {
+            if let Some(v) = k.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| k.bilinear(x, y)) {
+                (want[i], wc[i]) = (v, 1);
+            }
+        }
+        PATHS.with(|p| p.set([0; 3]));
+        let (mut got, mut gc) = (vec![0f32; m], vec![0i32; m]);
+        let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
+        k.run::<false, false, false>(Simd::Avx512, pts, &mut got, &mut gc, 1, &mut Ahead::none());
+        let [gathered, one, two] = PATHS.with(|p| p.get());
+        assert!(
+            one > 50 && two > 50 && gathered > 20,
+            "paths taken: {gathered} gathered, {one} on two rows, {two} on three"
+        );
+        assert_eq!(gc, wc);
+        for i in 0..m {
+            assert!((got[i] - want[i]).abs() <= 1e-4 * want[i].abs().max(1.0), "{i}: {} vs {}", got[i], want[i]);
+        }
+        // The grid reaches the frame's last rows at its right end, where whole rows would read
+        // past the data (those groups are gathered): the checks above covered them.
+        let edge = (0..m)
+            .filter(|i| {
+                k.project(xs[*i], ys[*i], zs[*i]).is_some_and(|(x, y)| y > n as f32 - 3.0 && x > n as f32 - 32.0)
+            })
+            .count();
+        assert!(edge > 16, "{edge} points in the frame's last rows at its right");
     }
 
     #[test]
