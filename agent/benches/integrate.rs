@@ -6,7 +6,7 @@
 //! `scripts/bench.sh integrate` (installs opencv-python-headless into .venv first).
 
 mod common;
-use common::median_ms;
+use common::{median_and_best_ms, median_ms};
 
 use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate, integrate_into};
 use agent::pose::Pinhole;
@@ -51,7 +51,7 @@ fn main() {
     // The whole operation as the flight loop runs it, timed end to end: re-aim the view (to
     // the next window's centre pose, then back), then the 30 frames.
     let mut k = 0;
-    let full_ms = median_ms(
+    let (full_ms, full_best) = median_and_best_ms(
         || {
             k += 1;
             reused.rebuild(poses[14 + k % 2], pin, &surface);
@@ -60,7 +60,7 @@ fn main() {
         101,
     );
     println!(
-        "  full integral, memory reused: {full_ms:.2} ms  (apart: view re-aimed {rebuild_ms:.2} ms, 30 frames {into_ms:.2} ms)"
+        "  full integral, memory reused: {full_ms:.2} ms, best {full_best:.2} ms  (apart: view re-aimed {rebuild_ms:.2} ms, 30 frames {into_ms:.2} ms)"
     );
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");
@@ -85,11 +85,11 @@ fn main() {
         })
         .collect();
     slides.sort_by(f64::total_cmp);
-    let slide_ms = slides[slides.len() / 2];
+    let (slide_ms, slide_best) = (slides[slides.len() / 2], slides[0]);
     let mut seen = win.render(&view);
     let render_ms = median_ms(|| win.render_into(&view, &mut seen), 31);
     println!(
-        "  sliding window ({:.1} cm raster): slide (add newest + drop oldest) {slide_ms:.2} ms, view of it {render_ms:.2} ms",
+        "  sliding window ({:.1} cm raster): slide (add newest + drop oldest) {slide_ms:.2} ms, best {slide_best:.2} ms, view of it {render_ms:.2} ms",
         gsd * 100.0
     );
 
