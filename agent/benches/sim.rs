@@ -6,6 +6,8 @@ use agent::pose::Pinhole;
 use agent::sim::output::render_flight;
 use agent::sim::render::render;
 use agent::sim::{EXAMPLE_SCENE, SceneConfig, World};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
 use std::time::Instant;
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -36,7 +38,8 @@ fn main() {
         .collect();
     println!("flight of 60 frames, {threads} threads: median {:.0} frames/s", median(runs));
     let pin = Pinhole::FLIR_VUE_PRO;
-    let frames = agent::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut rand::rng());
+    let frames =
+        agent::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut StdRng::seed_from_u64(cfg.seed));
     let single: Vec<f64> = frames
         .iter()
         .map(|f| {
