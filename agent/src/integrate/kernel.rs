@@ -681,13 +681,19 @@ mod tests {
     use crate::pose::{CameraPose, Pinhole};
     use nalgebra::Vector3;
 
+    /// An `n` x `n` frame whose neighbours differ by several units along a row and by one down
+    /// a column (a wrong neighbour shows), NaN at every pixel `k` with `k % every == at`.
+    fn ridged_frame(n: u32, every: u32, at: u32) -> Frame {
+        let data = (0..n * n)
+            .map(|k| if k % every == at { f32::NAN } else { ((k % n) as f32 * 0.37).sin() * 10.0 + (k / n) as f32 })
+            .collect();
+        Frame { size: n, data }
+    }
+
     #[test]
     fn simd_and_scalar_paths_agree() {
         let n = 64u32;
-        let data: Vec<f32> = (0..n * n)
-            .map(|k| if k % 97 == 5 { f32::NAN } else { ((k % n) as f32 * 0.37).sin() * 10.0 + (k / n) as f32 })
-            .collect();
-        let frame = Frame { size: n, data };
+        let frame = ridged_frame(n, 97, 5);
         let pin = Pinhole { size: n, f_factor: 1.0 };
         let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.2, 0.02, -0.01);
         let pr = Projector::new(&pose, &pin);
@@ -743,10 +749,7 @@ mod tests {
             return;
         }
         let n = 128u32;
-        let data: Vec<f32> = (0..n * n)
-            .map(|k| if k % 89 == 7 { f32::NAN } else { ((k % n) as f32 * 0.37).sin() * 10.0 + (k / n) as f32 })
-            .collect();
-        let frame = Frame { size: n, data };
+        let frame = ridged_frame(n, 89, 7);
         let pin = Pinhole { size: n, f_factor: 1.0 };
         // Nearly aligned with the points' rows: a group of 16 drops 0.3 px over its run.
         let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.02, 0.0, 0.0);
