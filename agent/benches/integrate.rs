@@ -6,9 +6,9 @@
 //! `scripts/bench.sh integrate` (installs opencv-python-headless into .venv first).
 
 mod common;
-use common::{median_and_best_ms, median_ms};
+use common::{alternating_ms, median_ms};
 
-use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate, integrate_into};
+use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate, integrate_into, reaim_and_integrate};
 use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
 use agent::sim::render::render;
@@ -49,18 +49,28 @@ fn main() {
     let rebuild_ms = median_ms(|| reused.rebuild(vpose, pin, &surface), 15);
     let into_ms = median_ms(|| integrate_into(&reused, &pairs, &pin, &mut out), 101);
     // The whole operation as the flight loop runs it, timed end to end: re-aim the view (to
-    // the next window's centre pose, then back), then the 30 frames.
+    // the next window's centre pose, then back), then the 30 frames; in one pass over the
+    // tiles, and in turns with it the two passes (view, then frames).
     let mut k = 0;
-    let (full_ms, full_best) = median_and_best_ms(
-        || {
+    let ((full_ms, full_best), (two_ms, two_best), ratio) = alternating_ms(
+        |one_pass| {
             k += 1;
-            reused.rebuild(poses[14 + k % 2], pin, &surface);
-            integrate_into(&reused, &pairs, &pin, &mut out);
+            // A turn's two runs aim at the same pose; from turn to turn it changes.
+            let pose = poses[14 + (k / 2) % 2];
+            if one_pass {
+                reaim_and_integrate(&mut reused, pose, &surface, &pairs, &pin, &mut out);
+            } else {
+                reused.rebuild(pose, pin, &surface);
+                integrate_into(&reused, &pairs, &pin, &mut out);
+            }
         },
         101,
     );
     println!(
         "  full integral, memory reused: {full_ms:.2} ms, best {full_best:.2} ms  (apart: view re-aimed {rebuild_ms:.2} ms, 30 frames {into_ms:.2} ms)"
+    );
+    println!(
+        "    against re-aiming and integrating in two passes: {two_ms:.2} ms, best {two_best:.2} ms; one pass / two, median of 101 turns: {ratio:.3}"
     );
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");

@@ -16,7 +16,7 @@
 use crate::autopilot::{Autopilot, Capture, Health};
 use crate::camera::Camera;
 use crate::detect::{Detection, Detector, geolocate};
-use crate::integrate::{FocalSurface, Integral, VirtualView, integrate};
+use crate::integrate::{FocalSurface, Integral, VirtualView, integrate, reaim_and_integrate};
 use crate::mission::{GeoDetection, Search, StopReason};
 use crate::plan::Axis;
 use crate::pose::{CameraPose, Pinhole};
@@ -343,15 +343,15 @@ pub fn run(
         let mut integral = None;
         if frames.len() >= setup.min_frames {
             let vpose = frames[(frames.len() - 1) / 2].1;
-            let view = match &mut view {
-                Some(v) => {
-                    v.rebuild(vpose, pin, &setup.surface);
-                    v
-                }
-                None => view.insert(VirtualView::new(vpose, pin, &setup.surface)),
-            };
             let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().map(|(f, p)| (f, p)).collect();
-            let img = integrate(view, &pairs, &pin);
+            let img = match &mut view {
+                Some(v) => {
+                    let mut img = Integral::default();
+                    reaim_and_integrate(v, vpose, &setup.surface, &pairs, &pin, &mut img);
+                    img
+                }
+                None => integrate(view.insert(VirtualView::new(vpose, pin, &setup.surface)), &pairs, &pin),
+            };
             window.valid_fraction = img.valid_fraction();
             let dets = crate::detect::supported(
                 detector.detect(&img.normalised(), img.size, search.cfg.weak)?,

@@ -10,8 +10,9 @@
 //!   through any virtual camera is a resampling of the surface (the paper's "continuous
 //!   integral updating" future work).
 //!
-//! A pipeline that integrates window after window re-aims one view ([`VirtualView::rebuild`])
-//! and writes over its last integral ([`integrate_into`]): no allocation per window.
+//! A pipeline that integrates window after window re-aims one view and integrates through it
+//! in one pass over the tiles ([`reaim_and_integrate`]), or in two ([`VirtualView::rebuild`],
+//! then [`integrate_into`]), writing over its last integral: no allocation per window.
 //!
 //! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them; the
 //! view through a sliding window reads the raster in AVX2 too ([`raster`]).
@@ -120,35 +121,46 @@ pub struct VirtualView {
     /// Per tile, whether every one of its points is finite.
     finite: Vec<bool>,
     tiles: usize,
+    /// Over a DEM, the exact intersections every [`STEP`] pixels that the points are
+    /// interpolated from; kept so that re-aiming allocates nothing.
+    lattice: Vec<[f32; 3]>,
 }
 
-impl VirtualView {
-    pub fn new(pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> VirtualView {
-        let mut view =
-            VirtualView { pose, pin, x: vec![], y: vec![], z: vec![], boxes: vec![], finite: vec![], tiles: 0 };
-        view.rebuild(pose, pin, surface);
-        view
+/// Over a DEM: exact ray-DEM intersections every STEP pixels, bilinear in between. The DEM is
+/// smooth at that scale (STEP pixels are ~50 cm at 35 m; against every 4th pixel the
+/// open-field correlations move by 3e-5), and it saves 63 of every 64 iterative intersections.
+const STEP: usize = 8;
+
+/// The rays of a virtual camera: what filling a tile of its view needs beside the surface and
+/// the lattice.
+#[derive(Debug, Clone, Copy)]
+struct Rays {
+    /// The camera centre.
+    c: Vector3<f64>,
+    /// The world ray through pixel coordinates (u, v) is `d0 + du u + dv v`: linear in u and v.
+    d0: Vector3<f64>,
+    du: Vector3<f64>,
+    dv: Vector3<f64>,
+    /// Pixels per side, tiles per side, lattice points per side.
+    n: usize,
+    tiles: usize,
+    m: usize,
+}
+
+impl Rays {
+    fn ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        self.d0 + self.du * u + self.dv * v
     }
 
-    /// Re-aims the view in place, in the memory it already has: a new virtual camera per
-    /// frame costs no allocation (and no page faults: in a fresh 3 MB they took a third of
-    /// the build).
-    pub fn rebuild(&mut self, pose: CameraPose, pin: Pinhole, surface: &FocalSurface) {
-        let n = pin.size as usize;
-        let tiles = n.div_ceil(TILE);
-        let c = pose.position();
-        // World ray through pixel coordinates (u, v): linear in u and v.
-        let r = pose.0.rotation.to_rotation_matrix().into_inner();
-        let (f, half) = (pin.focal(), f64::from(pin.size) / 2.0);
-        let (du, dv) = (r.column(0) / f, r.column(1) / f);
-        let d0 = r.column(2) - (du + dv) * half;
-        let ray = |u: f64, v: f64| d0 + du * u + dv * v;
-        let exact = |u: f64, v: f64| surface.intersect(&c, &ray(u, v));
-        // Over a DEM: exact ray-DEM intersections every STEP pixels, bilinear in between. The DEM
-        // is smooth at that scale (STEP pixels are ~50 cm at 35 m; against every 4th pixel the
-        // open-field correlations move by 3e-5), and it saves 63 of every 64 iterative
-        // intersections.
-        const STEP: usize = 8;
+    /// Writes the points of tile `t` (each [`TILE_PX`] long) and returns their box and
+    /// whether all of them are finite.
+    fn fill(
+        &self,
+        surface: &FocalSurface,
+        lattice: &[[f32; 3]],
+        t: usize,
+        (xs, ys, zs): (&mut [f32], &mut [f32], &mut [f32]),
+    ) -> (([f32; 3], [f32; 3]), bool) {
         const FRACTIONS: [f32; STEP] = {
             let mut f = [0.0; STEP];
             let mut s = 0;
@@ -158,15 +170,138 @@ impl VirtualView {
             }
             f
         };
-        let m = n / STEP + 1;
-        let mut lattice = vec![[f32::NAN; 3]; if matches!(surface, FocalSurface::Dem(_)) { m * m } else { 0 }];
+        let Rays { c, d0, du, dv, n, tiles, m } = *self;
+        let exact32 = |i: usize, j: usize| {
+            surface.intersect(&c, &self.ray(i as f64 + 0.5, j as f64 + 0.5)).map(|p| p.cast::<f32>())
+        };
+        let (i0, j0) = ((t % tiles) * TILE, (t / tiles) * TILE);
+        let (cols, rows) = (TILE.min(n - i0), TILE.min(n - j0));
+        if cols < TILE || rows < TILE {
+            for v in [&mut *xs, &mut *ys, &mut *zs] {
+                v.fill(f32::NAN);
+            }
+        }
+        // The lattice interpolated to the current row, for the columns of this tile.
+        let mut row = [[f32::NAN; 3]; TILE / STEP + 2];
+        for r in 0..rows {
+            let j = j0 + r;
+            let out = (xs[r * TILE..r * TILE + cols].iter_mut())
+                .zip(&mut ys[r * TILE..r * TILE + cols])
+                .zip(&mut zs[r * TILE..r * TILE + cols]);
+            if let FocalSurface::Plane(h) = surface {
+                // Closed form in f32, branch-free so that the compiler vectorises it.
+                let base = (d0 + dv * (j as f64 + 0.5)).cast::<f32>();
+                let (du, dh, cc) = (du.cast::<f32>(), (h - c.z) as f32, c.cast::<f32>());
+                for (col, ((px, py), pz)) in out.enumerate() {
+                    let d = base + du * ((i0 + col) as f32 + 0.5);
+                    let t = dh / d.z;
+                    let ok = d.z.abs() >= 1e-9 && t > 0.0;
+                    *px = if ok { cc.x + d.x * t } else { f32::NAN };
+                    *py = if ok { cc.y + d.y * t } else { f32::NAN };
+                    *pz = if ok { cc.z + d.z * t } else { f32::NAN };
+                }
+                continue;
+            }
+            let (lj, fy) = (j / STEP, (j % STEP) as f32 / STEP as f32);
+            let lj1 = (lj + 1).min(m - 1);
+            let l0 = i0 / STEP;
+            for (k, q) in row.iter_mut().enumerate().take((cols / STEP + 2).min(m - l0)) {
+                let (a, b) = (lattice[lj * m + l0 + k], lattice[lj1 * m + l0 + k]);
+                *q = std::array::from_fn(|e| a[e] + (b[e] - a[e]) * fy);
+            }
+            // STEP pixels between lattice points, linear, a coordinate at a time.
+            let last = m - 1 - l0;
+            let span = r * TILE..r * TILE + cols;
+            for (e, out) in [&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]].into_iter().enumerate() {
+                // Whole steps as fixed-size arrays (one vector operation each), then the rest.
+                let mut segs = out.chunks_exact_mut(STEP);
+                for (k, seg) in segs.by_ref().enumerate() {
+                    let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
+                    let seg: &mut [f32; STEP] = seg.try_into().expect("a whole step");
+                    for (o, t) in seg.iter_mut().zip(&FRACTIONS) {
+                        *o = a + (b - a) * t;
+                    }
+                }
+                let k = cols / STEP;
+                let rest = segs.into_remainder();
+                if !rest.is_empty() {
+                    let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
+                    for (o, t) in rest.iter_mut().zip(&FRACTIONS) {
+                        *o = a + (b - a) * t;
+                    }
+                }
+            }
+            // NaN where a lattice point is missing (the DEM's edge or no-data): the exact ray.
+            let used = (cols.div_ceil(STEP) + 1).min(last + 1);
+            if row[..used].iter().all(|q| q.iter().all(|v| !v.is_nan())) {
+                continue;
+            }
+            for col in 0..cols {
+                let k = r * TILE + col;
+                if xs[k].is_nan() || ys[k].is_nan() || zs[k].is_nan() {
+                    let p = exact32(i0 + col, j).map_or([f32::NAN; 3], Into::into);
+                    (xs[k], ys[k], zs[k]) = (p[0], p[1], p[2]);
+                }
+            }
+        }
+        // A point is finite in all three coordinates or in none, so x tells; counted without
+        // an early exit so that the compiler vectorises it.
+        let full = xs.iter().map(|p| u32::from(p.is_finite())).sum::<u32>() as usize == xs.len();
+        (tile_box([xs, ys, zs]), full)
+    }
+}
+
+impl VirtualView {
+    pub fn new(pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> VirtualView {
+        let mut view = VirtualView {
+            pose,
+            pin,
+            x: vec![],
+            y: vec![],
+            z: vec![],
+            boxes: vec![],
+            finite: vec![],
+            tiles: 0,
+            lattice: vec![],
+        };
+        view.rebuild(pose, pin, surface);
+        view
+    }
+
+    /// Re-aims the view in place, in the memory it already has: a new virtual camera per
+    /// frame costs no allocation (and no page faults: in a fresh 3 MB they took a third of
+    /// the build).
+    pub fn rebuild(&mut self, pose: CameraPose, pin: Pinhole, surface: &FocalSurface) {
+        let rays = self.aim(pose, pin, surface);
+        let lattice = &self.lattice;
+        (self.x.par_chunks_mut(TILE_PX))
+            .zip(self.y.par_chunks_mut(TILE_PX))
+            .zip(self.z.par_chunks_mut(TILE_PX))
+            .zip(self.boxes.par_iter_mut().zip(self.finite.par_iter_mut()))
+            .enumerate()
+            .for_each(|(t, (((xs, ys), zs), (bx, full)))| (*bx, *full) = rays.fill(surface, lattice, t, (xs, ys, zs)));
+    }
+
+    /// The first part of a re-aim: the new camera, its rays, the lattice over a DEM, and the
+    /// points, boxes and flags sized (every one of them is written by [`Rays::fill`]).
+    fn aim(&mut self, pose: CameraPose, pin: Pinhole, surface: &FocalSurface) -> Rays {
+        let n = pin.size as usize;
+        let tiles = n.div_ceil(TILE);
+        let r = pose.0.rotation.to_rotation_matrix().into_inner();
+        let (f, half) = (pin.focal(), f64::from(pin.size) / 2.0);
+        let (du, dv) = (r.column(0) / f, r.column(1) / f);
+        let d0 = r.column(2) - (du + dv) * half;
+        let rays = Rays { c: pose.position(), d0, du, dv, n, tiles, m: n / STEP + 1 };
+        let (c, m) = (rays.c, rays.m);
+        self.lattice.clear();
         if let FocalSurface::Dem(dem) = surface {
-            lattice.par_chunks_mut(m).enumerate().for_each(|(lj, row)| {
+            self.lattice.resize(m * m, [f32::NAN; 3]);
+            self.lattice.par_chunks_mut(m).enumerate().for_each(|(lj, row)| {
                 // Each intersection starts from its left neighbour's height: two or three
                 // iterations instead of five to eight from the height under the drone.
                 let mut guess = dem.height(c.x, c.y).unwrap_or(c.z - 35.0);
                 for (li, q) in row.iter_mut().enumerate() {
-                    let d = ray((li * STEP) as f64 + 0.5, (lj * STEP) as f64 + 0.5);
+                    let d = rays.ray((li * STEP) as f64 + 0.5, (lj * STEP) as f64 + 0.5);
                     if let Some(p) = dem.intersect(&c, &d, guess) {
                         guess = p.z;
                         *q = [p.x as f32, p.y as f32, p.z as f32];
@@ -174,100 +309,14 @@ impl VirtualView {
                 }
             });
         }
-        let exact32 = |i: usize, j: usize| exact(i as f64 + 0.5, j as f64 + 0.5).map(|p| p.cast::<f32>());
         let len = tiles * tiles * TILE_PX;
-        // Every point, box and flag is written below (the padding of edge tiles with NaN).
-        let (x, y, z) = (&mut self.x, &mut self.y, &mut self.z);
-        for v in [&mut *x, &mut *y, &mut *z] {
+        for v in [&mut self.x, &mut self.y, &mut self.z] {
             v.resize(len, f32::NAN);
         }
-        let (boxes, finite) = (&mut self.boxes, &mut self.finite);
-        boxes.resize(tiles * tiles, ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]));
-        finite.resize(tiles * tiles, false);
-        x.par_chunks_mut(TILE_PX)
-            .zip(y.par_chunks_mut(TILE_PX))
-            .zip(z.par_chunks_mut(TILE_PX))
-            .zip(boxes.par_iter_mut().zip(finite.par_iter_mut()))
-            .enumerate()
-            .for_each(|(t, (((xs, ys), zs), (bx, full)))| {
-                let (i0, j0) = ((t % tiles) * TILE, (t / tiles) * TILE);
-                let (cols, rows) = (TILE.min(n - i0), TILE.min(n - j0));
-                if cols < TILE || rows < TILE {
-                    for v in [&mut *xs, &mut *ys, &mut *zs] {
-                        v.fill(f32::NAN);
-                    }
-                }
-                // The lattice interpolated to the current row, for the columns of this tile.
-                let mut row = [[f32::NAN; 3]; TILE / STEP + 2];
-                for r in 0..rows {
-                    let j = j0 + r;
-                    let out = (xs[r * TILE..r * TILE + cols].iter_mut())
-                        .zip(&mut ys[r * TILE..r * TILE + cols])
-                        .zip(&mut zs[r * TILE..r * TILE + cols]);
-                    if let FocalSurface::Plane(h) = surface {
-                        // Closed form in f32, branch-free so that the compiler vectorises it.
-                        let base = (d0 + dv * (j as f64 + 0.5)).cast::<f32>();
-                        let (du, dh, cc) = (du.cast::<f32>(), (h - c.z) as f32, c.cast::<f32>());
-                        for (col, ((px, py), pz)) in out.enumerate() {
-                            let d = base + du * ((i0 + col) as f32 + 0.5);
-                            let t = dh / d.z;
-                            let ok = d.z.abs() >= 1e-9 && t > 0.0;
-                            *px = if ok { cc.x + d.x * t } else { f32::NAN };
-                            *py = if ok { cc.y + d.y * t } else { f32::NAN };
-                            *pz = if ok { cc.z + d.z * t } else { f32::NAN };
-                        }
-                        continue;
-                    }
-                    let (lj, fy) = (j / STEP, (j % STEP) as f32 / STEP as f32);
-                    let lj1 = (lj + 1).min(m - 1);
-                    let l0 = i0 / STEP;
-                    for (k, q) in row.iter_mut().enumerate().take((cols / STEP + 2).min(m - l0)) {
-                        let (a, b) = (lattice[lj * m + l0 + k], lattice[lj1 * m + l0 + k]);
-                        *q = std::array::from_fn(|e| a[e] + (b[e] - a[e]) * fy);
-                    }
-                    // STEP pixels between lattice points, linear, a coordinate at a time.
-                    let last = m - 1 - l0;
-                    let span = r * TILE..r * TILE + cols;
-                    for (e, out) in
-                        [&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]].into_iter().enumerate()
-                    {
-                        // Whole steps as fixed-size arrays (one vector operation each), then the rest.
-                        let mut segs = out.chunks_exact_mut(STEP);
-                        for (k, seg) in segs.by_ref().enumerate() {
-                            let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
-                            let seg: &mut [f32; STEP] = seg.try_into().expect("a whole step");
-                            for (o, t) in seg.iter_mut().zip(&FRACTIONS) {
-                                *o = a + (b - a) * t;
-                            }
-                        }
-                        let k = cols / STEP;
-                        let rest = segs.into_remainder();
-                        if !rest.is_empty() {
-                            let (a, b) = (row[k][e], row[(k + 1).min(last)][e]);
-                            for (o, t) in rest.iter_mut().zip(&FRACTIONS) {
-                                *o = a + (b - a) * t;
-                            }
-                        }
-                    }
-                    // NaN where a lattice point is missing (the DEM's edge or no-data): the exact ray.
-                    let used = (cols.div_ceil(STEP) + 1).min(last + 1);
-                    if row[..used].iter().all(|q| q.iter().all(|v| !v.is_nan())) {
-                        continue;
-                    }
-                    for col in 0..cols {
-                        let k = r * TILE + col;
-                        if xs[k].is_nan() || ys[k].is_nan() || zs[k].is_nan() {
-                            let p = exact32(i0 + col, j).map_or([f32::NAN; 3], Into::into);
-                            (xs[k], ys[k], zs[k]) = (p[0], p[1], p[2]);
-                        }
-                    }
-                }
-                *bx = tile_box([xs, ys, zs]);
-                // A point is finite in all three coordinates or in none, so x tells; counted
-                // without an early exit so that the compiler vectorises it.
-                *full = xs.iter().map(|p| u32::from(p.is_finite())).sum::<u32>() as usize == xs.len();
-            });
+        self.boxes.resize(tiles * tiles, ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]));
+        self.finite.resize(tiles * tiles, false);
         (self.pose, self.pin, self.tiles) = (pose, pin, tiles);
+        rays
     }
 
     /// The focal-surface point under pixel (col, row); NaN where there is none.
@@ -323,11 +372,18 @@ impl Integral {
     /// Empties the image to `size` x `size` invalid pixels in the memory it has (it allocates
     /// only to grow), and hands out its values and counts to be written.
     fn reset(&mut self, size: u32) -> (&mut Vec<f32>, &mut Vec<u16>) {
+        self.values.clear();
+        self.count.clear();
+        self.sized(size)
+    }
+
+    /// Sizes the image to `size` x `size` in the memory it has (it allocates only to grow)
+    /// without setting the pixels it had, for writers that set every pixel: clearing 1.5 MB
+    /// first is a pass over memory on one thread.
+    fn sized(&mut self, size: u32) -> (&mut Vec<f32>, &mut Vec<u16>) {
         let n = size as usize * size as usize;
         self.size = size;
-        self.values.clear();
         self.values.resize(n, f32::NAN);
-        self.count.clear();
         self.count.resize(n, 0);
         (&mut self.values, &mut self.count)
     }
@@ -360,41 +416,105 @@ pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pin
 
 /// [`integrate`] into the memory of an earlier integral: no allocation once the size is set.
 pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole, dst: &mut Integral) {
-    let n = view.pin.size as usize;
-    let kernels: Vec<FrameKernel> =
-        frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect();
-    let (values, count) = dst.reset(view.pin.size);
+    let kernels = frame_kernels(frames, pin);
+    let (n, tiles) = (view.pin.size as usize, view.tiles);
+    let (values, count) = dst.sized(view.pin.size);
     let band = n * TILE;
     values.par_chunks_mut(band).zip(count.par_chunks_mut(band)).enumerate().for_each(|(tj, (vals, cnts))| {
-        let (mut sum, mut cnt) = ([0f32; TILE_PX], [0i32; TILE_PX]);
-        for ti in 0..view.tiles {
-            let t = tj * view.tiles + ti;
-            let (lo, hi) = view.boxes[t];
-            if lo[0] > hi[0] {
-                continue;
-            }
+        let mut acc = TileSums { sum: [0.0; TILE_PX], cnt: [0; TILE_PX] };
+        for ti in 0..tiles {
+            let t = tj * tiles + ti;
             let span = t * TILE_PX..(t + 1) * TILE_PX;
-            let (xs, ys, zs) = (&view.x[span.clone()], &view.y[span.clone()], &view.z[span]);
-            sum.fill(0.0);
-            cnt.fill(0);
-            let finite = view.finite[t];
-            let seen =
-                kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|(b, within)| ((k, within), k.ahead(b))));
-            with_lookahead(seen, |(k, within), ahead| {
-                k.sample((xs, ys, zs), &mut sum, &mut cnt, within && finite, ahead);
-            });
-            let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
-            for r in 0..vals.len() / n {
-                let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
-                // Branch-free, so that the compiler vectorises it (the values start NaN, the
-                // counts 0).
-                for ((v, c), (s, k)) in out.zip(sum[r * TILE..].iter().zip(&cnt[r * TILE..])) {
-                    *v = if *k > 0 { s / *k as f32 } else { f32::NAN };
-                    *c = (*k).clamp(0, i32::from(u16::MAX)) as u16;
-                }
-            }
+            let points = (&view.x[span.clone()], &view.y[span.clone()], &view.z[span]);
+            acc.integrate(&kernels, points, view.boxes[t], view.finite[t]);
+            acc.write(ti, n, (vals, cnts));
         }
     });
+}
+
+/// [`VirtualView::rebuild`] to `pose` (the view keeps its size) and then [`integrate_into`],
+/// in one pass over the tiles: each tile's points are integrated while they are in the L1
+/// cache, just written, instead of being written for the whole view and read back in a
+/// second pass. The same view and the same integral, bit for bit; what a pipeline that
+/// re-aims its view for every window runs.
+pub fn reaim_and_integrate(
+    view: &mut VirtualView,
+    pose: CameraPose,
+    surface: &FocalSurface,
+    frames: &[(&Frame, &CameraPose)],
+    pin: &Pinhole,
+    dst: &mut Integral,
+) {
+    let rays = view.aim(pose, view.pin, surface);
+    let kernels = frame_kernels(frames, pin);
+    let (n, tiles) = (rays.n, rays.tiles);
+    let (values, count) = dst.sized(view.pin.size);
+    let (band, points) = (n * TILE, tiles * TILE_PX);
+    let VirtualView { x, y, z, boxes, finite, lattice, .. } = view;
+    let lattice = &*lattice;
+    (values.par_chunks_mut(band).zip(count.par_chunks_mut(band)))
+        .zip(x.par_chunks_mut(points).zip(y.par_chunks_mut(points)).zip(z.par_chunks_mut(points)))
+        .zip(boxes.par_chunks_mut(tiles).zip(finite.par_chunks_mut(tiles)))
+        .enumerate()
+        .for_each(|(tj, (((vals, cnts), ((xs, ys), zs)), (bxs, full)))| {
+            let mut acc = TileSums { sum: [0.0; TILE_PX], cnt: [0; TILE_PX] };
+            for ti in 0..tiles {
+                let span = ti * TILE_PX..(ti + 1) * TILE_PX;
+                let (xs, ys, zs) = (&mut xs[span.clone()], &mut ys[span.clone()], &mut zs[span]);
+                (bxs[ti], full[ti]) = rays.fill(surface, lattice, tj * tiles + ti, (xs, ys, zs));
+                acc.integrate(&kernels, (xs, ys, zs), bxs[ti], full[ti]);
+                acc.write(ti, n, (vals, cnts));
+            }
+        });
+}
+
+/// The kernels of the frames whose data is whole.
+fn frame_kernels<'a>(frames: &[(&'a Frame, &CameraPose)], pin: &Pinhole) -> Vec<FrameKernel<'a>> {
+    frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect()
+}
+
+/// One tile's sums and counts over the frames, on the stack: in the L1 cache while all the
+/// frames pass over the tile.
+struct TileSums {
+    sum: [f32; TILE_PX],
+    cnt: [i32; TILE_PX],
+}
+
+impl TileSums {
+    /// Zeroes the sums, then adds every frame's samples at the tile's points, whose box is
+    /// `lo..hi` (none when it is empty) and which are all finite when `finite`.
+    fn integrate(
+        &mut self,
+        kernels: &[FrameKernel],
+        points: (&[f32], &[f32], &[f32]),
+        (lo, hi): ([f32; 3], [f32; 3]),
+        finite: bool,
+    ) {
+        self.sum.fill(0.0);
+        self.cnt.fill(0);
+        if lo[0] > hi[0] {
+            return;
+        }
+        let seen = kernels.iter().filter_map(|k| k.sees_within(lo, hi).map(|(b, within)| ((k, within), k.ahead(b))));
+        with_lookahead(seen, |(k, within), ahead| {
+            k.sample(points, &mut self.sum, &mut self.cnt, within && finite, ahead);
+        });
+    }
+
+    /// Writes the means and counts into tile column `ti` of a band of image rows `n` pixels
+    /// wide: every pixel of the tile, NaN and 0 where no frame saw it (the image is not
+    /// cleared before).
+    fn write(&self, ti: usize, n: usize, (vals, cnts): (&mut [f32], &mut [u16])) {
+        let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
+        for r in 0..vals.len() / n {
+            let out = (vals[r * n + i0..r * n + i0 + w].iter_mut()).zip(&mut cnts[r * n + i0..r * n + i0 + w]);
+            // Branch-free, so that the compiler vectorises it.
+            for ((v, c), (s, k)) in out.zip(self.sum[r * TILE..].iter().zip(&self.cnt[r * TILE..])) {
+                *v = if *k > 0 { s / *k as f32 } else { f32::NAN };
+                *c = (*k).clamp(0, i32::from(u16::MAX)) as u16;
+            }
+        }
+    }
 }
 
 /// Runs `f` on each item while the pixels of the next one are fetched (its [`Ahead`], a few
@@ -833,6 +953,54 @@ mod tests {
         let want = integrate(&fresh, &pairs, &pin);
         assert_eq!((out.size, &out.count), (want.size, &want.count));
         assert!(out.values.iter().zip(&want.values).all(|(p, q)| p == q || (p.is_nan() && q.is_nan())));
+    }
+
+    #[test]
+    fn reaiming_while_integrating_gives_the_view_and_integral_of_the_two_steps() {
+        let dem = Dem::fractal(40.0, 0.5, 3.0, 25.0, 6).unwrap();
+        let pin = Pinhole { size: 100, f_factor: 1.0 };
+        // Over the DEM's edge: the left tiles see no surface (empty boxes, nothing sampled).
+        let (a, b) = (
+            CameraPose::nadir(Vector3::new(0.5, 0.0, 20.0), 0.1, 0.0, 0.0),
+            CameraPose::nadir(Vector3::new(-17.0, 2.0, 22.0), 0.2, 0.05, -0.03),
+        );
+        let poses = [b, CameraPose::nadir(Vector3::new(-14.0, 4.0, 21.0), 0.3, 0.0, 0.02)];
+        let frames: Vec<Frame> = (0..2)
+            .map(|k| Frame { size: 100, data: (0..100 * 100).map(|i| ((i * (k + 2)) as f32 * 0.01).sin()).collect() })
+            .collect();
+        let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().zip(&poses).collect();
+        for surface in [FocalSurface::Dem(Arc::new(dem)), FocalSurface::Plane(0.5)] {
+            let fresh = VirtualView::new(b, pin, &surface);
+            let want = integrate(&fresh, &pairs, &pin);
+            // Re-aimed from elsewhere, into an integral of another size full of other values.
+            let mut view = VirtualView::new(a, pin, &surface);
+            let mut out = Integral { size: 7, values: vec![3.0; 20_000], count: vec![9; 20_000] };
+            reaim_and_integrate(&mut view, b, &surface, &pairs, &pin, &mut out);
+            let same = |p: f32, q: f32| p.to_bits() == q.to_bits() || (p.is_nan() && q.is_nan());
+            assert!(view.points().zip(fresh.points()).all(|(p, q)| (0..3).all(|e| same(p[e], q[e]))));
+            assert_eq!((&view.finite, view.tiles, view.pose.position()), (&fresh.finite, fresh.tiles, b.position()));
+            assert!(
+                view.boxes
+                    .iter()
+                    .zip(&fresh.boxes)
+                    .all(|(p, q)| (0..3).all(|e| same(p.0[e], q.0[e]) && same(p.1[e], q.1[e])))
+            );
+            assert_eq!((out.size, &out.count), (want.size, &want.count));
+            assert!(out.values.iter().zip(&want.values).all(|(p, q)| same(*p, *q)));
+            // What the check covers: pixels seen by both frames, by none, and (over the DEM)
+            // whole tiles of the view off the surface.
+            assert!(want.count.contains(&2) && want.count.contains(&0), "{}", surface.describe());
+            if matches!(surface, FocalSurface::Dem(_)) {
+                assert!(fresh.boxes.iter().any(|(lo, hi)| lo[0] > hi[0]));
+            }
+            // And the two steps into the same reused memory give it too.
+            view.rebuild(a, pin, &surface);
+            view.rebuild(b, pin, &surface);
+            let mut out2 = Integral { size: 300, values: vec![5.0; 90_000], count: vec![1; 90_000] };
+            integrate_into(&view, &pairs, &pin, &mut out2);
+            assert_eq!(&out2.count, &want.count);
+            assert!(out2.values.iter().zip(&want.values).all(|(p, q)| same(*p, *q)));
+        }
     }
 
     #[test]
