@@ -1,5 +1,6 @@
 //! Integration speed: N = 30 frames at 512x512 over a DEM focal surface (the simulator's
-//! terrain), full integral and one incremental slide; preprocessing of real F6 frames; and, in
+//! terrain), full integral (from f32 frames and from frames packed to 16 bits, in turns) and
+//! one incremental slide; preprocessing of real F6 frames; and, in
 //! the same run, the baseline a user would write instead: OpenCV `warpPerspective` of every
 //! frame onto the virtual view for a flat plane, then averaging (scripts/bench-opencv.py).
 //!
@@ -8,7 +9,9 @@
 mod common;
 use common::{alternating_ms, median_ms};
 
-use agent::integrate::{FocalSurface, SlidingWindow, VirtualView, integrate, integrate_into, reaim_and_integrate};
+use agent::integrate::{
+    FocalSurface, PackedFrame, SlidingWindow, VirtualView, integrate, integrate_into, reaim_and_integrate,
+};
 use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
 use agent::sim::render::render;
@@ -71,6 +74,29 @@ fn main() {
     );
     println!(
         "    against re-aiming and integrating in two passes: {two_ms:.2} ms, best {two_best:.2} ms; one pass / two, median of 101 turns: {ratio:.3}"
+    );
+    // The same from frames packed to 16-bit steps as they arrive, in turns with the f32 ones.
+    let pack_ms = median_ms(|| drop(PackedFrame::new(&frames[0])), 31);
+    let packed: Vec<PackedFrame> = frames[..30].iter().map(PackedFrame::new).collect();
+    let steps: Vec<_> = packed.iter().zip(&poses[..30]).collect();
+    let ((p_ms, p_best), (f_ms, f_best), ratio) = alternating_ms(
+        |from_steps| {
+            k += 1;
+            let pose = poses[14 + (k / 2) % 2];
+            if from_steps {
+                reaim_and_integrate(&mut reused, pose, &surface, &steps, &pin, &mut out);
+            } else {
+                reaim_and_integrate(&mut reused, pose, &surface, &pairs, &pin, &mut out);
+            }
+        },
+        101,
+    );
+    let note = if packed[0].is_packed() { "" } else { "; NOT PACKED: this CPU has no AVX-512" };
+    println!(
+        "  full integral, memory reused, frames packed to 16 bits: {p_ms:.2} ms, best {p_best:.2} ms (packing {pack_ms:.2} ms per frame, once as it arrives{note})"
+    );
+    println!(
+        "    against the f32 frames in turns with it: {f_ms:.2} ms, best {f_best:.2} ms; packed / f32, median of 101 turns: {ratio:.3}"
     );
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");

@@ -343,6 +343,9 @@ pub fn run(
         let mut integral = None;
         if frames.len() >= setup.min_frames {
             let vpose = frames[(frames.len() - 1) / 2].1;
+            // From the f32 frames: each is in this one aperture, and packing it to 16 bits
+            // (PackedFrame, 0.2-0.3 ms) would cost more than the integral saves (about 0.05 ms
+            // a frame).
             let pairs: Vec<(&Frame, &CameraPose)> = frames.iter().map(|(f, p)| (f, p)).collect();
             let img = match &mut view {
                 Some(v) => {

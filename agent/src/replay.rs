@@ -2,7 +2,7 @@
 //! the cvlab F6 line): pose files, frames, windows, integral images.
 
 use crate::dem::Dem;
-use crate::integrate::{FocalSurface, Integral, SlidingWindow, VirtualView, integrate};
+use crate::integrate::{FocalSurface, Integral, PackedFrame, SlidingWindow, VirtualView, integrate};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Preprocessor};
 use anyhow::{Context, Result, bail, ensure};
@@ -155,6 +155,9 @@ pub struct Recording {
     pub frames: Vec<Frame>,
     pub poses: Vec<CameraPose>,
     pub pin: Pinhole,
+    /// The frames packed to 16-bit steps once, for the CPU integrals of every window they are
+    /// in (about a fifth faster than from f32, within half a step of it).
+    packed: Vec<PackedFrame>,
 }
 
 impl Recording {
@@ -172,6 +175,7 @@ impl Recording {
         Ok(Recording {
             names: order.iter().map(|i| entries[*i].imagefile.clone()).collect(),
             poses: order.iter().map(|i| entries[*i].pose).collect(),
+            packed: frames.par_iter().map(PackedFrame::new).collect(),
             frames,
             pin: pre.out,
         })
@@ -197,11 +201,17 @@ impl Recording {
     ) -> Result<(Integral, WindowReport)> {
         let v = range.start + virtual_index(choice, range.len())?;
         let view = VirtualView::new(self.poses[v], self.pin, surface);
-        let pairs: Vec<(&Frame, &CameraPose)> = range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
         let integral = match engine {
-            Engine::Cpu => integrate(&view, &pairs, &self.pin),
+            Engine::Cpu => {
+                let pairs: Vec<_> = range.clone().map(|i| (&self.packed[i], &self.poses[i])).collect();
+                integrate(&view, &pairs, &self.pin)
+            }
             #[cfg(feature = "gpu")]
-            Engine::Gpu(g) => g.integrate(&view, &pairs, &self.pin)?,
+            Engine::Gpu(g) => {
+                let pairs: Vec<(&Frame, &CameraPose)> =
+                    range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
+                g.integrate(&view, &pairs, &self.pin)?
+            }
         };
         let report = self.report(range, v, surface, &integral);
         Ok((integral, report))

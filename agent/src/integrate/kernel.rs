@@ -11,6 +11,17 @@
 use super::Projector;
 use crate::preprocess::Frame;
 
+/// A frame's pixels as the kernels read them: f32 values, or 16-bit steps (`offset + scale *
+/// step`, see [`super::PackedFrame`]); the other slice is empty.
+#[derive(Debug, Clone, Copy)]
+pub struct Pixels<'a> {
+    pub(super) size: u32,
+    pub(super) values: &'a [f32],
+    pub(super) steps: &'a [u16],
+    pub(super) scale: f32,
+    pub(super) offset: f32,
+}
+
 /// One frame's terms for the kernels.
 pub(super) struct FrameKernel<'a> {
     r: [f32; 9],
@@ -21,13 +32,21 @@ pub(super) struct FrameKernel<'a> {
     /// Largest x (and y) whose x0 + 1 is still inside the frame.
     lim: f32,
     n: usize,
+    /// The pixels: `data` (f32), or `steps` with `scale` and `offset` (the other is empty).
     data: &'a [f32],
+    steps: &'a [u16],
+    scale: f32,
+    offset: f32,
 }
 
 impl<'a> FrameKernel<'a> {
     pub(super) fn new(pr: &Projector, frame: &'a Frame) -> FrameKernel<'a> {
+        FrameKernel::of(pr, Pixels { size: frame.size, values: &frame.data, steps: &[], scale: 1.0, offset: 0.0 })
+    }
+
+    pub(super) fn of(pr: &Projector, px: Pixels<'a>) -> FrameKernel<'a> {
         let r = pr.r;
-        let n = frame.size as usize;
+        let n = px.size as usize;
         FrameKernel {
             r: [r[(0, 0)], r[(0, 1)], r[(0, 2)], r[(1, 0)], r[(1, 1)], r[(1, 2)], r[(2, 0)], r[(2, 1)], r[(2, 2)]],
             t: [pr.t.x, pr.t.y, pr.t.z],
@@ -35,13 +54,21 @@ impl<'a> FrameKernel<'a> {
             c: pr.c - 0.5,
             lim: n.saturating_sub(1) as f32 - 1e-3,
             n,
-            data: &frame.data,
+            data: px.values,
+            steps: px.steps,
+            scale: px.scale,
+            offset: px.offset,
         }
     }
 
     /// Whether the frame's data is the square its size says (else nothing is sampled).
     pub(super) fn valid(&self) -> bool {
-        self.n >= 2 && self.data.len() >= self.n * self.n
+        self.n >= 2 && self.data.len().max(self.steps.len()) >= self.n * self.n
+    }
+
+    /// Whether the pixels are 16-bit steps.
+    fn packed(&self) -> bool {
+        !self.steps.is_empty()
     }
 
     /// Frame coordinates (x, y) of a point, `None` behind the camera.
@@ -95,7 +122,7 @@ impl<'a> FrameKernel<'a> {
     pub(super) fn ahead(&self, bbox: [f32; 4]) -> Ahead<'a> {
         let (x0, x1) = (bbox[0] as usize, (bbox[2] as usize + 1).min(self.n - 1));
         let (y0, y1) = (bbox[1] as usize, (bbox[3] as usize + 1).min(self.n - 1));
-        Ahead { data: self.data, n: self.n, x0, x1, x: x0, y: y0, y1 }
+        Ahead { data: self.data, steps: self.steps, n: self.n, x0, x1, x: x0, y: y0, y1 }
     }
 
     /// Adds this frame's samples at the points `(xs[i], ys[i], zs[i])` into `sum[i]` and
@@ -164,8 +191,18 @@ impl<'a> FrameKernel<'a> {
             let (sum, cnt) = (&mut sum[..len], if REC { &mut cnt[..0] } else { &mut cnt[..len] });
             // SAFETY: the instructions each kernel needs are present (`level` comes from CPU
             // detection); the kernels read only inside the first `len` elements of each slice
-            // and inside `data`.
+            // and inside the pixels (`data`, or `steps` for the 16-bit kernel).
             match level {
+                // 16-bit pixels have their own kernel for listed points (what integrals of
+                // packed frames run); the rest of them go the scalar way.
+                Simd::Avx512 if self.packed() => {
+                    if ROW || REC {
+                        0
+                    } else {
+                        unsafe { self.sample_avx512_steps::<WITHIN>(p, sum, cnt, sign, ahead) }
+                    }
+                }
+                Simd::Avx2 | Simd::None if self.packed() => 0,
                 Simd::Avx512 => unsafe { self.sample_avx512::<ROW, WITHIN, REC>(p, sum, cnt, sign, ahead) },
                 Simd::Avx2 => unsafe { self.sample_avx2::<ROW, WITHIN, REC>(p, sum, cnt, sign, ahead) },
                 Simd::None => 0,
@@ -199,10 +236,20 @@ impl<'a> FrameKernel<'a> {
         }
         let (x0, y0) = (x as usize, y as usize);
         let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-        let (n, d) = (self.n, self.data);
+        let n = self.n;
         let i = y0 * n + x0;
-        let top = d[i] + (d[i + 1] - d[i]) * fx;
-        let v = top + (d[i + n] + (d[i + n + 1] - d[i + n]) * fx - top) * fy;
+        let lerp = |d: [f32; 4]| {
+            let top = d[0] + (d[1] - d[0]) * fx;
+            top + (d[2] + (d[3] - d[2]) * fx - top) * fy
+        };
+        if self.packed() {
+            // In steps, then scaled: what the 16-bit kernel does.
+            let s = self.steps;
+            let v = lerp([s[i], s[i + 1], s[i + n], s[i + n + 1]].map(f32::from));
+            return Some(v.mul_add(self.scale, self.offset));
+        }
+        let d = self.data;
+        let v = lerp([d[i], d[i + 1], d[i + n], d[i + n + 1]]);
         v.is_finite().then_some(v)
     }
 
@@ -401,10 +448,6 @@ impl FrameKernel<'_> {
             let (gx0, gdx) = (_mm512_set1_ps(grid[0]), _mm512_set1_ps(grid[1]));
             let iota =
                 _mm512_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0);
-            let r: [__m512; 9] = std::array::from_fn(|k| _mm512_set1_ps(self.r[k]));
-            let (tx, ty, tz) = (_mm512_set1_ps(self.t[0]), _mm512_set1_ps(self.t[1]), _mm512_set1_ps(self.t[2]));
-            let (f, c) = (_mm512_set1_ps(self.f), _mm512_set1_ps(self.c));
-            let (zero, lim, near) = (_mm512_setzero_ps(), _mm512_set1_ps(self.lim), _mm512_set1_ps(1e-3));
             let nf = _mm512_set1_ps(self.n as f32);
             let inf = _mm512_set1_ps(f32::INFINITY);
             let nan = _mm512_set1_ps(f32::NAN);
@@ -425,27 +468,7 @@ impl FrameKernel<'_> {
                     (_mm512_loadu_ps(xs.as_ptr().add(i)), _mm512_loadu_ps(ys.as_ptr().add(i)))
                 };
                 let pz = _mm512_loadu_ps(zs.as_ptr().add(i));
-                let qz = _mm512_fmadd_ps(r[6], px, _mm512_fmadd_ps(r[7], py, _mm512_fmadd_ps(r[8], pz, tz)));
-                let qx = _mm512_fmadd_ps(r[0], px, _mm512_fmadd_ps(r[1], py, _mm512_fmadd_ps(r[2], pz, tx)));
-                let qy = _mm512_fmadd_ps(r[3], px, _mm512_fmadd_ps(r[4], py, _mm512_fmadd_ps(r[5], pz, ty)));
-                let iz = _mm512_div_ps(f, qz);
-                let x = _mm512_fmadd_ps(qx, iz, c);
-                let y = _mm512_fmadd_ps(qy, iz, c);
-                // Ordered comparisons: NaN points fail every one.
-                let ok = if WITHIN {
-                    0xffff
-                } else {
-                    _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, near)
-                        & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, zero)
-                        & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, zero)
-                        & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, lim)
-                        & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(y, lim)
-                };
-                if ok != 0 {
-                    let (x, y) = if WITHIN { (x, y) } else { (_mm512_maskz_mov_ps(ok, x), _mm512_maskz_mov_ps(ok, y)) };
-                    let x0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
-                    let y0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
-                    let (fx, fy) = (_mm512_sub_ps(x, x0), _mm512_sub_ps(y, y0));
+                if let Some(Group { ok, x0, y0, fx, fy, rel, low, fits, at, rows }) = self.group::<WITHIN>(px, py, pz) {
                     // The four neighbours of every lane: (a, b) on the pixel's row, (cc, d) on
                     // the next. Where the 16 pixels lie within 31 columns and two rows of
                     // the frame, as they do where the virtual camera is aimed along the
@@ -453,23 +476,6 @@ impl FrameKernel<'_> {
                     // loads of those rows and permutes instead of gathers: the
                     // gathers were half the integral's time (a probe that replaced them by
                     // plain loads ran the 30 frames in 0.55x the time).
-                    let (xi, yi) = (_mm512_cvttps_epi32(x0), _mm512_cvttps_epi32(y0));
-                    let key = _mm512_or_si512(_mm512_slli_epi32::<16>(yi), xi);
-                    // The group's anchor: the smaller column and row of its first and last
-                    // lanes (a group runs along a line). Every lane then checked to lie
-                    // within 30 columns right of it and on its row or the next, on the two
-                    // 16-bit halves of one subtraction (a lane left of or above it wraps
-                    // to a large value and fails).
-                    let first = _mm_cvtsi128_si32(_mm512_castsi512_si128(key)) as u32;
-                    let last = _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(key)) as u32;
-                    let (x_at, y_at) = ((first & 0xffff).min(last & 0xffff), (first >> 16).min(last >> 16));
-                    let rel = _mm512_sub_epi16(key, _mm512_set1_epi32(((y_at << 16) | x_at) as i32));
-                    let fits = (WITHIN || ok == 0xffff)
-                        && _mm512_cmpgt_epu16_mask(rel, _mm512_set1_epi32((1 << 16) | 30)) == 0;
-                    // Lanes on the anchor's next row.
-                    let low = _mm512_test_epi32_mask(rel, _mm512_set1_epi32(0xffff_0000_u32 as i32));
-                    let rows = if low == 0 { 2 } else { 3 };
-                    let at = y_at as usize * self.n + x_at as usize;
                     let (a, b, cc, d) = if fits && at + (rows - 1) * self.n + 32 <= self.data.len() {
                         #[cfg(test)]
                         taken(rows - 1);
@@ -483,19 +489,7 @@ impl FrameKernel<'_> {
                         let pick = |(l, h): (__m512, __m512)| {
                             (_mm512_permutex2var_ps(l, dx, h), _mm512_permutex2var_ps(l, dx1, h))
                         };
-                        let (r0, r1) = (pick(row(0)), pick(row(1)));
-                        if low == 0 {
-                            (r0.0, r0.1, r1.0, r1.1)
-                        } else {
-                            // Lanes on the next row take their pixels one row further down.
-                            let r2 = pick(row(2));
-                            (
-                                _mm512_mask_blend_ps(low, r0.0, r1.0),
-                                _mm512_mask_blend_ps(low, r0.1, r1.1),
-                                _mm512_mask_blend_ps(low, r1.0, r2.0),
-                                _mm512_mask_blend_ps(low, r1.1, r2.1),
-                            )
-                        }
+                        from_rows(low, pick(row(0)), pick(row(1)), (low != 0).then(|| pick(row(2))))
                     } else {
                         #[cfg(test)]
                         taken(0);
@@ -514,9 +508,7 @@ impl FrameKernel<'_> {
                             _mm512_permutex2var_ps(b0, odds, b1),
                         )
                     };
-                    let top_v = _mm512_fmadd_ps(_mm512_sub_ps(b, a), fx, a);
-                    let bottom = _mm512_fmadd_ps(_mm512_sub_ps(d, cc), fx, cc);
-                    let v = _mm512_fmadd_ps(_mm512_sub_ps(bottom, top_v), fy, top_v);
+                    let v = lerp([a, b, cc, d], fx, fy);
                     let m = ok & _mm512_cmp_ps_mask::<_CMP_LT_OQ>(_mm512_abs_ps(v), inf);
                     let s = sum.as_mut_ptr().add(i);
                     if REC {
@@ -524,17 +516,222 @@ impl FrameKernel<'_> {
                         i += 16;
                         continue;
                     }
-                    let k = cnt.as_mut_ptr().add(i);
-                    let (sv, kv) = (_mm512_loadu_ps(s), _mm512_loadu_epi32(k));
-                    if sign >= 0 {
-                        _mm512_storeu_ps(s, _mm512_mask_add_ps(sv, m, sv, v));
-                        _mm512_storeu_epi32(k, _mm512_mask_add_epi32(kv, m, kv, one));
-                    } else {
-                        _mm512_storeu_ps(s, _mm512_mask_sub_ps(sv, m, sv, v));
-                        _mm512_storeu_epi32(k, _mm512_mask_sub_epi32(kv, m, kv, one));
-                    }
+                    accumulate(s, cnt.as_mut_ptr().add(i), m, v, sign);
                 } else if REC {
                     _mm512_storeu_ps(sum.as_mut_ptr().add(i), nan);
+                }
+                i += 16;
+            }
+            len
+        }
+    }
+}
+
+/// A group of 16 points projected into a frame, as both AVX-512 kernels read it.
+#[cfg(target_arch = "x86_64")]
+struct Group {
+    /// The lanes inside the frame.
+    ok: u16,
+    /// The pixel (rounded down) of each lane, and the fractions past it.
+    x0: std::arch::x86_64::__m512,
+    y0: std::arch::x86_64::__m512,
+    fx: std::arch::x86_64::__m512,
+    fy: std::arch::x86_64::__m512,
+    /// Each lane's offset from the group's anchor: column in the low 16 bits, row in the high.
+    rel: std::arch::x86_64::__m512i,
+    /// The lanes on the anchor's next row.
+    low: u16,
+    /// Whether every lane lies within 30 columns right of the anchor, on its row or the next:
+    /// then the group can be read from whole rows.
+    fits: bool,
+    /// The anchor's pixel index, and the rows a whole-row read takes (2, or 3 with `low`).
+    at: usize,
+    rows: usize,
+}
+
+/// The four neighbours (a, b on a lane's row, c, d on the next) of a group read from whole
+/// rows: `r0`, `r1` the (left, right) picks of the anchor's row and the next, and for groups
+/// with lanes on the anchor's next row (`low`), `r2` of the row after, from which those lanes
+/// take their pixels one row further down.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn from_rows(
+    low: u16,
+    r0: (std::arch::x86_64::__m512, std::arch::x86_64::__m512),
+    r1: (std::arch::x86_64::__m512, std::arch::x86_64::__m512),
+    r2: Option<(std::arch::x86_64::__m512, std::arch::x86_64::__m512)>,
+) -> (std::arch::x86_64::__m512, std::arch::x86_64::__m512, std::arch::x86_64::__m512, std::arch::x86_64::__m512) {
+    use std::arch::x86_64::_mm512_mask_blend_ps as blend;
+    match r2 {
+        None => (r0.0, r0.1, r1.0, r1.1),
+        Some(r2) => (blend(low, r0.0, r1.0), blend(low, r0.1, r1.1), blend(low, r1.0, r2.0), blend(low, r1.1, r2.1)),
+    }
+}
+
+/// The bilinear sample of neighbours `[a, b, c, d]` at fractions `fx`, `fy`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn lerp(
+    [a, b, c, d]: [std::arch::x86_64::__m512; 4],
+    fx: std::arch::x86_64::__m512,
+    fy: std::arch::x86_64::__m512,
+) -> std::arch::x86_64::__m512 {
+    use std::arch::x86_64::*;
+    let top = _mm512_fmadd_ps(_mm512_sub_ps(b, a), fx, a);
+    let bottom = _mm512_fmadd_ps(_mm512_sub_ps(d, c), fx, c);
+    _mm512_fmadd_ps(_mm512_sub_ps(bottom, top), fy, top)
+}
+
+/// Adds `v` into the 16 sums at `s` and one into the 16 counts at `k` in the lanes `m`
+/// (subtracts, for `sign` < 0).
+///
+/// # Safety
+/// Needs AVX-512F; `s` and `k` must each point at 16 values.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn accumulate(s: *mut f32, k: *mut i32, m: u16, v: std::arch::x86_64::__m512, sign: i32) {
+    use std::arch::x86_64::*;
+    let one = _mm512_set1_epi32(1);
+    // SAFETY: see the function's doc.
+    unsafe {
+        let (sv, kv) = (_mm512_loadu_ps(s), _mm512_loadu_epi32(k));
+        if sign >= 0 {
+            _mm512_storeu_ps(s, _mm512_mask_add_ps(sv, m, sv, v));
+            _mm512_storeu_epi32(k, _mm512_mask_add_epi32(kv, m, kv, one));
+        } else {
+            _mm512_storeu_ps(s, _mm512_mask_sub_ps(sv, m, sv, v));
+            _mm512_storeu_epi32(k, _mm512_mask_sub_epi32(kv, m, kv, one));
+        }
+    }
+}
+
+impl FrameKernel<'_> {
+    /// Projects 16 points into the frame and finds their anchor; `None` when no lane lands
+    /// inside. `WITHIN` as in [`Self::run`].
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512bw")]
+    #[inline]
+    fn group<const WITHIN: bool>(
+        &self,
+        px: std::arch::x86_64::__m512,
+        py: std::arch::x86_64::__m512,
+        pz: std::arch::x86_64::__m512,
+    ) -> Option<Group> {
+        use std::arch::x86_64::*;
+        // Loop invariants: hoisted out of the kernels' loops once this is inlined there.
+        let r: [__m512; 9] = std::array::from_fn(|k| _mm512_set1_ps(self.r[k]));
+        let (tx, ty, tz) = (_mm512_set1_ps(self.t[0]), _mm512_set1_ps(self.t[1]), _mm512_set1_ps(self.t[2]));
+        let (f, c) = (_mm512_set1_ps(self.f), _mm512_set1_ps(self.c));
+        let (zero, lim, near) = (_mm512_setzero_ps(), _mm512_set1_ps(self.lim), _mm512_set1_ps(1e-3));
+        let qz = _mm512_fmadd_ps(r[6], px, _mm512_fmadd_ps(r[7], py, _mm512_fmadd_ps(r[8], pz, tz)));
+        let qx = _mm512_fmadd_ps(r[0], px, _mm512_fmadd_ps(r[1], py, _mm512_fmadd_ps(r[2], pz, tx)));
+        let qy = _mm512_fmadd_ps(r[3], px, _mm512_fmadd_ps(r[4], py, _mm512_fmadd_ps(r[5], pz, ty)));
+        let iz = _mm512_div_ps(f, qz);
+        let x = _mm512_fmadd_ps(qx, iz, c);
+        let y = _mm512_fmadd_ps(qy, iz, c);
+        // Ordered comparisons: NaN points fail every one.
+        let ok = if WITHIN {
+            0xffff
+        } else {
+            _mm512_cmp_ps_mask::<_CMP_GT_OQ>(qz, near)
+                & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(x, zero)
+                & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(y, zero)
+                & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, lim)
+                & _mm512_cmp_ps_mask::<_CMP_LE_OQ>(y, lim)
+        };
+        if ok == 0 {
+            return None;
+        }
+        let (x, y) = if WITHIN { (x, y) } else { (_mm512_maskz_mov_ps(ok, x), _mm512_maskz_mov_ps(ok, y)) };
+        let x0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
+        let y0 = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(y);
+        let (fx, fy) = (_mm512_sub_ps(x, x0), _mm512_sub_ps(y, y0));
+        let (xi, yi) = (_mm512_cvttps_epi32(x0), _mm512_cvttps_epi32(y0));
+        let key = _mm512_or_si512(_mm512_slli_epi32::<16>(yi), xi);
+        // The group's anchor: the smaller column and row of its first and last lanes (a group
+        // runs along a line). Every lane then checked to lie within 30 columns right of it and
+        // on its row or the next, on the two 16-bit halves of one subtraction (a lane left of
+        // or above it wraps to a large value and fails).
+        let first = _mm_cvtsi128_si32(_mm512_castsi512_si128(key)) as u32;
+        let last = _mm_extract_epi32::<3>(_mm512_extracti32x4_epi32::<3>(key)) as u32;
+        let (x_at, y_at) = ((first & 0xffff).min(last & 0xffff), (first >> 16).min(last >> 16));
+        let rel = _mm512_sub_epi16(key, _mm512_set1_epi32(((y_at << 16) | x_at) as i32));
+        let fits = (WITHIN || ok == 0xffff) && _mm512_cmpgt_epu16_mask(rel, _mm512_set1_epi32((1 << 16) | 30)) == 0;
+        let low = _mm512_test_epi32_mask(rel, _mm512_set1_epi32(0xffff_0000_u32 as i32));
+        let rows = if low == 0 { 2 } else { 3 };
+        Some(Group { ok, x0, y0, fx, fy, rel, low, fits, at: y_at as usize * self.n + x_at as usize, rows })
+    }
+}
+
+impl FrameKernel<'_> {
+    /// [`Self::sample_avx512`] for listed points in a frame of 16-bit steps: the bilinear
+    /// sample in steps, then scaled. The pixels stream in half the bytes; a row's 32 pixels
+    /// are one load, and a lane's two neighbours on a row come out of one 16-bit permute (or
+    /// one 32-bit gather) as the two halves of a 32-bit lane. Steps are never NaN: every lane
+    /// inside the frame is a sample.
+    ///
+    /// # Safety
+    /// Needs AVX-512F and AVX-512BW, and `steps` non-empty (the frame's n * n pixels).
+    /// Gathers 32 bits at step `y0 * n + x0` (and one row below) only for lanes whose (x, y)
+    /// passed the `[0, lim]` test, so `x0 + 1 < n` and `y0 + 1 < n`: both steps are inside. A
+    /// group read from whole rows reads 32 steps from its first on each of its two or three
+    /// rows, checked to end inside.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512bw")]
+    unsafe fn sample_avx512_steps<const WITHIN: bool>(
+        &self,
+        p: Points,
+        sum: &mut [f32],
+        cnt: &mut [i32],
+        sign: i32,
+        ahead: &mut Ahead,
+    ) -> usize {
+        let Points { xs, ys, zs, .. } = p;
+        // SAFETY: see the function's doc.
+        unsafe {
+            use std::arch::x86_64::*;
+            let len = zs.len() / 16 * 16;
+            let nf = _mm512_set1_ps(self.n as f32);
+            let (scale, offset) = (_mm512_set1_ps(self.scale), _mm512_set1_ps(self.offset));
+            let one = _mm512_set1_epi32(1);
+            let low16 = _mm512_set1_epi32(0xffff);
+            let top = self.steps.as_ptr() as *const i32;
+            let bot = self.steps.as_ptr().add(self.n) as *const i32;
+            // A lane's two 16-bit neighbours (left in the low half) as two f32 lanes.
+            let halves = |v: __m512i| {
+                (_mm512_cvtepi32_ps(_mm512_and_si512(v, low16)), _mm512_cvtepi32_ps(_mm512_srli_epi32::<16>(v)))
+            };
+            let mut i = 0;
+            while i < len {
+                let _ = (ahead.step(), ahead.step());
+                let (px, py) = (_mm512_loadu_ps(xs.as_ptr().add(i)), _mm512_loadu_ps(ys.as_ptr().add(i)));
+                let pz = _mm512_loadu_ps(zs.as_ptr().add(i));
+                if let Some(Group { ok, x0, y0, fx, fy, rel, low, fits, at, rows }) = self.group::<WITHIN>(px, py, pz) {
+                    let (a, b, cc, d) = if fits && at + (rows - 1) * self.n + 32 <= self.steps.len() {
+                        #[cfg(test)]
+                        taken(rows - 1);
+                        let p = self.steps.as_ptr().add(at);
+                        // 16-bit lane 2k picks step dx of lane k, lane 2k + 1 step dx + 1.
+                        let dx = _mm512_and_si512(rel, low16);
+                        let pair = _mm512_or_si512(_mm512_slli_epi32::<16>(_mm512_add_epi32(dx, one)), dx);
+                        let pick = |k: usize| {
+                            halves(_mm512_permutexvar_epi16(pair, _mm512_loadu_si512(p.add(k * self.n).cast())))
+                        };
+                        from_rows(low, pick(0), pick(1), (low != 0).then(|| pick(2)))
+                    } else {
+                        #[cfg(test)]
+                        taken(0);
+                        let idx = _mm512_cvttps_epi32(_mm512_fmadd_ps(y0, nf, x0));
+                        let z = _mm512_setzero_si512();
+                        let t = halves(_mm512_mask_i32gather_epi32::<2>(z, ok, idx, top));
+                        let u = halves(_mm512_mask_i32gather_epi32::<2>(z, ok, idx, bot));
+                        (t.0, t.1, u.0, u.1)
+                    };
+                    let v = _mm512_fmadd_ps(lerp([a, b, cc, d], fx, fy), scale, offset);
+                    accumulate(sum.as_mut_ptr().add(i), cnt.as_mut_ptr().add(i), ok, v, sign);
                 }
                 i += 16;
             }
@@ -560,9 +757,11 @@ fn taken(path: usize) {
 }
 
 /// What is left to prefetch of a box of frame pixels ([`FrameKernel::ahead`]), row by row,
-/// one 64-byte line (16 pixels) per [`Ahead::step`].
+/// one 64-byte line (16 pixels, or 32 of 16 bits) per [`Ahead::step`].
 pub(super) struct Ahead<'a> {
+    /// The frame's pixels: f32 values, or 16-bit steps when this is not empty.
     data: &'a [f32],
+    steps: &'a [u16],
     n: usize,
     x0: usize,
     x1: usize,
@@ -574,7 +773,7 @@ pub(super) struct Ahead<'a> {
 impl Ahead<'_> {
     /// Nothing to prefetch.
     pub(super) fn none() -> Ahead<'static> {
-        Ahead { data: &[], n: 0, x0: 0, x1: 0, x: 0, y: 1, y1: 0 }
+        Ahead { data: &[], steps: &[], n: 0, x0: 0, x1: 0, x: 0, y: 1, y1: 0 }
     }
 
     /// Prefetches the next line, if any; returns the pixel offset asked for.
@@ -587,16 +786,22 @@ impl Ahead<'_> {
         #[cfg(target_arch = "x86_64")]
         {
             use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+            let line = if self.steps.is_empty() {
+                self.data.as_ptr().wrapping_add(at).cast()
+            } else {
+                self.steps.as_ptr().wrapping_add(at).cast()
+            };
             // SAFETY: a prefetch does not fault and reads nothing into the program; the
-            // offset is inside `data` (x and y are at most n - 1), and wrapping_add makes no
-            // claim about it.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(self.data.as_ptr().wrapping_add(at).cast()) };
+            // offset is inside the pixels (x and y are at most n - 1), and wrapping_add makes
+            // no claim about it.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(line) };
         }
-        // Every 16th pixel of the row, and its last.
+        // Every 16th pixel of the row (32nd for 16-bit ones: a 64-byte line), and its last.
+        let per_line = if self.steps.is_empty() { 16 } else { 32 };
         if self.x == self.x1 {
             (self.x, self.y) = (self.x0, self.y + 1);
         } else {
-            self.x = (self.x + 16).min(self.x1);
+            self.x = (self.x + per_line).min(self.x1);
         }
         Some(at)
     }
@@ -754,24 +959,8 @@ mod tests {
         // Nearly aligned with the points' rows: a group of 16 drops 0.3 px over its run.
         let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.02, 0.0, 0.0);
         let k = FrameKernel::new(&Projector::new(&pose, &pin), &frame);
-        // 0.14 m is 0.9 px: 16 points span 14 columns. 160 points a row, 130 rows, past the
-        // frame's edges (9.85 m from its centre); two rows in 7 head off at a slant, and
-        // every 5th is stretched so that a group spans about the 31 columns two loads hold.
-        let (cols, rows) = (160, 130);
-        let m = cols * rows;
-        let (mut xs, mut ys) = (vec![0f32; m], vec![0f32; m]);
-        for i in 0..m {
-            let (c, r) = ((i % cols) as f32 - 80.0, (i / cols) as f32 - 65.0);
-            // Steep (a group spans 7 rows) and shallow (2 or 3 rows).
-            let slant = match (i / cols) % 7 {
-                3 => 0.5,
-                5 => 0.15,
-                _ => 0.0,
-            };
-            xs[i] = c * if (i / cols) % 5 == 1 { 0.14 * 2.25 } else { 0.14 };
-            ys[i] = r * 0.17 + c * 0.14 * slant;
-        }
-        let zs: Vec<f32> = (0..m).map(|i| if i % 173 == 9 { f32::NAN } else { 0.3 }).collect();
+        let (xs, ys, zs) = along_the_rows();
+        let m = xs.len();
         let (mut want, mut wc) = (vec![0f32; m], vec![0i32; m]);
         for i in 0..m {
             if let Some(v) = k.project(xs[i], ys[i], zs[i]).and_then(|(x, y)| k.bilinear(x, y)) {
@@ -799,6 +988,93 @@ mod tests {
             })
             .count();
         assert!(edge > 16, "{edge} points in the frame's last rows at its right");
+    }
+
+    /// Points for a 128 x 128 frame seen from 20 m up nearly along its rows: 0.14 m is
+    /// 0.9 px, so 16 points span 14 columns. 160 points a row, 130 rows, past the frame's edges
+    /// (9.85 m from its centre); two rows in 7 head off at a slant, and every 5th is stretched
+    /// so that a group spans about the 31 columns two loads hold. Some are NaN.
+    fn along_the_rows() -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (cols, rows) = (160, 130);
+        let m = cols * rows;
+        let (mut xs, mut ys) = (vec![0f32; m], vec![0f32; m]);
+        for i in 0..m {
+            let (c, r) = ((i % cols) as f32 - 80.0, (i / cols) as f32 - 65.0);
+            // Steep (a group spans 7 rows) and shallow (2 or 3 rows).
+            let slant = match (i / cols) % 7 {
+                3 => 0.5,
+                5 => 0.15,
+                _ => 0.0,
+            };
+            xs[i] = c * if (i / cols) % 5 == 1 { 0.14 * 2.25 } else { 0.14 };
+            ys[i] = r * 0.17 + c * 0.14 * slant;
+        }
+        let zs: Vec<f32> = (0..m).map(|i| if i % 173 == 9 { f32::NAN } else { 0.3 }).collect();
+        (xs, ys, zs)
+    }
+
+    /// A frame's kernel over 16-bit steps of it (as [`super::super::PackedFrame`] makes them).
+    fn packed<'a>(pr: &Projector, frame: &Frame, steps: &'a mut Vec<u16>) -> FrameKernel<'a> {
+        let (lo, hi) = frame.data.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));
+        let (q, scale, offset) = super::super::quantise(&frame.data, lo, hi);
+        *steps = q;
+        FrameKernel::of(pr, Pixels { size: frame.size, values: &[], steps, scale, offset })
+    }
+
+    /// 16-bit pixels: every kernel this CPU runs gives the scalar path's samples of them, and
+    /// those are the f32 frame's within half a step; on AVX-512, on whole rows and by gathers.
+    #[test]
+    fn steps_sample_what_the_values_do_within_half_a_step() {
+        let n = 128u32;
+        // No NaN: a frame with one is not packed.
+        let frame = ridged_frame(n, n * n + 1, n * n);
+        let pin = Pinhole { size: n, f_factor: 1.0 };
+        let pose = CameraPose::nadir(Vector3::new(0.3, -0.2, 20.0), 0.02, 0.0, 0.0);
+        let pr = Projector::new(&pose, &pin);
+        let (values, mut steps) = (FrameKernel::new(&pr, &frame), vec![]);
+        let k = packed(&pr, &frame, &mut steps);
+        assert!(k.packed() && k.valid() && k.scale > 0.0);
+        let (xs, ys, zs) = along_the_rows();
+        let m = xs.len();
+        let (mut want, mut wc) = (vec![0f32; m], vec![0i32; m]);
+        for i in 0..m {
+            let at = k.project(xs[i], ys[i], zs[i]);
+            if let Some(v) = at.and_then(|(x, y)| k.bilinear(x, y)) {
+                (want[i], wc[i]) = (v, 1);
+                let f = at.and_then(|(x, y)| values.bilinear(x, y)).expect("the same pixel in f32");
+                assert!((v - f).abs() <= k.scale * 0.5 + 1e-5 * f.abs(), "{i}: {v} vs {f}, step {}", k.scale);
+            }
+        }
+        assert!(wc.iter().sum::<i32>() > m as i32 / 4);
+        for level in Simd::available() {
+            PATHS.with(|p| p.set([0; 3]));
+            let (mut got, mut gc) = (vec![0f32; m], vec![0i32; m]);
+            let pts = Points { xs: &xs, ys: &ys, grid: [0.0; 4], zs: &zs };
+            k.run::<false, false, false>(level, pts, &mut got, &mut gc, 1, &mut Ahead::none());
+            assert_eq!(gc, wc, "{level:?}");
+            for i in 0..m {
+                assert!(
+                    (got[i] - want[i]).abs() <= 1e-4 * want[i].abs().max(1.0),
+                    "{level:?} {i}: {} vs {}",
+                    got[i],
+                    want[i]
+                );
+            }
+            if level == Simd::Avx512 {
+                let [gathered, one, two] = PATHS.with(|p| p.get());
+                assert!(
+                    one > 50 && two > 50 && gathered > 20,
+                    "{gathered} gathered, {one} on two rows, {two} on three"
+                );
+            }
+            // Taking the frame out again restores the start.
+            k.run::<false, false, false>(level, pts, &mut got, &mut gc, -1, &mut Ahead::none());
+            assert!(gc.iter().all(|c| *c == 0) && got.iter().all(|s| s.abs() < 1e-3), "{level:?}");
+        }
+        // The prefetches walk the steps a 64-byte line (32 of them) at a time.
+        let mut ahead = k.ahead([0.0, 0.0, 126.5, 0.5]);
+        let asked: Vec<usize> = std::iter::from_fn(|| ahead.step()).collect();
+        assert_eq!(&asked[..5], &[0, 32, 64, 96, 127]);
     }
 
     #[test]

@@ -15,7 +15,9 @@
 //! then [`integrate_into`]), writing over its last integral: no allocation per window.
 //!
 //! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them; the
-//! view through a sliding window reads the raster in AVX2 too ([`raster`]).
+//! view through a sliding window reads the raster in AVX2 too ([`raster`]). The direct method
+//! reads f32 frames or frames packed to 16-bit steps ([`PackedFrame`]), which are half the
+//! bytes and read about a fifth faster where a frame takes part in several integrals.
 
 use crate::dem::Dem;
 use crate::pose::{CameraPose, Pinhole};
@@ -28,6 +30,7 @@ use std::sync::Arc;
 mod block;
 mod kernel;
 mod raster;
+pub use kernel::Pixels;
 use kernel::{Ahead, FrameKernel};
 
 /// The surface the integral is focused on.
@@ -407,15 +410,112 @@ impl Integral {
     }
 }
 
+/// A frame the integrators read: a [`Frame`] (f32 pixels) or a [`PackedFrame`].
+pub trait FramePixels: Sync {
+    fn pixels(&self) -> Pixels<'_>;
+}
+
+impl FramePixels for Frame {
+    fn pixels(&self) -> Pixels<'_> {
+        Pixels { size: self.size, values: &self.data, steps: &[], scale: 1.0, offset: 0.0 }
+    }
+}
+
+/// A frame's pixels as 16-bit steps of its own range, `offset + scale * step` (65,535 steps
+/// from its lowest to its highest pixel, so the error is at most half a step: 0.8 mK over a
+/// 100 K range). The 30 frames of an integral are then 15 MB instead of 30: with the frames
+/// the largest thing an integral reads, and coming from the shared L3 cache or memory, the
+/// integral takes about a fifth less time. Packed once per frame, as it arrives, for every
+/// integral it takes part in.
+///
+/// A frame with a non-finite pixel stays f32 (steps have no NaN to mark it with), and so does
+/// every frame on a CPU without AVX-512, which has no 16-bit kernel (the scalar path would be
+/// the slower).
+#[derive(Debug, Clone)]
+pub struct PackedFrame {
+    size: u32,
+    steps: Vec<u16>,
+    scale: f32,
+    offset: f32,
+    /// The f32 pixels where the frame is not packed.
+    values: Vec<f32>,
+}
+
+impl PackedFrame {
+    pub fn new(frame: &Frame) -> PackedFrame {
+        let square = frame.data.len() == frame.size as usize * frame.size as usize;
+        match finite_range(&frame.data).filter(|_| square && kernel::simd() == kernel::Simd::Avx512) {
+            Some((lo, hi)) => {
+                let (steps, scale, offset) = quantise(&frame.data, lo, hi);
+                PackedFrame { size: frame.size, steps, scale, offset, values: vec![] }
+            }
+            None => {
+                PackedFrame { size: frame.size, steps: vec![], scale: 1.0, offset: 0.0, values: frame.data.clone() }
+            }
+        }
+    }
+
+    /// Whether the pixels are 16-bit steps (else the frame's f32 values).
+    pub fn is_packed(&self) -> bool {
+        !self.steps.is_empty()
+    }
+
+    /// The size of a step: twice the largest error of a pixel (0 when not packed).
+    pub fn step(&self) -> f32 {
+        if self.is_packed() { self.scale } else { 0.0 }
+    }
+}
+
+/// The lowest and highest value, `None` when `data` is empty or has a non-finite value; 16
+/// lanes at a time, in a form the compiler vectorises (as [`tile_box`]).
+fn finite_range(data: &[f32]) -> Option<(f32, f32)> {
+    let (mut lo, mut hi, mut bad) = ([f32::INFINITY; 16], [f32::NEG_INFINITY; 16], [0u32; 16]);
+    let chunks = data.chunks_exact(16);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..16 {
+            (lo[k], hi[k]) = (lo[k].min(c[k]), hi[k].max(c[k]));
+            bad[k] += u32::from(!c[k].is_finite());
+        }
+    }
+    for (k, v) in rest.iter().enumerate() {
+        (lo[k], hi[k]) = (lo[k].min(*v), hi[k].max(*v));
+        bad[k] += u32::from(!v.is_finite());
+    }
+    let lo = lo.iter().copied().fold(f32::INFINITY, f32::min);
+    let hi = hi.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    (bad.iter().all(|b| *b == 0) && lo <= hi).then_some((lo, hi))
+}
+
+/// Finite `data` in `lo..=hi` as steps of `(hi - lo) / 65535` from `lo`: (steps, scale, offset).
+fn quantise(data: &[f32], lo: f32, hi: f32) -> (Vec<u16>, f32, f32) {
+    let scale = (hi - lo) / f32::from(u16::MAX);
+    let inv = if scale > 0.0 { 1.0 / scale } else { 0.0 };
+    // Rounded half up (the values are not negative) by a cast, which also saturates where a
+    // float quotient passes 65535 by a hair: vectorised, unlike `round`.
+    (data.iter().map(|v| ((v - lo) * inv + 0.5) as u16).collect(), scale, lo)
+}
+
+impl FramePixels for PackedFrame {
+    fn pixels(&self) -> Pixels<'_> {
+        Pixels { size: self.size, values: &self.values, steps: &self.steps, scale: self.scale, offset: self.offset }
+    }
+}
+
 /// The authors' direct method: integrate `frames` through the virtual view, a tile at a time.
-pub fn integrate(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole) -> Integral {
+pub fn integrate<F: FramePixels>(view: &VirtualView, frames: &[(&F, &CameraPose)], pin: &Pinhole) -> Integral {
     let mut out = Integral::default();
     integrate_into(view, frames, pin, &mut out);
     out
 }
 
 /// [`integrate`] into the memory of an earlier integral: no allocation once the size is set.
-pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin: &Pinhole, dst: &mut Integral) {
+pub fn integrate_into<F: FramePixels>(
+    view: &VirtualView,
+    frames: &[(&F, &CameraPose)],
+    pin: &Pinhole,
+    dst: &mut Integral,
+) {
     let kernels = frame_kernels(frames, pin);
     let (n, tiles) = (view.pin.size as usize, view.tiles);
     let (values, count) = dst.sized(view.pin.size);
@@ -437,11 +537,11 @@ pub fn integrate_into(view: &VirtualView, frames: &[(&Frame, &CameraPose)], pin:
 /// cache, just written, instead of being written for the whole view and read back in a
 /// second pass. The same view and the same integral, bit for bit; what a pipeline that
 /// re-aims its view for every window runs.
-pub fn reaim_and_integrate(
+pub fn reaim_and_integrate<F: FramePixels>(
     view: &mut VirtualView,
     pose: CameraPose,
     surface: &FocalSurface,
-    frames: &[(&Frame, &CameraPose)],
+    frames: &[(&F, &CameraPose)],
     pin: &Pinhole,
     dst: &mut Integral,
 ) {
@@ -469,8 +569,12 @@ pub fn reaim_and_integrate(
 }
 
 /// The kernels of the frames whose data is whole.
-fn frame_kernels<'a>(frames: &[(&'a Frame, &CameraPose)], pin: &Pinhole) -> Vec<FrameKernel<'a>> {
-    frames.iter().map(|(f, p)| FrameKernel::new(&Projector::new(p, pin), f)).filter(FrameKernel::valid).collect()
+fn frame_kernels<'a, F: FramePixels>(frames: &[(&'a F, &CameraPose)], pin: &Pinhole) -> Vec<FrameKernel<'a>> {
+    frames
+        .iter()
+        .map(|(f, p)| FrameKernel::of(&Projector::new(p, pin), f.pixels()))
+        .filter(FrameKernel::valid)
+        .collect()
 }
 
 /// One tile's sums and counts over the frames, on the stack: in the L1 cache while all the
@@ -1001,6 +1105,50 @@ mod tests {
             assert_eq!(&out2.count, &want.count);
             assert!(out2.values.iter().zip(&want.values).all(|(p, q)| same(*p, *q)));
         }
+    }
+
+    #[test]
+    fn an_integral_of_packed_frames_is_that_of_the_frames_within_half_a_step() {
+        let surface = FocalSurface::Dem(Arc::new(Dem::fractal(40.0, 0.5, 3.0, 25.0, 6).unwrap()));
+        let pin = Pinhole { size: 96, f_factor: 1.0 };
+        let poses: Vec<CameraPose> = (0..6)
+            .map(|k| CameraPose::nadir(Vector3::new(-2.5 + k as f64, 0.3, 21.0), 0.05 * k as f64, 0.01, 0.0))
+            .collect();
+        // Values of a few units (far below an f32 unit's rounding, which would hide the
+        // steps' error in a kelvin-sized sum); frame 4 has a NaN pixel.
+        let mut frames: Vec<Frame> = (0..6)
+            .map(|k| Frame {
+                size: 96,
+                data: (0..96 * 96).map(|i| 1.0 + 4.0 * ((i * (k + 2)) as f32 * 0.013).sin()).collect(),
+            })
+            .collect();
+        frames[4].data[96 * 40 + 50] = f32::NAN;
+        let packed: Vec<PackedFrame> = frames.iter().map(PackedFrame::new).collect();
+        let avx512 = kernel::simd() == kernel::Simd::Avx512;
+        assert!(packed.iter().enumerate().all(|(k, p)| p.is_packed() == (avx512 && k != 4)));
+        if !avx512 {
+            eprintln!("SKIPPED the 16-bit part: this CPU has no AVX-512, so frames stay f32 (checked above)");
+        }
+        let view = VirtualView::new(poses[2], pin, &surface);
+        let f32s: Vec<(&Frame, &CameraPose)> = frames.iter().zip(&poses).collect();
+        let steps: Vec<(&PackedFrame, &CameraPose)> = packed.iter().zip(&poses).collect();
+        let (want, got) = (integrate(&view, &f32s, &pin), integrate(&view, &steps, &pin));
+        assert_eq!(got.count, want.count);
+        assert!(want.count.contains(&6) && want.count.contains(&1));
+        // A mean of samples each within half a step (6e-5 here).
+        let half = packed.iter().map(PackedFrame::step).fold(0.0, f32::max) * 0.5;
+        assert!(!avx512 || (half > 0.0 && half < 1e-4), "{half}");
+        for (a, b) in got.values.iter().zip(&want.values) {
+            assert!((a - b).abs() <= half + 2e-6 || (a.is_nan() && b.is_nan()), "{a} vs {b}");
+        }
+        // The frame that stayed f32 integrates to the same bits, and so do the packed ones
+        // through a re-aimed view.
+        let one = |f: &[(&PackedFrame, &CameraPose)]| integrate(&view, f, &pin);
+        let alone = integrate(&view, &f32s[4..5], &pin);
+        assert!(one(&steps[4..5]).values.iter().zip(&alone.values).all(|(a, b)| a.to_bits() == b.to_bits()));
+        let (mut reaimed, mut out) = (VirtualView::new(poses[0], pin, &surface), Integral::default());
+        reaim_and_integrate(&mut reaimed, poses[2], &surface, &steps, &pin, &mut out);
+        assert!(out.values.iter().zip(&got.values).all(|(a, b)| a.to_bits() == b.to_bits()));
     }
 
     #[test]
