@@ -412,6 +412,7 @@ impl Integral {
 
 /// A frame the integrators read: a [`Frame`] (f32 pixels) or a [`PackedFrame`].
 pub trait FramePixels: Sync {
+    /// The pixels, as the kernels read them.
     fn pixels(&self) -> Pixels<'_>;
 }
 
@@ -1146,6 +1147,11 @@ mod tests {
         let one = |f: &[(&PackedFrame, &CameraPose)]| integrate(&view, f, &pin);
         let alone = integrate(&view, &f32s[4..5], &pin);
         assert!(one(&steps[4..5]).values.iter().zip(&alone.values).all(|(a, b)| a.to_bits() == b.to_bits()));
+        // A frame of one value packs to steps of 0 and samples as that value.
+        let flat = PackedFrame::new(&Frame { size: 96, data: vec![2.5; 96 * 96] });
+        assert_eq!((flat.is_packed(), flat.step()), (avx512, 0.0));
+        let seen = integrate(&view, &[(&flat, &poses[2])], &pin);
+        assert!(seen.count.contains(&1) && seen.values.iter().zip(&seen.count).all(|(v, c)| *c == 0 || *v == 2.5));
         let (mut reaimed, mut out) = (VirtualView::new(poses[0], pin, &surface), Integral::default());
         reaim_and_integrate(&mut reaimed, poses[2], &surface, &steps, &pin, &mut out);
         assert!(out.values.iter().zip(&got.values).all(|(a, b)| a.to_bits() == b.to_bits()));
