@@ -76,28 +76,32 @@ fn main() {
         "    against re-aiming and integrating in two passes: {two_ms:.2} ms, best {two_best:.2} ms; one pass / two, median of 101 turns: {ratio:.3}"
     );
     // The same from frames packed to 16-bit steps as they arrive, in turns with the f32 ones.
-    let pack_ms = median_ms(|| drop(PackedFrame::new(&frames[0])), 31);
-    let packed: Vec<PackedFrame> = frames[..30].iter().map(PackedFrame::new).collect();
-    let steps: Vec<_> = packed.iter().zip(&poses[..30]).collect();
-    let ((p_ms, p_best), (f_ms, f_best), ratio) = alternating_ms(
-        |from_steps| {
-            k += 1;
-            let pose = poses[14 + (k / 2) % 2];
-            if from_steps {
-                reaim_and_integrate(&mut reused, pose, &surface, &steps, &pin, &mut out);
-            } else {
-                reaim_and_integrate(&mut reused, pose, &surface, &pairs, &pin, &mut out);
-            }
-        },
-        101,
-    );
-    let note = if packed[0].is_packed() { "" } else { "; NOT PACKED: this CPU has no AVX-512" };
-    println!(
-        "  full integral, memory reused, frames packed to 16 bits: {p_ms:.2} ms, best {p_best:.2} ms (packing {pack_ms:.2} ms per frame, once as it arrives{note})"
-    );
-    println!(
-        "    against the f32 frames in turns with it: {f_ms:.2} ms, best {f_best:.2} ms; packed / f32, median of 101 turns: {ratio:.3}"
-    );
+    let packed: Option<Vec<PackedFrame>> = frames[..30].iter().map(PackedFrame::new).collect();
+    match packed {
+        Some(packed) => {
+            let pack_ms = median_ms(|| drop(PackedFrame::new(&frames[0])), 31);
+            let steps: Vec<_> = packed.iter().zip(&poses[..30]).collect();
+            let ((p_ms, p_best), (f_ms, f_best), ratio) = alternating_ms(
+                |from_steps| {
+                    k += 1;
+                    let pose = poses[14 + (k / 2) % 2];
+                    if from_steps {
+                        reaim_and_integrate(&mut reused, pose, &surface, &steps, &pin, &mut out);
+                    } else {
+                        reaim_and_integrate(&mut reused, pose, &surface, &pairs, &pin, &mut out);
+                    }
+                },
+                101,
+            );
+            println!(
+                "  full integral, memory reused, frames packed to 16 bits: {p_ms:.2} ms, best {p_best:.2} ms (packing {pack_ms:.2} ms per frame, once as it arrives)"
+            );
+            println!(
+                "    against the f32 frames in turns with it: {f_ms:.2} ms, best {f_best:.2} ms; packed / f32, median of 101 turns: {ratio:.3}"
+            );
+        }
+        None => println!("  frames packed to 16 bits: NOT RUN, this CPU has no AVX-512 (frames stay f32)"),
+    }
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");
 

@@ -156,8 +156,9 @@ pub struct Recording {
     pub poses: Vec<CameraPose>,
     pub pin: Pinhole,
     /// The frames packed to 16-bit steps once, for the CPU integrals of every window they are
-    /// in (about a fifth faster than from f32, within half a step of it).
-    packed: Vec<PackedFrame>,
+    /// in (about a fifth faster than from f32, within half a step of it); `None` where one of
+    /// them does not pack (a non-finite pixel, or a CPU without AVX-512): then all stay f32.
+    packed: Option<Vec<PackedFrame>>,
 }
 
 impl Recording {
@@ -202,19 +203,20 @@ impl Recording {
         let v = range.start + virtual_index(choice, range.len())?;
         let view = VirtualView::new(self.poses[v], self.pin, surface);
         let integral = match engine {
-            Engine::Cpu => {
-                let pairs: Vec<_> = range.clone().map(|i| (&self.packed[i], &self.poses[i])).collect();
-                integrate(&view, &pairs, &self.pin)
-            }
+            Engine::Cpu => match &self.packed {
+                Some(packed) => integrate(&view, &self.window(packed, range.clone()), &self.pin),
+                None => integrate(&view, &self.window(&self.frames, range.clone()), &self.pin),
+            },
             #[cfg(feature = "gpu")]
-            Engine::Gpu(g) => {
-                let pairs: Vec<(&Frame, &CameraPose)> =
-                    range.clone().map(|i| (&self.frames[i], &self.poses[i])).collect();
-                g.integrate(&view, &pairs, &self.pin)?
-            }
+            Engine::Gpu(g) => g.integrate(&view, &self.window(&self.frames, range.clone()), &self.pin)?,
         };
         let report = self.report(range, v, surface, &integral);
         Ok((integral, report))
+    }
+
+    /// Frames `range` of `frames` (the recording's, or its packed ones) with their poses.
+    fn window<'a, F>(&'a self, frames: &'a [F], range: std::ops::Range<usize>) -> Vec<(&'a F, &'a CameraPose)> {
+        range.map(|i| (&frames[i], &self.poses[i])).collect()
     }
 
     /// What is written beside the integral of frames `range` seen from frame `v`.

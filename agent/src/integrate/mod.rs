@@ -429,41 +429,29 @@ impl FramePixels for Frame {
 /// integral takes about a fifth less time. Packed once per frame, as it arrives, for every
 /// integral it takes part in.
 ///
-/// A frame with a non-finite pixel stays f32 (steps have no NaN to mark it with), and so does
-/// every frame on a CPU without AVX-512, which has no 16-bit kernel (the scalar path would be
-/// the slower).
+/// [`PackedFrame::new`] packs none of a frame with a non-finite pixel (steps have no NaN to
+/// mark it with), and no frame on a CPU without AVX-512, which has no 16-bit kernel (the
+/// scalar path would be the slower): those integrate from the [`Frame`] itself.
 #[derive(Debug, Clone)]
 pub struct PackedFrame {
     size: u32,
     steps: Vec<u16>,
     scale: f32,
     offset: f32,
-    /// The f32 pixels where the frame is not packed.
-    values: Vec<f32>,
 }
 
 impl PackedFrame {
-    pub fn new(frame: &Frame) -> PackedFrame {
+    /// The frame packed, or `None` where it integrates faster as it is (see the type).
+    pub fn new(frame: &Frame) -> Option<PackedFrame> {
         let square = frame.data.len() == frame.size as usize * frame.size as usize;
-        match finite_range(&frame.data).filter(|_| square && kernel::simd() == kernel::Simd::Avx512) {
-            Some((lo, hi)) => {
-                let (steps, scale, offset) = quantise(&frame.data, lo, hi);
-                PackedFrame { size: frame.size, steps, scale, offset, values: vec![] }
-            }
-            None => {
-                PackedFrame { size: frame.size, steps: vec![], scale: 1.0, offset: 0.0, values: frame.data.clone() }
-            }
-        }
+        let (lo, hi) = finite_range(&frame.data).filter(|_| square && kernel::simd() == kernel::Simd::Avx512)?;
+        let (steps, scale, offset) = quantise(&frame.data, lo, hi);
+        Some(PackedFrame { size: frame.size, steps, scale, offset })
     }
 
-    /// Whether the pixels are 16-bit steps (else the frame's f32 values).
-    pub fn is_packed(&self) -> bool {
-        !self.steps.is_empty()
-    }
-
-    /// The size of a step: twice the largest error of a pixel (0 when not packed).
+    /// The size of a step: twice the largest error of a pixel.
     pub fn step(&self) -> f32 {
-        if self.is_packed() { self.scale } else { 0.0 }
+        self.scale
     }
 }
 
@@ -499,7 +487,7 @@ fn quantise(data: &[f32], lo: f32, hi: f32) -> (Vec<u16>, f32, f32) {
 
 impl FramePixels for PackedFrame {
     fn pixels(&self) -> Pixels<'_> {
-        Pixels { size: self.size, values: &self.values, steps: &self.steps, scale: self.scale, offset: self.offset }
+        Pixels { size: self.size, values: &[], steps: &self.steps, scale: self.scale, offset: self.offset }
     }
 }
 
@@ -1124,32 +1112,33 @@ mod tests {
             })
             .collect();
         frames[4].data[96 * 40 + 50] = f32::NAN;
-        let packed: Vec<PackedFrame> = frames.iter().map(PackedFrame::new).collect();
         let avx512 = kernel::simd() == kernel::Simd::Avx512;
-        assert!(packed.iter().enumerate().all(|(k, p)| p.is_packed() == (avx512 && k != 4)));
-        if !avx512 {
-            eprintln!("SKIPPED the 16-bit part: this CPU has no AVX-512, so frames stay f32 (checked above)");
-        }
+        let packed: Vec<Option<PackedFrame>> = frames.iter().map(PackedFrame::new).collect();
+        assert!(packed.iter().enumerate().all(|(k, p)| p.is_some() == (avx512 && k != 4)));
+        // A frame of one value packs to steps of 0.
+        let flat = PackedFrame::new(&Frame { size: 96, data: vec![2.5; 96 * 96] });
+        assert_eq!(flat.as_ref().map(PackedFrame::step), avx512.then_some(0.0));
+        let (Some(flat), true) = (flat, avx512) else {
+            eprintln!("SKIPPED the 16-bit part: this CPU has no AVX-512, so no frame is packed (checked above)");
+            return;
+        };
         let view = VirtualView::new(poses[2], pin, &surface);
-        let f32s: Vec<(&Frame, &CameraPose)> = frames.iter().zip(&poses).collect();
-        let steps: Vec<(&PackedFrame, &CameraPose)> = packed.iter().zip(&poses).collect();
+        // The five frames that packed, from their steps and from their f32 values.
+        let kept: Vec<usize> = (0..6).filter(|k| *k != 4).collect();
+        let f32s: Vec<(&Frame, &CameraPose)> = kept.iter().map(|k| (&frames[*k], &poses[*k])).collect();
+        let steps: Vec<(&PackedFrame, &CameraPose)> =
+            kept.iter().map(|k| (packed[*k].as_ref().expect("packed"), &poses[*k])).collect();
         let (want, got) = (integrate(&view, &f32s, &pin), integrate(&view, &steps, &pin));
         assert_eq!(got.count, want.count);
-        assert!(want.count.contains(&6) && want.count.contains(&1));
+        assert!(want.count.contains(&5) && want.count.contains(&1));
         // A mean of samples each within half a step (6e-5 here).
-        let half = packed.iter().map(PackedFrame::step).fold(0.0, f32::max) * 0.5;
-        assert!(!avx512 || (half > 0.0 && half < 1e-4), "{half}");
+        let half = steps.iter().map(|(p, _)| p.step()).fold(0.0, f32::max) * 0.5;
+        assert!(half > 0.0 && half < 1e-4, "{half}");
         for (a, b) in got.values.iter().zip(&want.values) {
             assert!((a - b).abs() <= half + 2e-6 || (a.is_nan() && b.is_nan()), "{a} vs {b}");
         }
-        // The frame that stayed f32 integrates to the same bits, and so do the packed ones
-        // through a re-aimed view.
-        let one = |f: &[(&PackedFrame, &CameraPose)]| integrate(&view, f, &pin);
-        let alone = integrate(&view, &f32s[4..5], &pin);
-        assert!(one(&steps[4..5]).values.iter().zip(&alone.values).all(|(a, b)| a.to_bits() == b.to_bits()));
-        // A frame of one value packs to steps of 0 and samples as that value.
-        let flat = PackedFrame::new(&Frame { size: 96, data: vec![2.5; 96 * 96] });
-        assert_eq!((flat.is_packed(), flat.step()), (avx512, 0.0));
+        // The flat frame samples as exactly its value; the packed ones through a re-aimed
+        // view give the same bits.
         let seen = integrate(&view, &[(&flat, &poses[2])], &pin);
         assert!(seen.count.contains(&1) && seen.values.iter().zip(&seen.count).all(|(v, c)| *c == 0 || *v == 2.5));
         let (mut reaimed, mut out) = (VirtualView::new(poses[0], pin, &surface), Integral::default());
