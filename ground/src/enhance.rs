@@ -17,20 +17,31 @@
 //!    residual ground shift, which takes up GPS random walk and roll/pitch noise (a small tilt
 //!    moves the ground point).
 //!
-//! 3. a check: the drift is searched again on each half of the frames; where a half's lies
-//!    more than [`MAX_HALVES_GAP_MPS`] from the whole's, the focus maximum is not one
-//!    registration but fragments of a person stacked onto each other, and the drone's poses are
-//!    kept.
+//! 3. a check: the drift is found again from each half of the frames, two ways: searched
+//!    afresh (grid and prior, as for the whole), and refined from the whole's drift on the
+//!    focus alone. Where both ways a half's lies more than [`MAX_HALVES_GAP_MPS`] from the
+//!    whole's, the focus maximum is not one registration but fragments of a person stacked
+//!    onto each other, and the drone's poses are kept.
 //!
-//! Measured (residual registration error after / before; 30 frames of 64 x 64, seeds 11-26,
-//! the cases of `ground/tests/enhance.rs`, all of them seen while choosing the bounds):
-//! - open ground: it falls on all 16 seeds and is at least halved on 13 (0.09-0.50x; the
-//!   other three 0.64-0.71x). With an isotropic drift and 0.6 m shifts it was halved on 12,
-//!   one rose 1.54x and one was kept;
+//! Measured (residual registration error after / before; 30 frames of 64 x 64; seeds 11-26
+//! are the cases of `ground/tests/enhance.rs`, all seen while choosing the bounds, and seeds
+//! 27-42 were held out from the two-way check):
+//! - open ground: on seeds 11-26 it falls on all 16 and is at least halved on 13
+//!   (0.09-0.50x; the other three 0.64-0.71x); on seeds 27-42 it is halved on 10, falls on 4
+//!   (0.54-0.82x) and 2 keep the drone's poses;
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the focus can be higher with
-//!   the frames' visible fragments of the person stacked than at the true poses: 8 seeds keep
-//!   the drone's poses (the check), 6 fall (0.35-0.98x; halved only on seed 23), 2 rise
-//!   (1.04x, 1.16x). Before, 4 rose (up to 1.32x) and 3 fell.
+//!   the frames' visible fragments of the person stacked than at the true poses: on seeds
+//!   11-26, 6 keep the drone's poses (the check), 8 fall (0.22-0.98x; halved on 2), 2 rise
+//!   (1.04x, 1.16x), a geometric mean of 0.76x; on seeds 27-42, 5 keep them, 7 fall
+//!   (0.38-0.88x; halved on 4), 4 rise (1.12-1.23x), 0.79x. With the afresh search alone
+//!   (before the two-way check) that was 0.87x (halved on 1) and 0.89x (halved on 2); it
+//!   refused true drifts of up to 0.14 m/s, whose halves fell back to their prior.
+//! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
+//!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
+//!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
+//!   of those 16. Only the per-frame stage could take it out, and under canopy its focus
+//!   maximum is not at the true poses: started from the true drift, it ends 0.14-0.35 m off,
+//!   at a focus up to twice that of the true poses.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
@@ -70,12 +81,14 @@ const DRIFT_PRIOR_MPS: f64 = 0.15;
 const MAX_ALONG_MPS: f64 = 0.1;
 const ALONG_PRIOR_MPS: f64 = 0.03;
 
-/// The most the drift found from either half of the frames may differ from the whole's before
-/// the corrections are refused and the drone's poses kept, m/s. Set on seeds 11-18 and checked
-/// on held-out seeds 19-26 (30 frames of 64 x 64, the cases of `ground/tests/enhance.rs`) with
-/// the isotropic drift search. With the along/across search the open-ground gaps are
-/// 0.009-0.051 (none refused); under 600 trees/ha the refused seeds have 0.066-0.115 and the
-/// accepted 0.012-0.036.
+/// The most the drift found from either half of the frames may differ from the whole's, in
+/// both ways of finding it, before the corrections are refused and the drone's poses kept,
+/// m/s. Set on seeds 11-18 and checked on held-out seeds 19-26 (30 frames of 64 x 64, the
+/// cases of `ground/tests/enhance.rs`) with the isotropic drift search and the afresh way
+/// alone. Under 600 trees/ha the seeds whose drift is wrong by 0.07-0.18 m/s have gaps of
+/// 0.100-0.115 afresh and 0.070-0.083 refined; of those whose drift is right (within
+/// 0.02 m/s), the afresh way refuses four (0.066-0.105: a half's weak signal falls back to its
+/// prior) and the refined way lets two of them through (0.024, 0.056).
 pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
 
 /// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
@@ -133,9 +146,12 @@ pub struct Enhanced {
     /// Per frame, relative to their mean.
     pub corrections: Vec<Correction>,
     pub evaluations: usize,
-    /// How far the drift found from either half of the frames lies from the whole's, m/s.
+    /// How far the drift found from either half of the frames lies from the whole's, m/s,
+    /// searched afresh.
     pub halves_gap_mps: f64,
-    /// Whether the drone's own poses were kept: the halves disagreed (more than
+    /// The same, each half's drift refined from the whole's.
+    pub local_halves_gap_mps: f64,
+    /// Whether the drone's own poses were kept: the halves disagreed both ways (more than
     /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
     pub kept_drone_poses: bool,
     pub seconds: f64,
@@ -447,17 +463,26 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     let (g, mut evaluations) = drift(&pr)?;
     // The drift from each half of the aperture, with the same time origin: a registration
     // signal is found by both halves; stacked fragments of a person under canopy are not.
-    let h = n / 2;
-    let (first, second) = rayon::join(
-        || drift(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() }),
-        || drift(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() }),
-    );
-    let ((a, ea), (b, eb)) = (first?, second?);
-    evaluations += ea + eb;
-    let halves_gap_mps = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
+    // Two ways, as each misjudges some true registrations: searched afresh, a half with a
+    // weak signal falls back to its prior and refuses a large true drift; refined from the
+    // whole's drift without the prior, a half can wander in a flat basin. Stacked fragments
+    // fail both (`MAX_HALVES_GAP_MPS`).
+    let halves = |search: &(dyn Fn(&Problem) -> Found + Sync)| {
+        let h = n / 2;
+        let (first, second) = rayon::join(
+            || search(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() }),
+            || search(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() }),
+        );
+        let ((a, ea), (b, eb)) = (first?, second?);
+        let gap = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
+        Ok::<_, String>((gap, ea + eb))
+    };
+    let (halves_gap_mps, e) = halves(&drift)?;
+    let (local_halves_gap_mps, el) = halves(&|half: &Problem| local_drift(half, &g))?;
+    evaluations += e + el;
     // Refused (the halves disagree), or no better than what the drone sent: its poses.
     let mut corrected = None;
-    if halves_gap_mps <= MAX_HALVES_GAP_MPS {
+    if halves_gap_mps.min(local_halves_gap_mps) <= MAX_HALVES_GAP_MPS {
         let (cs, e) = refine(&pr, pr.global(&g), 1)?;
         evaluations += e;
         let (sum, cnt) = pr.accumulate(&cs);
@@ -477,6 +502,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         corrections,
         evaluations,
         halves_gap_mps,
+        local_halves_gap_mps,
         kept_drone_poses,
         seconds: t0.elapsed().as_secs_f64(),
     })
@@ -528,14 +554,26 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
     }
 }
 
+/// A drift found, and the focus evaluations it took.
+type Found = Result<(Vec<f64>, usize), String>;
+
+/// The drift refined from `g` by Nelder-Mead on the focus alone, within four grid steps of it.
+fn local_drift(pr: &Problem, g: &[f64]) -> Found {
+    let max = pr.drift_max;
+    let basin = Some(([g[0], g[1]], max.map(|m| 4.0 * m / f64::from(GRID))));
+    minimise(Global { pr, prior: false, basin }, g, &[max[0] / 10.0, max[1] / 10.0], 100)
+}
+
+/// Grid points of the drift search on either side of zero, per axis.
+const GRID: i32 = 15;
+
 /// The drift search: a grid at half resolution, then Nelder-Mead in the three best basins.
-fn drift(pr: &Problem) -> Result<(Vec<f64>, usize), String> {
+fn drift(pr: &Problem) -> Found {
     let max = pr.drift_max;
     let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[max[0] / 10.0, max[1] / 10.0]);
     // A fine grid over the drift first, at half resolution (the focus has narrow maxima
     // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
     let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
-    const GRID: i32 = 15;
     // The grid points and the basins are independent: evaluated in parallel, collected in
     // order (the result is the sequential one).
     let mut grid = (-GRID..=GRID)

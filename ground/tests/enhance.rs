@@ -89,10 +89,12 @@ fn halves_that_disagree_keep_the_drone_poses() {
     for seed in [14, 22] {
         let f = agent::sim::finding::finding(seed, 64, 600.0, 1.0).unwrap();
         let e = enhance(&f.bundle).unwrap();
+        let max = ground::enhance::MAX_HALVES_GAP_MPS;
         assert!(
-            e.halves_gap_mps > ground::enhance::MAX_HALVES_GAP_MPS && e.kept_drone_poses,
-            "seed {seed}: halves {} m/s apart",
-            e.halves_gap_mps
+            e.halves_gap_mps > max && e.local_halves_gap_mps > max && e.kept_drone_poses,
+            "seed {seed}: halves {} and {} m/s apart",
+            e.halves_gap_mps,
+            e.local_halves_gap_mps
         );
         assert!(e.corrections.iter().all(|c| *c == Correction::default()), "seed {seed}");
         assert_eq!(e.focus_after, e.focus_before);
@@ -128,4 +130,20 @@ fn the_along_track_drift_stays_small() {
     assert!(ra < rb, "seed 16: registration error {rb:.3} -> {ra:.3} m");
     let (_, _, rb, ra) = case(17, 64, 600.0, 1.0);
     assert!(ra <= rb * 1.01, "seed 17 under canopy: registration error {rb:.3} -> {ra:.3} m");
+}
+
+/// A large true drift under canopy (a compass error of about 8°, 0.14 m/s across the track)
+/// is not refused: searched afresh, each half's weak signal falls back to the prior near zero
+/// and the halves lie 0.1 m/s from the whole's drift, but refined from it they stay. The
+/// error, 1.27 m with the drone's poses, is more than halved.
+#[test]
+fn a_large_true_drift_under_canopy_is_kept() {
+    let f = agent::sim::finding::finding(12, 64, 600.0, 1.0).unwrap();
+    let e = enhance(&f.bundle).unwrap();
+    let max = ground::enhance::MAX_HALVES_GAP_MPS;
+    assert!(e.halves_gap_mps > max, "afresh, the halves are {} m/s apart", e.halves_gap_mps);
+    assert!(e.local_halves_gap_mps <= max, "refined, the halves are {} m/s apart", e.local_halves_gap_mps);
+    assert!(!e.kept_drone_poses);
+    let (_, _, rb, ra) = case(12, 64, 600.0, 1.0);
+    assert!(ra <= rb / 2.0, "seed 12 under canopy: registration error {rb:.3} -> {ra:.3} m");
 }
