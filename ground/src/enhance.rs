@@ -23,25 +23,31 @@
 //!    whole's, the focus maximum is not one registration but fragments of a person stacked
 //!    onto each other, and the drone's poses are kept.
 //!
-//! Measured (residual registration error after / before; 30 frames of 64 x 64; seeds 11-26
-//! are the cases of `ground/tests/enhance.rs`, all seen while choosing the bounds, and seeds
-//! 27-42 were held out from the two-way check):
-//! - open ground: on seeds 11-26 it falls on all 16 and is at least halved on 13
-//!   (0.09-0.50x; the other three 0.64-0.71x); on seeds 27-42 it is halved on 10, falls on 4
-//!   (0.54-0.82x) and 2 keep the drone's poses;
+//! 4. the per-frame stage runs only where the frames agree with each other under the drift
+//!    found ([`MIN_FRAME_AGREEMENT`]): under dense canopy a frame shows mostly occluders, and
+//!    shifting it fits their fragments rather than its pose.
+//!
+//! Measured (residual registration error after / before; 30 frames of 64 x 64; seeds 11-58;
+//! seeds 11-26 are the cases of `ground/tests/enhance.rs`, the two-way check was chosen on
+//! them and the agreement bound on 11-42, so only 43-58 are held out from both):
+//! - open ground: halved on 31 of 48, falls on 45 (0.09-0.89x), rises on 1 (seed 47, 1.82x:
+//!   the refined halves let a wrong drift through, which the afresh ones refused), keeps the
+//!   drone's poses on 2; geometric mean 0.34x. With the afresh check alone: halved on 31, none
+//!   rose, 4 kept, 0.34x;
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the focus can be higher with
-//!   the frames' visible fragments of the person stacked than at the true poses: on seeds
-//!   11-26, 6 keep the drone's poses (the check), 8 fall (0.22-0.98x; halved on 2), 2 rise
-//!   (1.04x, 1.16x), a geometric mean of 0.76x; on seeds 27-42, 5 keep them, 7 fall
-//!   (0.38-0.88x; halved on 4), 4 rise (1.12-1.23x), 0.79x. With the afresh search alone
-//!   (before the two-way check) that was 0.87x (halved on 1) and 0.89x (halved on 2); it
-//!   refused true drifts of up to 0.14 m/s, whose halves fell back to their prior.
+//!   the frames' visible fragments of the person stacked than at the true poses: halved on 9
+//!   of 48, falls on 22, rises on 9 (1.02-2.00x), keeps the drone's poses on 17; geometric
+//!   mean 0.83x. With the afresh check alone and the per-frame stage always: halved on 3, fell
+//!   on 13, rose on 11 (up to 2.28x), 24 kept, 0.94x (the two-way check alone: 0.87x, halved
+//!   on 6; the agreement bound alone: 0.91x, halved on 4). On the held-out seeds 43-58 alone:
+//!   1.02x against 1.08x under canopy, 0.38x against 0.37x on open ground;
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
 //!   of those 16. Only the per-frame stage could take it out, and under canopy its focus
 //!   maximum is not at the true poses: started from the true drift, it ends 0.14-0.35 m off,
-//!   at a focus up to twice that of the true poses.
+//!   at a focus up to twice that of the true poses. So under canopy the error is halved only
+//!   where the compass drift dominates it.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
@@ -90,6 +96,14 @@ const ALONG_PRIOR_MPS: f64 = 0.03;
 /// 0.02 m/s), the afresh way refuses four (0.066-0.105: a half's weak signal falls back to its
 /// prior) and the refined way lets two of them through (0.024, 0.056).
 pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
+
+/// The least mean correlation between each frame and the integral of the others (under the
+/// drift found) at which the per-frame stage runs. On open ground it is 0.48-0.74 (seeds
+/// 11-42), and the per-frame stage takes the error to 0.32-0.93x of the drift's alone. Under
+/// 600 trees/ha it is 0.02-0.35 on all but 4 of those 32 seeds: a frame shows mostly
+/// occluders, and the per-frame stage fits their fragments rather than the poses (from
+/// 0.80x to 1.34x of the drift's error; more often worse than better).
+pub const MIN_FRAME_AGREEMENT: f64 = 0.4;
 
 /// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
 /// the vertical through it (rad).
@@ -151,6 +165,10 @@ pub struct Enhanced {
     pub halves_gap_mps: f64,
     /// The same, each half's drift refined from the whole's.
     pub local_halves_gap_mps: f64,
+    /// How well the frames agree with each other under the drift found (see
+    /// [`MIN_FRAME_AGREEMENT`]), and whether the per-frame stage ran.
+    pub frame_agreement: f64,
+    pub per_frame: bool,
     /// Whether the drone's own poses were kept: the halves disagreed both ways (more than
     /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
     pub kept_drone_poses: bool,
@@ -354,6 +372,28 @@ impl Problem {
             .collect()
     }
 
+    /// How well each frame agrees with the others under corrections `cs`: the mean over the
+    /// frames of the correlation between the frame's own integral and that of all the others,
+    /// where both cover a pixel. Per-frame registration needs each frame to see the person;
+    /// under dense canopy a frame shows mostly occluders and this is low.
+    fn agreement(&self, cs: &[Correction]) -> f64 {
+        let (sum, cnt) = self.accumulate(cs);
+        let n = self.size * self.size;
+        let r: Vec<f64> = (0..cs.len())
+            .into_par_iter()
+            .map(|i| {
+                let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
+                self.splat(i, &cs[i], 1.0, &mut own, &mut seen);
+                let pairs: Vec<(f64, f64)> = (0..n)
+                    .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
+                    .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k])))
+                    .collect();
+                correlation(&pairs)
+            })
+            .collect();
+        r.iter().sum::<f64>() / r.len().max(1) as f64
+    }
+
     fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
         sum.iter().zip(cnt).map(|(s, c)| if *c > 0.5 { (s / c) as f32 } else { f32::NAN }).collect()
     }
@@ -482,9 +522,17 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     evaluations += e + el;
     // Refused (the halves disagree), or no better than what the drone sent: its poses.
     let mut corrected = None;
+    let drifted = pr.global(&g);
+    let frame_agreement = pr.agreement(&drifted);
+    let per_frame = frame_agreement >= MIN_FRAME_AGREEMENT;
     if halves_gap_mps.min(local_halves_gap_mps) <= MAX_HALVES_GAP_MPS {
-        let (cs, e) = refine(&pr, pr.global(&g), 1)?;
-        evaluations += e;
+        let cs = if per_frame {
+            let (cs, e) = refine(&pr, drifted, 1)?;
+            evaluations += e;
+            cs
+        } else {
+            drifted
+        };
         let (sum, cnt) = pr.accumulate(&cs);
         let focus = pr.focus(&sum, &cnt);
         corrected = (focus >= focus_before).then(|| (cs, focus, pr.image(&sum, &cnt)));
@@ -503,6 +551,8 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         evaluations,
         halves_gap_mps,
         local_halves_gap_mps,
+        frame_agreement,
+        per_frame: per_frame && !kept_drone_poses,
         kept_drone_poses,
         seconds: t0.elapsed().as_secs_f64(),
     })
@@ -552,6 +602,22 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
             (Vec::new(), Vec::new(), serde_json::json!({ "error": e }))
         }
     }
+}
+
+/// Pearson correlation of pairs (0 when either side is constant).
+fn correlation(pairs: &[(f64, f64)]) -> f64 {
+    let n = pairs.len() as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let (ma, mb) = (pairs.iter().map(|p| p.0).sum::<f64>() / n, pairs.iter().map(|p| p.1).sum::<f64>() / n);
+    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+    for (a, b) in pairs {
+        ab += (a - ma) * (b - mb);
+        aa += (a - ma).powi(2);
+        bb += (b - mb).powi(2);
+    }
+    if aa > 0.0 && bb > 0.0 { ab / (aa * bb).sqrt() } else { 0.0 }
 }
 
 /// A drift found, and the focus evaluations it took.

@@ -147,3 +147,33 @@ fn a_large_true_drift_under_canopy_is_kept() {
     let (_, _, rb, ra) = case(12, 64, 600.0, 1.0);
     assert!(ra <= rb / 2.0, "seed 12 under canopy: registration error {rb:.3} -> {ra:.3} m");
 }
+
+/// Under dense canopy each frame shows mostly occluders and agrees little with the others, so
+/// the per-frame stage, which would fit their fragments, does not run: only the drift is
+/// corrected (seed 26 under 600 trees/ha: the error falls to 0.78x; with the per-frame stage
+/// it stayed at 0.98x). On open ground the frames agree and it runs.
+#[test]
+fn frames_that_disagree_get_the_drift_alone() {
+    let min = ground::enhance::MIN_FRAME_AGREEMENT;
+    let f = agent::sim::finding::finding(26, 64, 600.0, 1.0).unwrap();
+    let e = enhance(&f.bundle).unwrap();
+    assert!(
+        e.frame_agreement < min && !e.per_frame && !e.kept_drone_poses,
+        "agreement {}, per-frame {}, kept {}",
+        e.frame_agreement,
+        e.per_frame,
+        e.kept_drone_poses
+    );
+    // The drift alone: corrections linear in time.
+    let times: Vec<f64> = f.bundle.frames.iter().map(|fr| f64::from(fr.time_ds) / 10.0).collect();
+    let (c0, c1) = (&e.corrections[0], &e.corrections[29]);
+    for (c, t) in e.corrections.iter().zip(&times) {
+        let u = (t - times[0]) / (times[29] - times[0]);
+        assert!((c.de - (c0.de + u * (c1.de - c0.de))).abs() < 1e-6, "{c:?} at {t} s");
+        assert!((c.dn - (c0.dn + u * (c1.dn - c0.dn))).abs() < 1e-6, "{c:?} at {t} s");
+    }
+    let (_, _, rb, ra) = case(26, 64, 600.0, 1.0);
+    assert!(ra <= rb * 0.85, "seed 26 under canopy: registration error {rb:.3} -> {ra:.3} m");
+    let open = enhance(&agent::sim::finding::finding(11, 64, 0.0, 0.0).unwrap().bundle).unwrap();
+    assert!(open.frame_agreement >= min && open.per_frame, "agreement {}", open.frame_agreement);
+}
