@@ -604,7 +604,8 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
     }
 }
 
-/// Pearson correlation of pairs (0 when either side is constant).
+/// Pearson correlation of pairs (0 when either side is constant); a few lines, where a
+/// statistics crate would be a dependency for one formula.
 fn correlation(pairs: &[(f64, f64)]) -> f64 {
     let n = pairs.len() as f64;
     if n < 2.0 {
