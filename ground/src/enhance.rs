@@ -3,9 +3,15 @@
 //! pose errors: GPS drift, IMU roll/pitch noise, a biased and quantised compass. From the
 //! evidence bundle (each frame's crop around the detection and the pose the drone used) this
 //! re-integrates the region on the ground and searches pose corrections that bring it into
-//! focus, maximising the normalised variance of the region's integral:
+//! focus:
 //!
-//! 1. globally: a GPS drift velocity, along and across the aperture: a fine grid at half
+//! 1. globally: a GPS drift velocity, along and across the aperture, the one under which the
+//!    frames agree best with each other (the mean correlation of each frame's own integral
+//!    with the integral of the others, [`MIN_FRAME_AGREEMENT`]); not the sharpest integral,
+//!    which a variance rewards for any bright structure stacked, while agreement needs every
+//!    frame to match the rest (on open ground seeds 11-58 the focus as this objective left
+//!    the error halved on 31 and raised it on one, 1.82x; agreement: halved on 36, none
+//!    raised). A fine grid at half
 //!    resolution, then Nelder-Mead at full resolution from the three best grid points. Along a
 //!    straight 1D aperture a compass bias shifts each frame *across* the line in proportion to
 //!    its distance along it, and a focal-plane height error *along* it, exactly as a drift
@@ -13,34 +19,33 @@
 //!    make the search degenerate). The along-track drift is searched over a narrower range
 //!    with a tighter prior (`MAX_ALONG_MPS`): there, focusing on another layer (the canopy's
 //!    gaps) looks the same as a drift;
-//! 2. per frame (2 parameters each, at most `MAX_SHIFT_M`, Nelder-Mead, one sweep): a
-//!    residual ground shift, which takes up GPS random walk and roll/pitch noise (a small tilt
+//! 2. per frame (2 parameters each, at most `MAX_SHIFT_M`, Nelder-Mead, one sweep), maximising
+//!    the focus (the normalised variance of the region's integral): a residual ground shift, which takes up GPS random walk and roll/pitch noise (a small tilt
 //!    moves the ground point).
 //!
 //! 3. a check: the drift is found again from each half of the frames, two ways: searched
-//!    afresh (grid and prior, as for the whole), and refined from the whole's drift on the
-//!    focus alone. Where both ways a half's lies more than [`MAX_HALVES_GAP_MPS`] from the
-//!    whole's, the focus maximum is not one registration but fragments of a person stacked
-//!    onto each other, and the drone's poses are kept.
+//!    afresh (grid and prior, as for the whole), and refined from the whole's drift without
+//!    the prior. Where both ways a half's lies more than [`MAX_HALVES_GAP_MPS`] from the
+//!    whole's, the maximum is not one registration but fragments of a person stacked onto
+//!    each other, and the drone's poses are kept.
 //!
 //! 4. the per-frame stage runs only where the frames agree with each other under the drift
 //!    found ([`MIN_FRAME_AGREEMENT`]): under dense canopy a frame shows mostly occluders, and
 //!    shifting it fits their fragments rather than its pose.
 //!
 //! Measured (residual registration error after / before; 30 frames of 64 x 64; seeds 11-58;
-//! seeds 11-26 are the cases of `ground/tests/enhance.rs`, the two-way check was chosen on
-//! them and the agreement bound on 11-42, so only 43-58 are held out from both):
-//! - open ground: halved on 31 of 48, falls on 45 (0.09-0.89x), rises on 1 (seed 47, 1.82x:
-//!   the refined halves let a wrong drift through, which the afresh ones refused), keeps the
-//!   drone's poses on 2; geometric mean 0.34x. With the afresh check alone: halved on 31, none
-//!   rose, 4 kept, 0.34x;
-//! - under 600 trees/ha (50-90 % single-frame occlusion), where the focus can be higher with
-//!   the frames' visible fragments of the person stacked than at the true poses: halved on 9
-//!   of 48, falls on 22, rises on 9 (1.02-2.00x), keeps the drone's poses on 17; geometric
-//!   mean 0.83x. With the afresh check alone and the per-frame stage always: halved on 3, fell
-//!   on 13, rose on 11 (up to 2.28x), 24 kept, 0.94x (the two-way check alone: 0.87x, halved
-//!   on 6; the agreement bound alone: 0.91x, halved on 4). On the held-out seeds 43-58 alone:
-//!   1.02x against 1.08x under canopy, 0.38x against 0.37x on open ground;
+//! seeds 11-26 are the cases of `ground/tests/enhance.rs`; the bounds were chosen on seeds
+//! 11-42 with the focus as the drift's objective, so only 43-58 are held out):
+//! - open ground: halved on 36 of 48, falls on 47 (0.08-0.98x), keeps the drone's poses on 1,
+//!   rises on none; geometric mean 0.31x (0.31x on seeds 43-58 alone). With the focus as the
+//!   drift's objective and the afresh check alone, as before: halved on 31, 4 kept, 0.34x;
+//! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
+//!   of the person can be stacked into a sharper image than at the true poses: halved on 9 of
+//!   48, falls on 26, rises on 11 (1.02-2.01x), keeps the drone's poses on 10; geometric mean
+//!   0.82x (0.94x on seeds 43-58). As before: halved on 3, fell on 13, rose on 11 (up to
+//!   2.28x), 24 kept, 0.94x (1.08x on 43-58);
+//! - under 300 trees/ha (foliage 0.5): halved on 20 of 48, rises on 4, 0.54x (as before:
+//!   halved on 16, rose on 3, 0.58x);
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
@@ -70,15 +75,15 @@ const MAX_SHIFT_M: f64 = 0.3;
 const MAX_DRIFT_MPS: f64 = 0.3;
 
 /// Standard deviation of the drift's Gaussian prior (m/s): about a 9° compass error at the
-/// 1 m/s scan speed. Under canopy the focus has spurious maxima at large drifts, where the
+/// 1 m/s scan speed. Under canopy the objective has spurious maxima at large drifts, where the
 /// frames' visible fragments of the person stack onto each other; the prior decides between
 /// basins (the grid and the choice among the refined three), while the refinement inside a
-/// basin maximises the focus alone, so the prior does not pull the answer towards zero.
+/// basin maximises the objective alone, so the prior does not pull the answer towards zero.
 const DRIFT_PRIOR_MPS: f64 = 0.15;
 
 /// Largest along-track drift searched, and its prior's standard deviation, m/s. Along a
 /// straight aperture an along-track shift growing with time is what a focal-height error
-/// makes, so the focus cannot tell it from focusing on another layer: under canopy its
+/// makes, so the images cannot tell it from focusing on another layer: under canopy its
 /// spurious maxima (the occluders' gaps, with the person's fragments seen through them) lie
 /// along the track. The pose errors that truly drift along the track are small: GPS walk over
 /// the aperture and the height error (0.3 m at 35 m: 0.01 m/s); the compass bias, the large
@@ -90,16 +95,16 @@ const ALONG_PRIOR_MPS: f64 = 0.03;
 /// The most the drift found from either half of the frames may differ from the whole's, in
 /// both ways of finding it, before the corrections are refused and the drone's poses kept,
 /// m/s. Set on seeds 11-18 and checked on held-out seeds 19-26 (30 frames of 64 x 64, the
-/// cases of `ground/tests/enhance.rs`) with the isotropic drift search and the afresh way
-/// alone. Under 600 trees/ha the seeds whose drift is wrong by 0.07-0.18 m/s have gaps of
-/// 0.100-0.115 afresh and 0.070-0.083 refined; of those whose drift is right (within
-/// 0.02 m/s), the afresh way refuses four (0.066-0.105: a half's weak signal falls back to its
-/// prior) and the refined way lets two of them through (0.024, 0.056).
+/// cases of `ground/tests/enhance.rs`), with the focus as the drift's objective and the
+/// afresh way alone; there, under 600 trees/ha, the afresh way refused right drifts whose
+/// halves fell back to their prior (gaps of 0.066-0.105), which the refined way let through.
+/// With agreement as the objective it refuses 1 of seeds 11-58 on open ground and 10 under
+/// 600 trees/ha.
 pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
 
 /// The least mean correlation between each frame and the integral of the others (under the
-/// drift found) at which the per-frame stage runs. On open ground it is 0.48-0.74 (seeds
-/// 11-42), and the per-frame stage takes the error to 0.32-0.93x of the drift's alone. Under
+/// drift found) at which the per-frame stage runs. Measured with the focus as the drift's
+/// objective: on open ground it is 0.48-0.74 (seeds 11-42), and the per-frame stage takes the error to 0.32-0.93x of the drift's alone. Under
 /// 600 trees/ha it is 0.02-0.35 on all but 4 of those 32 seeds: a frame shows mostly
 /// occluders, and the per-frame stage fits their fragments rather than the poses (from
 /// 0.80x to 1.34x of the drift's error; more often worse than better).
@@ -377,21 +382,37 @@ impl Problem {
     /// where both cover a pixel. Per-frame registration needs each frame to see the person;
     /// under dense canopy a frame shows mostly occluders and this is low.
     fn agreement(&self, cs: &[Correction]) -> f64 {
-        let (sum, cnt) = self.accumulate(cs);
+        // Each frame is splatted once into its own buffers, and the whole is their sum. No
+        // threads here: the drift search calls this from its parallel grid.
         let n = self.size * self.size;
-        let r: Vec<f64> = (0..cs.len())
-            .into_par_iter()
-            .map(|i| {
+        let frames: Vec<(Vec<f64>, Vec<f64>)> = cs
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
                 let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
-                self.splat(i, &cs[i], 1.0, &mut own, &mut seen);
-                let pairs: Vec<(f64, f64)> = (0..n)
-                    .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
-                    .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k])))
-                    .collect();
-                correlation(&pairs)
+                self.splat(i, c, 1.0, &mut own, &mut seen);
+                (own, seen)
             })
             .collect();
-        r.iter().sum::<f64>() / r.len().max(1) as f64
+        let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
+        for (own, seen) in &frames {
+            sum.iter_mut().zip(own).for_each(|(s, o)| *s += o);
+            cnt.iter_mut().zip(seen).for_each(|(c, o)| *c += o);
+        }
+        let mut pairs = Vec::with_capacity(n);
+        let total: f64 = frames
+            .iter()
+            .map(|(own, seen)| {
+                pairs.clear();
+                pairs.extend(
+                    (0..n)
+                        .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
+                        .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k]))),
+                );
+                correlation(&pairs)
+            })
+            .sum();
+        total / frames.len().max(1) as f64
     }
 
     fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
@@ -399,8 +420,8 @@ impl Problem {
     }
 }
 
-/// The drift search's cost: the focus, weighted by the drift's prior when `prior` is set, and
-/// confined to the box `(centre, half sides)` of `basin` when given.
+/// The drift search's cost: the frames' agreement, weighted by the drift's prior when `prior`
+/// is set, and confined to the box `(centre, half sides)` of `basin` when given.
 struct Global<'a> {
     pr: &'a Problem,
     prior: bool,
@@ -420,9 +441,8 @@ impl CostFunction for Global<'_> {
         {
             return Ok(f64::MAX);
         }
-        let (sum, cnt) = self.pr.accumulate(&self.pr.global(p));
         let prior = if self.prior { (-0.5 * ((p[0] / s[0]).powi(2) + (p[1] / s[1]).powi(2))).exp() } else { 1.0 };
-        Ok(-self.pr.focus(&sum, &cnt) * prior)
+        Ok(-self.pr.agreement(&self.pr.global(p)).max(0.0) * prior)
     }
 }
 
@@ -621,10 +641,10 @@ fn correlation(pairs: &[(f64, f64)]) -> f64 {
     if aa > 0.0 && bb > 0.0 { ab / (aa * bb).sqrt() } else { 0.0 }
 }
 
-/// A drift found, and the focus evaluations it took.
+/// A drift found, and the evaluations it took.
 type Found = Result<(Vec<f64>, usize), String>;
 
-/// The drift refined from `g` by Nelder-Mead on the focus alone, within four grid steps of it.
+/// The drift refined from `g` by Nelder-Mead without the prior, within four grid steps of it.
 fn local_drift(pr: &Problem, g: &[f64]) -> Found {
     let max = pr.drift_max;
     let basin = Some(([g[0], g[1]], max.map(|m| 4.0 * m / f64::from(GRID))));
@@ -638,7 +658,7 @@ const GRID: i32 = 15;
 fn drift(pr: &Problem) -> Found {
     let max = pr.drift_max;
     let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[max[0] / 10.0, max[1] / 10.0]);
-    // A fine grid over the drift first, at half resolution (the focus has narrow maxima
+    // A fine grid over the drift first, at half resolution (the objective has narrow maxima
     // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
     let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
     // The grid points and the basins are independent: evaluated in parallel, collected in

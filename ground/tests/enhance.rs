@@ -80,13 +80,12 @@ fn enhancement_under_canopy_raises_focus() {
     }
 }
 
-/// Under dense canopy the halves of the aperture find different drifts where the focus
-/// maximum is fragments of the person stacked onto each other: the drone's poses are kept
-/// (without the check these seeds' error rose 1.6x and 2.6x). Where they agree, the
-/// correction stands: the error falls to about a third.
+/// Under dense canopy the halves of the aperture find different drifts where the agreement
+/// maximum is fragments of the person stacked onto each other: the drone's poses are kept.
+/// Where they agree, the correction stands: the error falls to about a third.
 #[test]
 fn halves_that_disagree_keep_the_drone_poses() {
-    for seed in [14, 22] {
+    for seed in [16, 17] {
         let f = agent::sim::finding::finding(seed, 64, 600.0, 1.0).unwrap();
         let e = enhance(&f.bundle).unwrap();
         let max = ground::enhance::MAX_HALVES_GAP_MPS;
@@ -133,29 +132,25 @@ fn the_along_track_drift_stays_small() {
 }
 
 /// A large true drift under canopy (a compass error of about 8°, 0.14 m/s across the track)
-/// is not refused: searched afresh, each half's weak signal falls back to the prior near zero
-/// and the halves lie 0.1 m/s from the whole's drift, but refined from it they stay. The
-/// error, 1.27 m with the drone's poses, is more than halved.
+/// is found and kept: the error, 1.27 m with the drone's poses, is more than halved. With the
+/// focus as the drift's objective, the halves each fell back to the prior and refused it.
 #[test]
 fn a_large_true_drift_under_canopy_is_kept() {
     let f = agent::sim::finding::finding(12, 64, 600.0, 1.0).unwrap();
     let e = enhance(&f.bundle).unwrap();
-    let max = ground::enhance::MAX_HALVES_GAP_MPS;
-    assert!(e.halves_gap_mps > max, "afresh, the halves are {} m/s apart", e.halves_gap_mps);
-    assert!(e.local_halves_gap_mps <= max, "refined, the halves are {} m/s apart", e.local_halves_gap_mps);
-    assert!(!e.kept_drone_poses);
+    assert!(!e.kept_drone_poses, "halves {} and {} m/s apart", e.halves_gap_mps, e.local_halves_gap_mps);
     let (_, _, rb, ra) = case(12, 64, 600.0, 1.0);
     assert!(ra <= rb / 2.0, "seed 12 under canopy: registration error {rb:.3} -> {ra:.3} m");
 }
 
 /// Under dense canopy each frame shows mostly occluders and agrees little with the others, so
 /// the per-frame stage, which would fit their fragments, does not run: only the drift is
-/// corrected (seed 26 under 600 trees/ha: the error falls to 0.78x; with the per-frame stage
-/// it stayed at 0.98x). On open ground the frames agree and it runs.
+/// corrected (seed 25 under 600 trees/ha: the error falls to 0.75x). On open ground the
+/// frames agree and it runs.
 #[test]
 fn frames_that_disagree_get_the_drift_alone() {
     let min = ground::enhance::MIN_FRAME_AGREEMENT;
-    let f = agent::sim::finding::finding(26, 64, 600.0, 1.0).unwrap();
+    let f = agent::sim::finding::finding(25, 64, 600.0, 1.0).unwrap();
     let e = enhance(&f.bundle).unwrap();
     assert!(
         e.frame_agreement < min && !e.per_frame && !e.kept_drone_poses,
@@ -172,8 +167,19 @@ fn frames_that_disagree_get_the_drift_alone() {
         assert!((c.de - (c0.de + u * (c1.de - c0.de))).abs() < 1e-6, "{c:?} at {t} s");
         assert!((c.dn - (c0.dn + u * (c1.dn - c0.dn))).abs() < 1e-6, "{c:?} at {t} s");
     }
-    let (_, _, rb, ra) = case(26, 64, 600.0, 1.0);
-    assert!(ra <= rb * 0.85, "seed 26 under canopy: registration error {rb:.3} -> {ra:.3} m");
+    let (_, _, rb, ra) = case(25, 64, 600.0, 1.0);
+    assert!(ra <= rb * 0.85, "seed 25 under canopy: registration error {rb:.3} -> {ra:.3} m");
     let open = enhance(&agent::sim::finding::finding(11, 64, 0.0, 0.0).unwrap().bundle).unwrap();
     assert!(open.frame_agreement >= min && open.per_frame, "agreement {}", open.frame_agreement);
+}
+
+/// The drift is the one under which the frames agree best with each other, not the sharpest
+/// integral: on these open-ground seeds the focus preferred a drift that left the error at
+/// 0.54x (seed 27) or was refused by the halves (seed 30, kept at 1.00x).
+#[test]
+fn the_drift_makes_the_frames_agree() {
+    for seed in [27, 30] {
+        let (_, _, rb, ra) = case(seed, 64, 0.0, 0.0);
+        assert!(ra <= rb / 2.0, "seed {seed}: registration error {rb:.3} -> {ra:.3} m");
+    }
 }
