@@ -399,17 +399,16 @@ impl Problem {
             sum.iter_mut().zip(own).for_each(|(s, o)| *s += o);
             cnt.iter_mut().zip(seen).for_each(|(c, o)| *c += o);
         }
-        let mut pairs = Vec::with_capacity(n);
         let total: f64 = frames
             .iter()
             .map(|(own, seen)| {
-                pairs.clear();
-                pairs.extend(
-                    (0..n)
-                        .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
-                        .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k]))),
-                );
-                correlation(&pairs)
+                let mut r = Correlation::default();
+                for k in 0..n {
+                    if seen[k] > 0.5 && cnt[k] - seen[k] > 0.5 {
+                        r.add(own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k]));
+                    }
+                }
+                r.value()
             })
             .sum();
         total / frames.len().max(1) as f64
@@ -624,21 +623,39 @@ pub fn run(bundle: &[u8]) -> (Vec<u8>, Vec<u8>, serde_json::Value) {
     }
 }
 
-/// Pearson correlation of pairs (0 when either side is constant); a few lines, where a
-/// statistics crate would be a dependency for one formula.
-fn correlation(pairs: &[(f64, f64)]) -> f64 {
-    let n = pairs.len() as f64;
-    if n < 2.0 {
-        return 0.0;
+/// Pearson correlation of pairs, from running sums (no pairs stored: the drift search takes
+/// thousands of these); a few lines, where a statistics crate would be a dependency for one
+/// formula.
+#[derive(Default)]
+struct Correlation {
+    n: f64,
+    a: f64,
+    b: f64,
+    aa: f64,
+    bb: f64,
+    ab: f64,
+}
+
+impl Correlation {
+    fn add(&mut self, a: f64, b: f64) {
+        self.n += 1.0;
+        self.a += a;
+        self.b += b;
+        self.aa += a * a;
+        self.bb += b * b;
+        self.ab += a * b;
     }
-    let (ma, mb) = (pairs.iter().map(|p| p.0).sum::<f64>() / n, pairs.iter().map(|p| p.1).sum::<f64>() / n);
-    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
-    for (a, b) in pairs {
-        ab += (a - ma) * (b - mb);
-        aa += (a - ma).powi(2);
-        bb += (b - mb).powi(2);
+
+    /// 0 for fewer than two pairs or a constant side.
+    fn value(&self) -> f64 {
+        if self.n < 2.0 {
+            return 0.0;
+        }
+        let va = self.aa - self.a * self.a / self.n;
+        let vb = self.bb - self.b * self.b / self.n;
+        let cov = self.ab - self.a * self.b / self.n;
+        if va > 0.0 && vb > 0.0 { cov / (va * vb).sqrt() } else { 0.0 }
     }
-    if aa > 0.0 && bb > 0.0 { ab / (aa * bb).sqrt() } else { 0.0 }
 }
 
 /// A drift found, and the evaluations it took.
