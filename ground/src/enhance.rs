@@ -382,25 +382,24 @@ impl Problem {
     /// where both cover a pixel. Per-frame registration needs each frame to see the person;
     /// under dense canopy a frame shows mostly occluders and this is low.
     fn agreement(&self, cs: &[Correction]) -> f64 {
-        // Each frame is splatted once into its own buffers, and the whole is their sum. No
-        // threads here: the drift search calls this from its parallel grid.
+        // Each frame is splatted once into its own slice of two buffers, and the whole is
+        // their sum. No threads here: the drift search calls this from its parallel grid.
         let n = self.size * self.size;
-        let frames: Vec<(Vec<f64>, Vec<f64>)> = cs
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
-                self.splat(i, c, 1.0, &mut own, &mut seen);
-                (own, seen)
-            })
-            .collect();
-        let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
-        for (own, seen) in &frames {
-            sum.iter_mut().zip(own).for_each(|(s, o)| *s += o);
-            cnt.iter_mut().zip(seen).for_each(|(c, o)| *c += o);
+        if n == 0 {
+            return 0.0;
         }
-        let total: f64 = frames
-            .iter()
+        let (mut own, mut seen) = (vec![0.0; n * cs.len()], vec![0.0; n * cs.len()]);
+        for (i, (c, (o, s))) in cs.iter().zip(own.chunks_mut(n).zip(seen.chunks_mut(n))).enumerate() {
+            self.splat(i, c, 1.0, o, s);
+        }
+        let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
+        for (o, s) in own.chunks(n).zip(seen.chunks(n)) {
+            sum.iter_mut().zip(o).for_each(|(t, v)| *t += v);
+            cnt.iter_mut().zip(s).for_each(|(t, v)| *t += v);
+        }
+        let total: f64 = own
+            .chunks(n)
+            .zip(seen.chunks(n))
             .map(|(own, seen)| {
                 let mut r = Correlation::default();
                 for k in 0..n {
@@ -411,7 +410,7 @@ impl Problem {
                 r.value()
             })
             .sum();
-        total / frames.len().max(1) as f64
+        total / cs.len().max(1) as f64
     }
 
     fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
