@@ -31,6 +31,11 @@ pub trait Camera {
     fn frame(&mut self, capture: &Capture) -> Result<Frame>;
     /// The pinhole view frames are delivered in.
     fn pinhole(&self) -> Pinhole;
+    /// How many of the frames' units make one kelvin, where the camera is radiometric and
+    /// the scale is known (for the thermal signature check, [`crate::signature`]).
+    fn counts_per_k(&self) -> Option<f32> {
+        None
+    }
 }
 
 type Slots = Arc<(Mutex<HashMap<i32, Result<Frame, String>>>, Condvar)>;
@@ -151,6 +156,10 @@ impl Camera for SimCamera {
     fn pinhole(&self) -> Pinhole {
         self.pin
     }
+
+    fn counts_per_k(&self) -> Option<f32> {
+        Some(self.scene.camera.counts_per_k as f32)
+    }
 }
 
 /// Frames written by the camera as `<dir>/<image_index>.{tiff,png}` (zero-padded to 4 digits
@@ -161,6 +170,8 @@ pub struct FolderCamera {
     pub pre: Preprocessor,
     /// How long to wait for the file to appear.
     pub timeout: Duration,
+    /// The frames' counts per kelvin, where known (`[camera] counts_per_k`).
+    pub counts_per_k: Option<f32>,
 }
 
 impl Camera for FolderCamera {
@@ -185,5 +196,9 @@ impl Camera for FolderCamera {
 
     fn pinhole(&self) -> Pinhole {
         self.pre.out
+    }
+
+    fn counts_per_k(&self) -> Option<f32> {
+        self.counts_per_k
     }
 }

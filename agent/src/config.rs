@@ -51,6 +51,7 @@ kind = "folder"                      # folder: <dir>/<index>.tiff per capture; s
 dir = "captures"
 model = "flir-vue-pro"               # flir-vue-pro | hdmi-grabber | undistorted
 normalise = "mean"
+# counts_per_k = 25.0                # radiometric cameras: counts per kelvin, for the thermal signature check
 # kind = "sim", scene = "scene.toml", truth = "truth.jsonl"   # with `aos-agent sim vehicle --truth`
 
 [terrain]
@@ -61,6 +62,8 @@ dem = "dem.tif"                      # GeoTIFF; centre = [x, y] in its CRS is th
 [detector]
 # model = "models/person-centernet.onnx"
 threads = 2
+signature = true                     # the thermal signature check (needs the camera's counts per kelvin)
+# signature_model = "signature.json" # from `aos-agent eval --fit-signature`, for a model of your own
 "#;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -123,6 +126,9 @@ pub enum CameraSection {
         model: CameraModel,
         #[serde(default = "mean")]
         normalise: Normalise,
+        /// The frames' counts per kelvin (radiometric cameras); turns on the thermal signature
+        /// check of detections.
+        counts_per_k: Option<f32>,
     },
     Sim {
         scene: PathBuf,
@@ -147,11 +153,17 @@ pub struct TerrainSection {
 pub struct DetectorSection {
     pub model: Option<PathBuf>,
     pub threads: usize,
+    /// The thermal signature check ([`crate::signature`]): on by default with the model fitted
+    /// for the shipped detector, where the camera's counts per kelvin are known.
+    pub signature: bool,
+    /// A signature model as `aos-agent eval --fit-signature` prints it (JSON), for a detector
+    /// other than the shipped one; without it the check is off for such a detector.
+    pub signature_model: Option<PathBuf>,
 }
 
 impl Default for DetectorSection {
     fn default() -> Self {
-        DetectorSection { model: None, threads: 2 }
+        DetectorSection { model: None, threads: 2, signature: true, signature_model: None }
     }
 }
 
@@ -242,6 +254,11 @@ impl MissionFile {
         if f.battery_reserve_pct > 90 {
             bail!("[flight] battery_reserve_pct {} must be 0..90", f.battery_reserve_pct);
         }
+        if let CameraSection::Folder { counts_per_k: Some(k), .. } = &self.camera
+            && !(k.is_finite() && *k > 0.0)
+        {
+            bail!("[camera] counts_per_k {k} must be a positive number");
+        }
         if !positive(self.autopilot.heartbeat_timeout_s) {
             bail!("[autopilot] heartbeat_timeout_s must be finite and > 0");
         }
@@ -298,6 +315,16 @@ mod tests {
             let key = line.split(' ').next().unwrap();
             let m: MissionFile = toml::from_str(&EXAMPLE.replace(line, &format!("{key} = nan"))).unwrap();
             assert!(m.validate().unwrap_err().to_string().starts_with(section), "{key} = nan");
+        }
+        let d = toml::from_str::<MissionFile>(EXAMPLE).unwrap().detector;
+        assert!(d.signature && d.signature_model.is_none());
+        let scaled = EXAMPLE.replace("# counts_per_k = 25.0", "counts_per_k = 25.0");
+        let m: MissionFile = toml::from_str(&scaled).unwrap();
+        m.validate().unwrap();
+        assert!(matches!(m.camera, CameraSection::Folder { counts_per_k: Some(k), .. } if k == 25.0));
+        for bad in ["0.0", "-3.0", "nan"] {
+            let m: MissionFile = toml::from_str(&scaled.replace("= 25.0", &format!("= {bad}"))).unwrap();
+            assert!(m.validate().unwrap_err().to_string().contains("counts_per_k"), "{bad}");
         }
         let flat = EXAMPLE.replace("dem = \"dem.tif\"", "plane = 12.5");
         let m: MissionFile = toml::from_str(&flat).unwrap();

@@ -15,7 +15,7 @@
 //! interrupted run resumes where it stopped, giving the same files.
 
 use crate::dem::Dem;
-use crate::integrate::{FocalSurface, VirtualView, integrate};
+use crate::integrate::{FocalSurface, Integral, VirtualView, integrate, peak_into};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Normalise, normalise};
 use crate::sim::output::{render_flight, to_counts16};
@@ -96,6 +96,34 @@ pub struct Sample {
     /// rule in `eval`; absent in sets built before it was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub counts: Option<String>,
+    /// 16-bit PNG of the window's peak image ([`crate::integrate::peak_into`]) in kelvin
+    /// above the frames' means: `PEAK_ZERO + 100 * K`, 0 where no frame saw the pixel. For
+    /// the thermal signature check in `eval`; absent in sets built before it was written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peaks: Option<String>,
+}
+
+/// The value of 0 K in a set's peak PNGs (centikelvin in 16 bits, so -327..+327 K).
+pub const PEAK_ZERO: f32 = 32768.0;
+
+/// Writes a peak image in the set's encoding (see [`Sample::peaks`]).
+fn write_peaks(path: &Path, peak: &Integral, counts_per_k: f32) -> Result<()> {
+    let v: Vec<u16> = (peak.values.iter().zip(&peak.count))
+        .map(
+            |(v, c)| if *c > 0 { (PEAK_ZERO + 100.0 * v / counts_per_k).round().clamp(1.0, 65535.0) as u16 } else { 0 },
+        )
+        .collect();
+    image::ImageBuffer::<image::Luma<u16>, _>::from_raw(peak.size, peak.size, v)
+        .context("peak image size")?
+        .save(path)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Reads a peak PNG of a set into kelvin above the frames' means (NaN where no frame saw).
+pub fn read_peaks(path: &Path) -> Result<(u32, Vec<f32>)> {
+    let img = image::open(path).with_context(|| format!("cannot read {}", path.display()))?.into_luma16();
+    let v = img.as_raw().iter().map(|p| if *p == 0 { f32::NAN } else { (f32::from(*p) - PEAK_ZERO) / 100.0 }).collect();
+    Ok((img.width(), v))
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -297,6 +325,11 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
         let pairs: Vec<(&Frame, &CameraPose)> =
             (start..start + n).map(|i| (&frames[i], &flight.frames[i].known_pose)).collect();
         let integral = if cfg.relabel { None } else { Some(integrate(&view, &pairs, &pin)) };
+        let peak = integral.as_ref().map(|_| {
+            let mut p = Integral::default();
+            peak_into(&view, &pairs, &pin, &mut p);
+            p
+        });
         let window: Vec<_> = flight.frames[start..start + n].iter().collect();
         let mut boxes = Vec::new();
         for (oi, o) in &persons {
@@ -322,6 +355,10 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
         let image = format!("images/{name}.png");
         let label = format!("labels/{name}.txt");
         let counts = format!("counts/{name}.png");
+        let peaks = format!("peaks/{name}.png");
+        if let Some(p) = &peak {
+            write_peaks(&out.join(&peaks), p, scene.camera.counts_per_k as f32)?;
+        }
         let png = out.join(&image);
         let valid_fraction = match &integral {
             Some(integral) => {
@@ -364,6 +401,7 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
             persons: boxes,
             distractors,
             counts: out.join(&counts).is_file().then_some(counts),
+            peaks: out.join(&peaks).is_file().then_some(peaks),
         });
     }
     Ok(samples)
@@ -384,7 +422,7 @@ fn write_record(done: &Path, samples: &[Sample]) -> Result<()> {
 /// Builds the whole set, skipping scenes already done; `tick` is called after each scene.
 pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> Result<Manifest> {
     use rayon::prelude::*;
-    for d in ["images", "labels", "counts", "scenes"] {
+    for d in ["images", "labels", "counts", "peaks", "scenes"] {
         let p = out.join(d);
         std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))?;
     }

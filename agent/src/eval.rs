@@ -3,6 +3,7 @@
 //! confidence threshold, per window size N, per scene and overall.
 
 use crate::detect::{Detection, Detector};
+use crate::signature::{Signature, SignatureModel};
 use crate::sim::scene::ObjectKind;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -115,10 +116,18 @@ fn matches(img: &Evaluated) -> Vec<Ranked> {
 fn matched(img: &Evaluated) -> (Vec<Ranked>, Vec<Option<f32>>) {
     let mut found = img.found.clone();
     found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+    let (ranked, used) = outcomes(img, &found);
+    (ranked.into_iter().flatten().collect(), used)
+}
+
+/// What each of `found` (sorted by confidence, descending) is in `img`, matched greedily in
+/// that order: [`Ranked`], or `None` when it found only a hidden person; and for each person
+/// the confidence of the detection matched to it.
+fn outcomes(img: &Evaluated, found: &[Detection]) -> (Vec<Option<Ranked>>, Vec<Option<f32>>) {
     let mut used = vec![None; img.truth.len()];
     let ranked = found
         .iter()
-        .filter_map(|d| {
+        .map(|d| {
             let best = img
                 .truth
                 .iter()
@@ -397,10 +406,65 @@ impl Report {
 const CURVE_MIN: f32 = 0.01;
 
 /// Runs the detector over a test set from `aos-agent dataset`, with the support rule of flight
-/// and replay ([`crate::detect::supported`]) where the set kept the counts. Persons whose mean visible
-/// fraction over the window's frames is below `min_visibility` count as hidden (see
-/// [`Evaluated::hidden`]); 0 counts every person in view.
-pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Result<Vec<Evaluated>> {
+/// and replay ([`crate::detect::supported`]) where the set kept the counts, and the thermal
+/// signature check `signature` ([`crate::signature`]) where it kept the peak images. Persons
+/// whose mean visible fraction over the window's frames is below `min_visibility` count as
+/// hidden (see [`Evaluated::hidden`]); 0 counts every person in view.
+pub fn on_dataset(
+    dir: &Path,
+    det: &mut dyn Detector,
+    min_visibility: f64,
+    signature: Option<&SignatureModel>,
+) -> Result<Vec<Evaluated>> {
+    let mut out = Vec::new();
+    each_sample(dir, det, min_visibility, signature.is_some(), &mut |mut e, sig| {
+        if let (Some(m), Some(sig)) = (signature, sig) {
+            e.found = m.check(e.found, &sig, CURVE_MIN);
+        }
+        out.push(e);
+    })?;
+    Ok(out)
+}
+
+/// Fits the thermal signature check ([`crate::signature::fit`]) on a set from `aos-agent
+/// dataset` with peak images: every detection the support rule keeps, labelled by whether it
+/// finds a person (at IoU 0.25, matched as [`report`] matches). Returns the model and how many
+/// detections, of which how many persons, it was fitted on.
+pub fn fit_signature(
+    dir: &Path,
+    det: &mut dyn Detector,
+    min_visibility: f64,
+) -> Result<(SignatureModel, usize, usize)> {
+    let mut samples = Vec::new();
+    each_sample(dir, det, min_visibility, true, &mut |mut e, sig| {
+        let Some(sig) = sig else { return };
+        e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
+            if let (Some((c, on)), Some(k)) = (o, sig.contrast_k(d)) {
+                samples.push((c, k, on.is_none()));
+            }
+        }
+    })?;
+    if samples.is_empty() {
+        bail!(
+            "{}: no detection lies on a peak image; build the set with this version of `aos-agent dataset`",
+            dir.display()
+        );
+    }
+    let persons = samples.iter().filter(|s| s.2).count();
+    Ok((crate::signature::fit(&samples)?, samples.len(), persons))
+}
+
+/// Runs the detector over every sample of a set (support rule applied where the set has
+/// counts) and hands `f` each evaluated image with its peak image's [`Signature`] when
+/// `peaks` asks for it and the set has one.
+fn each_sample(
+    dir: &Path,
+    det: &mut dyn Detector,
+    min_visibility: f64,
+    peaks: bool,
+    f: &mut dyn FnMut(Evaluated, Option<Signature>),
+) -> Result<()> {
     let m = crate::dataset::read_manifest(dir)?;
     if m.samples.is_empty() {
         bail!("{}: the manifest lists no images, so there is nothing to evaluate", dir.display());
@@ -408,8 +472,7 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
     let bar = indicatif::ProgressBar::new(m.samples.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("detecting [{bar:40}] {pos}/{len} images").expect("template"),
     );
-    let mut out = Vec::with_capacity(m.samples.len());
-    let mut unsupported = 0;
+    let (mut unsupported, mut unpeaked) = (0, 0);
     for s in &m.samples {
         let path = dir.join(&s.image);
         let img = image::open(&path).with_context(|| format!("cannot read {}", path.display()))?.into_luma8();
@@ -432,6 +495,20 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             }
             None => unsupported += 1,
         }
+        let sig = match (&s.peaks, peaks) {
+            (Some(p), true) => {
+                let (size, kelvin) = crate::dataset::read_peaks(&dir.join(p))?;
+                if size != img.width() {
+                    bail!("{} is {size} pixels wide, its integral {}", p, img.width());
+                }
+                Signature::from_kelvin(size, kelvin)
+            }
+            (None, true) => {
+                unpeaked += 1;
+                None
+            }
+            (_, false) => None,
+        };
         let (truth, hidden): (Vec<_>, Vec<_>) = s.persons.iter().partition(|b| b.visibility >= min_visibility);
         // A labelled box as a detection of confidence 1, for the IoU and overlap tests.
         let label = |x: f64, y: f64, w: f64, h: f64| Detection {
@@ -445,7 +522,7 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             v.iter().map(|b| label(b.x, b.y, b.w, b.h)).collect()
         };
         let distractors = s.distractors.iter().map(|b| (b.kind, label(b.x, b.y, b.w, b.h))).collect();
-        out.push(Evaluated {
+        let e = Evaluated {
             frames: s.frames,
             size: img.width(),
             scene: format!("s{:05} {}", s.scene, s.forest),
@@ -453,7 +530,8 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             hidden: boxes(hidden),
             distractors,
             found,
-        });
+        };
+        f(e, sig);
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -463,13 +541,28 @@ pub fn on_dataset(dir: &Path, det: &mut dyn Detector, min_visibility: f64) -> Re
             m.samples.len()
         );
     }
-    Ok(out)
+    if unpeaked > 0 {
+        eprintln!(
+            "warning: {unpeaked} of {} samples have no peak image (built before it was kept): the thermal signature check is not applied to them",
+            m.samples.len()
+        );
+    }
+    Ok(())
 }
 
 /// Runs the detector over a real labelled F6 line: for each N a window centred on the
 /// labelled frame (the authors' refId = round(N/2) + 1 of the line), integrated on the plane
 /// z = 0 with that frame as virtual camera, frames mean-normalised as in training.
-pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -> Result<Vec<Evaluated>> {
+///
+/// With `signature` (the model and the camera's counts per kelvin, which the recording does
+/// not say) the thermal signature check runs on each window's peak image.
+pub fn on_f6(
+    dir: &Path,
+    line: u32,
+    windows: &[usize],
+    det: &mut dyn Detector,
+    signature: Option<(&SignatureModel, f32)>,
+) -> Result<Vec<Evaluated>> {
     use crate::integrate::FocalSurface;
     use crate::pose::Pinhole;
     use crate::preprocess::{CameraModel, Normalise, Preprocessor};
@@ -488,8 +581,15 @@ pub fn on_f6(dir: &Path, line: u32, windows: &[usize], det: &mut dyn Detector) -
         let start = labelled.saturating_sub(w / 2).min(n - w);
         let (integral, _) =
             rec.integrate(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
-        let found =
+        let mut found =
             crate::detect::supported(det.detect(&integral.normalised(), integral.size, CURVE_MIN)?, &integral, w);
+        if let Some((m, counts_per_k)) = signature {
+            let peak = rec.peak(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
+            let sig = Signature::new(&peak, counts_per_k).with_context(|| {
+                format!("window {w}: no valid peak pixel, or --counts-per-k {counts_per_k} is not > 0")
+            })?;
+            found = m.check(found, &sig, CURVE_MIN);
+        }
         out.push(Evaluated {
             frames: w,
             size: integral.size,
@@ -521,7 +621,7 @@ mod tests {
         }
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("manifest.json"), r#"{"seed": 1, "scenes": 2, "samples": []}"#).unwrap();
-        let e = on_dataset(dir.path(), &mut Never, 0.0).unwrap_err().to_string();
+        let e = on_dataset(dir.path(), &mut Never, 0.0, None).unwrap_err().to_string();
         assert!(e.contains("no images"), "{e}");
     }
 

@@ -31,6 +31,9 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// The detector's lowest confidence handed to the thermal signature check.
+const SIGNATURE_FLOOR: f32 = 0.01;
+
 /// How the flight is flown.
 #[derive(Debug, Clone)]
 pub struct FlightSetup {
@@ -56,6 +59,9 @@ pub struct FlightSetup {
     pub return_home: bool,
     /// Where the mission is recorded for the rerun viewer.
     pub recorder: Option<crate::record::Recorder>,
+    /// The thermal signature check ([`crate::signature`]) of each window's detections, where
+    /// the camera knows its counts per kelvin; `None` leaves the detector's confidences.
+    pub signature: Option<crate::signature::SignatureModel>,
 }
 
 impl FlightSetup {
@@ -73,6 +79,7 @@ impl FlightSetup {
             battery_reserve_pct: 20,
             return_home: true,
             recorder: None,
+            signature: Some(crate::signature::SignatureModel::shipped()),
         }
     }
 }
@@ -356,11 +363,22 @@ pub fn run(
                 None => integrate(view.insert(VirtualView::new(vpose, pin, &setup.surface)), &pairs, &pin),
             };
             window.valid_fraction = img.valid_fraction();
-            let dets = crate::detect::supported(
-                detector.detect(&img.normalised(), img.size, search.cfg.weak)?,
-                &img,
-                pairs.len(),
-            );
+            let check = setup.signature.as_ref().zip(camera.counts_per_k());
+            // The check can raise a detection the detector gave little, so it sees them all.
+            let floor = if check.is_some() { SIGNATURE_FLOOR.min(search.cfg.weak) } else { search.cfg.weak };
+            let mut dets =
+                crate::detect::supported(detector.detect(&img.normalised(), img.size, floor)?, &img, pairs.len());
+            if let Some((model, counts_per_k)) = check {
+                let mut peak = Integral::default();
+                if let Some(v) = &view {
+                    crate::integrate::peak_into(v, &pairs, &pin, &mut peak);
+                }
+                dets = match crate::signature::Signature::new(&peak, counts_per_k) {
+                    Some(sig) => model.check(dets, &sig, search.cfg.weak),
+                    // No valid peak pixel: the detector's own confidences, at its own floor.
+                    None => dets.into_iter().filter(|d| d.confidence >= search.cfg.weak).collect(),
+                };
+            }
             for det in dets {
                 let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);
                 if let Some(p) = w {

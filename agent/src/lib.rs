@@ -39,6 +39,7 @@ pub mod preprocess;
 pub mod record;
 pub mod replay;
 pub mod report;
+pub mod signature;
 pub mod sim;
 pub mod study;
 pub mod transport;

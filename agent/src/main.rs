@@ -228,6 +228,23 @@ enum Command {
         /// Write the full report (per N, per scene) as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
+        /// Leave out the thermal signature check (confidences rescored by how warm each box
+        /// showed through the canopy in the window's peak image; see `agent::signature`). On
+        /// by default for --dataset, where the set keeps peak images.
+        #[arg(long)]
+        no_signature: bool,
+        /// --f6: the camera's counts per kelvin, which turns the thermal signature check on for
+        /// the real line (its raw TIFFs do not say it). Off without it.
+        #[arg(long)]
+        counts_per_k: Option<f32>,
+        /// --dataset: instead of evaluating, fit the thermal signature check to this set (built
+        /// from training scenes, not the test set) and print the fitted model as JSON.
+        #[arg(long, conflicts_with_all = ["f6", "no_signature", "out"])]
+        fit_signature: bool,
+        /// The thermal signature model, as --fit-signature prints it (JSON file); the one
+        /// fitted for the shipped detector by default.
+        #[arg(long)]
+        signature_model: Option<std::path::PathBuf>,
     },
     /// Fly a mission from a mission file against a MAVLink autopilot with a camera source: plan,
     /// fly, integrate, detect, re-sample, report (`--example` prints a documented file).
@@ -516,7 +533,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         ..Default::default()
     })?;
     let mut camera: Box<dyn agent::camera::Camera> = match &m.camera {
-        CameraSection::Folder { dir, model, normalise } => Box::new(agent::camera::FolderCamera {
+        CameraSection::Folder { dir, model, normalise, counts_per_k } => Box::new(agent::camera::FolderCamera {
             dir: m.path(dir),
             pre: agent::preprocess::Preprocessor::new(
                 *model,
@@ -524,6 +541,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
                 *normalise,
             ),
             timeout: std::time::Duration::from_secs(10),
+            counts_per_k: *counts_per_k,
         }),
         CameraSection::Sim { scene, truth } => {
             let text =
@@ -549,6 +567,17 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
+    setup.signature = match (&m.detector.signature_model, &m.detector.model, m.detector.signature) {
+        (_, _, false) => None,
+        (Some(p), _, true) => Some(agent::signature::SignatureModel::load(&m.path(p))?),
+        (None, None, true) => Some(agent::signature::SignatureModel::shipped()),
+        (None, Some(_), true) => {
+            println!(
+                "[detector] model is not the shipped one and has no signature_model: the thermal signature check is off"
+            );
+            None
+        }
+    };
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut sealer = Sealer::new(&key, DroneId(m.mission.drone), Direction::Downlink, 1);
@@ -622,13 +651,45 @@ fn run(cli: Cli) -> Result<()> {
                 out.display()
             );
         }
-        Command::Eval { dataset, f6, line, windows, det, threshold, min_visibility, out } => {
+        Command::Eval {
+            dataset,
+            f6,
+            line,
+            windows,
+            det,
+            threshold,
+            min_visibility,
+            out,
+            no_signature,
+            counts_per_k,
+            fit_signature,
+            signature_model,
+        } => {
             anyhow::ensure!((0.0..=1.0).contains(&min_visibility), "--min-visibility must be within 0..1");
             anyhow::ensure!((0.0..=1.0).contains(&threshold), "--threshold {threshold} must be within 0..1");
+            if let Some(k) = counts_per_k {
+                anyhow::ensure!(k.is_finite() && k > 0.0, "--counts-per-k {k} must be a positive number");
+            }
             let mut detector = det.load()?;
+            if fit_signature {
+                let d = dataset.context("--fit-signature needs --dataset")?;
+                let (m, n, persons) = agent::eval::fit_signature(&d, &mut detector, min_visibility)?;
+                eprintln!("fitted on {n} detections, {persons} of them persons");
+                println!("{}", serde_json::to_string_pretty(&m)?);
+                return Ok(());
+            }
+            let model = match &signature_model {
+                Some(p) => agent::signature::SignatureModel::load(p)?,
+                None => agent::signature::SignatureModel::shipped(),
+            };
             let images = match (dataset, f6) {
-                (Some(d), _) => agent::eval::on_dataset(&d, &mut detector, min_visibility)?,
-                (None, Some(f)) => agent::eval::on_f6(&f, line, &windows, &mut detector)?,
+                (Some(d), _) => {
+                    agent::eval::on_dataset(&d, &mut detector, min_visibility, (!no_signature).then_some(&model))?
+                }
+                (None, Some(f)) => {
+                    let sig = counts_per_k.filter(|_| !no_signature).map(|k| (&model, k));
+                    agent::eval::on_f6(&f, line, &windows, &mut detector, sig)?
+                }
                 (None, None) => anyhow::bail!("give --dataset or --f6"),
             };
             let report = agent::eval::report(&images, threshold);

@@ -214,6 +214,21 @@ impl Recording {
         Ok((integral, report))
     }
 
+    /// The peak image ([`crate::integrate::peak_into`]) of frames `range` seen from the chosen
+    /// virtual camera on `surface`, in the frames' units (CPU path).
+    pub fn peak(
+        &self,
+        range: std::ops::Range<usize>,
+        choice: VirtualChoice,
+        surface: &FocalSurface,
+    ) -> Result<Integral> {
+        let v = range.start + virtual_index(choice, range.len())?;
+        let view = VirtualView::new(self.poses[v], self.pin, surface);
+        let mut peak = Integral::default();
+        crate::integrate::peak_into(&view, &self.window(&self.frames, range), &self.pin, &mut peak);
+        Ok(peak)
+    }
+
     /// Frames `range` of `frames` (the recording's, or its packed ones) with their poses.
     fn window<'a, F>(&'a self, frames: &'a [F], range: std::ops::Range<usize>) -> Vec<(&'a F, &'a CameraPose)> {
         range.map(|i| (&frames[i], &self.poses[i])).collect()

@@ -27,7 +27,7 @@ fn detector() -> OrtDetector {
 fn shipped_model_finds_the_real_f6_persons() {
     let Some(d) = data() else { return };
     let mut det = detector();
-    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det).unwrap();
+    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, None).unwrap();
     let s = score(&images.iter().collect::<Vec<_>>(), 0.10);
     eprintln!("F6 line 1, N = 30: {s:?}");
     assert_eq!(s.persons, 10);
@@ -92,7 +92,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
 
     // The shipped model on these (unseen) scenes: at N = 30 it finds most labelled persons.
     let mut det = detector();
-    let images = on_dataset(a.path(), &mut det, 0.0).unwrap();
+    let images = on_dataset(a.path(), &mut det, 0.0, None).unwrap();
     let n30: Vec<_> = images.iter().filter(|i| i.frames == 30).collect();
     let s = score(&n30, 0.10);
     eprintln!("simulated N = 30: {s:?}");

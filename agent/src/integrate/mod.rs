@@ -521,6 +521,50 @@ pub fn integrate_into<F: FramePixels>(
     });
 }
 
+/// Per pixel the warmest sample that any one of `frames` gave of the focal-surface point (NaN
+/// where none saw it), with the integral's counts. Where occluders hide a point in most
+/// frames, the integral's mean dilutes the point's temperature by its visible fraction; the
+/// warmest sample is what it showed through the gaps, so a warm rock and a person hidden
+/// alike stay apart (see [`crate::detect::Signature`]). Each frame is sampled on its own by
+/// the integral's kernels, a tile at a time, and merged by maximum.
+pub fn peak_into<F: FramePixels>(view: &VirtualView, frames: &[(&F, &CameraPose)], pin: &Pinhole, dst: &mut Integral) {
+    let kernels = frame_kernels(frames, pin);
+    let (n, tiles) = (view.pin.size as usize, view.tiles);
+    let (values, count) = dst.sized(view.pin.size);
+    let band = n * TILE;
+    values.par_chunks_mut(band).zip(count.par_chunks_mut(band)).enumerate().for_each(|(tj, (vals, cnts))| {
+        let mut one = TileSums { sum: [0.0; TILE_PX], cnt: [0; TILE_PX] };
+        // The tile's warmest sample so far and how many frames saw each pixel; `write`
+        // divides by the count, so the warmest is kept as a sum of one.
+        let mut best = TileSums { sum: [0.0; TILE_PX], cnt: [0; TILE_PX] };
+        let mut seen = [0i32; TILE_PX];
+        for ti in 0..tiles {
+            let t = tj * tiles + ti;
+            let span = t * TILE_PX..(t + 1) * TILE_PX;
+            let points = (&view.x[span.clone()], &view.y[span.clone()], &view.z[span]);
+            best.sum.fill(f32::NEG_INFINITY);
+            seen.fill(0);
+            for k in kernels.chunks(1) {
+                one.integrate(k, points, view.boxes[t], view.finite[t]);
+                for ((b, c), (s, k)) in best.sum.iter_mut().zip(&mut seen).zip(one.sum.iter().zip(&one.cnt)) {
+                    if *k > 0 {
+                        *b = b.max(*s);
+                        *c += 1;
+                    }
+                }
+            }
+            best.cnt.iter_mut().zip(&seen).for_each(|(b, c)| *b = i32::from(*c > 0));
+            best.write(ti, n, (vals, cnts));
+            for r in 0..vals.len() / n {
+                let (i0, w) = (ti * TILE, TILE.min(n - ti * TILE));
+                for (c, k) in cnts[r * n + i0..r * n + i0 + w].iter_mut().zip(&seen[r * TILE..]) {
+                    *c = (*k).clamp(0, i32::from(u16::MAX)) as u16;
+                }
+            }
+        }
+    });
+}
+
 /// [`VirtualView::rebuild`] to `pose` (the view keeps its size) and then [`integrate_into`],
 /// in one pass over the tiles: each tile's points are integrated while they are in the L1
 /// cache, just written, instead of being written for the whole view and read back in a
@@ -1021,6 +1065,40 @@ mod tests {
         assert!(reused.values.iter().zip(&slid.values).all(|(a, b)| a.to_bits() == b.to_bits()));
         let r = pearson(&direct6.values, &slid.values, |i| direct6.count[i] > 0 && slid.count[i] > 0);
         assert!(r > 0.97, "sliding window vs direct: {r}");
+    }
+
+    #[test]
+    fn the_peak_is_the_warmest_frame_at_each_pixel() {
+        let mut cfg = SceneConfig::from_toml(crate::sim::EXAMPLE_SCENE).unwrap();
+        cfg.flight.length_m = 6.0;
+        let world = crate::sim::World::generate(&cfg).unwrap();
+        let pin = Pinhole { size: 70, f_factor: 0.95 };
+        let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(2);
+        let frames = crate::sim::flight::fly(&cfg.flight, &cfg.pose_errors, &world.dem, &mut rng);
+        let imgs: Vec<Frame> =
+            frames.iter().map(|f| Frame { size: 70, data: render(&world, &f.true_pose, &pin).temp_k }).collect();
+        let surface = FocalSurface::Dem(Arc::new(world.dem.clone()));
+        let view = VirtualView::new(frames[3].known_pose, pin, &surface);
+        let pairs: Vec<(&Frame, &CameraPose)> = imgs.iter().zip(frames.iter().map(|f| &f.known_pose)).collect();
+        let mean = integrate(&view, &pairs, &pin);
+        // Into an older, bigger image's memory, as the integral is.
+        let mut peak = Integral { size: 3, values: vec![1e9; 9_000], count: vec![7; 9_000] };
+        peak_into(&view, &pairs, &pin, &mut peak);
+        assert_eq!((peak.size, &peak.count), (mean.size, &mean.count));
+        let singles: Vec<Integral> = pairs.iter().map(|p| integrate(&view, &[*p], &pin)).collect();
+        let mut above = 0;
+        for i in 0..mean.values.len() {
+            let warmest = singles.iter().filter(|s| s.count[i] > 0).map(|s| s.values[i]).fold(f32::NAN, f32::max);
+            if mean.count[i] == 0 {
+                assert!(peak.values[i].is_nan() && warmest.is_nan());
+                continue;
+            }
+            assert!((peak.values[i] - warmest).abs() <= 1e-3, "pixel {i}: {} vs {warmest}", peak.values[i]);
+            assert!(peak.values[i] >= mean.values[i] - 1e-3);
+            above += usize::from(peak.values[i] > mean.values[i] + 0.5);
+        }
+        // The canopy hides the ground in some frames: there the peak is well above the mean.
+        assert!(above > 100, "{above} pixels with the peak 0.5 K above the mean");
     }
 
     #[test]

@@ -1,0 +1,323 @@
+//! The thermal signature check: a second look at each detection, at how warm the thing in its
+//! box showed itself through the gaps of the canopy.
+//!
+//! The integral is a mean over the window's frames, so an occluded object's contrast is
+//! diluted by the fraction of frames that saw it: a person seen in a tenth of the frames and
+//! a warm rock seen in a fifth look alike to the detector. The window's peak image
+//! ([`crate::integrate::peak_into`]: per pixel the warmest sample of any frame) undoes that
+//! dilution: it holds the object's own surface temperature wherever one frame saw it
+//! unoccluded. Persons' surfaces (clothes and skin, 18-37 °C) are warmer above the ground than
+//! warm rocks, stumps and sunlit ground, so the peak contrast tells them apart where the
+//! integral cannot (on the held-out simulated set at N = 30, the area under the ROC curve of
+//! persons against distractors is 0.90 for the peak contrast and 0.61 for the integral's).
+//!
+//! A detection's confidence is rescored by a logistic model of "a person" on the detector's
+//! confidence (as a logit) and the peak contrast in kelvin, fitted on simulated training
+//! integrals by `aos-agent eval --fit-signature` ([`fit`]). The check needs the camera's
+//! counts per kelvin; for a camera without a known scale it is off and confidences pass
+//! through unchanged.
+
+use crate::detect::Detection;
+use crate::integrate::Integral;
+use anyhow::{Context, Result, anyhow, bail};
+use argmin::core::{CostFunction, Executor, Gradient};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use serde::{Deserialize, Serialize};
+
+/// The share of a box's peak pixels below its contrast: the warmest 5 % are what was seen
+/// unoccluded, without the single hottest pixel's noise.
+const BOX_QUANTILE: f32 = 0.95;
+
+/// A window's peak image in kelvin above the frames' means, and the scene's level in it.
+#[derive(Debug, Clone)]
+pub struct Signature {
+    size: u32,
+    kelvin: Vec<f32>,
+    /// Median of the valid peak pixels: the scene's own warmest-sample level (canopy, ground).
+    scene_k: f32,
+}
+
+impl Signature {
+    /// From a peak image in the frames' units and the camera's `counts_per_k`; `None` when no
+    /// pixel is valid or the scale is not a positive number.
+    pub fn new(peak: &Integral, counts_per_k: f32) -> Option<Signature> {
+        Signature::from_kelvin(
+            peak.size,
+            peak.values
+                .iter()
+                .zip(&peak.count)
+                .map(|(v, c)| if *c > 0 { *v / counts_per_k } else { f32::NAN })
+                .collect(),
+        )
+        .filter(|_| counts_per_k.is_finite() && counts_per_k > 0.0)
+    }
+
+    /// From `size` x `size` kelvin values, NaN where invalid (as a data set stores them).
+    pub fn from_kelvin(size: u32, kelvin: Vec<f32>) -> Option<Signature> {
+        let mut valid: Vec<f32> = kelvin.iter().copied().filter(|v| v.is_finite()).collect();
+        if valid.is_empty() || kelvin.len() != size as usize * size as usize {
+            return None;
+        }
+        let mid = valid.len() / 2;
+        let scene_k = *valid.select_nth_unstable_by(mid, f32::total_cmp).1;
+        Some(Signature { size, kelvin, scene_k })
+    }
+
+    /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
+    /// `None` when no valid pixel lies in the box.
+    pub fn contrast_k(&self, d: &Detection) -> Option<f32> {
+        let n = self.size as usize;
+        let span = |a: f32, len: f32| {
+            let lo = a.floor().clamp(0.0, n as f32) as usize;
+            let hi = (a + len).ceil().clamp(0.0, n as f32) as usize;
+            lo..hi.max(lo)
+        };
+        let (xs, ys) = (span(d.x, d.w), span(d.y, d.h));
+        let mut v: Vec<f32> = ys
+            .flat_map(|r| self.kelvin[r * n + xs.start..r * n + xs.end].iter().copied())
+            .filter(|v| v.is_finite())
+            .collect();
+        if v.is_empty() {
+            return None;
+        }
+        let at = ((v.len() - 1) as f32 * BOX_QUANTILE).round() as usize;
+        Some(*v.select_nth_unstable_by(at, f32::total_cmp).1 - self.scene_k)
+    }
+}
+
+/// The logistic rescoring: confidence' = sigmoid(`w_conf` logit(confidence) + f(contrast) +
+/// `bias`), where f is piecewise linear in the contrast: `w_kelvin[0]` k + sum over i of
+/// `w_kelvin[i + 1]` max(k - `knots_k[i]`, 0). The knots let persons' contrasts (mostly
+/// above 12 K) rank over those of rocks and stumps (6-14 K) by more than over the background.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SignatureModel {
+    pub w_conf: f64,
+    pub knots_k: Vec<f64>,
+    pub w_kelvin: Vec<f64>,
+    pub bias: f64,
+}
+
+/// The knots of a fitted model, kelvin.
+pub const KNOTS_K: [f64; 3] = [6.0, 12.0, 18.0];
+
+/// Logit of a confidence, kept finite at 0 and 1.
+fn logit(c: f32) -> f64 {
+    let c = f64::from(c).clamp(1e-4, 1.0 - 1e-4);
+    (c / (1.0 - c)).ln()
+}
+
+/// The model's inputs of one detection: logit(confidence), the contrast and its hinges at
+/// `knots`, and 1 for the bias.
+fn features(confidence: f32, contrast_k: f32, knots: &[f64]) -> Vec<f64> {
+    let k = f64::from(contrast_k);
+    let mut x = vec![logit(confidence), k];
+    x.extend(knots.iter().map(|t| (k - t).max(0.0)));
+    x.push(1.0);
+    x
+}
+
+impl SignatureModel {
+    /// Fitted for the shipped model (`models/person-centernet.onnx`) by
+    /// `aos-agent eval --dataset FIT --fit-signature` on `aos-agent dataset --scenes 300
+    /// --seed 2` (training scenes, not the held-out set of seed 1000); see the model card.
+    pub fn shipped() -> SignatureModel {
+        SignatureModel {
+            w_conf: 2.228_897_738_092_942_7,
+            knots_k: KNOTS_K.to_vec(),
+            w_kelvin: vec![
+                -0.106_592_349_524_928_46,
+                0.243_939_303_621_599_32,
+                0.188_038_195_512_195_47,
+                -0.362_474_803_589_370_06,
+            ],
+            bias: 0.379_598_059_284_154_47,
+        }
+    }
+
+    /// The model of weights `w` as [`features`] orders them.
+    fn from_weights(w: &[f64], knots: &[f64]) -> SignatureModel {
+        let n = w.len();
+        SignatureModel { w_conf: w[0], knots_k: knots.to_vec(), w_kelvin: w[1..n - 1].to_vec(), bias: w[n - 1] }
+    }
+
+    fn check_shape(&self) -> Result<()> {
+        if self.w_kelvin.len() != self.knots_k.len() + 1 {
+            bail!(
+                "a signature model needs one kelvin weight more than knots ({} and {})",
+                self.w_kelvin.len(),
+                self.knots_k.len()
+            );
+        }
+        let all = [self.w_conf, self.bias]
+            .into_iter()
+            .chain(self.w_kelvin.iter().copied())
+            .chain(self.knots_k.iter().copied());
+        if !all.clone().all(f64::is_finite) {
+            bail!("the signature model's weights and knots must be finite numbers");
+        }
+        Ok(())
+    }
+
+    /// Reads a model as `aos-agent eval --fit-signature` prints it (JSON).
+    pub fn load(path: &std::path::Path) -> Result<SignatureModel> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let m: SignatureModel = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a signature model (as --fit-signature prints)", path.display()))?;
+        m.check_shape().with_context(|| path.display().to_string())?;
+        Ok(m)
+    }
+
+    pub fn rescore(&self, confidence: f32, contrast_k: f32) -> f32 {
+        let x = features(confidence, contrast_k, &self.knots_k);
+        let w = std::iter::once(self.w_conf).chain(self.w_kelvin.iter().copied()).chain([self.bias]);
+        let z: f64 = x.iter().zip(w).map(|(x, w)| x * w).sum();
+        (1.0 / (1.0 + (-z).exp())) as f32
+    }
+
+    /// Rescores `dets` by their contrast in `sig`, best first; a detection with no valid peak
+    /// pixel keeps its confidence. Those that fall below `min_confidence` are dropped.
+    pub fn check(&self, dets: Vec<Detection>, sig: &Signature, min_confidence: f32) -> Vec<Detection> {
+        let mut out: Vec<Detection> = dets
+            .into_iter()
+            .map(|d| match sig.contrast_k(&d) {
+                Some(k) => Detection { confidence: self.rescore(d.confidence, k), ..d },
+                None => d,
+            })
+            .filter(|d| d.confidence >= min_confidence)
+            .collect();
+        out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        out
+    }
+}
+
+/// Mean log-loss of logistic weights over detections' [`features`] and whether each is a
+/// person, with its gradient.
+struct LogLoss {
+    x: Vec<Vec<f64>>,
+    y: Vec<bool>,
+}
+
+impl LogLoss {
+    fn probabilities<'a>(&'a self, w: &'a [f64]) -> impl Iterator<Item = (f64, &'a Vec<f64>, bool)> + 'a {
+        self.x.iter().zip(&self.y).map(move |(x, y)| {
+            let z: f64 = x.iter().zip(w).map(|(a, b)| a * b).sum();
+            (1.0 / (1.0 + (-z).exp()), x, *y)
+        })
+    }
+}
+
+impl CostFunction for LogLoss {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, w: &Vec<f64>) -> Result<f64, argmin::core::Error> {
+        let sum: f64 =
+            self.probabilities(w).map(|(p, _, y)| -(if y { p } else { 1.0 - p }).clamp(1e-12, 1.0).ln()).sum();
+        Ok(sum / self.y.len() as f64)
+    }
+}
+
+impl Gradient for LogLoss {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    fn gradient(&self, w: &Vec<f64>) -> Result<Vec<f64>, argmin::core::Error> {
+        let mut g = vec![0.0; w.len()];
+        for (p, x, y) in self.probabilities(w) {
+            let r = p - f64::from(u8::from(y));
+            g.iter_mut().zip(x).for_each(|(g, x)| *g += r * x);
+        }
+        let n = self.y.len() as f64;
+        Ok(g.into_iter().map(|g| g / n).collect())
+    }
+}
+
+/// Fits the rescoring, with its hinges at [`KNOTS_K`], by maximum likelihood (logistic
+/// regression by argmin's L-BFGS) on detections (confidence, contrast, is a person); starts
+/// from the identity (confidence unchanged). Needs both kinds.
+pub fn fit(samples: &[(f32, f32, bool)]) -> Result<SignatureModel> {
+    let persons = samples.iter().filter(|s| s.2).count();
+    if persons == 0 || persons == samples.len() {
+        return Err(anyhow!(
+            "fitting the signature check needs detections of persons and of other things ({persons} of {} are persons)",
+            samples.len()
+        ));
+    }
+    let loss = LogLoss {
+        x: samples.iter().map(|(c, k, _)| features(*c, *k, &KNOTS_K)).collect(),
+        y: samples.iter().map(|s| s.2).collect(),
+    };
+    let mut start = vec![0.0; KNOTS_K.len() + 3];
+    start[0] = 1.0;
+    let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7)
+        .with_tolerance_grad(1e-9)
+        .map_err(|e| anyhow!("{e}"))?
+        .with_tolerance_cost(1e-12)
+        .map_err(|e| anyhow!("{e}"))?;
+    let r = Executor::new(loss, solver)
+        .configure(|s| s.param(start).max_iters(500))
+        .run()
+        .map_err(|e| anyhow!("fitting the signature check: {e}"))?;
+    let w = r.state.best_param.ok_or_else(|| anyhow!("the fit found no parameters"))?;
+    let m = SignatureModel::from_weights(&w, &KNOTS_K);
+    m.check_shape()?;
+    Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f32, y: f32, c: f32) -> Detection {
+        Detection { x, y, w: 4.0, h: 4.0, confidence: c }
+    }
+
+    #[test]
+    fn contrast_is_the_warm_part_of_the_box_above_the_scene() {
+        // A 20 x 20 scene at 1 K with a 4 x 4 object at 21 K; a third of the image invalid.
+        let mut k = vec![1.0f32; 400];
+        for r in 8..12 {
+            for c in 8..12 {
+                k[r * 20 + c] = 21.0;
+            }
+        }
+        k[300..].fill(f32::NAN);
+        let s = Signature::from_kelvin(20, k).unwrap();
+        assert_eq!(s.contrast_k(&at(8.0, 8.0, 0.5)), Some(20.0));
+        // Half on the object: its warm part still counts.
+        assert_eq!(s.contrast_k(&at(10.0, 6.0, 0.5)), Some(20.0));
+        assert_eq!(s.contrast_k(&at(0.0, 0.0, 0.5)), Some(0.0));
+        // Only invalid pixels, or outside the image.
+        assert_eq!(s.contrast_k(&at(5.0, 16.0, 0.5)), None);
+        assert_eq!(s.contrast_k(&at(30.0, 2.0, 0.5)), None);
+        assert!(Signature::from_kelvin(20, vec![f32::NAN; 400]).is_none());
+        assert!(Signature::from_kelvin(21, vec![0.0; 400]).is_none());
+        let peak = Integral { size: 2, values: vec![8.0, 16.0, 80.0, 0.0], count: vec![1, 1, 1, 0] };
+        let s = Signature::new(&peak, 8.0).unwrap();
+        assert_eq!(s.contrast_k(&Detection { x: 0.0, y: 1.0, w: 1.0, h: 1.0, confidence: 0.5 }), Some(8.0));
+        assert!(Signature::new(&peak, 0.0).is_none());
+    }
+
+    #[test]
+    fn the_fit_learns_that_warm_boxes_are_persons() {
+        // Persons at 15-30 K, others at 4-12 K, the detector's confidence alike for both.
+        let mut samples = Vec::new();
+        for i in 0..200 {
+            let c = 0.1 + 0.8 * ((i * 37) % 100) as f32 / 100.0;
+            samples.push((c, 15.0 + (i % 16) as f32, true));
+            samples.push((c, 4.0 + (i % 9) as f32, false));
+        }
+        let m = fit(&samples).unwrap();
+        assert!(m.rescore(0.5, 20.0) > m.rescore(0.5, 8.0) + 0.5, "{m:?}");
+        let (person, rock) = (m.rescore(0.3, 20.0), m.rescore(0.6, 8.0));
+        assert!(person > 0.9 && rock < 0.1, "{person} {rock}");
+        // Rescoring ranks them so and drops what falls below the floor.
+        let mut k = vec![0.0f32; 400];
+        k[..2].fill(20.0);
+        k[15..17].fill(8.0);
+        let s = Signature::from_kelvin(20, k).unwrap();
+        let out = m.check(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.3)], &s, 0.05);
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].x, out[0].y), (0.0, 0.0));
+        assert!(fit(&samples.iter().filter(|s| s.2).copied().collect::<Vec<_>>()).is_err());
+    }
+}
