@@ -1,6 +1,6 @@
 //! Integration speed: N = 30 frames at 512x512 over a DEM focal surface (the simulator's
 //! terrain), full integral (from f32 frames and from frames packed to 16 bits, in turns) and
-//! one incremental slide; preprocessing of real F6 frames; and, in
+//! one incremental slide; the peak image of the thermal signature check; preprocessing of real F6 frames; and, in
 //! the same run, the baseline a user would write instead: OpenCV `warpPerspective` of every
 //! frame onto the virtual view for a flat plane, then averaging (scripts/bench-opencv.py).
 //!
@@ -10,7 +10,7 @@ mod common;
 use common::{alternating_ms, median_ms};
 
 use agent::integrate::{
-    FocalSurface, PackedFrame, SlidingWindow, VirtualView, integrate, integrate_into, reaim_and_integrate,
+    FocalSurface, PackedFrame, SlidingWindow, VirtualView, integrate, integrate_into, peak_into, reaim_and_integrate,
 };
 use agent::pose::Pinhole;
 use agent::preprocess::{CameraModel, Frame, Normalise, Preprocessor, Undistorter, read_channel};
@@ -104,6 +104,23 @@ fn main() {
     }
     let one_ms = median_ms(|| drop(integrate(&view, &pairs[..1], &pin)), 31);
     println!("  one frame through the view: {one_ms:.3} ms");
+    // The thermal signature check's extra work per window: the peak image of the same frames
+    // (in turns with the integral, on the same view), then its scene level (a median).
+    let mut peak = agent::integrate::Integral::default();
+    let ((peak_ms, peak_best), (int_ms, _), ratio) = alternating_ms(
+        |is_peak| {
+            if is_peak {
+                peak_into(&reused, &pairs, &pin, &mut peak);
+            } else {
+                integrate_into(&reused, &pairs, &pin, &mut out);
+            }
+        },
+        41,
+    );
+    let sig_ms = median_ms(|| drop(agent::signature::Signature::new(&peak, 8.0)), 15);
+    println!(
+        "  peak image (signature check), 30 frames: {peak_ms:.2} ms, best {peak_best:.2} ms; the integral in turns {int_ms:.2} ms; peak / integral, median of 41 turns: {ratio:.3}; scene level {sig_ms:.2} ms"
+    );
 
     // The raster at the frames' ground sampling distance: finer adds nodes, not detail.
     let gsd = cfg.flight.altitude_agl_m / pin.focal();
