@@ -239,7 +239,7 @@ enum Command {
         counts_per_k: Option<f32>,
         /// --dataset: instead of evaluating, fit the thermal signature check to this set (built
         /// from training scenes, not the test set) and print the fitted model as JSON.
-        #[arg(long, conflicts_with_all = ["f6", "no_signature", "out"])]
+        #[arg(long, conflicts_with_all = ["f6", "no_signature", "out", "signature_model"])]
         fit_signature: bool,
         /// The thermal signature model, as --fit-signature prints it (JSON file); the one
         /// fitted for the shipped detector by default.
@@ -669,6 +669,8 @@ fn run(cli: Cli) -> Result<()> {
             anyhow::ensure!((0.0..=1.0).contains(&threshold), "--threshold {threshold} must be within 0..1");
             if let Some(k) = counts_per_k {
                 anyhow::ensure!(k.is_finite() && k > 0.0, "--counts-per-k {k} must be a positive number");
+                // A set's peak images are in kelvin already: a scale for them would be ignored.
+                anyhow::ensure!(f6.is_some(), "--counts-per-k is for --f6 (a data set's peak images are in kelvin)");
             }
             let mut detector = det.load()?;
             if fit_signature {

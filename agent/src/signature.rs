@@ -42,6 +42,9 @@ impl Signature {
     /// From a peak image in the frames' units and the camera's `counts_per_k`; `None` when no
     /// pixel is valid or the scale is not a positive number.
     pub fn new(peak: &Integral, counts_per_k: f32) -> Option<Signature> {
+        if !(counts_per_k.is_finite() && counts_per_k > 0.0) {
+            return None;
+        }
         Signature::from_kelvin(
             peak.size,
             peak.values
@@ -50,7 +53,6 @@ impl Signature {
                 .map(|(v, c)| if *c > 0 { *v / counts_per_k } else { f32::NAN })
                 .collect(),
         )
-        .filter(|_| counts_per_k.is_finite() && counts_per_k > 0.0)
     }
 
     /// From `size` x `size` kelvin values, NaN where invalid (as a data set stores them).

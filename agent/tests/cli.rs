@@ -50,6 +50,11 @@ fn detector_settings_outside_their_range_are_refused() {
         (vec!["eval", "--dataset", d, "--threshold=2"], "--threshold"),
         (vec!["eval", "--dataset", d, "--nms-iou=-1"], "NMS IoU"),
         (vec!["eval", "--dataset", d, "--nms-iou=NaN"], "NMS IoU"),
+        (vec!["eval", "--f6", d, "--counts-per-k=0"], "--counts-per-k"),
+        (vec!["eval", "--f6", d, "--counts-per-k=nan"], "--counts-per-k"),
+        // The set's peak images are in kelvin already: a scale for it would be ignored.
+        (vec!["eval", "--dataset", d, "--counts-per-k=8"], "--f6"),
+        (vec!["eval", "--dataset", d, "--fit-signature", "--no-signature"], "--no-signature"),
         (vec!["replay", "--images", d, "--poses", d, "--out", d, "--threshold=-0.5"], "--threshold"),
     ] {
         let (rc, err) = agent(&args);
