@@ -58,7 +58,17 @@
 //!   adaptive flies -23/+3 % against the lawnmower at the default `value_ref` 0.25, +25/+50 % at
 //!   0.15 and -27/-8 % at 0.3, and finds 85-86 % of the persons against 91 %, while sparing the
 //!   team most of the lawnmower's 53 false alerts per mission (10-11). What a cluttered forest
-//!   costs is the detector's false positives (issue 5) more than the planner.
+//!   costs is the detector's false positives (issue 5) more than the planner;
+//! - the thermal signature check ([`crate::signature`]) that flight applies takes most of those
+//!   away. The defaults above are the detector's alone; on the test scenes with the check, one
+//!   look finds 90 % of the persons at 5 % (147 of 163) with confidence quartiles
+//!   0.80/0.89/0.94 (`--recall 0.90 --person-visibility 0.85,0.92`), and the false positives at
+//!   10 % fall to 0.73x on distractors and 0.06x elsewhere (`--distractors 1.1 --clutter
+//!   0.18` for the test scenes' clutter above). Seed 2, 2,000 scenarios, smooth/cluttered:
+//!   adaptive flies -28/-17 % against the lawnmower (from -23/+3 %), the lawnmower's false
+//!   alerts per mission fall from 53/52 to 22/21, and persons found 86/86 % (adaptive),
+//!   93.5/93.5 % (Bayesian). With the default false positives the check's person side alone
+//!   changes little: -37/-31 % as before, 1-4 points fewer persons found.
 //!
 //! With the pessimistic sensor of before (`--falloff 1 --recall 0.9 --person-visibility
 //! 0.15,0.8 --value-ref 0.15`), one look detected the person about 77 % of the time; neither the

@@ -525,7 +525,7 @@ pub fn integrate_into<F: FramePixels>(
 /// where none saw it), with the integral's counts. Where occluders hide a point in most
 /// frames, the integral's mean dilutes the point's temperature by its visible fraction; the
 /// warmest sample is what it showed through the gaps, so a warm rock and a person hidden
-/// alike stay apart (see [`crate::detect::Signature`]). Each frame is sampled on its own by
+/// alike stay apart (see [`crate::signature::Signature`]). Each frame is sampled on its own by
 /// the integral's kernels, a tile at a time, and merged by maximum.
 pub fn peak_into<F: FramePixels>(view: &VirtualView, frames: &[(&F, &CameraPose)], pin: &Pinhole, dst: &mut Integral) {
     let kernels = frame_kernels(frames, pin);
