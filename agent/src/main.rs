@@ -127,6 +127,15 @@ struct ReplayArgs {
     /// Mission origin `LAT,LON,ALT` (degrees, metres) of the pose frame: adds WGS84 positions.
     #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
     origin: Option<Vec<f64>>,
+    /// --detect: the camera's counts per kelvin, which turns on the thermal signature check
+    /// (each window's peak image; see `agent::signature`). Off without it: raw frames do not
+    /// say their scale.
+    #[arg(long)]
+    counts_per_k: Option<f32>,
+    /// --detect with --counts-per-k: the signature model, as `eval --fit-signature` prints it
+    /// (default: the one fitted for the shipped detector).
+    #[arg(long)]
+    signature_model: Option<std::path::PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -1055,6 +1064,19 @@ fn sim_render(scene: &std::path::Path, out: &std::path::Path) -> Result<()> {
 
 fn replay(a: &ReplayArgs) -> Result<()> {
     anyhow::ensure!((0.0..=1.0).contains(&a.threshold), "--threshold {} must be within 0..1", a.threshold);
+    if let Some(k) = a.counts_per_k {
+        anyhow::ensure!(k.is_finite() && k > 0.0, "--counts-per-k {k} must be a positive number");
+        anyhow::ensure!(a.detect, "--counts-per-k is for --detect (the thermal signature check of detections)");
+    }
+    anyhow::ensure!(
+        a.signature_model.is_none() || a.counts_per_k.is_some(),
+        "--signature-model needs --counts-per-k (the check is off without the camera's scale)"
+    );
+    let signature = match (&a.signature_model, a.counts_per_k) {
+        (Some(p), Some(k)) => Some((agent::signature::SignatureModel::load(p)?, k)),
+        (None, Some(k)) => Some((agent::signature::SignatureModel::shipped(), k)),
+        _ => None,
+    };
     use agent::preprocess::{CameraModel, Normalise, Preprocessor};
     use agent::replay::{Recording, VirtualChoice, surface_from_args};
     let model = match a.camera {
@@ -1104,8 +1126,18 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         let end = report.window;
         if let Some(d) = detector.as_mut() {
             use agent::detect::Detector;
-            let dets = d.detect(&integral.normalised(), integral.size, 0.05)?;
-            for det in agent::detect::supported(dets, integral, w) {
+            // The check can raise a detection the detector gave little, so it sees them all.
+            let floor = if signature.is_some() { 0.01 } else { 0.05 };
+            let mut dets =
+                agent::detect::supported(d.detect(&integral.normalised(), integral.size, floor)?, integral, w);
+            if let Some((m, counts_per_k)) = &signature {
+                let peak = rec.peak(end - w..end, choice, &surface)?;
+                dets = match agent::signature::Signature::new(&peak, *counts_per_k) {
+                    Some(sig) => m.check(dets, &sig, 0.05),
+                    None => dets.into_iter().filter(|d| d.confidence >= 0.05).collect(),
+                };
+            }
+            for det in dets {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);
                 let wgs84 = world.zip(frame.as_ref()).map(|(p, f)| {
                     let g = f.to_wgs84(&proto::geo::Enu::new(p.x, p.y, p.z));

@@ -56,6 +56,9 @@ fn detector_settings_outside_their_range_are_refused() {
         (vec!["eval", "--dataset", d, "--counts-per-k=8"], "--f6"),
         (vec!["eval", "--dataset", d, "--fit-signature", "--no-signature"], "--no-signature"),
         (vec!["replay", "--images", d, "--poses", d, "--out", d, "--threshold=-0.5"], "--threshold"),
+        (vec!["replay", "--images", d, "--poses", d, "--out", d, "--detect", "--counts-per-k=-8"], "--counts-per-k"),
+        (vec!["replay", "--images", d, "--poses", d, "--out", d, "--counts-per-k=8"], "--detect"),
+        (vec!["replay", "--images", d, "--poses", d, "--out", d, "--detect", "--signature-model", d], "--counts-per-k"),
     ] {
         let (rc, err) = agent(&args);
         assert!(rc == 2 && err.contains(key), "{args:?}: {rc} {err}");

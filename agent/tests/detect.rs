@@ -32,6 +32,12 @@ fn shipped_model_finds_the_real_f6_persons() {
     eprintln!("F6 line 1, N = 30: {s:?}");
     assert_eq!(s.persons, 10);
     assert!(s.tp >= 9 && s.fp <= 1, "found {} of 10 with {} false positives at 10 %", s.tp, s.fp);
+    // With the thermal signature check at an assumed scale (F6 does not give it), as well.
+    let shipped = agent::signature::SignatureModel::shipped();
+    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, Some((&shipped, 8.0))).unwrap();
+    let c = score(&images.iter().collect::<Vec<_>>(), 0.10);
+    eprintln!("F6 line 1, N = 30, signature check at 8 counts/K: {c:?}");
+    assert!(c.tp >= 9 && c.fp <= 1, "with the check: {} of 10 with {} false positives", c.tp, c.fp);
 }
 
 #[test]
@@ -59,6 +65,12 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         assert_eq!(counts.dimensions(), (512, 512));
         let max = *counts.as_raw().iter().max().unwrap();
         assert!(usize::from(max) == s.frames, "{}: {max} frames at most, window of {}", s.image, s.frames);
+        // The peak image for the signature check: valid exactly where the counts are, and
+        // warmer than the frames' means somewhere.
+        let (size, kelvin) = agent::dataset::read_peaks(&a.path().join(s.peaks.as_ref().expect("peaks kept"))).unwrap();
+        assert_eq!(size, 512);
+        assert!(kelvin.iter().zip(counts.as_raw()).all(|(k, c)| k.is_finite() == (*c > 0)), "{}", s.image);
+        assert!(kelvin.iter().any(|k| *k > 1.0), "{}: no pixel warmer than its frame's mean", s.image);
     }
     // Resume: a scene whose record is gone is rebuilt identically, the other is kept.
     let first = a.path().join("scenes/s00000.json");
@@ -99,6 +111,14 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
     assert!(s.persons > 0, "the seed should place persons in view");
     assert!(s.tp * 2 >= s.persons, "found {} of {} persons", s.tp, s.persons);
     assert!(images.iter().any(|i| !i.distractors.is_empty()), "eval carries the distractors");
+    // With the thermal signature check: confidences rescored, persons still found.
+    let shipped = agent::signature::SignatureModel::shipped();
+    let checked = on_dataset(a.path(), &mut det, 0.0, Some(&shipped)).unwrap();
+    let c = score(&checked.iter().filter(|i| i.frames == 30).collect::<Vec<_>>(), 0.10);
+    eprintln!("simulated N = 30 with the signature check: {c:?}");
+    assert!(c.tp * 2 >= c.persons, "with the check found {} of {} persons", c.tp, c.persons);
+    let conf = |e: &[agent::eval::Evaluated]| e.iter().flat_map(|i| i.found.iter().map(|d| d.confidence)).sum::<f32>();
+    assert!((conf(&checked) - conf(&images)).abs() > 1e-3, "the check changed no confidence");
 }
 
 #[test]
