@@ -31,9 +31,6 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-/// The detector's lowest confidence handed to the thermal signature check.
-const SIGNATURE_FLOOR: f32 = 0.01;
-
 /// How the flight is flown.
 #[derive(Debug, Clone)]
 pub struct FlightSetup {
@@ -364,8 +361,8 @@ pub fn run(
             };
             window.valid_fraction = img.valid_fraction();
             let check = setup.signature.as_ref().zip(camera.counts_per_k());
-            // The check can raise a detection the detector gave little, so it sees them all.
-            let floor = if check.is_some() { SIGNATURE_FLOOR.min(search.cfg.weak) } else { search.cfg.weak };
+            let floor =
+                if check.is_some() { crate::signature::DETECTOR_FLOOR.min(search.cfg.weak) } else { search.cfg.weak };
             let mut dets =
                 crate::detect::supported(detector.detect(&img.normalised(), img.size, floor)?, &img, pairs.len());
             if let Some((model, counts_per_k)) = check {
@@ -373,11 +370,7 @@ pub fn run(
                 if let Some(v) = &view {
                     crate::integrate::peak_into(v, &pairs, &pin, &mut peak);
                 }
-                dets = match crate::signature::Signature::new(&peak, counts_per_k) {
-                    Some(sig) => model.check(dets, &sig, search.cfg.weak),
-                    // No valid peak pixel: the detector's own confidences, at its own floor.
-                    None => dets.into_iter().filter(|d| d.confidence >= search.cfg.weak).collect(),
-                };
+                dets = model.check_peak(dets, &peak, counts_per_k, search.cfg.weak);
             }
             for det in dets {
                 let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);

@@ -1126,16 +1126,12 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         let end = report.window;
         if let Some(d) = detector.as_mut() {
             use agent::detect::Detector;
-            // The check can raise a detection the detector gave little, so it sees them all.
-            let floor = if signature.is_some() { 0.01 } else { 0.05 };
+            let floor = if signature.is_some() { agent::signature::DETECTOR_FLOOR } else { 0.05 };
             let mut dets =
                 agent::detect::supported(d.detect(&integral.normalised(), integral.size, floor)?, integral, w);
             if let Some((m, counts_per_k)) = &signature {
                 let peak = rec.peak(end - w..end, choice, &surface)?;
-                dets = match agent::signature::Signature::new(&peak, *counts_per_k) {
-                    Some(sig) => m.check(dets, &sig, 0.05),
-                    None => dets.into_iter().filter(|d| d.confidence >= 0.05).collect(),
-                };
+                dets = m.check_peak(dets, &peak, *counts_per_k, 0.05);
             }
             for det in dets {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);

@@ -25,6 +25,10 @@ use argmin::solver::linesearch::MoreThuenteLineSearch;
 use argmin::solver::quasinewton::LBFGS;
 use serde::{Deserialize, Serialize};
 
+/// The detector's lowest confidence handed to the check: it can raise a detection the
+/// detector gave little, so it should see them all.
+pub const DETECTOR_FLOOR: f32 = 0.01;
+
 /// The share of a box's peak pixels below its contrast: the warmest 5 % are what was seen
 /// unoccluded, without the single hottest pixel's noise.
 const BOX_QUANTILE: f32 = 0.95;
@@ -191,6 +195,22 @@ impl SignatureModel {
         out.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         out
     }
+
+    /// [`SignatureModel::check`] against a window's peak image in the frames' units
+    /// ([`Signature::new`]); where it has no valid pixel the detector's confidences stand, held
+    /// to `min_confidence` all the same.
+    pub fn check_peak(
+        &self,
+        dets: Vec<Detection>,
+        peak: &Integral,
+        counts_per_k: f32,
+        min_confidence: f32,
+    ) -> Vec<Detection> {
+        match Signature::new(peak, counts_per_k) {
+            Some(sig) => self.check(dets, &sig, min_confidence),
+            None => dets.into_iter().filter(|d| d.confidence >= min_confidence).collect(),
+        }
+    }
 }
 
 /// Mean log-loss of logistic weights over detections' [`features`] and whether each is a
@@ -321,5 +341,10 @@ mod tests {
         assert_eq!(out.len(), 1);
         assert_eq!((out[0].x, out[0].y), (0.0, 0.0));
         assert!(fit(&samples.iter().filter(|s| s.2).copied().collect::<Vec<_>>()).is_err());
+        // Without a valid peak pixel the detector's confidences stand, above the floor.
+        let none = Integral { size: 20, values: vec![0.0; 400], count: vec![0; 400] };
+        let kept = m.check_peak(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.03)], &none, 8.0, 0.05);
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].confidence, 0.6);
     }
 }
