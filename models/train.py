@@ -2,13 +2,16 @@
 """Trains the shipped person detector on simulated integral images and exports it to ONNX.
 
 A CenterNet-style single-class detector (heatmap + box size + centre offset at stride 4) with a
-small encoder-decoder, 77,085 parameters at the default `--width 1.0` (the shipped model). Input: the 8-bit integral image as float in
-[0, 1], shape [1, 1, H, W] (H, W multiples of 16); the graph standardises it itself over valid
-(non-zero) pixels, so the absolute grey levels of min-max normalisation do not matter.
+small encoder-decoder: 77,085 parameters at the default `--width 1.0`, 77,229 with `--peak` (the
+shipped model). Input `image` [1, C, H, W] (H, W multiples of 16): channel 0 the 8-bit integral
+image as float in [0, 1], which the graph standardises itself over valid (non-zero) pixels, so
+the absolute grey levels of min-max normalisation do not matter; with `--peak`, channel 1 the
+window's peak image in kelvin above its median (`peak_channel`; zeros where the camera's scale
+is unknown, which training prepares for by dropping the channel at the rate PEAK_DROPOUT).
 Output `det` [1, 5, H/4, W/4]: confidence (sigmoid), box width and height in input pixels,
 centre offset x and y within the stride-4 cell (in cells). `agent::detect` decodes it.
 
-    python models/train.py --train DIR --val-scenes 80 --out models/person-centernet.onnx
+    python models/train.py --train DIR --val-scenes 80 --peak --out models/person-centernet.onnx
 
 Datasets come from `aos-agent dataset` (see agent/src/dataset.rs). CPU only; about an hour on
 two cores with the defaults. Deterministic for a given seed and thread count.
@@ -55,13 +58,35 @@ def down(cin, cout):
     return nn.Sequential(conv_bn(cin, cin, 3, 2, groups=cin), conv_bn(cin, cout, 1))
 
 
+# The optional second input channel, the window's peak image (`--peak`): kelvin above the
+# image's median peak over PEAK_SCALE_K, clipped to PEAK_CLIP; 0 where invalid, and 0
+# everywhere when the camera's scale is unknown (trained for with PEAK_DROPOUT). Must match
+# `agent::signature::Signature::channel`.
+PEAK_SCALE_K = 20.0
+PEAK_CLIP = (-1.0, 3.0)
+PEAK_DROPOUT = 0.2
+
+
+def peak_channel(png):
+    """A set's 16-bit peak PNG (`PEAK_ZERO + 100 K`, 0 = invalid) as the network's channel."""
+    v = png.astype(np.float32)
+    valid = png > 0
+    if not valid.any():
+        return np.zeros(png.shape, np.float16)
+    k = (v - 32768.0) / 100.0
+    scene = np.median(k[valid])
+    ch = np.clip((k - scene) / PEAK_SCALE_K, *PEAK_CLIP)
+    return np.where(valid, ch, 0.0).astype(np.float16)
+
+
 class Detector(nn.Module):
-    def __init__(self, width=1.0):
+    def __init__(self, width=1.0, channels=1):
         super().__init__()
+        self.channels = channels
         # Channels at strides 2, 4, 8, 16, 32 and of the head; `width` scales them all
         # (1.0 is the shipped model).
         c2, c4, c8, c16, c32, ch = (max(8, int(round(c * width / 8)) * 8) for c in (16, 24, 48, 64, 96, 32))
-        self.stem = nn.Sequential(conv_bn(1, c2, 3, 2), conv_bn(c2, c4, 3, 2))  # stride 4
+        self.stem = nn.Sequential(conv_bn(channels, c2, 3, 2), conv_bn(c2, c4, 3, 2))  # stride 4
         self.b4 = DwBlock(c4)
         self.d8 = nn.Sequential(down(c4, c8), DwBlock(c8))  # stride 8
         self.d16 = nn.Sequential(down(c8, c16), DwBlock(c16), DwBlock(c16))  # stride 16
@@ -80,11 +105,14 @@ class Detector(nn.Module):
             self.out.bias[1:3] = math.log(20.0)
 
     def standardise(self, x):
+        """The integral (channel 0) to mean 0, sd 1 over its valid pixels; a peak channel is
+        in kelvin already and passes as it is."""
+        x, rest = x[:, 0:1], x[:, 1:]
         valid = (x > 0).float()
         n = valid.sum(dim=(2, 3), keepdim=True).clamp(min=1.0)
         mean = (x * valid).sum(dim=(2, 3), keepdim=True) / n
         var = (((x - mean) * valid) ** 2).sum(dim=(2, 3), keepdim=True) / n
-        return (x - mean) / torch.sqrt(var + 1e-4) * valid
+        return torch.cat([(x - mean) / torch.sqrt(var + 1e-4) * valid, rest * valid], dim=1)
 
     def forward(self, x):
         x = self.standardise(x)
@@ -114,7 +142,8 @@ class Exported(nn.Module):
         return torch.cat([conf, wh, off], dim=1)
 
 
-def load_set(root, min_scene=None, max_scene=None):
+def load_set(root, min_scene=None, max_scene=None, peak=False):
+    """Images as uint8 [H, W], or with `peak` as (uint8 [H, W], float16 peak channel [H, W])."""
     manifest = json.load(open(os.path.join(root, "manifest.json")))
     images, boxes, meta = [], [], []
     for s in manifest["samples"]:
@@ -122,7 +151,12 @@ def load_set(root, min_scene=None, max_scene=None):
             continue
         if max_scene is not None and s["scene"] >= max_scene:
             continue
-        images.append(np.asarray(Image.open(os.path.join(root, s["image"])).convert("L"), dtype=np.uint8))
+        img = np.asarray(Image.open(os.path.join(root, s["image"])).convert("L"), dtype=np.uint8)
+        if peak:
+            if not s.get("peaks"):
+                sys.exit(f"{root}: sample {s['image']} has no peak image; rebuild the set with `aos-agent dataset`")
+            img = (img, peak_channel(np.asarray(Image.open(os.path.join(root, s["peaks"])), dtype=np.uint16)))
+        images.append(img)
         # Persons (class 0), then the distractors the set records (class 1: hard negatives).
         rows = [[b["x"], b["y"], b["w"], b["h"], 0] for b in s["persons"]]
         rows += [[b["x"], b["y"], b["w"], b["h"], 1] for b in s.get("distractors", [])]
@@ -132,11 +166,16 @@ def load_set(root, min_scene=None, max_scene=None):
 
 
 def augment(img, bx, rng, crop):
-    """Random crop, flips, 90-degree turns and intensity changes (gamma, contrast, blur, noise)."""
+    """Random crop, flips, 90-degree turns and intensity changes (gamma, contrast, blur, noise);
+    returns [C, crop, crop]. A peak channel gets the same geometry, a gain (a camera's scale
+    known to +-25 %) and some noise, and is dropped (zeroed) at the rate PEAK_DROPOUT."""
+    img, pk = img if isinstance(img, tuple) else (img, None)
     h, w = img.shape
     y0 = rng.randint(0, h - crop)
     x0 = rng.randint(0, w - crop)
     im = img[y0 : y0 + crop, x0 : x0 + crop].astype(np.float32) / 255.0
+    if pk is not None:
+        p = pk[y0 : y0 + crop, x0 : x0 + crop].astype(np.float32)
     b = bx.copy()
     b[:, 0] -= x0
     b[:, 1] -= y0
@@ -145,12 +184,15 @@ def augment(img, bx, rng, crop):
     b = b[(cx >= 0) & (cx < crop) & (cy >= 0) & (cy < crop)]
     if rng.random() < 0.5:
         im = im[:, ::-1]
+        p = p[:, ::-1] if pk is not None else None
         b[:, 0] = crop - b[:, 0] - b[:, 2]
     if rng.random() < 0.5:
         im = im[::-1, :]
+        p = p[::-1, :] if pk is not None else None
         b[:, 1] = crop - b[:, 1] - b[:, 3]
     if rng.random() < 0.5:  # transpose = 90-degree turn with a flip
         im = im.T
+        p = p.T if pk is not None else None
         b = b[:, [1, 0, 3, 2, 4]]
     im = np.ascontiguousarray(im)
     valid = im > 0
@@ -165,7 +207,16 @@ def augment(img, bx, rng, crop):
     if rng.random() < 0.3:
         im = im + np.float32(rng.uniform(0.0, 0.03)) * np.random.default_rng(rng.randint(0, 1 << 30)).standard_normal(im.shape).astype(np.float32)
     im = np.where(valid, np.clip(im, 1.0 / 255, 1.0), 0.0).astype(np.float32)
-    return im, b
+    if pk is None:
+        return im[None], b
+    if rng.random() < PEAK_DROPOUT:
+        p = np.zeros_like(im)
+    else:
+        p = p * np.float32(math.exp(rng.uniform(-0.25, 0.25)))
+        if rng.random() < 0.3:
+            p = p + np.float32(rng.uniform(0.0, 0.05)) * np.random.default_rng(rng.randint(0, 1 << 30)).standard_normal(p.shape).astype(np.float32)
+        p = np.where(valid, np.clip(p, *PEAK_CLIP), 0.0).astype(np.float32)
+    return np.stack([im, np.ascontiguousarray(p)]), b
 
 
 def targets(b, size):
@@ -207,7 +258,7 @@ def batch(images, boxes, idx, rng, crop):
     for i in idx:
         im, b = augment(images[i], boxes[i], rng, crop)
         heat, reg, mask, hard = targets(b, crop)
-        xs.append(im[None])
+        xs.append(im)
         hs.append(heat[None])
         rs.append(reg)
         ms.append(mask[None])
@@ -243,6 +294,7 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--init", help="start from this checkpoint (.pt) instead of random weights")
     ap.add_argument("--width", type=float, default=1.0, help="channel multiplier (1.0: the shipped model)")
+    ap.add_argument("--peak", action="store_true", help="a second input channel: the window's peak image (the set's peaks/*.png)")
     ap.add_argument(
         "--distractor-weight",
         type=float,
@@ -258,12 +310,12 @@ def main():
     rng = random.Random(a.seed)
     manifest = json.load(open(os.path.join(a.train, "manifest.json")))
     split = manifest["scenes"] - a.val_scenes
-    images, boxes, _ = load_set(a.train, max_scene=split)
-    vimages, vboxes, _ = load_set(a.train, min_scene=split)
+    images, boxes, _ = load_set(a.train, max_scene=split, peak=a.peak)
+    vimages, vboxes, _ = load_set(a.train, min_scene=split, peak=a.peak)
     persons = sum(int((b[:, 4] == 0).sum()) for b in boxes)
     distractors = sum(int((b[:, 4] == 1).sum()) for b in boxes)
     print(f"train {len(images)} images ({persons} persons, {distractors} distractors), val {len(vimages)}", flush=True)
-    net = Detector(a.width)
+    net = Detector(a.width, 2 if a.peak else 1)
     if a.init:
         net.load_state_dict(torch.load(a.init, weights_only=True))
         print(f"initialised from {a.init}", flush=True)
@@ -306,7 +358,7 @@ def main():
 def export(net, out):
     net.eval()
     model = Exported(net)
-    x = torch.zeros(1, 1, 512, 512)
+    x = torch.zeros(1, net.channels, 512, 512)
     torch.onnx.export(
         model,
         x,
@@ -326,9 +378,11 @@ if __name__ == "__main__":
         # before training.
         export(Detector(float(sys.argv[3]) if len(sys.argv) > 3 else 1.0), sys.argv[2])
     elif len(sys.argv) > 1 and sys.argv[1] == "--export-checkpoint":
-        # `--export-checkpoint CKPT.pt OUT.onnx [WIDTH]`: a checkpoint saved during training.
-        net = Detector(float(sys.argv[4]) if len(sys.argv) > 4 else 1.0)
-        net.load_state_dict(torch.load(sys.argv[2], weights_only=True))
+        # `--export-checkpoint CKPT.pt OUT.onnx [WIDTH]`: a checkpoint saved during training
+        # (its input channels, 1 or 2 with `--peak`, are read from it).
+        state = torch.load(sys.argv[2], weights_only=True)
+        net = Detector(float(sys.argv[4]) if len(sys.argv) > 4 else 1.0, state["stem.0.0.weight"].shape[1])
+        net.load_state_dict(state)
         export(net, sys.argv[3])
     else:
         main()

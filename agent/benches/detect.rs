@@ -1,7 +1,9 @@
 //! Detector speed: one 512x512 integral through the shipped model on ONNX Runtime, 2 and 1
 //! intra-op threads, medians; output decoding + NMS alone; and, in the same run, a simulated
-//! integral's full path (normalise, infer, decode). The paper's VPU took 84 ms per image, a
-//! YOLOv4-tiny-sized network about 55 ms on this machine.
+//! integral's full path (normalise, infer, decode), with the window's peak channel made from
+//! its peak image where the model takes one. `AOS_BENCH_BASELINE_MODEL=FILE` times another
+//! model in turns with the shipped one (e.g. the earlier one-channel model). The paper's VPU
+//! took 84 ms per image, a YOLOv4-tiny-sized network about 55 ms on this machine.
 //!
 //! `scripts/bench.sh detect`
 
@@ -9,8 +11,9 @@ mod common;
 use common::median_ms;
 
 use agent::detect::{Decoder, Detector, DetectorConfig, OrtDetector, Output, decode, nms};
-use agent::integrate::{FocalSurface, VirtualView, integrate};
+use agent::integrate::{FocalSurface, Integral, VirtualView, integrate, peak_into};
 use agent::pose::Pinhole;
+use agent::signature::Signature;
 use agent::sim::output::render_flight;
 use agent::sim::{EXAMPLE_SCENE, SceneConfig, World};
 use std::sync::Arc;
@@ -26,15 +29,50 @@ fn main() -> anyhow::Result<()> {
     let view = VirtualView::new(flight.frames[14].known_pose, pin, &surface);
     let pairs: Vec<_> = frames.iter().zip(flight.frames.iter().map(|f| &f.known_pose)).collect();
     let image = integrate(&view, &pairs, &pin).normalised();
-    println!("detector on one 512x512 integral (shipped model, medians of 41 runs)");
+    let mut peak = Integral::default();
+    peak_into(&view, &pairs, &pin, &mut peak);
+    let counts_per_k = cfg.camera.counts_per_k as f32;
+    let sig = Signature::new(&peak, counts_per_k).expect("a valid peak image");
+    let channel = sig.channel();
+    let chan_ms = median_ms(|| drop(Signature::new(&peak, counts_per_k).expect("peak").channel()), 41);
+    println!("detector on one 512x512 integral (medians of 48 runs, models in turns)");
+    println!("  peak channel from the peak image (scene median, scale, clip): {chan_ms:.2} ms");
+    let mut models = vec![("shipped", agent::detect::default_model())];
+    if let Some(b) = std::env::var_os("AOS_BENCH_BASELINE_MODEL") {
+        models.push(("baseline", b.into()));
+    }
     for threads in [2, 1] {
-        let mut det = OrtDetector::load(DetectorConfig { threads, ..Default::default() })?;
-        for _ in 0..5 {
-            det.detect(&image, 512, 0.05)?;
+        let mut dets = Vec::new();
+        for (name, model) in &models {
+            let det = OrtDetector::load(DetectorConfig { threads, model: model.clone(), ..Default::default() })?;
+            dets.push((*name, det));
         }
-        let ms = median_ms(|| drop(det.detect(&image, 512, 0.05).expect("inference")), 41);
-        let n = det.detect(&image, 512, 0.10)?.len();
-        println!("  {threads} thread(s): {ms:.2} ms per image (detections >= 10 %: {n})");
+        // In blocks, in turns: a session's worker threads spin for a while after each run,
+        // which would slow the other's next run if they alternated run by run.
+        let mut times = vec![Vec::new(); dets.len()];
+        for _block in 0..8 {
+            for ((_, det), t) in dets.iter_mut().zip(&mut times) {
+                let input = det.takes_peak().then_some(&channel[..]);
+                for run in 0..8 {
+                    let started = std::time::Instant::now();
+                    det.detect_with_peak(&image, input, 512, 0.05)?;
+                    // The first two of a block are its warm-up.
+                    if run >= 2 {
+                        t.push(started.elapsed().as_secs_f64() * 1e3);
+                    }
+                }
+            }
+        }
+        for ((name, det), t) in dets.iter_mut().zip(&mut times) {
+            t.sort_by(f64::total_cmp);
+            let input = det.takes_peak().then_some(&channel[..]);
+            let n = det.detect_with_peak(&image, input, 512, 0.10)?.len();
+            let chans = if det.takes_peak() { "integral + peak" } else { "integral" };
+            println!(
+                "  {name} ({chans}), {threads} thread(s): {:.2} ms per image (detections >= 10 %: {n})",
+                t[t.len() / 2]
+            );
+        }
     }
     // Decoding alone, on a synthetic output with many candidate peaks.
     let mut t = vec![0.0f32; 5 * 128 * 128];

@@ -51,7 +51,7 @@ kind = "folder"                      # folder: <dir>/<index>.tiff per capture; s
 dir = "captures"
 model = "flir-vue-pro"               # flir-vue-pro | hdmi-grabber | undistorted
 normalise = "mean"
-# counts_per_k = 25.0                # radiometric cameras: counts per kelvin, for the thermal signature check
+# counts_per_k = 25.0                # radiometric cameras: counts per kelvin, for the detector's peak channel and the thermal signature check
 # kind = "sim", scene = "scene.toml", truth = "truth.jsonl"   # with `aos-agent sim vehicle --truth`
 
 [terrain]
@@ -126,8 +126,8 @@ pub enum CameraSection {
         model: CameraModel,
         #[serde(default = "mean")]
         normalise: Normalise,
-        /// The frames' counts per kelvin (radiometric cameras); turns on the thermal signature
-        /// check of detections.
+        /// The frames' counts per kelvin (radiometric cameras); gives the detector its peak
+        /// channel and turns on the thermal signature check of detections.
         counts_per_k: Option<f32>,
     },
     Sim {

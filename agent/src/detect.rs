@@ -2,6 +2,8 @@
 //!
 //! - [`Detector`]: the trait the mission loop uses; [`OrtDetector`] runs an ONNX model through
 //!   `ort` (ONNX Runtime loaded at run time from `ORT_DYLIB_PATH` or the setup script's venv).
+//!   The shipped model has the window's peak image as a second input channel
+//!   ([`crate::signature::Signature::channel`]), zeros where the camera's scale is unknown.
 //! - [`Decoder`]: the model's output layout: the shipped CenterNet-style model, or YOLO-family
 //!   exports (YOLOv4-tiny converted from Darknet, YOLOv8), so the paper's own weights converted
 //!   to ONNX load too.
@@ -70,6 +72,27 @@ pub trait Detector {
     /// `image`: `size` x `size` values in [0, 1] (the min-max normalised integral, 0 = invalid).
     /// Returns detections with confidence >= `min_confidence`, after NMS, best first.
     fn detect(&mut self, image: &[f32], size: u32, min_confidence: f32) -> Result<Vec<Detection>>;
+
+    /// As [`Detector::detect`], with the window's peak channel
+    /// ([`crate::signature::Signature::channel`], `size` x `size`) for a model that takes one
+    /// ([`Detector::takes_peak`]); `None` where the camera's scale is unknown. Models that do
+    /// not take it ignore it.
+    fn detect_with_peak(
+        &mut self,
+        image: &[f32],
+        peak: Option<&[f32]>,
+        size: u32,
+        min_confidence: f32,
+    ) -> Result<Vec<Detection>> {
+        let _ = peak;
+        self.detect(image, size, min_confidence)
+    }
+
+    /// Whether the model has the peak channel as a second input, so that callers compute the
+    /// window's peak image before detecting.
+    fn takes_peak(&self) -> bool {
+        false
+    }
 }
 
 /// How a model's outputs are laid out.
@@ -314,8 +337,10 @@ impl Default for DetectorConfig {
 }
 
 /// An ONNX model run through ONNX Runtime. Its input [1, C, H, W] is read from the model: one
-/// channel or three (the image repeated, as grey-scale YOLO models are trained), a fixed size
-/// (the integral is resized to it and boxes scaled back) or a dynamic one (used as is).
+/// channel, two (the integral and the window's peak channel, as `models/train.py --peak`
+/// trains; zeros where there is none) or three (the image repeated, as grey-scale YOLO models
+/// are trained); a fixed size (the integral is resized to it and boxes scaled back) or a
+/// dynamic one (used as is).
 pub struct OrtDetector {
     session: ort::session::Session,
     cfg: DetectorConfig,
@@ -358,8 +383,8 @@ impl OrtDetector {
         let [_, c, h, w] = shape[..] else {
             bail!("model input {} has shape {shape:?}, expected [1, C, H, W]", input.name())
         };
-        if c != 1 && c != 3 {
-            bail!("model input {} has {c} channels; 1 or 3 are supported", input.name());
+        if !(1..=3).contains(&c) {
+            bail!("model input {} has {c} channels; 1, 2 (integral, peak) or 3 are supported", input.name());
         }
         let fixed = (h > 0 && w > 0).then_some((w as usize, h as usize));
         Ok(OrtDetector {
@@ -381,15 +406,37 @@ fn resize(image: &[f32], size: u32, w: usize, h: usize) -> Vec<f32> {
 
 impl Detector for OrtDetector {
     fn detect(&mut self, image: &[f32], size: u32, min_confidence: f32) -> Result<Vec<Detection>> {
+        self.detect_with_peak(image, None, size, min_confidence)
+    }
+
+    fn detect_with_peak(
+        &mut self,
+        image: &[f32],
+        peak: Option<&[f32]>,
+        size: u32,
+        min_confidence: f32,
+    ) -> Result<Vec<Detection>> {
         let n = size as usize;
         if image.len() != n * n {
             bail!("image has {} values, expected {size}x{size}", image.len());
         }
+        if let Some(p) = peak.filter(|p| p.len() != n * n) {
+            bail!("peak channel has {} values, expected {size}x{size}", p.len());
+        }
         let (w, h) = self.fixed.unwrap_or((n, n));
-        let plane = if (w, h) == (n, n) { image.to_vec() } else { resize(image, size, w, h) };
+        let fit = |v: &[f32]| if (w, h) == (n, n) { v.to_vec() } else { resize(v, size, w, h) };
+        let plane = fit(image);
         self.buf.clear();
-        for _ in 0..self.channels {
+        if self.channels == 2 {
             self.buf.extend_from_slice(&plane);
+            match peak {
+                Some(p) => self.buf.extend_from_slice(&fit(p)),
+                None => self.buf.resize(2 * w * h, 0.0),
+            }
+        } else {
+            for _ in 0..self.channels {
+                self.buf.extend_from_slice(&plane);
+            }
         }
         let tensor = ort::value::TensorRef::from_array_view(([1usize, self.channels, h, w], &self.buf[..]))
             .map_err(|e| anyhow!("input tensor: {e}"))?;
@@ -408,6 +455,10 @@ impl Detector for OrtDetector {
             (b.x, b.y, b.w, b.h) = (b.x * fx, b.y * fy, b.w * fx, b.h * fy);
         }
         Ok(nms(d, self.cfg.nms_iou))
+    }
+
+    fn takes_peak(&self) -> bool {
+        self.channels == 2
     }
 }
 

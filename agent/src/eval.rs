@@ -407,17 +407,20 @@ const CURVE_MIN: f32 = 0.01;
 
 /// Runs the detector over a test set from `aos-agent dataset`, with the support rule of flight
 /// and replay ([`crate::detect::supported`]) where the set kept the counts, and the thermal
-/// signature check `signature` ([`crate::signature`]) where it kept the peak images. Persons
-/// whose mean visible fraction over the window's frames is below `min_visibility` count as
-/// hidden (see [`Evaluated::hidden`]); 0 counts every person in view.
+/// signature check `signature` ([`crate::signature`]) where it kept the peak images. A
+/// detector that takes the peak channel gets it where the set kept them unless `peak_channel`
+/// is false (zeros, as in flight with a camera of unknown scale). Persons whose mean visible
+/// fraction over the window's frames is below `min_visibility` count as hidden (see
+/// [`Evaluated::hidden`]); 0 counts every person in view.
 pub fn on_dataset(
     dir: &Path,
     det: &mut dyn Detector,
     min_visibility: f64,
     signature: Option<&SignatureModel>,
+    peak_channel: bool,
 ) -> Result<Vec<Evaluated>> {
     let mut out = Vec::new();
-    each_sample(dir, det, min_visibility, signature.is_some(), &mut |mut e, sig| {
+    each_sample(dir, det, min_visibility, signature.is_some(), peak_channel, &mut |mut e, sig| {
         if let (Some(m), Some(sig)) = (signature, sig) {
             e.found = m.check(e.found, &sig, CURVE_MIN);
         }
@@ -436,7 +439,7 @@ pub fn fit_signature(
     min_visibility: f64,
 ) -> Result<(SignatureModel, usize, usize)> {
     let mut samples = Vec::new();
-    each_sample(dir, det, min_visibility, true, &mut |mut e, sig| {
+    each_sample(dir, det, min_visibility, true, true, &mut |mut e, sig| {
         let Some(sig) = sig else { return };
         e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
@@ -457,14 +460,17 @@ pub fn fit_signature(
 
 /// Runs the detector over every sample of a set (support rule applied where the set has
 /// counts) and hands `f` each evaluated image with its peak image's [`Signature`] when
-/// `peaks` asks for it and the set has one.
+/// `peaks` asks for it and the set has one. A detector that takes the peak channel gets it
+/// when `peak_channel` asks for it and the set has one, zeros otherwise.
 fn each_sample(
     dir: &Path,
     det: &mut dyn Detector,
     min_visibility: f64,
     peaks: bool,
+    peak_channel: bool,
     f: &mut dyn FnMut(Evaluated, Option<Signature>),
 ) -> Result<()> {
+    let channel = peak_channel && det.takes_peak();
     let m = crate::dataset::read_manifest(dir)?;
     if m.samples.is_empty() {
         bail!("{}: the manifest lists no images, so there is nothing to evaluate", dir.display());
@@ -480,7 +486,22 @@ fn each_sample(
             bail!("{} is {}x{}, not square", path.display(), img.width(), img.height());
         }
         let v: Vec<f32> = img.as_raw().iter().map(|p| f32::from(*p) / 255.0).collect();
-        let mut found = det.detect(&v, img.width(), CURVE_MIN)?;
+        let sig = match (&s.peaks, peaks || channel) {
+            (Some(p), true) => {
+                let (size, kelvin) = crate::dataset::read_peaks(&dir.join(p))?;
+                if size != img.width() {
+                    bail!("{} is {size} pixels wide, its integral {}", p, img.width());
+                }
+                Signature::from_kelvin(size, kelvin)
+            }
+            (None, true) => {
+                unpeaked += 1;
+                None
+            }
+            (_, false) => None,
+        };
+        let input = sig.as_ref().filter(|_| channel).map(Signature::channel);
+        let mut found = det.detect_with_peak(&v, input.as_deref(), img.width(), CURVE_MIN)?;
         // The support rule, as in flight and replay, where the set has the counts.
         match &s.counts {
             Some(c) => {
@@ -495,20 +516,7 @@ fn each_sample(
             }
             None => unsupported += 1,
         }
-        let sig = match (&s.peaks, peaks) {
-            (Some(p), true) => {
-                let (size, kelvin) = crate::dataset::read_peaks(&dir.join(p))?;
-                if size != img.width() {
-                    bail!("{} is {size} pixels wide, its integral {}", p, img.width());
-                }
-                Signature::from_kelvin(size, kelvin)
-            }
-            (None, true) => {
-                unpeaked += 1;
-                None
-            }
-            (_, false) => None,
-        };
+        let sig = sig.filter(|_| peaks);
         let (truth, hidden): (Vec<_>, Vec<_>) = s.persons.iter().partition(|b| b.visibility >= min_visibility);
         // A labelled box as a detection of confidence 1, for the IoU and overlap tests.
         let label = |x: f64, y: f64, w: f64, h: f64| Detection {
@@ -543,7 +551,7 @@ fn each_sample(
     }
     if unpeaked > 0 {
         eprintln!(
-            "warning: {unpeaked} of {} samples have no peak image (built before it was kept): the thermal signature check is not applied to them",
+            "warning: {unpeaked} of {} samples have no peak image (built before it was kept): the thermal signature check and the detector's peak channel are not applied to them",
             m.samples.len()
         );
     }
@@ -554,14 +562,16 @@ fn each_sample(
 /// labelled frame (the authors' refId = round(N/2) + 1 of the line), integrated on the plane
 /// z = 0 with that frame as virtual camera, frames mean-normalised as in training.
 ///
-/// With `signature` (the model and the camera's counts per kelvin, which the recording does
-/// not say) the thermal signature check runs on each window's peak image.
+/// With the camera's `counts_per_k` (which the recording does not say) each window's peak
+/// image is the detector's peak channel, if it takes one, and the thermal signature check
+/// `signature` runs on it.
 pub fn on_f6(
     dir: &Path,
     line: u32,
     windows: &[usize],
     det: &mut dyn Detector,
-    signature: Option<(&SignatureModel, f32)>,
+    counts_per_k: Option<f32>,
+    signature: Option<&SignatureModel>,
 ) -> Result<Vec<Evaluated>> {
     use crate::integrate::FocalSurface;
     use crate::pose::Pinhole;
@@ -581,14 +591,24 @@ pub fn on_f6(
         let start = labelled.saturating_sub(w / 2).min(n - w);
         let (integral, _) =
             rec.integrate(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
-        let mut found =
-            crate::detect::supported(det.detect(&integral.normalised(), integral.size, CURVE_MIN)?, &integral, w);
-        if let Some((m, counts_per_k)) = signature {
-            let peak = rec.peak(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
-            let sig = Signature::new(&peak, counts_per_k).with_context(|| {
-                format!("window {w}: no valid peak pixel, or --counts-per-k {counts_per_k} is not > 0")
-            })?;
-            found = m.check(found, &sig, CURVE_MIN);
+        let sig = match counts_per_k.filter(|_| signature.is_some() || det.takes_peak()) {
+            Some(counts_per_k) => {
+                let peak =
+                    rec.peak(start..start + w, VirtualChoice::Index(labelled - start), &FocalSurface::Plane(0.0))?;
+                Some(Signature::new(&peak, counts_per_k).with_context(|| {
+                    format!("window {w}: no valid peak pixel, or --counts-per-k {counts_per_k} is not > 0")
+                })?)
+            }
+            None => None,
+        };
+        let input = sig.as_ref().filter(|_| det.takes_peak()).map(Signature::channel);
+        let mut found = crate::detect::supported(
+            det.detect_with_peak(&integral.normalised(), input.as_deref(), integral.size, CURVE_MIN)?,
+            &integral,
+            w,
+        );
+        if let (Some(m), Some(sig)) = (signature, &sig) {
+            found = m.check(found, sig, CURVE_MIN);
         }
         out.push(Evaluated {
             frames: w,
@@ -621,7 +641,7 @@ mod tests {
         }
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("manifest.json"), r#"{"seed": 1, "scenes": 2, "samples": []}"#).unwrap();
-        let e = on_dataset(dir.path(), &mut Never, 0.0, None).unwrap_err().to_string();
+        let e = on_dataset(dir.path(), &mut Never, 0.0, None, true).unwrap_err().to_string();
         assert!(e.contains("no images"), "{e}");
     }
 

@@ -363,14 +363,22 @@ pub fn run(
             let check = setup.signature.as_ref().zip(camera.counts_per_k());
             let floor =
                 if check.is_some() { crate::signature::DETECTOR_FLOOR.min(search.cfg.weak) } else { search.cfg.weak };
-            let mut dets =
-                crate::detect::supported(detector.detect(&img.normalised(), img.size, floor)?, &img, pairs.len());
-            if let Some((model, counts_per_k)) = check {
-                let mut peak = Integral::default();
-                if let Some(v) = &view {
-                    crate::integrate::peak_into(v, &pairs, &pin, &mut peak);
-                }
-                dets = model.check_peak(dets, &peak, counts_per_k, search.cfg.weak);
+            // The peak image, for the check and for a detector that takes it as a channel;
+            // only where the camera's scale is known.
+            let sig =
+                camera.counts_per_k().filter(|_| check.is_some() || detector.takes_peak()).and_then(|counts_per_k| {
+                    let mut peak = Integral::default();
+                    crate::integrate::peak_into(view.as_ref()?, &pairs, &pin, &mut peak);
+                    crate::signature::Signature::new(&peak, counts_per_k)
+                });
+            let channel = sig.as_ref().filter(|_| detector.takes_peak()).map(|s| s.channel());
+            let mut dets = crate::detect::supported(
+                detector.detect_with_peak(&img.normalised(), channel.as_deref(), img.size, floor)?,
+                &img,
+                pairs.len(),
+            );
+            if let Some((model, _)) = check {
+                dets = model.check_if(dets, sig.as_ref(), search.cfg.weak);
             }
             for det in dets {
                 let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);

@@ -242,13 +242,18 @@ enum Command {
         /// by default for --dataset, where the set keeps peak images.
         #[arg(long)]
         no_signature: bool,
-        /// --f6: the camera's counts per kelvin, which turns the thermal signature check on for
-        /// the real line (its raw TIFFs do not say it). Off without it.
+        /// For a detector with the peak image as second input channel (`models/train.py
+        /// --peak`): give it zeros there, as flight does where the camera's scale is unknown.
+        #[arg(long)]
+        no_peak_channel: bool,
+        /// --f6: the camera's counts per kelvin, which turns the thermal signature check (and a
+        /// two-channel detector's peak channel) on for the real line (its raw TIFFs do not say
+        /// it). Off without it.
         #[arg(long)]
         counts_per_k: Option<f32>,
         /// --dataset: instead of evaluating, fit the thermal signature check to this set (built
         /// from training scenes, not the test set) and print the fitted model as JSON.
-        #[arg(long, conflicts_with_all = ["f6", "no_signature", "out", "signature_model"])]
+        #[arg(long, conflicts_with_all = ["f6", "no_signature", "no_peak_channel", "out", "signature_model"])]
         fit_signature: bool,
         /// The thermal signature model, as --fit-signature prints it (JSON file); the one
         /// fitted for the shipped detector by default.
@@ -670,6 +675,7 @@ fn run(cli: Cli) -> Result<()> {
             min_visibility,
             out,
             no_signature,
+            no_peak_channel,
             counts_per_k,
             fit_signature,
             signature_model,
@@ -695,11 +701,13 @@ fn run(cli: Cli) -> Result<()> {
             };
             let images = match (dataset, f6) {
                 (Some(d), _) => {
-                    agent::eval::on_dataset(&d, &mut detector, min_visibility, (!no_signature).then_some(&model))?
+                    let check = (!no_signature).then_some(&model);
+                    agent::eval::on_dataset(&d, &mut detector, min_visibility, check, !no_peak_channel)?
                 }
                 (None, Some(f)) => {
-                    let sig = counts_per_k.filter(|_| !no_signature).map(|k| (&model, k));
-                    agent::eval::on_f6(&f, line, &windows, &mut detector, sig)?
+                    let check = (!no_signature && counts_per_k.is_some()).then_some(&model);
+                    let counts_per_k = counts_per_k.filter(|_| check.is_some() || !no_peak_channel);
+                    agent::eval::on_f6(&f, line, &windows, &mut detector, counts_per_k, check)?
                 }
                 (None, None) => anyhow::bail!("give --dataset or --f6"),
             };
@@ -1127,11 +1135,21 @@ fn replay(a: &ReplayArgs) -> Result<()> {
         if let Some(d) = detector.as_mut() {
             use agent::detect::Detector;
             let floor = if signature.is_some() { agent::signature::DETECTOR_FLOOR } else { 0.05 };
-            let mut dets =
-                agent::detect::supported(d.detect(&integral.normalised(), integral.size, floor)?, integral, w);
-            if let Some((m, counts_per_k)) = &signature {
-                let peak = rec.peak(end - w..end, choice, &surface)?;
-                dets = m.check_peak(dets, &peak, *counts_per_k, 0.05);
+            // The peak image (the check's and a two-channel model's) needs the camera's scale.
+            let sig = match &signature {
+                Some((_, counts_per_k)) => {
+                    agent::signature::Signature::new(&rec.peak(end - w..end, choice, &surface)?, *counts_per_k)
+                }
+                None => None,
+            };
+            let channel = sig.as_ref().filter(|_| d.takes_peak()).map(|s| s.channel());
+            let mut dets = agent::detect::supported(
+                d.detect_with_peak(&integral.normalised(), channel.as_deref(), integral.size, floor)?,
+                integral,
+                w,
+            );
+            if let Some((m, _)) = &signature {
+                dets = m.check_if(dets, sig.as_ref(), 0.05);
             }
             for det in dets {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);

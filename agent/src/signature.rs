@@ -11,6 +11,9 @@
 //! integral cannot (on the held-out simulated set at N = 30, the area under the ROC curve of
 //! persons against distractors is 0.90 for the peak contrast and 0.61 for the integral's).
 //!
+//! The shipped detector takes the peak image as its second input channel ([`Signature::channel`]),
+//! and the check reads it once more per detection.
+//!
 //! A detection's confidence is rescored by a logistic model of "a person" on the detector's
 //! confidence (as a logit) and the peak contrast in kelvin, fitted on simulated training
 //! integrals by `aos-agent eval --fit-signature` ([`fit`]). The check needs the camera's
@@ -90,7 +93,33 @@ impl Signature {
         let at = ((v.len() - 1) as f32 * BOX_QUANTILE).round() as usize;
         Some(*v.select_nth_unstable_by(at, f32::total_cmp).1 - self.scene_k)
     }
+
+    /// The peak image as a detector's second input channel: kelvin above the scene's level
+    /// over [`PEAK_SCALE_K`], clipped to [`PEAK_CLIP`], 0 where invalid. It must match
+    /// `peak_channel` in `models/train.py`, which trains on the same from a set's peak PNGs.
+    pub fn channel(&self) -> Vec<f32> {
+        self.kelvin
+            .iter()
+            .map(
+                |k| {
+                    if k.is_finite() {
+                        ((k - self.scene_k) / PEAK_SCALE_K).clamp(PEAK_CLIP.0, PEAK_CLIP.1)
+                    } else {
+                        0.0
+                    }
+                },
+            )
+            .collect()
+    }
 }
+
+/// Kelvin per unit of the peak channel ([`Signature::channel`]): persons' peak contrasts
+/// (10-40 K) land at 0.5-2.
+pub const PEAK_SCALE_K: f32 = 20.0;
+
+/// The peak channel's range: -20..+60 K about the scene, so a fire or an engine does not
+/// dominate the network's input.
+pub const PEAK_CLIP: (f32, f32) = (-1.0, 3.0);
 
 /// The logistic rescoring: confidence' = sigmoid(`w_conf` logit(confidence) + f(contrast) +
 /// `bias`), where f is piecewise linear in the contrast: `w_kelvin[0]` k + sum over i of
@@ -129,15 +158,15 @@ impl SignatureModel {
     /// --seed 2` (training scenes, not the held-out set of seed 1000); see the model card.
     pub fn shipped() -> SignatureModel {
         SignatureModel {
-            w_conf: 2.228_897_738_092_942_7,
+            w_conf: 2.732_173_110_732_803,
             knots_k: KNOTS_K.to_vec(),
             w_kelvin: vec![
-                -0.106_592_349_524_928_46,
-                0.243_939_303_621_599_32,
-                0.188_038_195_512_195_47,
-                -0.362_474_803_589_370_06,
+                -0.184_980_337_979_264,
+                0.238_218_605_258_766_79,
+                0.157_818_798_119_102_4,
+                -0.252_645_349_587_887_65,
             ],
-            bias: 0.379_598_059_284_154_47,
+            bias: 1.873_962_724_053_258_1,
         }
     }
 
@@ -196,18 +225,11 @@ impl SignatureModel {
         out
     }
 
-    /// [`SignatureModel::check`] against a window's peak image in the frames' units
-    /// ([`Signature::new`]); where it has no valid pixel the detector's confidences stand, held
-    /// to `min_confidence` all the same.
-    pub fn check_peak(
-        &self,
-        dets: Vec<Detection>,
-        peak: &Integral,
-        counts_per_k: f32,
-        min_confidence: f32,
-    ) -> Vec<Detection> {
-        match Signature::new(peak, counts_per_k) {
-            Some(sig) => self.check(dets, &sig, min_confidence),
+    /// [`SignatureModel::check`] where there is a [`Signature`]; without one the detector's
+    /// confidences stand, held to `min_confidence` all the same.
+    pub fn check_if(&self, dets: Vec<Detection>, sig: Option<&Signature>, min_confidence: f32) -> Vec<Detection> {
+        match sig {
+            Some(sig) => self.check(dets, sig, min_confidence),
             None => dets.into_iter().filter(|d| d.confidence >= min_confidence).collect(),
         }
     }
@@ -317,6 +339,11 @@ mod tests {
         let s = Signature::new(&peak, 8.0).unwrap();
         assert_eq!(s.contrast_k(&Detection { x: 0.0, y: 1.0, w: 1.0, h: 1.0, confidence: 0.5 }), Some(8.0));
         assert!(Signature::new(&peak, 0.0).is_none());
+        // As a detector's input: kelvin above the scene's median over 20 K, clipped, 0 where
+        // invalid. The median of 1, 2, 10 K is 2 K.
+        assert_eq!(s.channel(), vec![-0.05, 0.0, 0.4, 0.0]);
+        let hot = Integral { size: 2, values: vec![0.0, 0.0, 8000.0, -8000.0], count: vec![1; 4] };
+        assert_eq!(Signature::new(&hot, 8.0).unwrap().channel(), vec![0.0, 0.0, PEAK_CLIP.1, PEAK_CLIP.0]);
     }
 
     #[test]
@@ -343,7 +370,9 @@ mod tests {
         assert!(fit(&samples.iter().filter(|s| s.2).copied().collect::<Vec<_>>()).is_err());
         // Without a valid peak pixel the detector's confidences stand, above the floor.
         let none = Integral { size: 20, values: vec![0.0; 400], count: vec![0; 400] };
-        let kept = m.check_peak(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.03)], &none, 8.0, 0.05);
+        let sig = Signature::new(&none, 8.0);
+        assert!(sig.is_none());
+        let kept = m.check_if(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.03)], sig.as_ref(), 0.05);
         assert_eq!(kept.len(), 1);
         assert_eq!(kept[0].confidence, 0.6);
     }

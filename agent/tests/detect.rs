@@ -27,14 +27,15 @@ fn detector() -> OrtDetector {
 fn shipped_model_finds_the_real_f6_persons() {
     let Some(d) = data() else { return };
     let mut det = detector();
-    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, None).unwrap();
+    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, None, None).unwrap();
     let s = score(&images.iter().collect::<Vec<_>>(), 0.10);
     eprintln!("F6 line 1, N = 30: {s:?}");
     assert_eq!(s.persons, 10);
     assert!(s.tp >= 9 && s.fp <= 1, "found {} of 10 with {} false positives at 10 %", s.tp, s.fp);
-    // With the thermal signature check at an assumed scale (F6 does not give it), as well.
+    // With an assumed scale (F6 does not give it): the peak channel and the thermal signature
+    // check, as well.
     let shipped = agent::signature::SignatureModel::shipped();
-    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, Some((&shipped, 8.0))).unwrap();
+    let images = on_f6(&d.join("cvlab-f6-line1"), 1, &[30], &mut det, Some(8.0), Some(&shipped)).unwrap();
     let c = score(&images.iter().collect::<Vec<_>>(), 0.10);
     eprintln!("F6 line 1, N = 30, signature check at 8 counts/K: {c:?}");
     assert!(c.tp >= 9 && c.fp <= 1, "with the check: {} of 10 with {} false positives", c.tp, c.fp);
@@ -104,7 +105,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
 
     // The shipped model on these (unseen) scenes: at N = 30 it finds most labelled persons.
     let mut det = detector();
-    let images = on_dataset(a.path(), &mut det, 0.0, None).unwrap();
+    let images = on_dataset(a.path(), &mut det, 0.0, None, true).unwrap();
     let n30: Vec<_> = images.iter().filter(|i| i.frames == 30).collect();
     let s = score(&n30, 0.10);
     eprintln!("simulated N = 30: {s:?}");
@@ -113,12 +114,21 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
     assert!(images.iter().any(|i| !i.distractors.is_empty()), "eval carries the distractors");
     // With the thermal signature check: confidences rescored, persons still found.
     let shipped = agent::signature::SignatureModel::shipped();
-    let checked = on_dataset(a.path(), &mut det, 0.0, Some(&shipped)).unwrap();
+    let checked = on_dataset(a.path(), &mut det, 0.0, Some(&shipped), true).unwrap();
     let c = score(&checked.iter().filter(|i| i.frames == 30).collect::<Vec<_>>(), 0.10);
     eprintln!("simulated N = 30 with the signature check: {c:?}");
     assert!(c.tp * 2 >= c.persons, "with the check found {} of {} persons", c.tp, c.persons);
     let conf = |e: &[agent::eval::Evaluated]| e.iter().flat_map(|i| i.found.iter().map(|d| d.confidence)).sum::<f32>();
     assert!((conf(&checked) - conf(&images)).abs() > 1e-3, "the check changed no confidence");
+    // The shipped model takes the peak image as its second channel; without it (a camera of
+    // unknown scale) it still finds persons, from the integral alone.
+    use agent::detect::Detector;
+    assert!(det.takes_peak(), "the shipped model has the peak channel");
+    let blind = on_dataset(a.path(), &mut det, 0.0, None, false).unwrap();
+    let b = score(&blind.iter().filter(|i| i.frames == 30).collect::<Vec<_>>(), 0.10);
+    eprintln!("simulated N = 30 without the peak channel: {b:?}");
+    assert!(b.tp * 2 >= b.persons, "without the peak channel found {} of {} persons", b.tp, b.persons);
+    assert!((conf(&blind) - conf(&images)).abs() > 1e-3, "the peak channel changed no confidence");
 }
 
 #[test]

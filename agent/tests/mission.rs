@@ -43,6 +43,53 @@ impl Detector for FixedDetector {
     }
 }
 
+/// A [`FlatCamera`] that knows its scale, as a radiometric camera does.
+struct ScaledCamera;
+
+impl Camera for ScaledCamera {
+    fn frame(&mut self, c: &Capture) -> anyhow::Result<Frame> {
+        // A warm patch at the centre, so the peak channel has something above the scene.
+        let mut f = FlatCamera.frame(c)?;
+        for r in 28..36 {
+            f.data[r * 64 + 28..r * 64 + 36].fill(80.0);
+        }
+        Ok(f)
+    }
+    fn pinhole(&self) -> Pinhole {
+        FlatCamera.pinhole()
+    }
+    fn counts_per_k(&self) -> Option<f32> {
+        Some(8.0)
+    }
+}
+
+/// A two-channel detector that sees nothing and keeps, per call, the largest value of the
+/// peak channel it was given (None: none given).
+#[derive(Default)]
+struct PeakProbe(Vec<Option<f32>>);
+
+impl Detector for PeakProbe {
+    fn detect(&mut self, image: &[f32], size: u32, min: f32) -> anyhow::Result<Vec<Detection>> {
+        self.detect_with_peak(image, None, size, min)
+    }
+    fn detect_with_peak(
+        &mut self,
+        _: &[f32],
+        peak: Option<&[f32]>,
+        size: u32,
+        _: f32,
+    ) -> anyhow::Result<Vec<Detection>> {
+        if let Some(p) = peak {
+            anyhow::ensure!(p.len() == (size * size) as usize, "peak channel of {} values", p.len());
+        }
+        self.0.push(peak.map(|p| p.iter().copied().fold(f32::MIN, f32::max)));
+        Ok(vec![])
+    }
+    fn takes_peak(&self) -> bool {
+        true
+    }
+}
+
 fn flight(cols: u16, speed: f64) -> (SimVehicle, Autopilot, FlightSetup, Search) {
     flight_with(cols, speed, 1800.0)
 }
@@ -108,6 +155,29 @@ fn the_loop_scans_every_cell_and_reports() {
         .collect();
     assert_eq!(cells[0].0, proto::wire::FlightMode::Transit);
     assert_eq!(cells[0].1, log.windows[0].cell.unwrap(), "the transit status names the cell flown to");
+}
+
+#[test]
+fn a_two_channel_detector_gets_the_peak_channel_where_the_camera_knows_its_scale() {
+    for (scaled, signature) in [(true, true), (true, false), (false, true)] {
+        let (_v, ap, mut setup, mut search) = flight(1, 40.0);
+        if !signature {
+            setup.signature = None;
+        }
+        let mut probe = PeakProbe::default();
+        let camera: &mut dyn Camera = if scaled { &mut ScaledCamera } else { &mut FlatCamera };
+        run(&ap, camera, &mut probe, &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {}).unwrap();
+        assert!(!probe.0.is_empty(), "no window was detected in");
+        for got in &probe.0 {
+            match (scaled, got) {
+                // 80 counts at 8 counts/K is 10 K above a scene at 0 K: 0.5 in the
+                // channel's units (its scale, 20 K).
+                (true, Some(max)) => assert!((0.45..=0.5001).contains(max), "peak channel max {max}"),
+                (false, None) => {}
+                _ => panic!("scaled camera {scaled}, signature check {signature}: peak channel {got:?}"),
+            }
+        }
+    }
 }
 
 #[test]
