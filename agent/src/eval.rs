@@ -601,15 +601,7 @@ pub fn on_f6(
             }
             None => None,
         };
-        let input = sig.as_ref().filter(|_| det.takes_peak()).map(Signature::channel);
-        let mut found = crate::detect::supported(
-            det.detect_with_peak(&integral.normalised(), input.as_deref(), integral.size, CURVE_MIN)?,
-            &integral,
-            w,
-        );
-        if let (Some(m), Some(sig)) = (signature, &sig) {
-            found = m.check(found, sig, CURVE_MIN);
-        }
+        let found = crate::signature::detect_window(det, &integral, w, sig.as_ref(), signature, CURVE_MIN)?;
         out.push(Evaluated {
             frames: w,
             size: integral.size,

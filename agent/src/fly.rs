@@ -360,26 +360,17 @@ pub fn run(
                 None => integrate(view.insert(VirtualView::new(vpose, pin, &setup.surface)), &pairs, &pin),
             };
             window.valid_fraction = img.valid_fraction();
-            let check = setup.signature.as_ref().zip(camera.counts_per_k());
-            let floor =
-                if check.is_some() { crate::signature::DETECTOR_FLOOR.min(search.cfg.weak) } else { search.cfg.weak };
-            // The peak image, for the check and for a detector that takes it as a channel;
-            // only where the camera's scale is known.
-            let sig =
-                camera.counts_per_k().filter(|_| check.is_some() || detector.takes_peak()).and_then(|counts_per_k| {
-                    let mut peak = Integral::default();
-                    crate::integrate::peak_into(view.as_ref()?, &pairs, &pin, &mut peak);
-                    crate::signature::Signature::new(&peak, counts_per_k)
-                });
-            let channel = sig.as_ref().filter(|_| detector.takes_peak()).map(|s| s.channel());
-            let mut dets = crate::detect::supported(
-                detector.detect_with_peak(&img.normalised(), channel.as_deref(), img.size, floor)?,
-                &img,
-                pairs.len(),
-            );
-            if let Some((model, _)) = check {
-                dets = model.check_if(dets, sig.as_ref(), search.cfg.weak);
-            }
+            // The check and a two-channel detector need the camera's scale.
+            let counts_per_k = camera.counts_per_k();
+            let check = setup.signature.as_ref().filter(|_| counts_per_k.is_some());
+            // The peak image, for the check and for a detector that takes it as a channel.
+            let sig = counts_per_k.filter(|_| check.is_some() || detector.takes_peak()).and_then(|counts_per_k| {
+                let mut peak = Integral::default();
+                crate::integrate::peak_into(view.as_ref()?, &pairs, &pin, &mut peak);
+                crate::signature::Signature::new(&peak, counts_per_k)
+            });
+            let dets =
+                crate::signature::detect_window(detector, &img, pairs.len(), sig.as_ref(), check, search.cfg.weak)?;
             for det in dets {
                 let w = geolocate(&det, &vpose, &pin, &setup.surface).map(|p| [p.x, p.y, p.z]);
                 if let Some(p) = w {

@@ -1133,8 +1133,6 @@ fn replay(a: &ReplayArgs) -> Result<()> {
     let mut emit = |integral: &agent::integrate::Integral, report: agent::replay::WindowReport| -> Result<()> {
         let end = report.window;
         if let Some(d) = detector.as_mut() {
-            use agent::detect::Detector;
-            let floor = if signature.is_some() { agent::signature::DETECTOR_FLOOR } else { 0.05 };
             // The peak image (the check's and a two-channel model's) needs the camera's scale.
             let sig = match &signature {
                 Some((_, counts_per_k)) => {
@@ -1142,16 +1140,8 @@ fn replay(a: &ReplayArgs) -> Result<()> {
                 }
                 None => None,
             };
-            let channel = sig.as_ref().filter(|_| d.takes_peak()).map(|s| s.channel());
-            let mut dets = agent::detect::supported(
-                d.detect_with_peak(&integral.normalised(), channel.as_deref(), integral.size, floor)?,
-                integral,
-                w,
-            );
-            if let Some((m, _)) = &signature {
-                dets = m.check_if(dets, sig.as_ref(), 0.05);
-            }
-            for det in dets {
+            let check = signature.as_ref().map(|(m, _)| m);
+            for det in agent::signature::detect_window(d, integral, w, sig.as_ref(), check, 0.05)? {
                 let world = agent::detect::geolocate(&det, &report.virtual_pose, &pre.out, &surface);
                 let wgs84 = world.zip(frame.as_ref()).map(|(p, f)| {
                     let g = f.to_wgs84(&proto::geo::Enu::new(p.x, p.y, p.z));

@@ -113,6 +113,28 @@ impl Signature {
     }
 }
 
+/// Detects persons in a window's `integral` of `frames` frames as flight, replay and the F6
+/// evaluation do: the peak channel from `sig` where the detector takes one, the support rule,
+/// then the check `model` where given (from [`DETECTOR_FLOOR`], since it can raise what the
+/// detector gave little); returns detections from `min_confidence`.
+pub fn detect_window(
+    det: &mut dyn crate::detect::Detector,
+    integral: &Integral,
+    frames: usize,
+    sig: Option<&Signature>,
+    model: Option<&SignatureModel>,
+    min_confidence: f32,
+) -> Result<Vec<Detection>> {
+    let floor = if model.is_some() { DETECTOR_FLOOR.min(min_confidence) } else { min_confidence };
+    let channel = sig.filter(|_| det.takes_peak()).map(Signature::channel);
+    let found = det.detect_with_peak(&integral.normalised(), channel.as_deref(), integral.size, floor)?;
+    let found = crate::detect::supported(found, integral, frames);
+    Ok(match model {
+        Some(m) => m.check_if(found, sig, min_confidence),
+        None => found,
+    })
+}
+
 /// Kelvin per unit of the peak channel ([`Signature::channel`]): persons' peak contrasts
 /// (10-40 K) land at 0.5-2.
 pub const PEAK_SCALE_K: f32 = 20.0;
