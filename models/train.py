@@ -13,6 +13,10 @@ centre offset x and y within the stride-4 cell (in cells). `agent::detect` decod
 
     python models/train.py --train DIR --val-scenes 80 --peak --out models/person-centernet.onnx
 
+A further round starts from an exported model (`--init models/person-centernet.onnx`, its
+BatchNorms unfolded again by `load_onnx`) or a checkpoint (`--init OUT.onnx.pt`); it keeps the
+first round's BatchNorm statistics, and ships only what beats the starting weights on validation.
+
 Datasets come from `aos-agent dataset` (see agent/src/dataset.rs). CPU only; about an hour on
 two cores with the defaults. Deterministic for a given seed and thread count.
 """
@@ -292,7 +296,10 @@ def main():
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--init", help="start from this checkpoint (.pt) instead of random weights")
+    ap.add_argument(
+        "--init",
+        help="start from this checkpoint (.pt) or exported model (.onnx, e.g. the shipped one) instead of random weights",
+    )
     ap.add_argument("--width", type=float, default=1.0, help="channel multiplier (1.0: the shipped model)")
     ap.add_argument("--peak", action="store_true", help="a second input channel: the window's peak image (the set's peaks/*.png)")
     ap.add_argument(
@@ -316,15 +323,31 @@ def main():
     distractors = sum(int((b[:, 4] == 1).sum()) for b in boxes)
     print(f"train {len(images)} images ({persons} persons, {distractors} distractors), val {len(vimages)}", flush=True)
     net = Detector(a.width, 2 if a.peak else 1)
-    if a.init:
+    if a.init and a.init.endswith(".onnx"):
+        calib = [batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)[0] for _ in range(8)]
+        gap = load_onnx(net, a.init, calib)
+        print(f"initialised from {a.init} (largest difference to its output {gap:.2e})", flush=True)
+    elif a.init:
         net.load_state_dict(torch.load(a.init, weights_only=True))
         print(f"initialised from {a.init}", flush=True)
     print(f"parameters: {sum(p.numel() for p in net.parameters())}", flush=True)
-    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    # From trained weights the warm-up steps run at the schedule's starting rate, not the peak:
+    # a first jolt at the full rate would undo much of what the weights know.
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr / 25 if a.init else a.lr, weight_decay=1e-4)
     # Time-budgeted cosine schedule: measure the step time first, then fix the step count.
     t0 = time.time()
     draw = lambda: batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
+    def train_mode():
+        net.train()
+        if a.init:
+            # A further round keeps the BatchNorm statistics of the first: the batch's own
+            # would change what the trained network computes at every step.
+            for m in net.modules():
+                if isinstance(m, nn.BatchNorm2d):
+                    m.eval()
+
     for step in range(warm):
+        train_mode()
         loss, _ = loss_fn(net, *draw(), a.distractor_weight)
         opt.zero_grad()
         loss.backward()
@@ -336,8 +359,15 @@ def main():
     vrng = random.Random(1)
     vb = [batch(vimages, vboxes, list(range(i, min(i + a.batch, len(vimages)))), vrng, a.crop) for i in range(0, min(len(vimages), 256), a.batch)]
     best = None
+    if a.init:
+        # What the weights start from is the checkpoint to beat.
+        net.eval()
+        with torch.no_grad():
+            best = sum(loss_fn(net, *b, a.distractor_weight)[0].item() for b in vb) / len(vb)
+        print(f"val {best:.3f} before training", flush=True)
+        torch.save(net.state_dict(), a.out + ".pt")
     for step in range(warm, steps):
-        net.train()
+        train_mode()
         loss, parts = loss_fn(net, *draw(), a.distractor_weight)
         opt.zero_grad()
         loss.backward()
@@ -353,6 +383,68 @@ def main():
                 torch.save(net.state_dict(), a.out + ".pt")
     net.load_state_dict(torch.load(a.out + ".pt", weights_only=True))
     export(net, a.out)
+
+
+def load_onnx(net, path, calib):
+    """Weights of a model this script exported (`Exported`) into `net`, for a further round of
+    training; returns the largest difference between the two networks' outputs on `calib`.
+    The export folds every BatchNorm into the convolution before it, so each is unfolded
+    again: its batch statistics are measured on `calib` (a list of input batches) and its scale
+    and shift chosen so that, in evaluation and in training alike, the network computes what the
+    file does."""
+    import onnx
+    from onnx import numpy_helper
+
+    model = onnx.load(path)
+    weights = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    nodes = [n for n in model.graph.node if n.op_type == "Conv"]
+    bn_after = {}
+    for m in net.modules():
+        if isinstance(m, nn.Sequential):
+            ch = list(m.children())
+            bn_after.update({id(c): b for c, b in zip(ch, ch[1:]) if isinstance(c, nn.Conv2d) and isinstance(b, nn.BatchNorm2d)})
+    # The graph lists its convolutions in the order they run; so do the hooks.
+    order = []
+    hooks = [m.register_forward_hook(lambda m, i, o: order.append(m)) for m in net.modules() if isinstance(m, nn.Conv2d)]
+    net.eval()
+    with torch.no_grad():
+        net(calib[0])
+    for h in hooks:
+        h.remove()
+    if len(order) != len(nodes):
+        sys.exit(f"{path}: {len(nodes)} convolutions, this architecture has {len(order)} (other --width or --peak?)")
+    bias = {}
+    with torch.no_grad():
+        for conv, node in zip(order, nodes):
+            w = torch.from_numpy(weights[node.input[1]].copy())
+            if w.shape != conv.weight.shape:
+                sys.exit(f"{path}: convolution {node.name} is {tuple(w.shape)}, expected {tuple(conv.weight.shape)}")
+            b = torch.from_numpy(weights[node.input[2]].copy()) if len(node.input) > 2 else torch.zeros(w.shape[0])
+            conv.weight.copy_(w)
+            bn = bn_after.get(id(conv))
+            if bn is None:
+                conv.bias.copy_(b)
+                continue
+            # An identity for now, so the statistics below are those of the file's network.
+            bn.weight.fill_(1.0)
+            bn.bias.copy_(b)
+            bn.running_mean.zero_()
+            bn.running_var.fill_(1.0 - bn.eps)
+            bias[id(conv)] = (conv, bn, b)
+        stats = {k: [] for k in bias}
+        hooks = [c.register_forward_hook(lambda m, i, o: stats[id(m)].append(o)) for c, _, _ in bias.values()]
+        reference = [net(x) for x in calib]
+        for h in hooks:
+            h.remove()
+        for k, (conv, bn, b) in bias.items():
+            y = torch.cat(stats[k])
+            mean, var = y.mean(dim=(0, 2, 3)), y.var(dim=(0, 2, 3), unbiased=False)
+            bn.running_mean.copy_(mean)
+            bn.running_var.copy_(var)
+            bn.weight.copy_(torch.sqrt(var + bn.eps))
+            bn.bias.copy_(mean + b)
+        gap = max((net(x) - r).abs().max().item() for x, r in zip(calib, reference))
+    return gap
 
 
 def export(net, out):
