@@ -24,7 +24,8 @@
 //!   cost nothing in the model.
 //!
 //! The person's side of the model is measured: `aos-agent eval --dataset TEST` on the held-out
-//! simulated scenes prints what one look (one integral) sees. At N = 30 it detects 93 % of the
+//! simulated scenes prints what one look (one integral) sees. The defaults are the one-channel
+//! detector's alone (the shipped one's are below): at N = 30 it detected 93 % of the
 //! persons in view at 5 % confidence (151 of 163), 100/89/91/97 % by quarter of the view's
 //! half-width from the centre, with confidence quartiles 0.45/0.51/0.55 (on the real F6 line 1,
 //! `eval --f6`: 10 of 10 at every offset, quartiles 0.39/0.44/0.47). Its false-positive side
@@ -68,7 +69,17 @@
 //!   adaptive flies -28/-17 % against the lawnmower (from -23/+3 %), the lawnmower's false
 //!   alerts per mission fall from 53/52 to 22/21, and persons found 86/86 % (adaptive),
 //!   93.5/93.5 % (Bayesian). With the default false positives the check's person side alone
-//!   changes little: -37/-31 % as before, 1-4 points fewer persons found.
+//!   changes little: -37/-31 % as before, 1-4 points fewer persons found;
+//! - the detector that ships now (the peak image as second input, `models/README.md`) with the
+//!   check, measured the same way at N = 30: one look finds 97 % of the persons at 5 % (158 of
+//!   163), confidence quartiles 0.86/0.94/0.97 (`--recall 0.97 --person-visibility 0.90,0.97`);
+//!   its false positives at 10 % are 0.97x the one-channel detector's alone on rocks, stumps
+//!   and animals (65 against 67) and 0.11x elsewhere (7 against 64), so `--distractors 1.46
+//!   --clutter 0.33`. Seeds 2/3/4, 2,000 scenarios, smooth/cluttered: adaptive flies
+//!   -29/-18, -29/-21 and -29/-23 % against the lawnmower and finds 92.5/90.8, 92.7/93.3 and
+//!   92.2/92.7 % of the persons (lawnmower 92.2-94.0 %, Bayesian 95.2-96.7 %); false alerts per
+//!   mission 7.7/9.5 adaptive, 29.7/28.6 lawnmower (seed 2). The defaults stay the one-channel
+//!   detector's alone, the study's pessimistic side.
 //!
 //! With the pessimistic sensor of before (`--falloff 1 --recall 0.9 --person-visibility
 //! 0.15,0.8 --value-ref 0.15`), one look detected the person about 77 % of the time; neither the
@@ -166,8 +177,10 @@ pub struct SensorModel {
     pub geolocation_sigma_m: f64,
 }
 
-/// The shipped detector's true positives at the 10 % threshold on the held-out simulated scenes
-/// per window size N (models/README.md): N, true positives.
+/// The one-channel detector's true positives (alone, as the study's defaults) at the 10 %
+/// threshold on the held-out simulated scenes per window size N (models/README.md): N, true
+/// positives. The shipped detector's, as in flight (96, 117, 137, 144, 150, 156, 155), give
+/// relative recalls within 3 points of these.
 const TRUE_POSITIVES_BY_N: [(f64, f64); 7] =
     [(1.0, 98.0), (5.0, 116.0), (10.0, 134.0), (15.0, 142.0), (20.0, 148.0), (25.0, 151.0), (30.0, 151.0)];
 
