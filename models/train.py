@@ -323,8 +323,9 @@ def main():
     distractors = sum(int((b[:, 4] == 1).sum()) for b in boxes)
     print(f"train {len(images)} images ({persons} persons, {distractors} distractors), val {len(vimages)}", flush=True)
     net = Detector(a.width, 2 if a.peak else 1)
+    draw = lambda: batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
     if a.init and a.init.endswith(".onnx"):
-        calib = [batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)[0] for _ in range(8)]
+        calib = [draw()[0] for _ in range(8)]
         gap = load_onnx(net, a.init, calib)
         print(f"initialised from {a.init} (largest difference to its output {gap:.2e})", flush=True)
     elif a.init:
@@ -336,7 +337,6 @@ def main():
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr / 25 if a.init else a.lr, weight_decay=1e-4)
     # Time-budgeted cosine schedule: measure the step time first, then fix the step count.
     t0 = time.time()
-    draw = lambda: batch(images, boxes, [rng.randrange(len(images)) for _ in range(a.batch)], rng, a.crop)
     def train_mode():
         net.train()
         if a.init:
@@ -413,7 +413,7 @@ def load_onnx(net, path, calib):
         h.remove()
     if len(order) != len(nodes):
         sys.exit(f"{path}: {len(nodes)} convolutions, this architecture has {len(order)} (other --width or --peak?)")
-    bias = {}
+    unfolded = {}  # id(conv) -> (conv, the BatchNorm after it, the file's folded bias)
     with torch.no_grad():
         for conv, node in zip(order, nodes):
             w = torch.from_numpy(weights[node.input[1]].copy())
@@ -430,13 +430,13 @@ def load_onnx(net, path, calib):
             bn.bias.copy_(b)
             bn.running_mean.zero_()
             bn.running_var.fill_(1.0 - bn.eps)
-            bias[id(conv)] = (conv, bn, b)
-        stats = {k: [] for k in bias}
-        hooks = [c.register_forward_hook(lambda m, i, o: stats[id(m)].append(o)) for c, _, _ in bias.values()]
+            unfolded[id(conv)] = (conv, bn, b)
+        stats = {k: [] for k in unfolded}
+        hooks = [c.register_forward_hook(lambda m, i, o: stats[id(m)].append(o)) for c, _, _ in unfolded.values()]
         reference = [net(x) for x in calib]
         for h in hooks:
             h.remove()
-        for k, (conv, bn, b) in bias.items():
+        for k, (conv, bn, b) in unfolded.items():
             y = torch.cat(stats[k])
             mean, var = y.mean(dim=(0, 2, 3)), y.var(dim=(0, 2, 3), unbiased=False)
             bn.running_mean.copy_(mean)
