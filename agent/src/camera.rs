@@ -36,9 +36,19 @@ pub trait Camera {
     fn counts_per_k(&self) -> Option<f32> {
         None
     }
+    /// The level of the frame last delivered for `capture`, where the camera is radiometric in
+    /// absolute terms: what per-frame normalisation took out of it, in °C (for the thermal
+    /// signature check's absolute term).
+    fn level_c(&self, _capture: &Capture) -> Option<f32> {
+        None
+    }
 }
 
-type Slots = Arc<(Mutex<HashMap<i32, Result<Frame, String>>>, Condvar)>;
+/// Rendered frames by image index, with their levels in °C.
+type Slots = Arc<(Mutex<HashMap<i32, Result<(Frame, f32), String>>>, Condvar)>;
+
+/// How many delivered frames' levels a camera remembers: more than a window's frames.
+const LEVELS_KEPT: usize = 1024;
 
 /// Renders frames of a simulated world in the background as captures are reported.
 pub struct SimCamera {
@@ -50,6 +60,8 @@ pub struct SimCamera {
     rng: StdRng,
     offset_k: f64,
     pin: Pinhole,
+    /// The levels of the frames delivered last, by image index.
+    levels: std::collections::BTreeMap<i32, f32>,
     /// A vehicle in another process writes true poses here; read as it grows.
     truth_file: Option<(PathBuf, u64)>,
 }
@@ -72,6 +84,7 @@ impl SimCamera {
             requested: HashSet::new(),
             offset_k: 0.0,
             pin,
+            levels: Default::default(),
             truth_file: None,
         }
     }
@@ -128,8 +141,10 @@ impl Camera for SimCamera {
                     let img = sensor.expose(&rad, offset, &mut SmallRng::seed_from_u64(seed));
                     // The replay pipeline's input: 16-bit counts, per-frame mean subtracted.
                     let mut data: Vec<f32> = to_counts16(&img, &scene).into_iter().map(f32::from).collect();
-                    normalise(&mut data, Normalise::Mean);
-                    Ok(Frame { size: pin.size, data })
+                    let mean = normalise(&mut data, Normalise::Mean);
+                    let c = &scene.camera;
+                    let level_c = ((f64::from(mean) - c.counts_at_0c) / c.counts_per_k) as f32;
+                    Ok((Frame { size: pin.size, data }, level_c))
                 }
             };
             let (lock, cv) = &*slots;
@@ -150,7 +165,9 @@ impl Camera for SimCamera {
         if timeout.timed_out() {
             bail!("simulated camera: image {} not rendered within 60 s", c.image_index);
         }
-        guard.remove(&c.image_index).expect("present").map_err(anyhow::Error::msg)
+        let (frame, level_c) = guard.remove(&c.image_index).expect("present").map_err(anyhow::Error::msg)?;
+        remember(&mut self.levels, c.image_index, level_c);
+        Ok(frame)
     }
 
     fn pinhole(&self) -> Pinhole {
@@ -159,6 +176,10 @@ impl Camera for SimCamera {
 
     fn counts_per_k(&self) -> Option<f32> {
         Some(self.scene.camera.counts_per_k as f32)
+    }
+
+    fn level_c(&self, c: &Capture) -> Option<f32> {
+        self.levels.get(&c.image_index).copied()
     }
 }
 
@@ -172,6 +193,11 @@ pub struct FolderCamera {
     pub timeout: Duration,
     /// The frames' counts per kelvin, where known (`[camera] counts_per_k`).
     pub counts_per_k: Option<f32>,
+    /// The count of 0 °C, where the camera is radiometric in absolute terms (`[camera]
+    /// counts_at_0c`); with `counts_per_k` it gives each frame's level.
+    pub counts_at_0c: Option<f32>,
+    /// The levels of the frames delivered last, by image index.
+    pub levels: std::collections::BTreeMap<i32, f32>,
 }
 
 impl Camera for FolderCamera {
@@ -183,7 +209,12 @@ impl Camera for FolderCamera {
                 for ext in ["tiff", "tif", "png"] {
                     let p = self.dir.join(format!("{n}.{ext}"));
                     if p.exists() {
-                        return self.pre.load(&p).with_context(|| format!("capture {}", c.image_index));
+                        let (frame, level) =
+                            self.pre.load_with_level(&p).with_context(|| format!("capture {}", c.image_index))?;
+                        if let (Some(k), Some(zero)) = (self.counts_per_k, self.counts_at_0c) {
+                            remember(&mut self.levels, c.image_index, (level - zero) / k);
+                        }
+                        return Ok(frame);
                     }
                 }
             }
@@ -200,5 +231,70 @@ impl Camera for FolderCamera {
 
     fn counts_per_k(&self) -> Option<f32> {
         self.counts_per_k
+    }
+
+    fn level_c(&self, c: &Capture) -> Option<f32> {
+        self.levels.get(&c.image_index).copied()
+    }
+}
+
+/// Keeps a delivered frame's level, forgetting the oldest beyond [`LEVELS_KEPT`].
+fn remember(levels: &mut std::collections::BTreeMap<i32, f32>, index: i32, level_c: f32) {
+    levels.insert(index, level_c);
+    while levels.len() > LEVELS_KEPT {
+        levels.pop_first();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_folder_camera_gives_each_frames_level_where_it_knows_its_count_of_0c() {
+        let dir = tempfile::tempdir().unwrap();
+        // 16-bit counts: 1,250 and 1,350 about a mean of 1,300, at 10 counts/K from 1,000 at 0 °C.
+        let counts: Vec<u16> = (0..16).map(|i| if i % 2 == 0 { 1250 } else { 1350 }).collect();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(4, 4, counts)
+            .unwrap()
+            .save(dir.path().join("7.png"))
+            .unwrap();
+        let capture = |image_index| Capture {
+            image_index,
+            time_boot_ms: 0,
+            wgs84: proto::geo::Wgs84 { lat_deg: 0.0, lon_deg: 0.0, alt_m: 0.0 },
+            q: [1.0, 0.0, 0.0, 0.0],
+            fix_ok: true,
+            ok: true,
+        };
+        let camera = |counts_at_0c| FolderCamera {
+            dir: dir.path().to_path_buf(),
+            pre: Preprocessor::new(
+                crate::preprocess::CameraModel::Undistorted,
+                Pinhole { size: 4, f_factor: 1.0 },
+                Normalise::Mean,
+            ),
+            timeout: Duration::from_millis(100),
+            counts_per_k: Some(10.0),
+            counts_at_0c,
+            levels: Default::default(),
+        };
+        let mut c = camera(Some(1000.0));
+        assert_eq!(c.level_c(&capture(7)), None, "before the frame");
+        let f = c.frame(&capture(7)).unwrap();
+        assert_eq!(f.data[..2], [-50.0, 50.0]);
+        assert_eq!(c.level_c(&capture(7)), Some(30.0));
+        // Without the count of 0 °C there is no level, and the frame is the same.
+        let mut c = camera(None);
+        assert_eq!(c.frame(&capture(7)).unwrap().data, f.data);
+        assert_eq!(c.level_c(&capture(7)), None);
+        assert!(c.frame(&capture(8)).is_err(), "no file for capture 8");
+        // A long flight keeps only the last levels.
+        let mut levels = std::collections::BTreeMap::new();
+        for i in 0..LEVELS_KEPT as i32 + 10 {
+            remember(&mut levels, i, i as f32);
+        }
+        assert_eq!(levels.len(), LEVELS_KEPT);
+        assert_eq!(levels.first_key_value(), Some((&10, &10.0)));
     }
 }

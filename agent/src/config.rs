@@ -52,6 +52,7 @@ dir = "captures"
 model = "flir-vue-pro"               # flir-vue-pro | hdmi-grabber | undistorted
 normalise = "mean"
 # counts_per_k = 25.0                # radiometric cameras: counts per kelvin, for the detector's peak channel and the thermal signature check
+# counts_at_0c = 6828.75             # and the count of 0 °C where the camera measures absolute temperature: the check's absolute term
 # kind = "sim", scene = "scene.toml", truth = "truth.jsonl"   # with `aos-agent sim vehicle --truth`
 
 [terrain]
@@ -129,6 +130,9 @@ pub enum CameraSection {
         /// The frames' counts per kelvin (radiometric cameras); gives the detector its peak
         /// channel and turns on the thermal signature check of detections.
         counts_per_k: Option<f32>,
+        /// The count of 0 °C, where the camera is radiometric in absolute terms (with
+        /// `counts_per_k`); turns on the thermal signature check's absolute term.
+        counts_at_0c: Option<f32>,
     },
     Sim {
         scene: PathBuf,
@@ -259,6 +263,11 @@ impl MissionFile {
         {
             bail!("[camera] counts_per_k {k} must be a positive number");
         }
+        if let CameraSection::Folder { counts_per_k, counts_at_0c: Some(z), .. } = &self.camera
+            && (counts_per_k.is_none() || !z.is_finite())
+        {
+            bail!("[camera] counts_at_0c {z} must be a finite number, and needs counts_per_k");
+        }
         if !positive(self.autopilot.heartbeat_timeout_s) {
             bail!("[autopilot] heartbeat_timeout_s must be finite and > 0");
         }
@@ -326,6 +335,14 @@ mod tests {
             let m: MissionFile = toml::from_str(&scaled.replace("= 25.0", &format!("= {bad}"))).unwrap();
             assert!(m.validate().unwrap_err().to_string().contains("counts_per_k"), "{bad}");
         }
+        // The count of 0 °C, for the check's absolute term, needs the scale beside it.
+        let absolute = scaled.replace("# counts_at_0c = 6828.75", "counts_at_0c = 6828.75");
+        let m: MissionFile = toml::from_str(&absolute).unwrap();
+        m.validate().unwrap();
+        assert!(matches!(m.camera, CameraSection::Folder { counts_at_0c: Some(z), .. } if z == 6828.75));
+        let unscaled = EXAMPLE.replace("# counts_at_0c = 6828.75", "counts_at_0c = 6828.75");
+        let m: MissionFile = toml::from_str(&unscaled).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("counts_at_0c"));
         let flat = EXAMPLE.replace("dem = \"dem.tif\"", "plane = 12.5");
         let m: MissionFile = toml::from_str(&flat).unwrap();
         m.validate().unwrap();

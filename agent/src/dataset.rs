@@ -101,6 +101,12 @@ pub struct Sample {
     /// the thermal signature check in `eval`; absent in sets built before it was written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub peaks: Option<String>,
+    /// The window's level in °C: the mean over its frames of what per-frame normalisation
+    /// took out of each (its mean), so that `level_c` + a peak pixel's kelvin is the surface's
+    /// absolute temperature, as a radiometric camera measures it. Absent in sets built before
+    /// it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level_c: Option<f64>,
 }
 
 /// The value of 0 K in a set's peak PNGs (centikelvin in 16 bits, so -327..+327 K).
@@ -273,16 +279,18 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
     let world = World::generate(&scene).with_context(|| format!("scene {index}"))?;
     let flight = render_flight(&scene, &world, &|| {});
     let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
-    // The replay pipeline: 16-bit counts, per-frame mean subtracted.
-    let frames: Vec<Frame> = flight
+    // The replay pipeline: 16-bit counts, per-frame mean subtracted; each frame's mean kept
+    // in °C as the camera's absolute level.
+    let (frames, levels): (Vec<Frame>, Vec<f64>) = flight
         .images
         .iter()
         .map(|im| {
             let mut d: Vec<f32> = to_counts16(im, &scene).into_iter().map(f32::from).collect();
-            normalise(&mut d, Normalise::Mean);
-            Frame { size: pin.size, data: d }
+            let level = normalise(&mut d, Normalise::Mean);
+            let c = &scene.camera;
+            (Frame { size: pin.size, data: d }, (f64::from(level) - c.counts_at_0c) / c.counts_per_k)
         })
-        .collect();
+        .unzip();
     let total = frames.len();
     let sizes: Vec<usize> = if cfg.windows.is_empty() {
         (0..cfg.samples_per_scene).map(|_| rng.random_range(1..=30usize)).collect()
@@ -402,6 +410,7 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
             distractors,
             counts: out.join(&counts).is_file().then_some(counts),
             peaks: out.join(&peaks).is_file().then_some(peaks),
+            level_c: Some(levels[start..start + n].iter().sum::<f64>() / n as f64),
         });
     }
     Ok(samples)

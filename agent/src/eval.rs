@@ -420,12 +420,20 @@ pub fn on_dataset(
     peak_channel: bool,
 ) -> Result<Vec<Evaluated>> {
     let mut out = Vec::new();
+    let mut unlevelled = 0;
     each_sample(dir, det, min_visibility, signature.is_some(), peak_channel, &mut |mut e, sig| {
         if let (Some(m), Some(sig)) = (signature, sig) {
+            unlevelled += usize::from(m.needs_level() && sig.level_c().is_none());
             e.found = m.check(e.found, &sig, CURVE_MIN);
         }
         out.push(e);
     })?;
+    if unlevelled > 0 {
+        bail!(
+            "{}: the signature model has the absolute term, and {unlevelled} samples have no level (built before it was kept): rebuild the set or use a model without it",
+            dir.display()
+        );
+    }
     Ok(out)
 }
 
@@ -437,17 +445,29 @@ pub fn fit_signature(
     dir: &Path,
     det: &mut dyn Detector,
     min_visibility: f64,
+    absolute: bool,
 ) -> Result<(SignatureModel, usize, usize)> {
     let mut samples = Vec::new();
+    let mut unlevelled = 0;
     each_sample(dir, det, min_visibility, true, true, &mut |mut e, sig| {
         let Some(sig) = sig else { return };
+        if absolute && sig.level_c().is_none() {
+            unlevelled += 1;
+            return;
+        }
         e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
-            if let (Some((c, on)), Some(k)) = (o, sig.contrast_k(d)) {
-                samples.push((c, k, on.is_none()));
+            if let (Some((c, on)), Some(m)) = (o, SignatureModel::measure(&sig, d)) {
+                samples.push((c, m, on.is_none()));
             }
         }
     })?;
+    if unlevelled > 0 {
+        bail!(
+            "{}: {unlevelled} samples have no level (built before it was kept); the absolute term needs it: rebuild the set",
+            dir.display()
+        );
+    }
     if samples.is_empty() {
         bail!(
             "{}: no detection lies on a peak image; build the set with this version of `aos-agent dataset`",
@@ -455,7 +475,7 @@ pub fn fit_signature(
         );
     }
     let persons = samples.iter().filter(|s| s.2).count();
-    Ok((crate::signature::fit(&samples)?, samples.len(), persons))
+    Ok((crate::signature::fit(&samples, absolute)?, samples.len(), persons))
 }
 
 /// Runs the detector over every sample of a set (support rule applied where the set has
@@ -492,7 +512,11 @@ fn each_sample(
                 if size != img.width() {
                     bail!("{} is {size} pixels wide, its integral {}", p, img.width());
                 }
-                Signature::from_kelvin(size, kelvin)
+                let sig = Signature::from_kelvin(size, kelvin);
+                match s.level_c {
+                    Some(l) => sig.map(|g| g.with_level(l as f32)),
+                    None => sig,
+                }
             }
             (None, true) => {
                 unpeaked += 1;

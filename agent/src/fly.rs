@@ -59,6 +59,9 @@ pub struct FlightSetup {
     /// The thermal signature check ([`crate::signature`]) of each window's detections, where
     /// the camera knows its counts per kelvin; `None` leaves the detector's confidences.
     pub signature: Option<crate::signature::SignatureModel>,
+    /// The check with its absolute term, used instead of `signature` in a window where the
+    /// camera gave every frame's level ([`Camera::level_c`]); `None` keeps `signature`.
+    pub signature_absolute: Option<crate::signature::SignatureModel>,
 }
 
 impl FlightSetup {
@@ -77,6 +80,7 @@ impl FlightSetup {
             return_home: true,
             recorder: None,
             signature: Some(crate::signature::SignatureModel::shipped()),
+            signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
         }
     }
 }
@@ -314,13 +318,17 @@ pub fn run(
         };
         // Frames with their known poses; a capture without a 3D fix is not used.
         let mut frames: Vec<(Frame, CameraPose)> = Vec::new();
+        let mut levels: Vec<Option<f32>> = Vec::new();
         for c in &captures {
             if !(c.ok && c.fix_ok) {
                 d.log.frames_rejected += 1;
                 continue;
             }
             match camera.frame(c) {
-                Ok(f) => frames.push((f, capture_pose(&setup.mission, c))),
+                Ok(f) => {
+                    frames.push((f, capture_pose(&setup.mission, c)));
+                    levels.push(camera.level_c(c));
+                }
                 Err(e) => {
                     tracing::warn!("capture {}: {e:#}", c.image_index);
                     d.log.frames_rejected += 1;
@@ -362,12 +370,22 @@ pub fn run(
             window.valid_fraction = img.valid_fraction();
             // The check and a two-channel detector need the camera's scale.
             let counts_per_k = camera.counts_per_k();
-            let check = setup.signature.as_ref().filter(|_| counts_per_k.is_some());
+            // The window's level where the camera gave every frame's.
+            let level = levels.iter().copied().sum::<Option<f32>>().map(|l| l / levels.len() as f32);
+            let check = match (level, setup.signature_absolute.as_ref()) {
+                (Some(_), Some(m)) => Some(m),
+                _ => setup.signature.as_ref(),
+            }
+            .filter(|_| counts_per_k.is_some());
             // The peak image, for the check and for a detector that takes it as a channel.
             let sig = counts_per_k.filter(|_| check.is_some() || detector.takes_peak()).and_then(|counts_per_k| {
                 let mut peak = Integral::default();
                 crate::integrate::peak_into(view.as_ref()?, &pairs, &pin, &mut peak);
-                crate::signature::Signature::new(&peak, counts_per_k)
+                let sig = crate::signature::Signature::new(&peak, counts_per_k)?;
+                Some(match level {
+                    Some(l) => sig.with_level(l),
+                    None => sig,
+                })
             });
             let dets =
                 crate::signature::detect_window(detector, &img, pairs.len(), sig.as_ref(), check, search.cfg.weak)?;

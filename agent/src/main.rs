@@ -255,6 +255,16 @@ enum Command {
         /// from training scenes, not the test set) and print the fitted model as JSON.
         #[arg(long, conflicts_with_all = ["f6", "no_signature", "no_peak_channel", "out", "signature_model"])]
         fit_signature: bool,
+        /// --fit-signature: fit the check's absolute term too, on the box's warmest part in °C
+        /// (the set's window levels), for a camera radiometric in absolute terms
+        /// (`[camera] counts_at_0c`).
+        #[arg(long, requires = "fit_signature")]
+        absolute: bool,
+        /// --dataset: the shipped check without its absolute term, even where the set keeps
+        /// the windows' levels (as flight does for a camera that knows its counts per kelvin
+        /// but not its count of 0 °C).
+        #[arg(long, conflicts_with_all = ["fit_signature", "signature_model", "no_signature"])]
+        relative: bool,
         /// The thermal signature model, as --fit-signature prints it (JSON file); the one
         /// fitted for the shipped detector by default.
         #[arg(long)]
@@ -547,16 +557,20 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         ..Default::default()
     })?;
     let mut camera: Box<dyn agent::camera::Camera> = match &m.camera {
-        CameraSection::Folder { dir, model, normalise, counts_per_k } => Box::new(agent::camera::FolderCamera {
-            dir: m.path(dir),
-            pre: agent::preprocess::Preprocessor::new(
-                *model,
-                agent::pose::Pinhole { size: 512, f_factor: model.default_f_factor() },
-                *normalise,
-            ),
-            timeout: std::time::Duration::from_secs(10),
-            counts_per_k: *counts_per_k,
-        }),
+        CameraSection::Folder { dir, model, normalise, counts_per_k, counts_at_0c } => {
+            Box::new(agent::camera::FolderCamera {
+                dir: m.path(dir),
+                pre: agent::preprocess::Preprocessor::new(
+                    *model,
+                    agent::pose::Pinhole { size: 512, f_factor: model.default_f_factor() },
+                    *normalise,
+                ),
+                timeout: std::time::Duration::from_secs(10),
+                counts_per_k: *counts_per_k,
+                counts_at_0c: *counts_at_0c,
+                levels: Default::default(),
+            })
+        }
         CameraSection::Sim { scene, truth } => {
             let text =
                 std::fs::read_to_string(m.path(scene)).with_context(|| format!("cannot read {}", scene.display()))?;
@@ -581,15 +595,36 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
-    setup.signature = match (&m.detector.signature_model, &m.detector.model, m.detector.signature) {
-        (_, _, false) => None,
-        (Some(p), _, true) => Some(agent::signature::SignatureModel::load(&m.path(p))?),
-        (None, None, true) => Some(agent::signature::SignatureModel::shipped()),
+    (setup.signature, setup.signature_absolute) = match (
+        &m.detector.signature_model,
+        &m.detector.model,
+        m.detector.signature,
+    ) {
+        (_, _, false) => (None, None),
+        (Some(p), _, true) => {
+            let model = agent::signature::SignatureModel::load(&m.path(p))?;
+            if model.needs_level() {
+                // Only where the camera gives its level; a window without one keeps the
+                // detector's confidences.
+                anyhow::ensure!(
+                    matches!(m.camera, CameraSection::Sim { .. } | CameraSection::Folder { counts_at_0c: Some(_), .. }),
+                    "[detector] signature_model {} has the absolute term, which needs [camera] counts_at_0c",
+                    p.display()
+                );
+                (None, Some(model))
+            } else {
+                (Some(model), None)
+            }
+        }
+        (None, None, true) => (
+            Some(agent::signature::SignatureModel::shipped()),
+            Some(agent::signature::SignatureModel::shipped_absolute()),
+        ),
         (None, Some(_), true) => {
             println!(
                 "[detector] model is not the shipped one and has no signature_model: the thermal signature check is off"
             );
-            None
+            (None, None)
         }
     };
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
@@ -678,6 +713,8 @@ fn run(cli: Cli) -> Result<()> {
             no_peak_channel,
             counts_per_k,
             fit_signature,
+            absolute,
+            relative,
             signature_model,
         } => {
             anyhow::ensure!((0.0..=1.0).contains(&min_visibility), "--min-visibility must be within 0..1");
@@ -690,15 +727,25 @@ fn run(cli: Cli) -> Result<()> {
             let mut detector = det.load()?;
             if fit_signature {
                 let d = dataset.context("--fit-signature needs --dataset")?;
-                let (m, n, persons) = agent::eval::fit_signature(&d, &mut detector, min_visibility)?;
+                let (m, n, persons) = agent::eval::fit_signature(&d, &mut detector, min_visibility, absolute)?;
                 eprintln!("fitted on {n} detections, {persons} of them persons");
                 println!("{}", serde_json::to_string_pretty(&m)?);
                 return Ok(());
             }
+            // As flight: the absolute term where every window has its level.
+            let levelled = match &dataset {
+                Some(d) => agent::dataset::read_manifest(d)?.samples.iter().all(|s| s.level_c.is_some()),
+                None => false,
+            };
             let model = match &signature_model {
                 Some(p) => agent::signature::SignatureModel::load(p)?,
+                None if levelled && !relative => agent::signature::SignatureModel::shipped_absolute(),
                 None => agent::signature::SignatureModel::shipped(),
             };
+            anyhow::ensure!(
+                !(f6.is_some() && model.needs_level()),
+                "the signature model has the absolute term, which needs each frame's level in °C; F6's raw TIFFs do not give it"
+            );
             let images = match (dataset, f6) {
                 (Some(d), _) => {
                     let check = (!no_signature).then_some(&model);

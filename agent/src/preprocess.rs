@@ -191,11 +191,20 @@ impl Preprocessor {
     }
 
     pub fn load(&self, path: &Path) -> Result<Frame> {
+        Ok(self.load_with_level(path)?.0)
+    }
+
+    /// The frame and what normalisation took out of it, in the raw frame's units.
+    pub fn load_with_level(&self, path: &Path) -> Result<(Frame, f32)> {
         let (w, h, raw) = read_channel(path)?;
-        self.process(w, h, raw).with_context(|| format!("frame {}", path.display()))
+        self.process_with_level(w, h, raw).with_context(|| format!("frame {}", path.display()))
     }
 
     pub fn process(&self, w: u32, h: u32, raw: Vec<f32>) -> Result<Frame> {
+        Ok(self.process_with_level(w, h, raw)?.0)
+    }
+
+    pub fn process_with_level(&self, w: u32, h: u32, raw: Vec<f32>) -> Result<(Frame, f32)> {
         let mut frame = match &self.undistort {
             Some(u) => {
                 if (w, h) != (u.lens.width, u.lens.height) {
@@ -210,19 +219,20 @@ impl Preprocessor {
                 Frame { size: w, data: raw }
             }
         };
-        normalise(&mut frame.data, self.normalise);
-        Ok(frame)
+        let level = normalise(&mut frame.data, self.normalise);
+        Ok((frame, level))
     }
 }
 
-/// Subtracts the mean or median of the finite values.
-pub fn normalise(data: &mut [f32], how: Normalise) {
+/// Subtracts the mean or median of the finite values; returns what it subtracted (0 for
+/// `None` or where no value is finite).
+pub fn normalise(data: &mut [f32], how: Normalise) -> f32 {
     let mut finite: Vec<f32> = data.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() {
-        return;
+        return 0.0;
     }
     let centre = match how {
-        Normalise::None => return,
+        Normalise::None => return 0.0,
         Normalise::Mean => (finite.iter().map(|v| f64::from(*v)).sum::<f64>() / finite.len() as f64) as f32,
         Normalise::Median => {
             let mid = finite.len() / 2;
@@ -230,6 +240,7 @@ pub fn normalise(data: &mut [f32], how: Normalise) {
         }
     };
     data.iter_mut().for_each(|v| *v -= centre);
+    centre
 }
 
 #[cfg(test)]

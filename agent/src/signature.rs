@@ -19,6 +19,20 @@
 //! integrals by `aos-agent eval --fit-signature` ([`fit`]). The check needs the camera's
 //! counts per kelvin; for a camera without a known scale it is off and confidences pass
 //! through unchanged.
+//!
+//! Where the camera also knows its count of 0 °C (a camera radiometric in absolute terms, and
+//! the simulator's), each frame's level (what per-frame normalisation took out of it) turns
+//! the box's warmest part into °C, and the check adds a term in it
+//! ([`SignatureModel::shipped_absolute`], `eval --fit-signature --absolute`): a rock warmed
+//! 10 K above frozen ground is at 5 °C, a person 10 K above a summer forest floor at 30 °C.
+//! On the held-out set it took AP at N = 30 from 91.8 to 92.2 % and overall from 84.9 to
+//! 85.6 %, and the false positives at 10 % from 535 to 436 (warm rocks 199 to 154, stumps 169
+//! to 132). How much it is worth rests on the simulator's persons, whose warmest surfaces
+//! are 20-39 °C. The fitted term rises over 12-24 °C and is about flat below, so it lowers a
+//! person in colder clothing but does not drop one: at the detector's 0.6 and a contrast of
+//! 15 K, a box at 10 °C scores 0.66 (25 °C: 0.95; without the term: 0.92), far above the 10 %
+//! threshold. It is robust to the camera's absolute error: levels off by ±4 K moved AP at N =
+//! 30 by at most 0.1 point (a refit of the same model in Python on the detections' figures).
 
 use crate::detect::Detection;
 use crate::integrate::Integral;
@@ -43,6 +57,9 @@ pub struct Signature {
     kelvin: Vec<f32>,
     /// Median of the valid peak pixels: the scene's own warmest-sample level (canopy, ground).
     scene_k: f32,
+    /// The frames' mean in °C, where the camera is radiometric in absolute terms
+    /// ([`Signature::with_level`]).
+    level_c: Option<f32>,
 }
 
 impl Signature {
@@ -70,7 +87,23 @@ impl Signature {
         }
         let mid = valid.len() / 2;
         let scene_k = *valid.select_nth_unstable_by(mid, f32::total_cmp).1;
-        Some(Signature { size, kelvin, scene_k })
+        Some(Signature { size, kelvin, scene_k, level_c: None })
+    }
+
+    /// The same with the window's level: the mean in °C over its frames of what per-frame
+    /// normalisation took out of each, so that [`Signature::peak_c`] is absolute.
+    pub fn with_level(self, level_c: f32) -> Signature {
+        Signature { level_c: level_c.is_finite().then_some(level_c), ..self }
+    }
+
+    pub fn level_c(&self) -> Option<f32> {
+        self.level_c
+    }
+
+    /// The warmest part of `d`'s box (as [`Signature::contrast_k`] takes it) in °C, where the
+    /// level is known.
+    pub fn peak_c(&self, d: &Detection) -> Option<f32> {
+        Some(self.contrast_k(d)? + self.scene_k + self.level_c?)
     }
 
     /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
@@ -152,11 +185,30 @@ pub struct SignatureModel {
     pub w_conf: f64,
     pub knots_k: Vec<f64>,
     pub w_kelvin: Vec<f64>,
+    /// The absolute term, empty in a model without it: g(t) piecewise linear in the box's
+    /// warmest part in °C ([`Signature::peak_c`]), `w_celsius[0]` t + sum over i of
+    /// `w_celsius[i + 1]` max(t - `knots_c[i]`, 0), added to the logit.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub knots_c: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub w_celsius: Vec<f64>,
     pub bias: f64,
 }
 
 /// The knots of a fitted model, kelvin.
 pub const KNOTS_K: [f64; 3] = [6.0, 12.0, 18.0];
+
+/// The knots of a fitted model's absolute term, °C: about where clothed persons' warmest
+/// surfaces begin (the simulator draws them from 18 °C) and where sun-warmed rocks end.
+pub const KNOTS_C: [f64; 3] = [12.0, 18.0, 24.0];
+
+/// What the check measures of one detection: its peak contrast in kelvin above the scene and,
+/// where the camera's level is known, the box's warmest part in °C.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    pub contrast_k: f32,
+    pub peak_c: Option<f32>,
+}
 
 /// Logit of a confidence, kept finite at 0 and 1.
 fn logit(c: f32) -> f64 {
@@ -164,12 +216,21 @@ fn logit(c: f32) -> f64 {
     (c / (1.0 - c)).ln()
 }
 
+/// A value and its hinges at `knots`.
+fn hinged(v: f32, knots: &[f64]) -> impl Iterator<Item = f64> + '_ {
+    let v = f64::from(v);
+    std::iter::once(v).chain(knots.iter().map(move |t| (v - t).max(0.0)))
+}
+
 /// The model's inputs of one detection: logit(confidence), the contrast and its hinges at
-/// `knots`, and 1 for the bias.
-fn features(confidence: f32, contrast_k: f32, knots: &[f64]) -> Vec<f64> {
-    let k = f64::from(contrast_k);
-    let mut x = vec![logit(confidence), k];
-    x.extend(knots.iter().map(|t| (k - t).max(0.0)));
+/// `knots_k`, the absolute peak and its hinges at `knots_c` where `peak_c` is given, and 1 for
+/// the bias.
+fn features(confidence: f32, contrast_k: f32, knots_k: &[f64], peak_c: Option<(f32, &[f64])>) -> Vec<f64> {
+    let mut x = vec![logit(confidence)];
+    x.extend(hinged(contrast_k, knots_k));
+    if let Some((t, knots_c)) = peak_c {
+        x.extend(hinged(t, knots_c));
+    }
     x.push(1.0);
     x
 }
@@ -188,14 +249,45 @@ impl SignatureModel {
                 0.140_845_692_620_293_67,
                 -0.236_399_861_868_425_38,
             ],
+            knots_c: Vec::new(),
+            w_celsius: Vec::new(),
             bias: 1.551_560_794_028_477_7,
         }
     }
 
-    /// The model of weights `w` as [`features`] orders them.
-    fn from_weights(w: &[f64], knots: &[f64]) -> SignatureModel {
-        let n = w.len();
-        SignatureModel { w_conf: w[0], knots_k: knots.to_vec(), w_kelvin: w[1..n - 1].to_vec(), bias: w[n - 1] }
+    /// With the absolute term, for a camera that gives each frame's level
+    /// ([`Signature::with_level`]), fitted for the shipped model by `aos-agent eval --dataset FIT
+    /// --fit-signature --absolute` on the same set as [`SignatureModel::shipped`], built with
+    /// the levels kept; see the model card.
+    pub fn shipped_absolute() -> SignatureModel {
+        SignatureModel {
+            w_conf: 2.66338025236095,
+            knots_k: KNOTS_K.to_vec(),
+            w_kelvin: vec![-0.3535092284837801, 0.3128917133184316, 0.19419889041013536, -0.19477888579840294],
+            knots_c: KNOTS_C.to_vec(),
+            w_celsius: vec![-0.02149834441135129, 0.1465501758231297, 0.17254258638360098, -0.3771984211086358],
+            bias: 1.680477046613926,
+        }
+    }
+
+    /// The model of weights `w` as [`features`] orders them, with an absolute term where
+    /// `knots_c` is not empty.
+    fn from_weights(w: &[f64], knots_k: &[f64], knots_c: &[f64]) -> SignatureModel {
+        let (n, k) = (w.len(), knots_k.len() + 1);
+        let w_celsius = if knots_c.is_empty() { Vec::new() } else { w[1 + k..n - 1].to_vec() };
+        SignatureModel {
+            w_conf: w[0],
+            knots_k: knots_k.to_vec(),
+            w_kelvin: w[1..1 + k].to_vec(),
+            knots_c: knots_c.to_vec(),
+            w_celsius,
+            bias: w[n - 1],
+        }
+    }
+
+    /// Whether the model has the absolute term, which needs the camera's level.
+    pub fn needs_level(&self) -> bool {
+        !self.w_celsius.is_empty()
     }
 
     fn check_shape(&self) -> Result<()> {
@@ -206,10 +298,19 @@ impl SignatureModel {
                 self.knots_k.len()
             );
         }
+        if !(self.w_celsius.is_empty() && self.knots_c.is_empty()) && self.w_celsius.len() != self.knots_c.len() + 1 {
+            bail!(
+                "a signature model's absolute term needs one weight more than knots ({} and {})",
+                self.w_celsius.len(),
+                self.knots_c.len()
+            );
+        }
         let all = [self.w_conf, self.bias]
             .into_iter()
             .chain(self.w_kelvin.iter().copied())
-            .chain(self.knots_k.iter().copied());
+            .chain(self.knots_k.iter().copied())
+            .chain(self.w_celsius.iter().copied())
+            .chain(self.knots_c.iter().copied());
         if !all.clone().all(f64::is_finite) {
             bail!("the signature model's weights and knots must be finite numbers");
         }
@@ -225,20 +326,37 @@ impl SignatureModel {
         Ok(m)
     }
 
-    pub fn rescore(&self, confidence: f32, contrast_k: f32) -> f32 {
-        let x = features(confidence, contrast_k, &self.knots_k);
-        let w = std::iter::once(self.w_conf).chain(self.w_kelvin.iter().copied()).chain([self.bias]);
+    /// The rescored confidence; `None` where the model has the absolute term and `m` no
+    /// absolute peak.
+    pub fn rescore(&self, confidence: f32, m: Measured) -> Option<f32> {
+        let abs = match (self.needs_level(), m.peak_c) {
+            (false, _) => None,
+            (true, Some(t)) => Some((t, &self.knots_c[..])),
+            (true, None) => return None,
+        };
+        let x = features(confidence, m.contrast_k, &self.knots_k, abs);
+        let w = std::iter::once(self.w_conf)
+            .chain(self.w_kelvin.iter().copied())
+            .chain(abs.map(|_| self.w_celsius.iter().copied()).into_iter().flatten())
+            .chain([self.bias]);
         let z: f64 = x.iter().zip(w).map(|(x, w)| x * w).sum();
-        (1.0 / (1.0 + (-z).exp())) as f32
+        Some((1.0 / (1.0 + (-z).exp())) as f32)
     }
 
-    /// Rescores `dets` by their contrast in `sig`, best first; a detection with no valid peak
-    /// pixel keeps its confidence. Those that fall below `min_confidence` are dropped.
+    /// What the check measures of `d` in `sig`.
+    pub fn measure(sig: &Signature, d: &Detection) -> Option<Measured> {
+        Some(Measured { contrast_k: sig.contrast_k(d)?, peak_c: sig.peak_c(d) })
+    }
+
+    /// Rescores `dets` by their contrast in `sig` (and their absolute peak, for a model with
+    /// that term), best first; a detection with no valid peak pixel keeps its confidence, as
+    /// does every one where the model needs the level and `sig` has none (flight and `eval`
+    /// refuse that pairing before they start). Those below `min_confidence` are dropped.
     pub fn check(&self, dets: Vec<Detection>, sig: &Signature, min_confidence: f32) -> Vec<Detection> {
         let mut out: Vec<Detection> = dets
             .into_iter()
-            .map(|d| match sig.contrast_k(&d) {
-                Some(k) => Detection { confidence: self.rescore(d.confidence, k), ..d },
+            .map(|d| match SignatureModel::measure(sig, &d).and_then(|m| self.rescore(d.confidence, m)) {
+                Some(c) => Detection { confidence: c, ..d },
                 None => d,
             })
             .filter(|d| d.confidence >= min_confidence)
@@ -297,10 +415,16 @@ impl Gradient for LogLoss {
     }
 }
 
-/// Fits the rescoring, with its hinges at [`KNOTS_K`], by maximum likelihood (logistic
-/// regression by argmin's L-BFGS) on detections (confidence, contrast, is a person); starts
-/// from the identity (confidence unchanged). Needs both kinds.
-pub fn fit(samples: &[(f32, f32, bool)]) -> Result<SignatureModel> {
+/// Fits the rescoring, with its hinges at [`KNOTS_K`] (and, with `absolute`, the absolute
+/// term with its hinges at [`KNOTS_C`]), by maximum likelihood (logistic regression by
+/// argmin's L-BFGS) on detections (confidence, what the check measured, is a person); starts
+/// from the identity (confidence unchanged). Needs both kinds, and with `absolute` every
+/// detection's absolute peak.
+pub fn fit(samples: &[(f32, Measured, bool)], absolute: bool) -> Result<SignatureModel> {
+    if absolute && samples.iter().any(|s| s.1.peak_c.is_none()) {
+        bail!("fitting the absolute term needs every detection's peak in °C (the window's level)");
+    }
+    let knots_c: &[f64] = if absolute { &KNOTS_C } else { &[] };
     let persons = samples.iter().filter(|s| s.2).count();
     if persons == 0 || persons == samples.len() {
         return Err(anyhow!(
@@ -309,10 +433,13 @@ pub fn fit(samples: &[(f32, f32, bool)]) -> Result<SignatureModel> {
         ));
     }
     let loss = LogLoss {
-        x: samples.iter().map(|(c, k, _)| features(*c, *k, &KNOTS_K)).collect(),
+        x: samples
+            .iter()
+            .map(|(c, m, _)| features(*c, m.contrast_k, &KNOTS_K, m.peak_c.filter(|_| absolute).map(|t| (t, knots_c))))
+            .collect(),
         y: samples.iter().map(|s| s.2).collect(),
     };
-    let mut start = vec![0.0; KNOTS_K.len() + 3];
+    let mut start = vec![0.0; KNOTS_K.len() + 3 + if absolute { knots_c.len() + 1 } else { 0 }];
     start[0] = 1.0;
     let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7)
         .with_tolerance_grad(1e-9)
@@ -324,7 +451,7 @@ pub fn fit(samples: &[(f32, f32, bool)]) -> Result<SignatureModel> {
         .run()
         .map_err(|e| anyhow!("fitting the signature check: {e}"))?;
     let w = r.state.best_param.ok_or_else(|| anyhow!("the fit found no parameters"))?;
-    let m = SignatureModel::from_weights(&w, &KNOTS_K);
+    let m = SignatureModel::from_weights(&w, &KNOTS_K, knots_c);
     m.check_shape()?;
     Ok(m)
 }
@@ -371,15 +498,18 @@ mod tests {
     #[test]
     fn the_fit_learns_that_warm_boxes_are_persons() {
         // Persons at 15-30 K, others at 4-12 K, the detector's confidence alike for both.
+        let rel = |k: f32| Measured { contrast_k: k, peak_c: None };
         let mut samples = Vec::new();
         for i in 0..200 {
             let c = 0.1 + 0.8 * ((i * 37) % 100) as f32 / 100.0;
-            samples.push((c, 15.0 + (i % 16) as f32, true));
-            samples.push((c, 4.0 + (i % 9) as f32, false));
+            samples.push((c, rel(15.0 + (i % 16) as f32), true));
+            samples.push((c, rel(4.0 + (i % 9) as f32), false));
         }
-        let m = fit(&samples).unwrap();
-        assert!(m.rescore(0.5, 20.0) > m.rescore(0.5, 8.0) + 0.5, "{m:?}");
-        let (person, rock) = (m.rescore(0.3, 20.0), m.rescore(0.6, 8.0));
+        let m = fit(&samples, false).unwrap();
+        assert!(!m.needs_level());
+        let r = |c: f32, k: f32| m.rescore(c, rel(k)).unwrap();
+        assert!(r(0.5, 20.0) > r(0.5, 8.0) + 0.5, "{m:?}");
+        let (person, rock) = (r(0.3, 20.0), r(0.6, 8.0));
         assert!(person > 0.9 && rock < 0.1, "{person} {rock}");
         // Rescoring ranks them so and drops what falls below the floor.
         let mut k = vec![0.0f32; 400];
@@ -389,7 +519,9 @@ mod tests {
         let out = m.check(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.3)], &s, 0.05);
         assert_eq!(out.len(), 1);
         assert_eq!((out[0].x, out[0].y), (0.0, 0.0));
-        assert!(fit(&samples.iter().filter(|s| s.2).copied().collect::<Vec<_>>()).is_err());
+        assert!(fit(&samples.iter().filter(|s| s.2).copied().collect::<Vec<_>>(), false).is_err());
+        // The absolute term needs every detection's level.
+        assert!(fit(&samples, true).is_err());
         // Without a valid peak pixel the detector's confidences stand, above the floor.
         let none = Integral { size: 20, values: vec![0.0; 400], count: vec![0; 400] };
         let sig = Signature::new(&none, 8.0);
@@ -397,5 +529,39 @@ mod tests {
         let kept = m.check_if(vec![at(14.0, 0.0, 0.6), at(0.0, 0.0, 0.03)], sig.as_ref(), 0.05);
         assert_eq!(kept.len(), 1);
         assert_eq!(kept[0].confidence, 0.6);
+    }
+
+    #[test]
+    fn the_absolute_term_tells_warm_rocks_from_persons_of_the_same_contrast() {
+        // Persons at 18-34 °C, rocks at 2-16 °C, both 8-20 K above their scenes, the
+        // detector's confidence alike: the contrast cannot tell them apart, the level can.
+        let mut samples = Vec::new();
+        for i in 0..300 {
+            let c = 0.2 + 0.6 * ((i * 37) % 100) as f32 / 100.0;
+            let k = 8.0 + (i % 13) as f32;
+            samples.push((c, Measured { contrast_k: k, peak_c: Some(18.0 + (i % 17) as f32) }, true));
+            samples.push((c, Measured { contrast_k: k, peak_c: Some(2.0 + (i % 15) as f32) }, false));
+        }
+        let m = fit(&samples, true).unwrap();
+        assert!(m.needs_level() && m.w_celsius.len() == KNOTS_C.len() + 1, "{m:?}");
+        let person = m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(26.0) }).unwrap();
+        let rock = m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(8.0) }).unwrap();
+        assert!(person > 0.8 && rock < 0.2, "{person} {rock}");
+        // Without the level it cannot score, and the check leaves the confidence be.
+        assert_eq!(m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: None }), None);
+        let mut k = vec![0.0f32; 400];
+        k[..2].fill(12.0);
+        let s = Signature::from_kelvin(20, k).unwrap();
+        assert_eq!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence, 0.4);
+        // With it, the box's warmest part in °C is its contrast over the scene plus the level.
+        let s = s.with_level(14.0);
+        assert_eq!(s.peak_c(&at(0.0, 0.0, 0.4)), Some(26.0));
+        assert!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence > 0.8);
+        // A model file's term must be whole.
+        let mut bad = m.clone();
+        bad.knots_c.pop();
+        assert!(bad.check_shape().is_err());
+        let json = serde_json::to_string(&SignatureModel::shipped()).unwrap();
+        assert!(!json.contains("celsius"), "{json}");
     }
 }

@@ -63,6 +63,25 @@ impl Camera for ScaledCamera {
     }
 }
 
+/// A [`ScaledCamera`] that knows its level too (or says it does not), as a camera radiometric
+/// in absolute terms does.
+struct LevelledCamera(Option<f32>);
+
+impl Camera for LevelledCamera {
+    fn frame(&mut self, c: &Capture) -> anyhow::Result<Frame> {
+        ScaledCamera.frame(c)
+    }
+    fn pinhole(&self) -> Pinhole {
+        ScaledCamera.pinhole()
+    }
+    fn counts_per_k(&self) -> Option<f32> {
+        ScaledCamera.counts_per_k()
+    }
+    fn level_c(&self, _: &Capture) -> Option<f32> {
+        self.0
+    }
+}
+
 /// A two-channel detector that sees nothing and keeps, per call, the largest value of the
 /// peak channel it was given (None: none given).
 #[derive(Default)]
@@ -162,7 +181,7 @@ fn a_two_channel_detector_gets_the_peak_channel_where_the_camera_knows_its_scale
     for (scaled, signature) in [(true, true), (true, false), (false, true)] {
         let (_v, ap, mut setup, mut search) = flight(1, 40.0);
         if !signature {
-            setup.signature = None;
+            (setup.signature, setup.signature_absolute) = (None, None);
         }
         let mut probe = PeakProbe::default();
         let camera: &mut dyn Camera = if scaled { &mut ScaledCamera } else { &mut FlatCamera };
@@ -178,6 +197,33 @@ fn a_two_channel_detector_gets_the_peak_channel_where_the_camera_knows_its_scale
             }
         }
     }
+}
+
+#[test]
+fn the_check_takes_the_absolute_term_where_the_camera_gives_its_level() {
+    // The confidence flight gives the same warm patch (10 K above the scene) seen by a camera
+    // of `level`, with or without the absolute model in the setup.
+    let confidence = |level: Option<f32>, absolute: bool| {
+        let (_v, ap, mut setup, mut search) = flight(1, 40.0);
+        if !absolute {
+            setup.signature_absolute = None;
+        }
+        let camera = &mut LevelledCamera(level);
+        let log =
+            run(&ap, camera, &mut FixedDetector(0.5), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {}).unwrap();
+        let c: Vec<f32> =
+            log.windows.iter().flat_map(|w| w.detections.iter().map(|d| d.image_box.confidence)).collect();
+        assert!(!c.is_empty(), "level {level:?}: no detection");
+        assert!(c.iter().all(|x| (x - c[0]).abs() < 1e-6), "level {level:?}: {c:?}");
+        c[0]
+    };
+    // At -15 °C and at +15 °C: a person's warmth only in the second. Without a level the
+    // check has only the contrast.
+    let (none, cold, warm) = (confidence(None, true), confidence(Some(-15.0), true), confidence(Some(15.0), true));
+    assert!(warm > cold + 0.2, "cold {cold}, warm {warm}");
+    assert!((none - cold).abs() > 1e-3 && (none - warm).abs() > 1e-3, "{none} {cold} {warm}");
+    // Where the setup has no absolute model, the level changes nothing.
+    assert!((confidence(Some(15.0), false) - none).abs() < 1e-6);
 }
 
 #[test]
