@@ -44,6 +44,10 @@ pub struct DatasetConfig {
     /// Rewrite labels, scene records and the manifest of an existing set without integrating
     /// or writing images again (same seed, same samples).
     pub relabel: bool,
+    /// The most warm distractors of each kind a scene may have, as a multiple of the usual (6
+    /// warm rocks, 8 sunlit patches, 8 stumps, 2 animals): more negatives that look like persons
+    /// for a training round aimed at them. 1 draws the scenes the shipped model was trained on.
+    pub distractors: f64,
 }
 
 /// One labelled person in a sample.
@@ -141,7 +145,7 @@ pub struct Manifest {
 
 /// A random scene: forest type, season, density, temperatures, terrain, flight heading and
 /// altitude, pose-error scale all drawn from `rng`.
-pub fn random_scene(seed: u64, rng: &mut impl Rng) -> SceneConfig {
+pub fn random_scene(seed: u64, distractors: f64, rng: &mut impl Rng) -> SceneConfig {
     let mut c = SceneConfig::from_toml(EXAMPLE_SCENE).expect("the example scene parses");
     c.seed = seed;
     c.terrain = TerrainConfig::Fractal {
@@ -160,10 +164,11 @@ pub fn random_scene(seed: u64, rng: &mut impl Rng) -> SceneConfig {
     c.persons.spread_m = 13.0;
     let skin = rng.random_range(30.0..37.0);
     c.persons.surface_c = [rng.random_range(18.0..skin - 4.0), skin];
-    c.distractors.warm_rocks = rng.random_range(0..=6);
-    c.distractors.sunlit_patches = rng.random_range(0..=8);
-    c.distractors.stumps = rng.random_range(0..=8);
-    c.distractors.animals = rng.random_range(0..=2);
+    let most = |n: f64| (n * distractors).round().max(0.0) as usize;
+    c.distractors.warm_rocks = rng.random_range(0..=most(6.0));
+    c.distractors.sunlit_patches = rng.random_range(0..=most(8.0));
+    c.distractors.stumps = rng.random_range(0..=most(8.0));
+    c.distractors.animals = rng.random_range(0..=most(2.0));
     let t = &mut c.temperatures;
     t.ground_c = rng.random_range(-3.0..18.0);
     t.ground_variation_c = rng.random_range(0.5..4.5);
@@ -275,7 +280,7 @@ fn patch_outline(o: &crate::sim::scene::Object, dem: &Dem) -> Vec<[f32; 3]> {
 pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<Sample>> {
     let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
     let scene_seed: u64 = rng.random();
-    let scene = random_scene(scene_seed, &mut rng);
+    let scene = random_scene(scene_seed, cfg.distractors, &mut rng);
     let world = World::generate(&scene).with_context(|| format!("scene {index}"))?;
     let flight = render_flight(&scene, &world, &|| {});
     let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
@@ -473,4 +478,31 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join("manifest.json");
     let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("{} is not a dataset manifest", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_distractor_scale_bounds_each_kind_of_distractor() {
+        let draw = |seed: u64, f: f64| random_scene(seed, f, &mut StdRng::seed_from_u64(seed));
+        let count = |c: &SceneConfig| {
+            let d = &c.distractors;
+            [d.warm_rocks, d.sunlit_patches, d.stumps, d.animals]
+        };
+        let (mut most, mut beyond) = ([0usize; 4], false);
+        for seed in 0..200 {
+            assert_eq!(count(&draw(seed, 0.0)), [0; 4]);
+            let two = count(&draw(seed, 2.0));
+            for ((m, n), usual) in most.iter_mut().zip(two).zip([6, 8, 8, 2]) {
+                assert!(n <= 2 * usual, "{two:?}");
+                *m = (*m).max(n);
+                beyond |= n > usual;
+            }
+            let one = count(&draw(seed, 1.0));
+            assert!(one.iter().zip([6, 8, 8, 2]).all(|(n, usual)| *n <= usual), "{one:?}");
+        }
+        assert!(beyond, "twice the usual never drew more than the usual: {most:?}");
+    }
 }

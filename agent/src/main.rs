@@ -207,6 +207,10 @@ enum Command {
         /// Recompute the labels of an existing set (same options) without writing images.
         #[arg(long)]
         relabel: bool,
+        /// The most warm distractors (rocks, sunlit patches, stumps, animals) a scene may have,
+        /// as a multiple of the usual 6 / 8 / 8 / 2, for a training round aimed at them.
+        #[arg(long, default_value_t = 1.0)]
+        distractors: f64,
     },
     /// Evaluate the detector as the paper does: AP at IoU 0.25 and TP/FP at the threshold, per
     /// window size N, on a simulated test set or a real labelled F6 line.
@@ -662,7 +666,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => replay(&args)?,
         Command::Sim { command: SimCommand::ExampleScene } => print!("{}", agent::sim::EXAMPLE_SCENE),
         Command::Sim { command: SimCommand::Render { scene, out } } => sim_render(&scene, &out)?,
-        Command::Dataset { scenes, out, seed, windows, samples_per_scene, no_augment, relabel } => {
+        Command::Dataset { scenes, out, seed, windows, samples_per_scene, no_augment, relabel, distractors } => {
+            anyhow::ensure!(
+                distractors.is_finite() && (0.0..=10.0).contains(&distractors),
+                "--distractors {distractors} must be 0..10"
+            );
             if windows.iter().any(|w| !(1..=30).contains(w)) {
                 anyhow::bail!("--windows: every size must be 1..=30 (a simulated line has 30 frames)");
             }
@@ -676,6 +684,7 @@ fn run(cli: Cli) -> Result<()> {
                 samples_per_scene,
                 augment: !no_augment,
                 relabel,
+                distractors,
             };
             let bar = indicatif::ProgressBar::new(scenes as u64).with_style(
                 indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scenes ({per_sec}, eta {eta})")

@@ -50,6 +50,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         samples_per_scene: 0,
         augment: false,
         relabel: false,
+        distractors: 1.0,
     };
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
