@@ -10,7 +10,7 @@
 use crate::autopilot::Capture;
 use crate::pose::Pinhole;
 use crate::preprocess::{Frame, Normalise, Preprocessor, normalise};
-use crate::sim::output::to_counts16;
+use crate::sim::output::{celsius_of_count, to_counts16};
 use crate::sim::render::{Sensor, render};
 use crate::sim::scene::{SceneConfig, World};
 use crate::sim::vehicle::TrueCapture;
@@ -60,8 +60,7 @@ pub struct SimCamera {
     rng: StdRng,
     offset_k: f64,
     pin: Pinhole,
-    /// The levels of the frames delivered last, by image index.
-    levels: std::collections::BTreeMap<i32, f32>,
+    levels: Levels,
     /// A vehicle in another process writes true poses here; read as it grows.
     truth_file: Option<(PathBuf, u64)>,
 }
@@ -141,9 +140,7 @@ impl Camera for SimCamera {
                     let img = sensor.expose(&rad, offset, &mut SmallRng::seed_from_u64(seed));
                     // The replay pipeline's input: 16-bit counts, per-frame mean subtracted.
                     let mut data: Vec<f32> = to_counts16(&img, &scene).into_iter().map(f32::from).collect();
-                    let mean = normalise(&mut data, Normalise::Mean);
-                    let c = &scene.camera;
-                    let level_c = ((f64::from(mean) - c.counts_at_0c) / c.counts_per_k) as f32;
+                    let level_c = celsius_of_count(normalise(&mut data, Normalise::Mean), &scene);
                     Ok((Frame { size: pin.size, data }, level_c))
                 }
             };
@@ -166,7 +163,7 @@ impl Camera for SimCamera {
             bail!("simulated camera: image {} not rendered within 60 s", c.image_index);
         }
         let (frame, level_c) = guard.remove(&c.image_index).expect("present").map_err(anyhow::Error::msg)?;
-        remember(&mut self.levels, c.image_index, level_c);
+        self.levels.remember(c.image_index, level_c);
         Ok(frame)
     }
 
@@ -179,7 +176,7 @@ impl Camera for SimCamera {
     }
 
     fn level_c(&self, c: &Capture) -> Option<f32> {
-        self.levels.get(&c.image_index).copied()
+        self.levels.get(c)
     }
 }
 
@@ -196,8 +193,7 @@ pub struct FolderCamera {
     /// The count of 0 °C, where the camera is radiometric in absolute terms (`[camera]
     /// counts_at_0c`); with `counts_per_k` it gives each frame's level.
     pub counts_at_0c: Option<f32>,
-    /// The levels of the frames delivered last, by image index.
-    pub levels: std::collections::BTreeMap<i32, f32>,
+    pub levels: Levels,
 }
 
 impl Camera for FolderCamera {
@@ -212,7 +208,7 @@ impl Camera for FolderCamera {
                         let (frame, level) =
                             self.pre.load_with_level(&p).with_context(|| format!("capture {}", c.image_index))?;
                         if let (Some(k), Some(zero)) = (self.counts_per_k, self.counts_at_0c) {
-                            remember(&mut self.levels, c.image_index, (level - zero) / k);
+                            self.levels.remember(c.image_index, (level - zero) / k);
                         }
                         return Ok(frame);
                     }
@@ -234,15 +230,25 @@ impl Camera for FolderCamera {
     }
 
     fn level_c(&self, c: &Capture) -> Option<f32> {
-        self.levels.get(&c.image_index).copied()
+        self.levels.get(c)
     }
 }
 
-/// Keeps a delivered frame's level, forgetting the oldest beyond [`LEVELS_KEPT`].
-fn remember(levels: &mut std::collections::BTreeMap<i32, f32>, index: i32, level_c: f32) {
-    levels.insert(index, level_c);
-    while levels.len() > LEVELS_KEPT {
-        levels.pop_first();
+/// The levels in °C of the frames a camera delivered last, by image index, for
+/// [`Camera::level_c`]; the oldest are forgotten beyond [`LEVELS_KEPT`].
+#[derive(Debug, Default)]
+pub struct Levels(std::collections::BTreeMap<i32, f32>);
+
+impl Levels {
+    fn remember(&mut self, index: i32, level_c: f32) {
+        self.0.insert(index, level_c);
+        while self.0.len() > LEVELS_KEPT {
+            self.0.pop_first();
+        }
+    }
+
+    fn get(&self, c: &Capture) -> Option<f32> {
+        self.0.get(&c.image_index).copied()
     }
 }
 
@@ -290,11 +296,11 @@ mod tests {
         assert_eq!(c.level_c(&capture(7)), None);
         assert!(c.frame(&capture(8)).is_err(), "no file for capture 8");
         // A long flight keeps only the last levels.
-        let mut levels = std::collections::BTreeMap::new();
+        let mut levels = Levels::default();
         for i in 0..LEVELS_KEPT as i32 + 10 {
-            remember(&mut levels, i, i as f32);
+            levels.remember(i, i as f32);
         }
-        assert_eq!(levels.len(), LEVELS_KEPT);
-        assert_eq!(levels.first_key_value(), Some((&10, &10.0)));
+        assert_eq!(levels.0.len(), LEVELS_KEPT);
+        assert_eq!(levels.0.first_key_value(), Some((&10, &10.0)));
     }
 }

@@ -18,7 +18,7 @@ use crate::dem::Dem;
 use crate::integrate::{FocalSurface, Integral, VirtualView, integrate, peak_into};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Normalise, normalise};
-use crate::sim::output::{render_flight, to_counts16};
+use crate::sim::output::{celsius_of_count, render_flight, to_counts16};
 use crate::sim::scene::{ForestType, ObjectKind, Season, TerrainConfig};
 use crate::sim::{EXAMPLE_SCENE, SceneConfig, World};
 use anyhow::{Context, Result, bail};
@@ -291,9 +291,8 @@ pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<
         .iter()
         .map(|im| {
             let mut d: Vec<f32> = to_counts16(im, &scene).into_iter().map(f32::from).collect();
-            let level = normalise(&mut d, Normalise::Mean);
-            let c = &scene.camera;
-            (Frame { size: pin.size, data: d }, (f64::from(level) - c.counts_at_0c) / c.counts_per_k)
+            let level = celsius_of_count(normalise(&mut d, Normalise::Mean), &scene);
+            (Frame { size: pin.size, data: d }, f64::from(level))
         })
         .unzip();
     let total = frames.len();

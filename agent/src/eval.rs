@@ -457,7 +457,7 @@ pub fn fit_signature(
         }
         e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
-            if let (Some((c, on)), Some(m)) = (o, SignatureModel::measure(&sig, d)) {
+            if let (Some((c, on)), Some(m)) = (o, sig.measure(d)) {
                 samples.push((c, m, on.is_none()));
             }
         }
@@ -512,11 +512,7 @@ fn each_sample(
                 if size != img.width() {
                     bail!("{} is {size} pixels wide, its integral {}", p, img.width());
                 }
-                let sig = Signature::from_kelvin(size, kelvin);
-                match s.level_c {
-                    Some(l) => sig.map(|g| g.with_level(l as f32)),
-                    None => sig,
-                }
+                Signature::from_kelvin(size, kelvin).map(|g| g.with_level(s.level_c.map(|l| l as f32)))
             }
             (None, true) => {
                 unpeaked += 1;

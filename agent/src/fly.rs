@@ -381,11 +381,7 @@ pub fn run(
             let sig = counts_per_k.filter(|_| check.is_some() || detector.takes_peak()).and_then(|counts_per_k| {
                 let mut peak = Integral::default();
                 crate::integrate::peak_into(view.as_ref()?, &pairs, &pin, &mut peak);
-                let sig = crate::signature::Signature::new(&peak, counts_per_k)?;
-                Some(match level {
-                    Some(l) => sig.with_level(l),
-                    None => sig,
-                })
+                Some(crate::signature::Signature::new(&peak, counts_per_k)?.with_level(level))
             });
             let dets =
                 crate::signature::detect_window(detector, &img, pairs.len(), sig.as_ref(), check, search.cfg.weak)?;

@@ -90,20 +90,22 @@ impl Signature {
         Some(Signature { size, kelvin, scene_k, level_c: None })
     }
 
-    /// The same with the window's level: the mean in °C over its frames of what per-frame
-    /// normalisation took out of each, so that [`Signature::peak_c`] is absolute.
-    pub fn with_level(self, level_c: f32) -> Signature {
-        Signature { level_c: level_c.is_finite().then_some(level_c), ..self }
+    /// The same with the window's level, where known: the mean in °C over its frames of what
+    /// per-frame normalisation took out of each, so that [`Signature::measure`] gives the
+    /// box's absolute peak.
+    pub fn with_level(self, level_c: Option<f32>) -> Signature {
+        Signature { level_c: level_c.filter(|l| l.is_finite()), ..self }
     }
 
     pub fn level_c(&self) -> Option<f32> {
         self.level_c
     }
 
-    /// The warmest part of `d`'s box (as [`Signature::contrast_k`] takes it) in °C, where the
-    /// level is known.
-    pub fn peak_c(&self, d: &Detection) -> Option<f32> {
-        Some(self.contrast_k(d)? + self.scene_k + self.level_c?)
+    /// What the check measures of `d`: its contrast and, where the level is known, the
+    /// warmest part of its box in °C; `None` when no valid pixel lies in the box.
+    pub fn measure(&self, d: &Detection) -> Option<Measured> {
+        let contrast_k = self.contrast_k(d)?;
+        Some(Measured { contrast_k, peak_c: self.level_c.map(|l| contrast_k + self.scene_k + l) })
     }
 
     /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
@@ -335,17 +337,13 @@ impl SignatureModel {
             (true, None) => return None,
         };
         let x = features(confidence, m.contrast_k, &self.knots_k, abs);
+        // `w_celsius` is empty in a model without the term, where `abs` is None.
         let w = std::iter::once(self.w_conf)
             .chain(self.w_kelvin.iter().copied())
-            .chain(abs.map(|_| self.w_celsius.iter().copied()).into_iter().flatten())
+            .chain(self.w_celsius.iter().copied())
             .chain([self.bias]);
         let z: f64 = x.iter().zip(w).map(|(x, w)| x * w).sum();
         Some((1.0 / (1.0 + (-z).exp())) as f32)
-    }
-
-    /// What the check measures of `d` in `sig`.
-    pub fn measure(sig: &Signature, d: &Detection) -> Option<Measured> {
-        Some(Measured { contrast_k: sig.contrast_k(d)?, peak_c: sig.peak_c(d) })
     }
 
     /// Rescores `dets` by their contrast in `sig` (and their absolute peak, for a model with
@@ -355,7 +353,7 @@ impl SignatureModel {
     pub fn check(&self, dets: Vec<Detection>, sig: &Signature, min_confidence: f32) -> Vec<Detection> {
         let mut out: Vec<Detection> = dets
             .into_iter()
-            .map(|d| match SignatureModel::measure(sig, &d).and_then(|m| self.rescore(d.confidence, m)) {
+            .map(|d| match sig.measure(&d).and_then(|m| self.rescore(d.confidence, m)) {
                 Some(c) => Detection { confidence: c, ..d },
                 None => d,
             })
@@ -439,7 +437,7 @@ pub fn fit(samples: &[(f32, Measured, bool)], absolute: bool) -> Result<Signatur
             .collect(),
         y: samples.iter().map(|s| s.2).collect(),
     };
-    let mut start = vec![0.0; KNOTS_K.len() + 3 + if absolute { knots_c.len() + 1 } else { 0 }];
+    let mut start = vec![0.0; loss.x[0].len()];
     start[0] = 1.0;
     let solver = LBFGS::new(MoreThuenteLineSearch::new(), 7)
         .with_tolerance_grad(1e-9)
@@ -554,8 +552,8 @@ mod tests {
         let s = Signature::from_kelvin(20, k).unwrap();
         assert_eq!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence, 0.4);
         // With it, the box's warmest part in °C is its contrast over the scene plus the level.
-        let s = s.with_level(14.0);
-        assert_eq!(s.peak_c(&at(0.0, 0.0, 0.4)), Some(26.0));
+        let s = s.with_level(Some(14.0));
+        assert_eq!(s.measure(&at(0.0, 0.0, 0.4)), Some(Measured { contrast_k: 12.0, peak_c: Some(26.0) }));
         assert!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence > 0.8);
         // A model file's term must be whole.
         let mut bad = m.clone();
