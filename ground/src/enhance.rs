@@ -19,9 +19,11 @@
 //!    make the search degenerate). The along-track drift is searched over a narrower range
 //!    with a tighter prior (`MAX_ALONG_MPS`): there, focusing on another layer (the canopy's
 //!    gaps) looks the same as a drift;
-//! 2. per frame (2 parameters each, at most `MAX_SHIFT_M`, Nelder-Mead, one sweep), maximising
-//!    the focus (the normalised variance of the region's integral): a residual ground shift, which takes up GPS random walk and roll/pitch noise (a small tilt
-//!    moves the ground point).
+//! 2. per frame (2 parameters each, two sweeps over the frames): a residual ground shift,
+//!    which takes up GPS random walk and roll/pitch noise (a small tilt moves the ground
+//!    point). Each frame in turn is registered to the integral of the others (their
+//!    correlation, as in the drift's agreement), from the best point of a grid of shifts, then
+//!    Nelder-Mead (at most `MAX_SHIFT_M`).
 //!
 //! 3. a check: the drift is found again from each half of the frames, two ways: searched
 //!    afresh (grid and prior, as for the whole), and refined from the whole's drift without
@@ -31,28 +33,37 @@
 //!
 //! 4. the per-frame stage runs only where the frames agree with each other under the drift
 //!    found ([`MIN_FRAME_AGREEMENT`]): under dense canopy a frame shows mostly occluders, and
-//!    shifting it fits their fragments rather than its pose.
+//!    shifting it fits their fragments rather than its pose. Its corrections are taken only
+//!    where they make the region sharper than the drift alone (with 32 x 32 crops, seeds
+//!    11-30 on open ground: halved on 14 of 20 with this check, 13 without; 7 before).
 //!
-//! Measured (residual registration error after / before; 30 frames of 64 x 64; seeds 11-58;
-//! seeds 11-26 are the cases of `ground/tests/enhance.rs`; the bounds were chosen on seeds
-//! 11-42 with the focus as the drift's objective, so only 43-58 are held out):
-//! - open ground: halved on 36 of 48, falls on 47 (0.08-0.98x), keeps the drone's poses on 1,
-//!   rises on none; geometric mean 0.31x (0.31x on seeds 43-58 alone). With the focus as the
-//!   drift's objective and the afresh check alone, as before: halved on 31, 4 kept, 0.34x;
+//! Measured (residual registration error after / before, at the person's ground point; 30
+//! frames of 64 x 64; seeds 11-58; seeds 11-26 are the cases of `ground/tests/enhance.rs`; the
+//! bounds were chosen on seeds 11-42 with the focus as the drift's objective, so only 43-58
+//! are held out):
+//! - open ground: halved on 47 of 48, falls on 47, keeps the drone's poses on 1 (seed 38: the
+//!   halves disagree), rises on none; geometric mean 0.15x (0.15x on seeds 43-58). What is
+//!   left, about 0.06 m, is a trend along the track (0.007 m per metre of aperture): the
+//!   images register the person's top surface, some 0.25 m above the ground point at which
+//!   the error is measured, and along a 1D aperture a height is a drift along the track. With
+//!   the per-frame stage as it was (Nelder-Mead from zero on the focus of the whole, one sweep):
+//!   halved on 36, 0.31x; it left 0.13-0.22 m of the frames' own errors on 11 seeds, with
+//!   focus and agreement both below those of the true poses (a search that stopped short, not
+//!   a wrong objective);
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
 //!   of the person can be stacked into a sharper image than at the true poses: halved on 9 of
-//!   48, falls on 26, rises on 11 (1.02-2.01x), keeps the drone's poses on 10; geometric mean
-//!   0.82x (0.94x on seeds 43-58). As before: halved on 3, fell on 13, rose on 11 (up to
-//!   2.28x), 24 kept, 0.94x (1.08x on 43-58);
-//! - under 300 trees/ha (foliage 0.5): halved on 20 of 48, rises on 4, 0.54x (as before:
-//!   halved on 16, rose on 3, 0.58x);
+//!   48, falls on 27, rises on 11 (1.02-2.01x), keeps the drone's poses on 10; geometric mean
+//!   0.80x (0.94x on seeds 43-58); the per-frame stage runs on 5 (as before: 0.82x);
+//! - under 300 trees/ha (foliage 0.5): halved on 22 of 48, falls on 38, rises on 6
+//!   (1.02-1.25x), keeps the drone's poses on 4; 0.46x (0.50x on seeds 43-58); the per-frame
+//!   stage runs on 28 (as before: halved on 20, rose on 4, 0.54x);
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
-//!   of those 16. Only the per-frame stage could take it out, and under canopy its focus
-//!   maximum is not at the true poses: started from the true drift, it ends 0.14-0.35 m off,
-//!   at a focus up to twice that of the true poses. So under canopy the error is halved only
-//!   where the compass drift dominates it.
+//!   of those 16. Only the per-frame stage could take it out, and under canopy a frame shows
+//!   mostly occluders: run on every seed under 600 trees/ha (no agreement gate), it halves
+//!   the error on 4 of 48 and raises it on 27 (1.06x). So under canopy the error is halved
+//!   only where the compass drift dominates it.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
@@ -66,12 +77,21 @@ use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vect
 use proto::wire::EvidenceBundle;
 use rayon::prelude::*;
 
-/// Largest correction searched: per-frame shift (m) and drift (m/s; 0.3 m/s is also a 17°
-/// compass error at 1 m/s). Beyond these a "sharper" image is more likely noise aligned than a
-/// person. What is left per frame once the drift is out is GPS walk and IMU tilt, 0.1-0.2 m at
-/// 35 m; shifts of up to 0.6 m let the sweep stack fragments under canopy (seed 24 at
-/// 600 trees/ha: 1.38x with 0.6 m, 1.16x with 0.3 m) and helped nowhere.
-const MAX_SHIFT_M: f64 = 0.3;
+/// Largest correction searched: per-frame shift in one sweep (m) and drift (m/s; 0.3 m/s is
+/// also a 17° compass error at 1 m/s). Beyond these a "sharper" image is more likely noise
+/// aligned than a person. What is left per frame once the drift is out is GPS walk and IMU
+/// tilt, 0.2-0.3 m RMS at 35 m (seeds 11-58), a frame's up to twice that; the shift's grid
+/// ([`SHIFT_GRID_M`]) reaches 0.42 m on its diagonal.
+const MAX_SHIFT_M: f64 = 0.45;
+
+/// The per-frame stage's start: a grid of (2 x 3 + 1)^2 shifts over +-0.3 m (0.1 m apart,
+/// under a person's half-width), before Nelder-Mead; and how many sweeps over the frames it
+/// makes (the second registers each frame to frames the first registered, a sharper
+/// reference). On open ground, seeds 11-58, grids 0.05 and 0.075 m apart did no better
+/// (halved on 47 of 48 each, geometric mean 0.155x and 0.157x against 0.151x) and took longer.
+const SHIFT_GRID_M: f64 = 0.3;
+const SHIFT_GRID: i32 = 3;
+const PER_FRAME_SWEEPS: usize = 2;
 const MAX_DRIFT_MPS: f64 = 0.3;
 
 /// Standard deviation of the drift's Gaussian prior (m/s): about a 9° compass error at the
@@ -107,7 +127,9 @@ pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
 /// objective: on open ground it is 0.48-0.74 (seeds 11-42), and the per-frame stage takes the error to 0.32-0.93x of the drift's alone. Under
 /// 600 trees/ha it is 0.02-0.35 on all but 4 of those 32 seeds: a frame shows mostly
 /// occluders, and the per-frame stage fits their fragments rather than the poses (from
-/// 0.80x to 1.34x of the drift's error; more often worse than better).
+/// 0.80x to 1.34x of the drift's error; more often worse than better). With each frame
+/// registered to the others, as now, the gate off under 600 trees/ha (seeds 11-58) halved the
+/// error on 4 and raised it on 27, against 9 and 11 with it.
 pub const MIN_FRAME_AGREEMENT: f64 = 0.4;
 
 /// A pose correction of one frame: a ground-plane shift of the camera (m) and a rotation about
@@ -171,7 +193,8 @@ pub struct Enhanced {
     /// The same, each half's drift refined from the whole's.
     pub local_halves_gap_mps: f64,
     /// How well the frames agree with each other under the drift found (see
-    /// [`MIN_FRAME_AGREEMENT`]), and whether the per-frame stage ran.
+    /// [`MIN_FRAME_AGREEMENT`]), and whether the per-frame stage's corrections were taken (it
+    /// ran, and its region is sharper than the drift's alone).
     pub frame_agreement: f64,
     pub per_frame: bool,
     /// Whether the drone's own poses were kept: the halves disagreed both ways (more than
@@ -444,7 +467,11 @@ impl CostFunction for Global<'_> {
     }
 }
 
-/// One frame's residual shift, the other frames fixed (their sum kept without it).
+/// One frame's residual shift, the other frames fixed (their sum kept without it): the
+/// correlation of the frame with the integral of the others, as in the drift's agreement. Not
+/// the focus of the whole, which with the others still blurred rewards moving a frame towards
+/// their blur (on open ground, seeds 11-58, a sweep of it left 0.13-0.22 m of the frames' own
+/// errors on 11 seeds).
 struct Local<'a> {
     pr: &'a Problem,
     i: usize,
@@ -460,10 +487,17 @@ impl CostFunction for Local<'_> {
         if p[0].hypot(p[1]) > MAX_SHIFT_M {
             return Ok(f64::MAX);
         }
-        let (mut sum, mut cnt) = (self.sum.to_vec(), self.cnt.to_vec());
         let c = Correction { de: self.base.de + p[0], dn: self.base.dn + p[1], ..self.base };
-        self.pr.splat(self.i, &c, 1.0, &mut sum, &mut cnt);
-        Ok(-self.pr.focus(&sum, &cnt))
+        let n = self.sum.len();
+        let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
+        self.pr.splat(self.i, &c, 1.0, &mut own, &mut seen);
+        let mut r = Correlation::default();
+        for k in 0..n {
+            if seen[k] > 0.5 && self.cnt[k] > 0.5 {
+                r.add(own[k] / seen[k], self.sum[k] / self.cnt[k]);
+            }
+        }
+        Ok(-r.value())
     }
 }
 
@@ -491,14 +525,31 @@ fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
     Ok((best, evals))
 }
 
-/// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times.
+/// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times;
+/// each from the best point of a grid over +-[`SHIFT_GRID_M`] (the objective's maximum is
+/// about a person's half-width wide, so Nelder-Mead from zero alone stops short of a frame
+/// that lies further off), then Nelder-Mead.
 pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(Vec<Correction>, usize), String> {
     let mut evaluations = 0;
     let (mut sum, mut cnt) = pr.accumulate(&cs);
+    let steps = f64::from(SHIFT_GRID);
+    let grid: Vec<Vec<f64>> = (-SHIFT_GRID..=SHIFT_GRID)
+        .flat_map(|a| (-SHIFT_GRID..=SHIFT_GRID).map(move |b| (a, b)))
+        .map(|(a, b)| vec![SHIFT_GRID_M * f64::from(a) / steps, SHIFT_GRID_M * f64::from(b) / steps])
+        .collect();
     for _sweep in 0..sweeps {
         for (i, c) in cs.iter_mut().enumerate() {
             pr.splat(i, c, -1.0, &mut sum, &mut cnt);
-            let (d, e) = minimise(Local { pr, i, base: *c, sum: &sum, cnt: &cnt }, &[0.0, 0.0], &[0.05, 0.05], 40)?;
+            let local = Local { pr, i, base: *c, sum: &sum, cnt: &cnt };
+            // Evaluated in parallel, the first of the best in grid order taken: the result is
+            // the sequential one.
+            let costs = grid
+                .par_iter()
+                .map(|p| local.cost(p).map_err(|e| e.to_string()))
+                .collect::<Result<Vec<f64>, String>>()?;
+            evaluations += costs.len();
+            let best = (0..costs.len()).fold(0, |b, k| if costs[k] < costs[b] { k } else { b });
+            let (d, e) = minimise(local, &grid[best], &[0.05, 0.05], 40)?;
             evaluations += e;
             c.de += d[0];
             c.dn += d[1];
@@ -542,17 +593,25 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     let mut corrected = None;
     let drifted = pr.global(&g);
     let frame_agreement = pr.agreement(&drifted);
-    let per_frame = frame_agreement >= MIN_FRAME_AGREEMENT;
+    let mut per_frame = false;
     if halves_gap_mps.min(local_halves_gap_mps) <= MAX_HALVES_GAP_MPS {
-        let cs = if per_frame {
-            let (cs, e) = refine(&pr, drifted, 1)?;
-            evaluations += e;
-            cs
-        } else {
-            drifted
+        let focused = |cs: Vec<Correction>| {
+            let (sum, cnt) = pr.accumulate(&cs);
+            (pr.focus(&sum, &cnt), cs, sum, cnt)
         };
-        let (sum, cnt) = pr.accumulate(&cs);
-        let focus = pr.focus(&sum, &cnt);
+        let mut best = focused(drifted.clone());
+        if frame_agreement >= MIN_FRAME_AGREEMENT {
+            let (cs, e) = refine(&pr, drifted, PER_FRAME_SWEEPS)?;
+            evaluations += e;
+            // The frames registered to each other must also make the region sharper than the
+            // drift alone did; where they do not, they fitted something else than the person.
+            let refined = focused(cs);
+            if refined.0 >= best.0 {
+                best = refined;
+                per_frame = true;
+            }
+        }
+        let (focus, cs, sum, cnt) = best;
         corrected = (focus >= focus_before).then(|| (cs, focus, pr.image(&sum, &cnt)));
     }
     let kept_drone_poses = corrected.is_none();

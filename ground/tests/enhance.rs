@@ -68,6 +68,19 @@ fn enhancement_focuses_the_finding_and_halves_the_registration_error_on_open_gro
     }
 }
 
+/// Each frame is registered to the others from the best point of a grid of shifts: on these
+/// seeds the per-frame stage as it was (Nelder-Mead from zero on the focus of the whole, one
+/// sweep) left the frames' own errors (0.72x, 0.81x and 0.99x of the drone's error); now they
+/// fall to the person's height above the ground, about 0.06 m.
+#[test]
+fn each_frame_is_registered_to_the_others_on_open_ground() {
+    for seed in [19, 36, 58] {
+        let (fb, fa, rb, ra) = case(seed, 64, 0.0, 0.0);
+        assert!(fa > fb, "seed {seed}: focus {fb} -> {fa}");
+        assert!(ra <= rb / 2.0, "seed {seed}: residual registration error {rb:.3} -> {ra:.3} m");
+    }
+}
+
 /// Under canopy the focus rises (strictly: keeping the drone's own poses, the fallback, would
 /// fail this); the registration error is reported, not asserted in general (see
 /// `ground::enhance`: under dense canopy a correction can stack fragments of the person).
