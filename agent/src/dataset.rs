@@ -10,6 +10,8 @@
 //!                             support rule of `eval`)
 //! DIR/scenes/s00012.json      the scene's samples (written last: a scene with it is done)
 //! DIR/manifest.json           every sample, in scene order (rewritten at the end of each run)
+//! DIR/set.json                the options that draw the scenes (seed, windows, augmentation,
+//!                             distractors): a resumed run must ask for the same
 //! ```
 //! Scene `i` draws everything from `seed` and `i` alone, so a run is deterministic and an
 //! interrupted run resumes where it stopped, giving the same files.
@@ -432,6 +434,67 @@ fn write_record(done: &Path, samples: &[Sample]) -> Result<()> {
     std::fs::rename(&tmp, done).with_context(|| format!("cannot write {}", done.display()))
 }
 
+/// What draws a set's scenes and samples besides their number, recorded in `DIR/set.json` when
+/// a set is begun: a resumed run with other values would mix two kinds of scene in one set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Drawn {
+    seed: u64,
+    windows: Vec<usize>,
+    samples_per_scene: usize,
+    augment: bool,
+    distractors: f64,
+}
+
+/// Records `cfg`'s [`Drawn`] in a new set, or checks a resumed set's against it. A set begun
+/// before they were recorded is checked by its manifest's seed alone, then gets the record.
+fn check_drawn(cfg: &DatasetConfig, out: &Path) -> Result<()> {
+    let drawn = Drawn {
+        seed: cfg.seed,
+        windows: cfg.windows.clone(),
+        samples_per_scene: if cfg.windows.is_empty() { cfg.samples_per_scene } else { 0 },
+        augment: cfg.augment,
+        distractors: cfg.distractors,
+    };
+    let path = out.join("set.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let was: Drawn =
+                serde_json::from_str(&text).with_context(|| format!("{} is not a set record", path.display()))?;
+            if was != drawn {
+                let mut differ = Vec::new();
+                let mut note = |flag: &str, set: String, run: String| {
+                    if set != run {
+                        differ.push(format!("{flag} {set} (this run: {run})"));
+                    }
+                };
+                note("--seed", was.seed.to_string(), drawn.seed.to_string());
+                note("--windows", format!("{:?}", was.windows), format!("{:?}", drawn.windows));
+                note("--samples-per-scene", was.samples_per_scene.to_string(), drawn.samples_per_scene.to_string());
+                note("augmentation", was.augment.to_string(), drawn.augment.to_string());
+                note("--distractors", was.distractors.to_string(), drawn.distractors.to_string());
+                bail!(
+                    "{} was begun with {}: resuming would mix two kinds of scene in one set; use another --out, or the set's own options",
+                    out.display(),
+                    differ.join(", ")
+                );
+            }
+            return Ok(());
+        }
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            return Err(e).with_context(|| format!("cannot read {}", path.display()));
+        }
+        Err(_) => {}
+    }
+    if out.join("manifest.json").is_file() {
+        let m = read_manifest(out)?;
+        if m.seed != cfg.seed {
+            bail!("{} was built with --seed {}, this run asks for {}", out.display(), m.seed, cfg.seed);
+        }
+    }
+    std::fs::write(&path, serde_json::to_string_pretty(&drawn)?)
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
 /// Builds the whole set, skipping scenes already done; `tick` is called after each scene.
 pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> Result<Manifest> {
     use rayon::prelude::*;
@@ -439,6 +502,7 @@ pub fn build(cfg: &DatasetConfig, out: &Path, tick: &(dyn Fn(bool) + Sync)) -> R
         let p = out.join(d);
         std::fs::create_dir_all(&p).with_context(|| format!("cannot create {}", p.display()))?;
     }
+    check_drawn(cfg, out)?;
     let per_scene: Vec<Vec<Sample>> = (0..cfg.scenes)
         .into_par_iter()
         .map(|i| -> Result<Vec<Sample>> {

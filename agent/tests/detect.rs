@@ -93,6 +93,19 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         std::fs::read(b.path().join(&ma.samples[0].image)).unwrap()
     );
     assert_eq!(read_manifest(a.path()).unwrap().samples.len(), 4);
+    // Resuming with other draws would mix two kinds of scene: refused, nothing rewritten.
+    let record = std::fs::read(a.path().join("set.json")).unwrap();
+    for other in [
+        DatasetConfig { seed: 78, ..cfg.clone() },
+        DatasetConfig { distractors: 2.0, ..cfg.clone() },
+        DatasetConfig { windows: vec![1, 20], ..cfg.clone() },
+    ] {
+        let e = build(&other, a.path(), &|_| panic!("no scene may be built")).unwrap_err().to_string();
+        assert!(e.contains("resuming would mix"), "{e}");
+    }
+    assert_eq!(std::fs::read(a.path().join("set.json")).unwrap(), record);
+    // More scenes of the same draws extend a set.
+    assert_eq!(build(&DatasetConfig { scenes: 3, ..cfg.clone() }, b.path(), &|_| {}).unwrap().samples.len(), 6);
     // The distractors in view are placed as the persons are, inside the image.
     let placed: Vec<_> = ma.samples.iter().flat_map(|s| &s.distractors).collect();
     let kinds: std::collections::HashSet<_> = placed.iter().map(|d| d.kind).collect();
