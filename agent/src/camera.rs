@@ -208,7 +208,8 @@ impl Camera for FolderCamera {
                         let (frame, level) =
                             self.pre.load_with_level(&p).with_context(|| format!("capture {}", c.image_index))?;
                         if let (Some(k), Some(zero)) = (self.counts_per_k, self.counts_at_0c) {
-                            self.levels.remember(c.image_index, (level - zero) / k);
+                            let level_c = crate::preprocess::celsius_of_count(level, f64::from(zero), f64::from(k));
+                            self.levels.remember(c.image_index, level_c);
                         }
                         return Ok(frame);
                     }

@@ -419,21 +419,21 @@ pub fn on_dataset(
     signature: Option<&SignatureModel>,
     peak_channel: bool,
 ) -> Result<Vec<Evaluated>> {
-    let mut out = Vec::new();
-    let mut unlevelled = 0;
-    each_sample(dir, det, min_visibility, signature.is_some(), peak_channel, &mut |mut e, sig| {
-        if let (Some(m), Some(sig)) = (signature, sig) {
-            unlevelled += usize::from(m.needs_level() && sig.level_c().is_none());
-            e.found = m.check(e.found, &sig, CURVE_MIN);
-        }
-        out.push(e);
-    })?;
-    if unlevelled > 0 {
+    let set = crate::dataset::read_manifest(dir)?;
+    let unlevelled = unlevelled(&set);
+    if signature.is_some_and(SignatureModel::needs_level) && unlevelled > 0 {
         bail!(
             "{}: the signature model has the absolute term, and {unlevelled} samples have no level (built before it was kept): rebuild the set or use a model without it",
             dir.display()
         );
     }
+    let mut out = Vec::new();
+    each_sample(dir, &set, det, min_visibility, signature.is_some(), peak_channel, &mut |mut e, sig| {
+        if let (Some(m), Some(sig)) = (signature, sig) {
+            e.found = m.check(e.found, &sig, CURVE_MIN);
+        }
+        out.push(e);
+    })?;
     Ok(out)
 }
 
@@ -447,14 +447,17 @@ pub fn fit_signature(
     min_visibility: f64,
     absolute: bool,
 ) -> Result<(SignatureModel, usize, usize)> {
+    let set = crate::dataset::read_manifest(dir)?;
+    let unlevelled = unlevelled(&set);
+    if absolute && unlevelled > 0 {
+        bail!(
+            "{}: {unlevelled} samples have no level (built before it was kept); the absolute term needs it: rebuild the set",
+            dir.display()
+        );
+    }
     let mut samples = Vec::new();
-    let mut unlevelled = 0;
-    each_sample(dir, det, min_visibility, true, true, &mut |mut e, sig| {
+    each_sample(dir, &set, det, min_visibility, true, true, &mut |mut e, sig| {
         let Some(sig) = sig else { return };
-        if absolute && sig.level_c().is_none() {
-            unlevelled += 1;
-            return;
-        }
         e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
         for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
             if let (Some((c, on)), Some(m)) = (o, sig.measure(d)) {
@@ -462,12 +465,6 @@ pub fn fit_signature(
             }
         }
     })?;
-    if unlevelled > 0 {
-        bail!(
-            "{}: {unlevelled} samples have no level (built before it was kept); the absolute term needs it: rebuild the set",
-            dir.display()
-        );
-    }
     if samples.is_empty() {
         bail!(
             "{}: no detection lies on a peak image; build the set with this version of `aos-agent dataset`",
@@ -478,12 +475,19 @@ pub fn fit_signature(
     Ok((crate::signature::fit(&samples, absolute)?, samples.len(), persons))
 }
 
+/// How many of a set's samples have a peak image but no level (sets built before levels were
+/// kept): the check's absolute term cannot score them.
+fn unlevelled(m: &crate::dataset::Manifest) -> usize {
+    m.samples.iter().filter(|s| s.peaks.is_some() && !s.level_c.is_some_and(f64::is_finite)).count()
+}
+
 /// Runs the detector over every sample of a set (support rule applied where the set has
 /// counts) and hands `f` each evaluated image with its peak image's [`Signature`] when
 /// `peaks` asks for it and the set has one. A detector that takes the peak channel gets it
 /// when `peak_channel` asks for it and the set has one, zeros otherwise.
 fn each_sample(
     dir: &Path,
+    m: &crate::dataset::Manifest,
     det: &mut dyn Detector,
     min_visibility: f64,
     peaks: bool,
@@ -491,7 +495,6 @@ fn each_sample(
     f: &mut dyn FnMut(Evaluated, Option<Signature>),
 ) -> Result<()> {
     let channel = peak_channel && det.takes_peak();
-    let m = crate::dataset::read_manifest(dir)?;
     if m.samples.is_empty() {
         bail!("{}: the manifest lists no images, so there is nothing to evaluate", dir.display());
     }

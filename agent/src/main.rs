@@ -755,10 +755,6 @@ fn run(cli: Cli) -> Result<()> {
                 !(f6.is_some() && model.needs_level()),
                 "the signature model has the absolute term, which needs each frame's level in °C; F6's raw TIFFs do not give it"
             );
-            anyhow::ensure!(
-                dataset.is_none() || levelled || no_signature || !model.needs_level(),
-                "the signature model has the absolute term, and the set has samples without a level (built before it was kept): rebuild the set or use a model without it"
-            );
             let images = match (dataset, f6) {
                 (Some(d), _) => {
                     let check = (!no_signature).then_some(&model);

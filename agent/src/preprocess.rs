@@ -224,6 +224,11 @@ impl Preprocessor {
     }
 }
 
+/// The temperature in °C of a raw count, for a camera radiometric in absolute terms.
+pub fn celsius_of_count(count: f32, counts_at_0c: f64, counts_per_k: f64) -> f32 {
+    ((f64::from(count) - counts_at_0c) / counts_per_k) as f32
+}
+
 /// Subtracts the mean or median of the finite values; returns what it subtracted (0 for
 /// `None` or where no value is finite).
 pub fn normalise(data: &mut [f32], how: Normalise) -> f32 {

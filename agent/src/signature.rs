@@ -97,10 +97,6 @@ impl Signature {
         Signature { level_c: level_c.filter(|l| l.is_finite()), ..self }
     }
 
-    pub fn level_c(&self) -> Option<f32> {
-        self.level_c
-    }
-
     /// What the check measures of `d`: its contrast and, where the level is known, the
     /// warmest part of its box in °C; `None` when no valid pixel lies in the box.
     pub fn measure(&self, d: &Detection) -> Option<Measured> {

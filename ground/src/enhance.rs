@@ -424,13 +424,11 @@ impl Problem {
             .chunks(n)
             .zip(seen.chunks(n))
             .map(|(own, seen)| {
-                let mut r = Correlation::default();
-                for k in 0..n {
-                    if seen[k] > 0.5 && cnt[k] - seen[k] > 0.5 {
-                        r.add(own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k]));
-                    }
-                }
-                r.value()
+                (0..n)
+                    .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
+                    .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k])))
+                    .collect::<Correlation>()
+                    .value()
             })
             .sum();
         total / cs.len().max(1) as f64
@@ -491,12 +489,9 @@ impl CostFunction for Local<'_> {
         let n = self.sum.len();
         let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
         self.pr.splat(self.i, &c, 1.0, &mut own, &mut seen);
-        let mut r = Correlation::default();
-        for k in 0..n {
-            if seen[k] > 0.5 && self.cnt[k] > 0.5 {
-                r.add(own[k] / seen[k], self.sum[k] / self.cnt[k]);
-            }
-        }
+        let (sum, cnt) = (self.sum, self.cnt);
+        let r: Correlation =
+            (0..n).filter(|&k| seen[k] > 0.5 && cnt[k] > 0.5).map(|k| (own[k] / seen[k], sum[k] / cnt[k])).collect();
         Ok(-r.value())
     }
 }
@@ -692,6 +687,14 @@ struct Correlation {
     aa: f64,
     bb: f64,
     ab: f64,
+}
+
+impl FromIterator<(f64, f64)> for Correlation {
+    fn from_iter<I: IntoIterator<Item = (f64, f64)>>(pairs: I) -> Correlation {
+        let mut r = Correlation::default();
+        pairs.into_iter().for_each(|(a, b)| r.add(a, b));
+        r
+    }
 }
 
 impl Correlation {

@@ -126,7 +126,7 @@ fn frame_truth(world: &World, fr: &FlightFrame, pin: &Pinhole, rad: &Radiance) -
 /// The temperature in °C of a 16-bit count (the inverse of [`to_counts16`] before rounding):
 /// a frame's level from the mean normalisation took out.
 pub fn celsius_of_count(count: f32, cfg: &SceneConfig) -> f32 {
-    ((f64::from(count) - cfg.camera.counts_at_0c) / cfg.camera.counts_per_k) as f32
+    crate::preprocess::celsius_of_count(count, cfg.camera.counts_at_0c, cfg.camera.counts_per_k)
 }
 
 /// Converts a sensor image to the file's pixel values.
