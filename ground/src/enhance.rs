@@ -41,8 +41,10 @@
 //! frames of 64 x 64; seeds 11-58; seeds 11-26 are the cases of `ground/tests/enhance.rs`; the
 //! bounds were chosen on seeds 11-42 with the focus as the drift's objective, so only 43-58
 //! are held out):
-//! - open ground: halved on 47 of 48, falls on 47, keeps the drone's poses on 1 (seed 38: the
-//!   halves disagree), rises on none; geometric mean 0.15x (0.15x on seeds 43-58). What is
+//! - open ground: halved on 48 of 48, rises on none; geometric mean 0.15x (0.15x on seeds
+//!   43-58). With each frame projected through the camera at every evaluation (not shifted
+//!   as a `Field`): halved on 47, the drone's poses kept on seed 38 (its halves' drifts
+//!   0.060-0.070 m/s apart, at the limit; now 0.059-0.071). What is
 //!   left, about 0.06 m, is a trend along the track (0.007 m per metre of aperture): the
 //!   images register the person's top surface, some 0.25 m above the ground point at which
 //!   the error is measured, and along a 1D aperture a height is a drift along the track. With
@@ -52,11 +54,14 @@
 //!   a wrong objective);
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
 //!   of the person can be stacked into a sharper image than at the true poses: halved on 9 of
-//!   48, falls on 27, rises on 11 (1.02-2.01x), keeps the drone's poses on 10; geometric mean
-//!   0.80x (0.94x on seeds 43-58); the per-frame stage runs on 5 (as before: 0.82x);
-//! - under 300 trees/ha (foliage 0.5): halved on 22 of 48, falls on 38, rises on 6
-//!   (1.02-1.25x), keeps the drone's poses on 4; 0.46x (0.50x on seeds 43-58); the per-frame
-//!   stage runs on 28 (as before: halved on 20, rose on 4, 0.54x);
+//!   48, falls on 27, rises on 11, keeps the drone's poses on 11; geometric mean 0.78x (0.91x
+//!   on seeds 43-58); the per-frame corrections are taken on 5 (through the camera: the same
+//!   counts but the drone's poses kept on 10, 0.80x and 0.94x);
+//! - under 300 trees/ha (foliage 0.5): halved on 21 of 48, falls on 40, rises on 4, keeps
+//!   the drone's poses on 5; 0.46x (0.49x on seeds 43-58); the per-frame corrections are
+//!   taken on 28 (through the camera: halved on 22, rose on 6, 0.46x and 0.50x);
+//! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
+//!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x);
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
@@ -66,6 +71,13 @@
 //!   only where the compass drift dominates it.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
+//!
+//! Speed: every correction the searches try is a shift without yaw, so each frame is
+//! resampled through the camera once onto the ground at twice the output's resolution (a
+//! `Field`), and a shifted frame is read from it with the same four weights at every pixel.
+//! 30 frames of 64 x 64 take 0.42-0.49 s against 2.02-2.07 s projecting every pixel through
+//! the camera at every evaluation (`scripts/bench.sh ground`, seed 11, both in one run). The
+//! images served and their focus are still integrated through the camera.
 //!
 //! A shift common to all frames does not change focus and is not recoverable from the images;
 //! corrections are therefore reported relative to their mean. The optimiser is `argmin`'s.
@@ -118,8 +130,8 @@ const ALONG_PRIOR_MPS: f64 = 0.03;
 /// cases of `ground/tests/enhance.rs`), with the focus as the drift's objective and the
 /// afresh way alone; there, under 600 trees/ha, the afresh way refused right drifts whose
 /// halves fell back to their prior (gaps of 0.066-0.105), which the refined way let through.
-/// With agreement as the objective it refuses 1 of seeds 11-58 on open ground and 10 under
-/// 600 trees/ha.
+/// With agreement as the objective it refuses none of seeds 11-58 on open ground (seed 38 is
+/// closest: 0.071 and 0.059) and 8 under 600 trees/ha.
 pub const MAX_HALVES_GAP_MPS: f64 = 0.06;
 
 /// The least mean correlation between each frame and the integral of the others (under the
@@ -170,6 +182,28 @@ pub struct Problem {
     /// the track (m/s): narrow along a line, alike for a hover.
     drift_max: [f64; 2],
     drift_sigma: [f64; 2],
+    /// Each frame resampled onto the output's ground grid (see [`Field`]).
+    fields: Vec<Field>,
+}
+
+/// Samples per output pixel, along each axis, of a frame's [`Field`].
+const FIELD_OVERSAMPLE: usize = 2;
+
+/// A frame resampled once onto the ground plane at [`FIELD_OVERSAMPLE`] times the output's
+/// resolution, over the frame's whole footprint. The searches only shift frames (the
+/// corrections they try have no yaw), and a shifted frame is this field shifted: its value at
+/// every output pixel is an interpolation with the same weights, with no projection per
+/// pixel (the whole enhancement then takes a quarter of the time; the images served are
+/// still integrated through the camera).
+#[derive(Debug, Clone)]
+struct Field {
+    /// Output-pixel coordinates of sample (0, 0) (a pixel's centre is at +0.5).
+    x0: f64,
+    y0: f64,
+    w: usize,
+    h: usize,
+    /// NaN where the frame does not cover the ground.
+    values: Vec<f64>,
 }
 
 /// What enhancement found.
@@ -267,7 +301,53 @@ impl Problem {
             track,
             drift_max,
             drift_sigma,
-        })
+            fields: Vec::new(),
+        }
+        .with_fields())
+    }
+
+    /// The same region at `1 / factor` of the resolution.
+    fn coarser(&self, factor: usize) -> Problem {
+        Problem { size: self.size / factor, gsd: self.gsd * factor as f64, ..self.clone() }.with_fields()
+    }
+
+    /// The frames in `range` alone, with the whole's time origin and bounds.
+    fn part(&self, range: std::ops::Range<usize>) -> Problem {
+        Problem { crops: self.crops[range.clone()].to_vec(), fields: self.fields[range].to_vec(), ..self.clone() }
+    }
+
+    fn with_fields(mut self) -> Problem {
+        self.fields = (0..self.crops.len()).map(|i| self.field(i)).collect();
+        self
+    }
+
+    /// Frame `i`'s field: its footprint on the ground (the crop's corner rays met at the
+    /// region's height), a pixel's margin around it, sampled through the camera.
+    fn field(&self, i: usize) -> Field {
+        let crop = &self.crops[i];
+        let (c, half) = (crop.pose.position(), self.size as f64 / 2.0);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for (u, v) in [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+            let (u, v) = (crop.x0 + 0.5 + u * (crop.w - 1) as f64, crop.y0 + 0.5 + v * (crop.h - 1) as f64);
+            let d = crop.pose.0.rotation * self.pin.ray(u, v);
+            let t = (self.target.z - c.z) / d.z;
+            let g = c + d * t;
+            let at = [(g.x - self.target.x) / self.gsd + half, half - (g.y - self.target.y) / self.gsd];
+            for k in 0..2 {
+                // A crop's footprint is about the region's size around it; a corner ray that
+                // misses the ground counts as the region's centre, and a degenerate view's box
+                // is kept within four regions' width.
+                let a = if t > 0.0 && at[k].is_finite() { at[k] } else { half };
+                lo[k] = lo[k].min(a).max(-1.5 * self.size as f64);
+                hi[k] = hi[k].max(a).min(2.5 * self.size as f64);
+            }
+        }
+        let s = FIELD_OVERSAMPLE as f64;
+        let (x0, y0) = ((lo[0] - 1.0).floor(), (lo[1] - 1.0).floor());
+        let (w, h) = (((hi[0] + 1.0 - x0) * s).ceil() as usize + 1, ((hi[1] + 1.0 - y0) * s).ceil() as usize + 1);
+        let mut values = vec![f64::NAN; w * h];
+        self.resample(i, &Correction::default(), (x0, y0), 1.0 / s, (w, h), |k, v| values[k] = v);
+        Field { x0, y0, w, h, values }
     }
 
     pub fn frames(&self) -> usize {
@@ -282,45 +362,106 @@ impl Problem {
         CameraPose(Isometry3::from_parts(Translation3::from(t), yaw * p.rotation))
     }
 
-    /// The ground point of output pixel (x, y), north up.
-    fn ground(&self, x: usize, y: usize) -> Point3<f64> {
+    /// The ground point at output-pixel coordinates (x, y), north up (pixel (0, 0)'s centre
+    /// is at (0.5, 0.5)).
+    fn ground(&self, x: f64, y: f64) -> Point3<f64> {
         let half = self.size as f64 / 2.0;
-        Point3::new(
-            self.target.x + (x as f64 + 0.5 - half) * self.gsd,
-            self.target.y - (y as f64 + 0.5 - half) * self.gsd,
-            self.target.z,
-        )
+        Point3::new(self.target.x + (x - half) * self.gsd, self.target.y - (y - half) * self.gsd, self.target.z)
+    }
+
+    /// As [`Problem::sample`], for a correction without yaw, from frame `i`'s field: a shift
+    /// of the camera by (de, dn) is its field shifted by (-de, dn) / gsd output pixels, so
+    /// every pixel interpolates its four samples with the same weights. Pixels whose four
+    /// samples are not all on the frame are not covered.
+    fn shifted(&self, i: usize, c: &Correction, mut visit: impl FnMut(usize, f64)) {
+        if c.dyaw != 0.0 {
+            return self.sample(i, c, visit);
+        }
+        let (f, s) = (&self.fields[i], FIELD_OVERSAMPLE as f64);
+        // Output pixel x reads field column x * FIELD_OVERSAMPLE + a (and the next).
+        let a = (0.5 - c.de / self.gsd - f.x0) * s;
+        let b = (0.5 + c.dn / self.gsd - f.y0) * s;
+        let (ia, ib) = (a.floor(), b.floor());
+        let (fa, fb) = (a - ia, b - ib);
+        if !(ia.abs() < 1e9 && ib.abs() < 1e9) {
+            return;
+        }
+        let (ia, ib, o) = (ia as i64, ib as i64, FIELD_OVERSAMPLE as i64);
+        // The pixels whose four samples lie in the field: column c in 0..w - 1, row in 0..h - 1.
+        let range = |start: i64, n: usize| {
+            let first = (-start).div_euclid(o) + i64::from((-start).rem_euclid(o) != 0);
+            let last = (n as i64 - 2 - start).div_euclid(o);
+            (first.max(0), (last + 1).min(self.size as i64))
+        };
+        let ((x_lo, x_hi), (y_lo, y_hi)) = (range(ia, f.w), range(ib, f.h));
+        let weights = [(1.0 - fa) * (1.0 - fb), fa * (1.0 - fb), (1.0 - fa) * fb, fa * fb];
+        for y in y_lo..y_hi {
+            let top = ((y * o + ib) as usize) * f.w;
+            let (row, next) = (&f.values[top..top + f.w], &f.values[top + f.w..top + 2 * f.w]);
+            for x in x_lo..x_hi {
+                let k = (x * o + ia) as usize;
+                // NaN, where a sample is off the frame, propagates.
+                let v = row[k] * weights[0] + row[k + 1] * weights[1] + next[k] * weights[2] + next[k + 1] * weights[3];
+                if !v.is_nan() {
+                    visit(y as usize * self.size + x as usize, v);
+                }
+            }
+        }
     }
 
     /// Adds (sign 1) or removes (sign -1) frame `i` under correction `c` into `sum`/`cnt`.
     fn splat(&self, i: usize, c: &Correction, sign: f64, sum: &mut [f64], cnt: &mut [f64]) {
+        self.sample(i, c, |k, val| {
+            sum[k] += sign * val;
+            cnt[k] += sign;
+        });
+    }
+
+    /// Frame `i`'s value under correction `c` at each output pixel it covers, in pixel order,
+    /// through the camera: `visit(k, value)`.
+    fn sample(&self, i: usize, c: &Correction, visit: impl FnMut(usize, f64)) {
+        self.resample(i, c, (0.5, 0.5), 1.0, (self.size, self.size), visit);
+    }
+
+    /// Frame `i` under correction `c` at the `nx` x `ny` ground points `step` output pixels
+    /// apart from output-pixel coordinates `start`, through the camera.
+    fn resample(
+        &self,
+        i: usize,
+        c: &Correction,
+        start: (f64, f64),
+        step: f64,
+        (nx, ny): (usize, usize),
+        mut visit: impl FnMut(usize, f64),
+    ) {
         let crop = &self.crops[i];
         let pose = self.pose(i, c);
         let inv = pose.0.inverse();
         // The output pixels' ground points lie on a grid, so their camera coordinates are
-        // affine in (x, y): two additions per pixel instead of a quaternion rotation (the
-        // search evaluates this some 100 million times per finding).
+        // affine in (x, y): two additions per pixel instead of a quaternion rotation.
         let r = inv.rotation.to_rotation_matrix().into_inner();
-        let origin = inv.transform_point(&self.ground(0, 0)).coords;
-        let (step_x, step_y) = (r * Vector3::new(self.gsd, 0.0, 0.0), r * Vector3::new(0.0, -self.gsd, 0.0));
-        for y in 0..self.size {
+        let origin = inv.transform_point(&self.ground(start.0, start.1)).coords;
+        let (step_x, step_y) =
+            (r * Vector3::new(self.gsd * step, 0.0, 0.0), r * Vector3::new(0.0, -self.gsd * step, 0.0));
+        // Locals, not fields: the compiler then keeps them in registers across `visit`.
+        let (pin, values, w) = (self.pin, crop.values.as_slice(), crop.w);
+        let (x0, y0, x_max, y_max) = (crop.x0, crop.y0, (crop.w - 1) as f64, (crop.h - 1) as f64);
+        for y in 0..ny {
             let row = origin + step_y * y as f64;
-            for x in 0..self.size {
+            for x in 0..nx {
                 let pc = Point3::from(row + step_x * x as f64);
-                let Some((u, v)) = self.pin.project(&pc) else { continue };
+                let Some((u, v)) = pin.project(&pc) else { continue };
                 // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
-                let (fx, fy) = (u - crop.x0 - 0.5, v - crop.y0 - 0.5);
-                if !(fx >= 0.0 && fy >= 0.0 && fx <= (crop.w - 1) as f64 && fy <= (crop.h - 1) as f64) {
+                let (fx, fy) = (u - x0 - 0.5, v - y0 - 0.5);
+                if !(fx >= 0.0 && fy >= 0.0 && fx <= x_max && fy <= y_max) {
                     continue;
                 }
-                let (cx, cy) = ((fx as usize).min(crop.w - 2), (fy as usize).min(crop.h - 2));
+                let (cx, cy) = ((fx as usize).min(w - 2), (fy as usize).min(crop.h - 2));
                 let (ax, ay) = (fx - cx as f64, fy - cy as f64);
-                let at = |xx: usize, yy: usize| f64::from(crop.values[yy * crop.w + xx]);
-                let val = (at(cx, cy) * (1.0 - ax) + at(cx + 1, cy) * ax) * (1.0 - ay)
-                    + (at(cx, cy + 1) * (1.0 - ax) + at(cx + 1, cy + 1) * ax) * ay;
-                let k = y * self.size + x;
-                sum[k] += sign * val;
-                cnt[k] += sign;
+                let (top, bottom) = (&values[cy * w + cx..][..2], &values[(cy + 1) * w + cx..][..2]);
+                let val = (f64::from(top[0]) * (1.0 - ax) + f64::from(top[1]) * ax) * (1.0 - ay)
+                    + (f64::from(bottom[0]) * (1.0 - ax) + f64::from(bottom[1]) * ax) * ay;
+                visit(y * nx + x, val);
             }
         }
     }
@@ -405,28 +546,28 @@ impl Problem {
     /// where both cover a pixel. Per-frame registration needs each frame to see the person;
     /// under dense canopy a frame shows mostly occluders and this is low.
     fn agreement(&self, cs: &[Correction]) -> f64 {
-        // Each frame is splatted once into its own slice of two buffers, and the whole is
-        // their sum. No threads here: the drift search calls this from its parallel grid.
+        // Each frame's values are kept in its own slice (NaN where it does not cover a pixel),
+        // and summed into the whole as they come. No threads here: the drift search calls this
+        // from its parallel grid.
         let n = self.size * self.size;
         if n == 0 {
             return 0.0;
         }
-        let (mut own, mut seen) = (vec![0.0; n * cs.len()], vec![0.0; n * cs.len()]);
-        for (i, (c, (o, s))) in cs.iter().zip(own.chunks_mut(n).zip(seen.chunks_mut(n))).enumerate() {
-            self.splat(i, c, 1.0, o, s);
-        }
+        let mut own = vec![f64::NAN; n * cs.len()];
         let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
-        for (o, s) in own.chunks(n).zip(seen.chunks(n)) {
-            sum.iter_mut().zip(o).for_each(|(t, v)| *t += v);
-            cnt.iter_mut().zip(s).for_each(|(t, v)| *t += v);
+        for (i, (c, o)) in cs.iter().zip(own.chunks_mut(n)).enumerate() {
+            self.shifted(i, c, |k, v| {
+                o[k] = v;
+                sum[k] += v;
+                cnt[k] += 1.0;
+            });
         }
         let total: f64 = own
             .chunks(n)
-            .zip(seen.chunks(n))
-            .map(|(own, seen)| {
+            .map(|own| {
                 (0..n)
-                    .filter(|&k| seen[k] > 0.5 && cnt[k] - seen[k] > 0.5)
-                    .map(|k| (own[k] / seen[k], (sum[k] - own[k]) / (cnt[k] - seen[k])))
+                    .filter(|&k| !own[k].is_nan() && cnt[k] > 1.5)
+                    .map(|k| (own[k], (sum[k] - own[k]) / (cnt[k] - 1.0)))
                     .collect::<Correlation>()
                     .value()
             })
@@ -474,8 +615,8 @@ struct Local<'a> {
     pr: &'a Problem,
     i: usize,
     base: Correction,
-    sum: &'a [f64],
-    cnt: &'a [f64],
+    /// The integral of the others (NaN where none covers a pixel).
+    others: &'a [f64],
 }
 
 impl CostFunction for Local<'_> {
@@ -486,12 +627,12 @@ impl CostFunction for Local<'_> {
             return Ok(f64::MAX);
         }
         let c = Correction { de: self.base.de + p[0], dn: self.base.dn + p[1], ..self.base };
-        let n = self.sum.len();
-        let (mut own, mut seen) = (vec![0.0; n], vec![0.0; n]);
-        self.pr.splat(self.i, &c, 1.0, &mut own, &mut seen);
-        let (sum, cnt) = (self.sum, self.cnt);
-        let r: Correlation =
-            (0..n).filter(|&k| seen[k] > 0.5 && cnt[k] > 0.5).map(|k| (own[k] / seen[k], sum[k] / cnt[k])).collect();
+        let mut r = Correlation::default();
+        self.pr.shifted(self.i, &c, |k, v| {
+            if !self.others[k].is_nan() {
+                r.add(v, self.others[k]);
+            }
+        });
         Ok(-r.value())
     }
 }
@@ -535,7 +676,8 @@ pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(V
     for _sweep in 0..sweeps {
         for (i, c) in cs.iter_mut().enumerate() {
             pr.splat(i, c, -1.0, &mut sum, &mut cnt);
-            let local = Local { pr, i, base: *c, sum: &sum, cnt: &cnt };
+            let others: Vec<f64> = sum.iter().zip(&cnt).map(|(s, c)| if *c > 0.5 { s / c } else { f64::NAN }).collect();
+            let local = Local { pr, i, base: *c, others: &others };
             // Evaluated in parallel, the first of the best in grid order taken: the result is
             // the sequential one.
             let costs = grid
@@ -573,10 +715,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     // fail both (`MAX_HALVES_GAP_MPS`).
     let halves = |search: &(dyn Fn(&Problem) -> Found + Sync)| {
         let h = n / 2;
-        let (first, second) = rayon::join(
-            || search(&Problem { crops: pr.crops[..h].to_vec(), ..pr.clone() }),
-            || search(&Problem { crops: pr.crops[h..].to_vec(), ..pr.clone() }),
-        );
+        let (first, second) = rayon::join(|| search(&pr.part(0..h)), || search(&pr.part(h..n)));
         let ((a, ea), (b, eb)) = (first?, second?);
         let gap = (g[0] - a[0]).hypot(g[1] - a[1]).max((g[0] - b[0]).hypot(g[1] - b[1]));
         Ok::<_, String>((gap, ea + eb))
@@ -726,11 +865,15 @@ type Found = Result<(Vec<f64>, usize), String>;
 fn local_drift(pr: &Problem, g: &[f64]) -> Found {
     let max = pr.drift_max;
     let basin = Some(([g[0], g[1]], max.map(|m| 4.0 * m / f64::from(GRID))));
-    minimise(Global { pr, prior: false, basin }, g, &[max[0] / 10.0, max[1] / 10.0], 100)
+    minimise(Global { pr, prior: false, basin }, g, &[max[0] / 10.0, max[1] / 10.0], DRIFT_ITERS)
 }
 
 /// Grid points of the drift search on either side of zero, per axis.
 const GRID: i32 = 15;
+
+/// Nelder-Mead iterations of a drift refinement. Beyond 40 the drift found moves by under
+/// 1e-5 m/s, 0.15 mm over a 29 m aperture (seed 11, the whole and its halves; 100 before).
+const DRIFT_ITERS: u64 = 40;
 
 /// The drift search: a grid at half resolution, then Nelder-Mead in the three best basins.
 fn drift(pr: &Problem) -> Found {
@@ -738,7 +881,7 @@ fn drift(pr: &Problem) -> Found {
     let (start, steps): (&[f64], &[f64]) = (&[0.0; 2], &[max[0] / 10.0, max[1] / 10.0]);
     // A fine grid over the drift first, at half resolution (the objective has narrow maxima
     // among broad spurious ones), then Nelder-Mead at full resolution from the best three.
-    let coarse = Problem { size: pr.size / 2, gsd: pr.gsd * 2.0, ..pr.clone() };
+    let coarse = pr.coarser(2);
     // The grid points and the basins are independent: evaluated in parallel, collected in
     // order (the result is the sequential one).
     let mut grid = (-GRID..=GRID)
@@ -758,7 +901,7 @@ fn drift(pr: &Problem) -> Found {
         .map(|(_, p)| {
             // Within two grid steps of the grid point: its basin.
             let basin = Some(([p[0], p[1]], max.map(|m| 2.0 * m / f64::from(GRID))));
-            let (g, e) = minimise(Global { pr, prior: false, basin }, p, steps, 100)?;
+            let (g, e) = minimise(Global { pr, prior: false, basin }, p, steps, DRIFT_ITERS)?;
             let c = Global { pr, prior: true, basin: None }.cost(&g).map_err(|e| e.to_string())?;
             Ok((c, g, e))
         })
@@ -771,4 +914,39 @@ fn drift(pr: &Problem) -> Found {
         }
     }
     Ok((best.map(|b| b.1).unwrap_or_else(|| start.to_vec()), evaluations))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame shifted through its field is the frame shifted through the camera, on the
+    /// pixels both cover, up to the field's interpolation; the field covers no pixel the
+    /// camera does not, and loses at most the region's edge. (The interpolation of an
+    /// interpolation differs by 1-6 % of the frame's spread here, mostly its sensor noise.)
+    #[test]
+    fn a_shifted_field_is_the_frame_shifted_through_the_camera() {
+        let f = agent::sim::finding::finding(11, 32, 0.0, 0.0).expect("finding");
+        let whole = Problem::from_bundle(&f.bundle).expect("problem");
+        for pr in [whole.coarser(2), whole] {
+            let n = pr.size * pr.size;
+            for (i, de, dn) in [(0, 0.0, 0.0), (3, 0.31, -0.17), (29, -0.9, 0.47)] {
+                let c = Correction { de, dn, dyaw: 0.0 };
+                let (mut exact, mut fast) = (vec![f64::NAN; n], vec![f64::NAN; n]);
+                pr.sample(i, &c, |k, v| exact[k] = v);
+                pr.shifted(i, &c, |k, v| fast[k] = v);
+                let pairs = || exact.iter().zip(&fast);
+                assert_eq!(pairs().filter(|(a, b)| a.is_nan() && !b.is_nan()).count(), 0, "frame {i}: {c:?}");
+                let lost = pairs().filter(|(a, b)| !a.is_nan() && b.is_nan()).count();
+                assert!(lost <= 4 * pr.size, "frame {i}, {c:?}: {lost} pixels lost at {} x {}", pr.size, pr.size);
+                let both: Vec<(f64, f64)> =
+                    pairs().filter(|(a, b)| !a.is_nan() && !b.is_nan()).map(|(a, b)| (*a, *b)).collect();
+                assert!(both.len() >= n / 3, "frame {i}, {c:?}: {} of {n} pixels", both.len());
+                let m = both.iter().map(|p| p.0).sum::<f64>() / both.len() as f64;
+                let spread = (both.iter().map(|p| (p.0 - m).powi(2)).sum::<f64>() / both.len() as f64).sqrt();
+                let rms = (both.iter().map(|p| (p.0 - p.1).powi(2)).sum::<f64>() / both.len() as f64).sqrt();
+                assert!(rms < 0.1 * spread, "frame {i}, {c:?}: differs by {rms} against a spread of {spread}");
+            }
+        }
+    }
 }
