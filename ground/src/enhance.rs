@@ -40,7 +40,8 @@
 //! Measured (residual registration error after / before, at the person's ground point; 30
 //! frames of 64 x 64; seeds 11-58; seeds 11-26 are the cases of `ground/tests/enhance.rs`; the
 //! bounds were chosen on seeds 11-42 with the focus as the drift's objective, so only 43-58
-//! are held out):
+//! are held out; `cargo run --release -p aos-ground --example enhance_sweep -- --density 600
+//! --foliage 1` and so on):
 //! - open ground: halved on 48 of 48, rises on none; geometric mean 0.15x (0.15x on seeds
 //!   43-58). With each frame projected through the camera at every evaluation (not shifted
 //!   as a `Field`): halved on 47, the drone's poses kept on seed 38 (its halves' drifts
@@ -54,14 +55,18 @@
 //!   a wrong objective);
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
 //!   of the person can be stacked into a sharper image than at the true poses: halved on 9 of
-//!   48, falls on 27, rises on 11, keeps the drone's poses on 11; geometric mean 0.78x (0.91x
-//!   on seeds 43-58); the per-frame corrections are taken on 5 (through the camera: the same
-//!   counts but the drone's poses kept on 10, 0.80x and 0.94x);
-//! - under 300 trees/ha (foliage 0.5): halved on 21 of 48, falls on 40, rises on 4, keeps
+//!   48, falls on 26, rises on 11, keeps the drone's poses on 11; geometric mean 0.78x (0.91x
+//!   on seeds 43-58); the per-frame corrections are taken on 5 (through the camera: falls on
+//!   27, the drone's poses kept on 10, 0.80x and 0.94x);
+//! - under 300 trees/ha (foliage 0.5): halved on 21 of 48, falls on 39, rises on 4, keeps
 //!   the drone's poses on 5; 0.46x (0.49x on seeds 43-58); the per-frame corrections are
 //!   taken on 28 (through the camera: halved on 22, rose on 6, 0.46x and 0.50x);
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x);
+//! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
+//!   whole does not: under 600 trees/ha, seeds 11-42, halved on 9 (8), rises on 6 (7), 0.70x
+//!   (0.72x), but on seeds 43-58 rises on 6 (4), one of the drone's poses kept before to
+//!   1.88x (seed 49); not taken;
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12

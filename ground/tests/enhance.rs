@@ -3,43 +3,18 @@
 //! walk, IMU noise and a biased, quantised compass. Enhancement must sharpen the region and at
 //! least halve the residual registration error of the frames.
 
-use agent::pose::{CameraPose, Pinhole};
 use ground::enhance::{Correction, Problem, enhance};
-use nalgebra::{Point3, Vector3};
-
-/// Where frame `i`'s pixel that truly sees `w` lands on the ground plane under `pose`.
-fn landing(pin: &Pinhole, truth: &CameraPose, pose: &CameraPose, w: &Point3<f64>) -> Vector3<f64> {
-    let (u, v) = pin.project(&truth.to_camera(w)).expect("in front");
-    let d = pose.0.rotation * pin.ray(u, v);
-    let c = pose.position();
-    c + d * ((w.z - c.z) / d.z)
-}
-
-/// RMS of the landing errors after removing their mean (a common shift does not blur).
-fn residual(errors: &[Vector3<f64>]) -> f64 {
-    let mean = errors.iter().sum::<Vector3<f64>>() / errors.len() as f64;
-    (errors.iter().map(|e| (e - mean).xy().norm_squared()).sum::<f64>() / errors.len() as f64).sqrt()
-}
 
 fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) {
     let f = agent::sim::finding::finding(seed, roi, density, foliage).unwrap();
-    let (bundle, flight, pin) = (&f.bundle, &f.flight, f.pin);
-    let w = Point3::from(f.at);
+    let bundle = &f.bundle;
     assert_eq!(bundle.frames.len(), 30);
     let pr = Problem::from_bundle(bundle).unwrap();
     let e = enhance(bundle).unwrap();
-    let before: Vec<Vector3<f64>> = flight.iter().map(|f| landing(&pin, &f.true_pose, &f.known_pose, &w)).collect();
-    let after: Vec<Vector3<f64>> = flight
-        .iter()
-        .enumerate()
-        .map(|(i, f)| landing(&pin, &f.true_pose, &pr.pose(i, &e.corrections[i]), &w))
-        .collect();
-    let zero: Vec<Vector3<f64>> = flight
-        .iter()
-        .enumerate()
-        .map(|(i, f)| landing(&pin, &f.true_pose, &pr.pose(i, &Correction::default()), &w))
-        .collect();
-    assert!((residual(&zero) - residual(&before)).abs() < 0.01, "the bundle carries the drone's poses");
+    let before = f.registration_error(|i| f.flight[i].known_pose).unwrap();
+    let after = f.registration_error(|i| pr.pose(i, &e.corrections[i])).unwrap();
+    let zero = f.registration_error(|i| pr.pose(i, &Correction::default())).unwrap();
+    assert!((zero - before).abs() < 0.01, "the bundle carries the drone's poses");
     if let Ok(dir) = std::env::var("AOS_ENHANCE_DUMP") {
         let (lo, hi) = ground::enhance::stretch(&e.before, &e.after);
         for (name, img) in [("before", &e.before), ("after", &e.after)] {
@@ -49,14 +24,9 @@ fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) 
     }
     eprintln!(
         "seed {seed} roi {roi} forest {density}/ha x{foliage}: focus {:.4} -> {:.4}, residual {:.3} -> {:.3} m, {} evaluations, {:.2} s",
-        e.focus_before,
-        e.focus_after,
-        residual(&before),
-        residual(&after),
-        e.evaluations,
-        e.seconds
+        e.focus_before, e.focus_after, before, after, e.evaluations, e.seconds
     );
-    (e.focus_before, e.focus_after, residual(&before), residual(&after))
+    (e.focus_before, e.focus_after, before, after)
 }
 
 #[test]

@@ -9,7 +9,8 @@ use super::render::{Sensor, render};
 use super::scene::{PersonPose, PlacedPerson, PoseErrorConfig, SceneConfig, World};
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::{Frame, Normalise, normalise};
-use anyhow::Result;
+use anyhow::{Context, Result};
+use nalgebra::{Point3, Vector2};
 use proto::wire::EvidenceBundle;
 use rand::SeedableRng;
 
@@ -21,6 +22,29 @@ pub struct Finding {
     pub pin: Pinhole,
     /// The person's ground point, mission frame.
     pub at: [f64; 3],
+}
+
+impl Finding {
+    /// The registration error of frame poses `pose(i)`: where the pixel of frame `i` that
+    /// truly sees the person's ground point lands on the ground under that pose, RMS over the
+    /// frames after removing the landings' mean (a shift common to all frames does not blur),
+    /// metres.
+    pub fn registration_error(&self, pose: impl Fn(usize) -> CameraPose) -> Result<f64> {
+        let w = Point3::from(self.at);
+        let landings = self
+            .flight
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let (u, v) = self.pin.project(&f.true_pose.to_camera(&w)).context("the person is behind a camera")?;
+                let (p, d) = (pose(i), pose(i).0.rotation * self.pin.ray(u, v));
+                let c = p.position();
+                Ok((c + d * ((w.z - c.z) / d.z)).xy())
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mean = landings.iter().sum::<Vector2<f64>>() / landings.len() as f64;
+        Ok((landings.iter().map(|l| (l - mean).norm_squared()).sum::<f64>() / landings.len() as f64).sqrt())
+    }
 }
 
 /// A finding under a forest of `density` trees/ha with `foliage` (0, 0: open ground), crops of
@@ -54,4 +78,26 @@ pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding
     let at = [0.0, 0.0, ground];
     let bundle = crate::fly::evidence(&frames, &pin, at, 1, 0, 30.0, roi);
     Ok(Finding { bundle, flight, pin, at })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, Vector3};
+
+    /// The true poses register perfectly, a shift common to all frames does not blur, and a
+    /// drift of 0.1 m per frame east is its RMS about the mean, 0.1 sqrt((30^2 - 1) / 12) m.
+    #[test]
+    fn registration_error_is_the_spread_of_the_landings() {
+        let f = finding(11, 16, 0.0, 0.0).unwrap();
+        let moved = |i: usize, by: Vector3<f64>| {
+            let p = f.flight[i].true_pose.0;
+            CameraPose(nalgebra::Isometry3::from_parts(Translation3::from(p.translation.vector + by), p.rotation))
+        };
+        assert!(f.registration_error(|i| f.flight[i].true_pose).unwrap() < 1e-9);
+        assert!(f.registration_error(|i| moved(i, Vector3::new(1.0, 2.0, 0.0))).unwrap() < 1e-9);
+        let drift = f.registration_error(|i| moved(i, Vector3::new(0.1 * i as f64, 0.0, 0.0))).unwrap();
+        assert!((drift - 0.1 * (899.0f64 / 12.0).sqrt()).abs() < 1e-9, "{drift}");
+        assert!(f.registration_error(|i| f.flight[i].known_pose).unwrap() > 0.1, "the drone's poses are off");
+    }
 }

@@ -1,0 +1,95 @@
+//! Registration enhancement over many simulated findings whose true poses are known: the
+//! residual registration error after / before per seed, and a summary (how many halved,
+//! fallen, risen, kept at the drone's poses; the geometric mean of the ratio). The figures in
+//! `ground::enhance`'s docs come from it.
+//!
+//! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
+
+use anyhow::{Result, bail};
+use clap::Parser;
+use ground::enhance::{Problem, enhance};
+
+#[derive(Parser, Debug)]
+struct Args {
+    /// Trees per hectare over the finding (0: open ground).
+    #[arg(long, default_value_t = 0.0)]
+    density: f64,
+    /// The trees' foliage, 0..1.
+    #[arg(long, default_value_t = 0.0)]
+    foliage: f64,
+    /// Crop edge, pixels.
+    #[arg(long, default_value_t = 64)]
+    roi: u8,
+    /// First and last seed.
+    #[arg(long, num_args = 2, default_values_t = [11, 58])]
+    seeds: Vec<u64>,
+    /// Seeds from this one on are summarised apart as well (held out when the bounds were
+    /// chosen).
+    #[arg(long, default_value_t = 43)]
+    held_out: u64,
+}
+
+struct Row {
+    seed: u64,
+    ratio: f64,
+    kept: bool,
+}
+
+fn summary(label: &str, rows: &[&Row]) {
+    if rows.is_empty() {
+        return;
+    }
+    let count = |f: &dyn Fn(&Row) -> bool| rows.iter().filter(|r| f(r)).count();
+    let gm = (rows.iter().map(|r| r.ratio.ln()).sum::<f64>() / rows.len() as f64).exp();
+    println!(
+        "{label}: {} seeds, halved on {}, falls on {}, rises on {}, drone's poses kept on {}; geometric mean {gm:.3}x",
+        rows.len(),
+        count(&|r| r.ratio <= 0.5),
+        count(&|r| !r.kept && r.ratio < 1.0),
+        count(&|r| !r.kept && r.ratio > 1.0),
+        count(&|r| r.kept),
+    );
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run(a: Args) -> Result<()> {
+    let (first, last) = (a.seeds[0], a.seeds[1]);
+    if first > last {
+        bail!("--seeds {first} {last}: the first seed must not be after the last");
+    }
+    if !(a.density >= 0.0 && (0.0..=1.0).contains(&a.foliage)) {
+        bail!("--density must be >= 0 and --foliage within 0..1");
+    }
+    println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds");
+    let mut rows = Vec::new();
+    for seed in first..=last {
+        let f = agent::sim::finding::finding(seed, a.roi, a.density, a.foliage)?;
+        let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
+        let e = enhance(&f.bundle).map_err(anyhow::Error::msg)?;
+        let before = f.registration_error(|i| f.flight[i].known_pose)?;
+        let after = f.registration_error(|i| pr.pose(i, &e.corrections[i]))?;
+        let ratio = after / before;
+        println!(
+            "{seed:>4}  {before:>8.3}  {after:>7.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}",
+            if e.kept_drone_poses { "yes" } else { "no" },
+            if e.per_frame { "yes" } else { "no" },
+            e.frame_agreement,
+            e.halves_gap_mps,
+            e.local_halves_gap_mps,
+            e.seconds
+        );
+        rows.push(Row { seed, ratio, kept: e.kept_drone_poses });
+    }
+    summary("all", &rows.iter().collect::<Vec<_>>());
+    summary(&format!("seeds {} on", a.held_out), &rows.iter().filter(|r| r.seed >= a.held_out).collect::<Vec<_>>());
+    Ok(())
+}
