@@ -37,11 +37,14 @@ impl Finding {
             .enumerate()
             .map(|(i, f)| {
                 let (u, v) = self.pin.project(&f.true_pose.to_camera(&w)).context("the person is behind a camera")?;
-                let (p, d) = (pose(i), pose(i).0.rotation * self.pin.ray(u, v));
-                let c = p.position();
-                Ok((c + d * ((w.z - c.z) / d.z)).xy())
+                let p = pose(i);
+                let (c, d) = (p.position(), p.0.rotation * self.pin.ray(u, v));
+                let t = (w.z - c.z) / d.z;
+                anyhow::ensure!(t.is_finite() && t > 0.0, "frame {i}'s ray to the person does not meet the ground");
+                Ok((c + d * t).xy())
             })
             .collect::<Result<Vec<_>>>()?;
+        anyhow::ensure!(!landings.is_empty(), "the finding has no frames");
         let mean = landings.iter().sum::<Vector2<f64>>() / landings.len() as f64;
         Ok((landings.iter().map(|l| (l - mean).norm_squared()).sum::<f64>() / landings.len() as f64).sqrt())
     }
