@@ -313,12 +313,14 @@ impl Problem {
 
     /// The same region at `1 / factor` of the resolution.
     fn coarser(&self, factor: usize) -> Problem {
-        Problem { size: self.size / factor, gsd: self.gsd * factor as f64, ..self.clone() }.with_fields()
+        let (size, gsd) = (self.size / factor, self.gsd * factor as f64);
+        // The rest is Copy: no clone of the fields about to be rebuilt.
+        Problem { size, gsd, crops: self.crops.clone(), fields: Vec::new(), ..*self }.with_fields()
     }
 
     /// The frames in `range` alone, with the whole's time origin and bounds.
     fn part(&self, range: std::ops::Range<usize>) -> Problem {
-        Problem { crops: self.crops[range.clone()].to_vec(), fields: self.fields[range].to_vec(), ..self.clone() }
+        Problem { crops: self.crops[range.clone()].to_vec(), fields: self.fields[range].to_vec(), ..*self }
     }
 
     fn with_fields(mut self) -> Problem {
