@@ -67,6 +67,11 @@
 //!   whole does not: under 600 trees/ha, seeds 11-42, halved on 9 (8), rises on 6 (7), 0.70x
 //!   (0.72x), but on seeds 43-58 rises on 6 (4), one of the drone's poses kept before to
 //!   1.88x (seed 49); not taken;
+//! - the drift's grid at full resolution (seeds 11-42): 600 trees/ha halved on 8 (8), 0.71x
+//!   (0.72x); 300 trees/ha 15 (15), 0.45x (0.45x); open ground 31 (32), 0.15x (0.15x); 2.5x
+//!   the time; not taken. Nor does how much the drift raises the frames' agreement over the
+//!   drone's poses tell the rises: 0.03 and 0.07 on the worst (2.04x and 1.92x) under 600
+//!   trees/ha, among good seeds at 0.01-0.18;
 //! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
 //!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
