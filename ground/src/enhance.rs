@@ -497,7 +497,7 @@ impl Problem {
     fn focus(&self, sum: &[f64], cnt: &[f64]) -> f64 {
         let need = (self.crops.len() as f64 / 2.0).max(1.0);
         let s = self.size;
-        let img: Vec<f64> = sum.iter().zip(cnt).map(|(v, c)| if *c >= need { v / c } else { f64::NAN }).collect();
+        let img = covered_mean(sum, cnt, need);
         // Summed-area tables of the valid values and their count, for the local means.
         let w = s + 1;
         let (mut sat, mut nat) = (vec![0.0; w * w], vec![0.0; w * w]);
@@ -588,8 +588,14 @@ impl Problem {
     }
 
     fn image(&self, sum: &[f64], cnt: &[f64]) -> Vec<f32> {
-        sum.iter().zip(cnt).map(|(s, c)| if *c > 0.5 { (s / c) as f32 } else { f32::NAN }).collect()
+        covered_mean(sum, cnt, 1.0).into_iter().map(|v| v as f32).collect()
     }
+}
+
+/// The integral of `sum` over `cnt` frames where at least `need` frames cover a pixel (NaN
+/// elsewhere).
+fn covered_mean(sum: &[f64], cnt: &[f64], need: f64) -> Vec<f64> {
+    sum.iter().zip(cnt).map(|(s, c)| if *c >= need { s / c } else { f64::NAN }).collect()
 }
 
 /// The drift search's cost: the frames' agreement, weighted by the drift's prior when `prior`
@@ -688,7 +694,7 @@ pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(V
     for _sweep in 0..sweeps {
         for (i, c) in cs.iter_mut().enumerate() {
             pr.splat(i, c, -1.0, &mut sum, &mut cnt);
-            let others: Vec<f64> = sum.iter().zip(&cnt).map(|(s, c)| if *c > 0.5 { s / c } else { f64::NAN }).collect();
+            let others = covered_mean(&sum, &cnt, 1.0);
             let local = Local { pr, i, base: *c, others: &others };
             // Evaluated in parallel, the first of the best in grid order taken: the result is
             // the sequential one.
