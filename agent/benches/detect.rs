@@ -1,7 +1,8 @@
 //! Detector speed: one 512x512 integral through the shipped model on ONNX Runtime, 2 and 1
 //! intra-op threads, medians; output decoding + NMS alone; and, in the same run, a simulated
 //! integral's full path (normalise, infer, decode), with the window's peak channel made from
-//! its peak image where the model takes one. `AOS_BENCH_BASELINE_MODEL=FILE` times another
+//! its peak image where the model takes one; and the thermal signature check on its detections,
+//! with and without its shape term. `AOS_BENCH_BASELINE_MODEL=FILE` times another
 //! model in turns with the shipped one (e.g. the earlier one-channel model). The paper's VPU
 //! took 84 ms per image, a YOLOv4-tiny-sized network about 55 ms on this machine.
 //!
@@ -74,6 +75,30 @@ fn main() -> anyhow::Result<()> {
             );
         }
     }
+    // The thermal signature check on what the detector hands it (every detection from its 1 %
+    // floor), with and without its shape term, in turns.
+    let mut det = OrtDetector::load(DetectorConfig { threads: 2, ..Default::default() })?;
+    let floor = agent::signature::DETECTOR_FLOOR;
+    let found = det.detect_with_peak(&image, det.takes_peak().then_some(&channel[..]), 512, floor)?;
+    let levelled = sig.clone().with_level(Some(10.0));
+    let full = agent::signature::SignatureModel::shipped_absolute();
+    let linear = agent::signature::SignatureModel { shape: None, ..full.clone() };
+    let (mut with, mut without) = (Vec::new(), Vec::new());
+    for _ in 0..21 {
+        for (m, t) in [(&full, &mut with), (&linear, &mut without)] {
+            let started = std::time::Instant::now();
+            drop(m.check(found.clone(), &levelled, 0.05));
+            t.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    with.sort_by(f64::total_cmp);
+    without.sort_by(f64::total_cmp);
+    println!(
+        "  signature check of {} detections from {floor}: {:.3} ms with its shape term, {:.3} ms its linear part alone",
+        found.len(),
+        with[with.len() / 2],
+        without[without.len() / 2]
+    );
     // Decoding alone, on a synthetic output with many candidate peaks.
     let mut t = vec![0.0f32; 5 * 128 * 128];
     for (i, v) in t[..128 * 128].iter_mut().enumerate() {

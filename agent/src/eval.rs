@@ -3,7 +3,7 @@
 //! confidence threshold, per window size N, per scene and overall.
 
 use crate::detect::{Detection, Detector};
-use crate::signature::{Signature, SignatureModel};
+use crate::signature::{Perceptron, SHAPE_INPUTS, Signature, SignatureModel};
 use crate::sim::scene::ObjectKind;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -473,6 +473,64 @@ pub fn fit_signature(
     }
     let persons = samples.iter().filter(|s| s.2).count();
     Ok((crate::signature::fit(&samples, absolute)?, samples.len(), persons))
+}
+
+/// Writes every detection the support rule keeps on a set from `aos-agent dataset`, before
+/// the thermal signature check, as JSON lines: first `{"columns": [...], "model": model}`, then one line per
+/// sample in the manifest's order, `{"sample": i, "frames": N, "dets": [[...], ...]}`, each
+/// detection (best first) as x, y, w, h, the detector's confidence, whether it finds a person
+/// (matched as [`fit_signature`] matches; null when it finds only a hidden one), the logit of
+/// `model`'s linear part, then the inputs a shape term may read ([`SHAPE_INPUTS`]); null where
+/// the check cannot measure the box or lacks the level. What `models/check.py` trains the
+/// check's shape term on. Returns how many detections.
+pub fn dump_detections(
+    dir: &Path,
+    det: &mut dyn Detector,
+    min_visibility: f64,
+    model: &SignatureModel,
+    out: &Path,
+) -> Result<usize> {
+    use std::io::Write;
+    let set = crate::dataset::read_manifest(dir)?;
+    let unlevelled = unlevelled(&set);
+    if model.needs_level() && unlevelled > 0 {
+        bail!(
+            "{}: the signature model needs the windows' levels, and {unlevelled} samples have none: rebuild the set or dump with --relative",
+            dir.display()
+        );
+    }
+    let file = std::fs::File::create(out).with_context(|| format!("cannot write {}", out.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut columns = vec!["x", "y", "w", "h", "confidence", "person", "z"];
+    columns.extend(SHAPE_INPUTS);
+    let (mut i, mut n) = (0usize, 0usize);
+    let mut result = writeln!(w, "{}", serde_json::json!({ "columns": columns, "model": model }));
+    each_sample(dir, &set, det, min_visibility, true, true, &mut |mut e, sig| {
+        e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+        let dets: Vec<Vec<Option<f64>>> = e
+            .found
+            .iter()
+            .zip(outcomes(&e, &e.found).0)
+            .map(|(d, o)| {
+                let m = sig.as_ref().and_then(|s| s.measure(d));
+                let mut row: Vec<Option<f64>> =
+                    [d.x, d.y, d.w, d.h, d.confidence].iter().map(|v| Some(f64::from(*v))).collect();
+                row.push(o.map(|(_, on)| f64::from(u8::from(on.is_none()))));
+                row.push(m.as_ref().and_then(|m| model.linear_logit(d.confidence, m)));
+                row.extend(
+                    SHAPE_INPUTS.iter().map(|name| m.as_ref().and_then(|m| Perceptron::input(name, d.confidence, m))),
+                );
+                row
+            })
+            .collect();
+        n += dets.len();
+        if result.is_ok() {
+            result = writeln!(w, "{}", serde_json::json!({ "sample": i, "frames": e.frames, "dets": dets }));
+        }
+        i += 1;
+    })?;
+    result.and_then(|_| w.flush()).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(n)
 }
 
 /// How many of a set's samples have a peak image but no level (sets built before levels were

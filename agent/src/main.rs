@@ -273,6 +273,12 @@ enum Command {
         /// fitted for the shipped detector by default.
         #[arg(long)]
         signature_model: Option<std::path::PathBuf>,
+        /// --dataset: instead of evaluating, write every detection the support rule keeps,
+        /// before the signature check, with what the check measures of it and the logit of the
+        /// check's linear part, as JSON lines here (what `models/check.py` trains the check's
+        /// shape term on).
+        #[arg(long, conflicts_with_all = ["f6", "fit_signature", "out"])]
+        dump_detections: Option<std::path::PathBuf>,
     },
     /// Fly a mission from a mission file against a MAVLink autopilot with a camera source: plan,
     /// fly, integrate, detect, re-sample, report (`--example` prints a documented file).
@@ -725,6 +731,7 @@ fn run(cli: Cli) -> Result<()> {
             absolute,
             relative,
             signature_model,
+            dump_detections,
         } => {
             anyhow::ensure!((0.0..=1.0).contains(&min_visibility), "--min-visibility must be within 0..1");
             anyhow::ensure!((0.0..=1.0).contains(&threshold), "--threshold {threshold} must be within 0..1");
@@ -751,6 +758,12 @@ fn run(cli: Cli) -> Result<()> {
                 None if levelled && !relative => agent::signature::SignatureModel::shipped_absolute(),
                 None => agent::signature::SignatureModel::shipped(),
             };
+            if let Some(out) = dump_detections {
+                let d = dataset.context("--dump-detections needs --dataset")?;
+                let n = agent::eval::dump_detections(&d, &mut detector, min_visibility, &model, &out)?;
+                eprintln!("{n} detections -> {}", out.display());
+                return Ok(());
+            }
             anyhow::ensure!(
                 !(f6.is_some() && model.needs_level()),
                 "the signature model has the absolute term, which needs each frame's level in °C; F6's raw TIFFs do not give it"

@@ -33,6 +33,16 @@
 //! 15 K, a box at 10 °C scores 0.66 (25 °C: 0.95; without the term: 0.92), far above the 10 %
 //! threshold. It is robust to the camera's absolute error: levels off by ±4 K moved AP at N =
 //! 30 by at most 0.1 point (a refit of the same model in Python on the detections' figures).
+//!
+//! Last, the shape term ([`SignatureModel::shape`], a [`Perceptron`]) reads how the warm part
+//! lies in the box ([`Shape`]: its spikes, extent and elongation, the box's size): a rock or a
+//! stump is one compact, evenly warm blob, a person seen through gaps an elongated or broken
+//! one. Its output is added to the linear logit; `models/check.py` trains it, with the linear
+//! part fixed, on detections that `aos-agent eval --dump-detections` writes from scenes of
+//! their own. On the held-out set it took AP at N = 30 from 92.2 to 93.1 %, overall from 85.6
+//! to 87.4 %, and the false positives at 10 % from 436 to 282 (warm rocks 154 to 86, stumps
+//! 132 to 46); on the linear part's own training scenes, overall from 85.6 to 86.4 %. The
+//! example figures above are the linear part's.
 
 use crate::detect::Detection;
 use crate::integrate::Integral;
@@ -97,16 +107,10 @@ impl Signature {
         Signature { level_c: level_c.filter(|l| l.is_finite()), ..self }
     }
 
-    /// What the check measures of `d`: its contrast and, where the level is known, the
-    /// warmest part of its box in °C; `None` when no valid pixel lies in the box.
+    /// What the check measures of `d`: its contrast, how its warm part lies in the box and,
+    /// where the level is known, the box's warmest part in °C; `None` when no valid pixel lies
+    /// in the box.
     pub fn measure(&self, d: &Detection) -> Option<Measured> {
-        let contrast_k = self.contrast_k(d)?;
-        Some(Measured { contrast_k, peak_c: self.level_c.map(|l| contrast_k + self.scene_k + l) })
-    }
-
-    /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
-    /// `None` when no valid pixel lies in the box.
-    pub fn contrast_k(&self, d: &Detection) -> Option<f32> {
         let n = self.size as usize;
         let span = |a: f32, len: f32| {
             let lo = a.floor().clamp(0.0, n as f32) as usize;
@@ -114,15 +118,47 @@ impl Signature {
             lo..hi.max(lo)
         };
         let (xs, ys) = (span(d.x, d.w), span(d.y, d.h));
-        let mut v: Vec<f32> = ys
-            .flat_map(|r| self.kelvin[r * n + xs.start..r * n + xs.end].iter().copied())
-            .filter(|v| v.is_finite())
-            .collect();
+        let pixels = xs.len() * ys.len();
+        let row = |r: usize| &self.kelvin[r * n + xs.start..r * n + xs.end];
+        let mut v: Vec<f32> = Vec::with_capacity(pixels);
+        for r in ys.clone() {
+            v.extend(row(r).iter().map(|k| k - self.scene_k).filter(|k| k.is_finite()));
+        }
         if v.is_empty() {
             return None;
         }
-        let at = ((v.len() - 1) as f32 * BOX_QUANTILE).round() as usize;
-        Some(*v.select_nth_unstable_by(at, f32::total_cmp).1 - self.scene_k)
+        let max_k = v.iter().copied().fold(f32::MIN, f32::max);
+        let mut quantile = |q: f32| {
+            let at = ((v.len() - 1) as f32 * q).round() as usize;
+            *v.select_nth_unstable_by(at, f32::total_cmp).1
+        };
+        let (contrast_k, median_k) = (quantile(BOX_QUANTILE), quantile(0.5));
+        // The warm part's moments, in a second pass (NaN is never warm).
+        let mut warm = Moments::default();
+        let (x0, y0) = (xs.start, ys.start);
+        for r in ys {
+            for (c, k) in xs.clone().zip(row(r)) {
+                if k - self.scene_k > 0.5 * contrast_k {
+                    warm.add((c - x0) as f64, (r - y0) as f64);
+                }
+            }
+        }
+        let shape = Shape {
+            spike_k: max_k - contrast_k,
+            median_k,
+            warm_px: warm.n as f32,
+            warm_fraction: warm.n as f32 / pixels as f32,
+            elongation: warm.elongation(),
+            w_px: d.w,
+            h_px: d.h,
+        };
+        Some(Measured { contrast_k, peak_c: self.level_c.map(|l| contrast_k + self.scene_k + l), shape })
+    }
+
+    /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
+    /// `None` when no valid pixel lies in the box.
+    pub fn contrast_k(&self, d: &Detection) -> Option<f32> {
+        self.measure(d).map(|m| m.contrast_k)
     }
 
     /// The peak image as a detector's second input channel: kelvin above the scene's level
@@ -191,6 +227,115 @@ pub struct SignatureModel {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub w_celsius: Vec<f64>,
     pub bias: f64,
+    /// The shape term, absent in a model without it: a small perceptron over the detection's
+    /// confidence, contrast, absolute peak (where it takes one) and [`Shape`], whose output is
+    /// added to the logit. Trained on top of the linear part by `models/check.py`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shape: Option<Perceptron>,
+}
+
+/// What a [`Perceptron`] may read of a detection, by name: logit(confidence), the contrast, the
+/// absolute peak (°C, which needs the camera's level), then the fields of [`Shape`] (the box's
+/// sizes as their logarithms).
+pub const SHAPE_INPUTS: [&str; 10] =
+    ["logit", "contrast_k", "peak_c", "spike_k", "median_k", "warm_px", "warm_fraction", "elongation", "ln_w", "ln_h"];
+
+/// A small fully connected network with ReLU between its layers, on standardised inputs
+/// named from [`SHAPE_INPUTS`]; one output, a logit. Its few hundred weights are evaluated as
+/// a dot product per unit: an inference session for them would cost more than the arithmetic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Perceptron {
+    pub inputs: Vec<String>,
+    /// Subtracted from each input, then divided by `scale`.
+    pub mean: Vec<f64>,
+    pub scale: Vec<f64>,
+    pub layers: Vec<Dense>,
+}
+
+/// One layer: `weights[o][i]` from input i to output o, and each output's bias.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dense {
+    pub weights: Vec<Vec<f64>>,
+    pub bias: Vec<f64>,
+}
+
+impl Perceptron {
+    /// Whether it reads the absolute peak, which needs the camera's level.
+    pub fn needs_level(&self) -> bool {
+        self.inputs.iter().any(|i| i == "peak_c")
+    }
+
+    /// The value of input `name` for a detection of `confidence` measured `m`; `None` for
+    /// the absolute peak where `m` has none.
+    pub fn input(name: &str, confidence: f32, m: &Measured) -> Option<f64> {
+        let s = &m.shape;
+        Some(match name {
+            "logit" => logit(confidence),
+            "contrast_k" => f64::from(m.contrast_k),
+            "peak_c" => f64::from(m.peak_c?),
+            "spike_k" => f64::from(s.spike_k),
+            "median_k" => f64::from(s.median_k),
+            "warm_px" => f64::from(s.warm_px),
+            "warm_fraction" => f64::from(s.warm_fraction),
+            "elongation" => f64::from(s.elongation),
+            "ln_w" => f64::from(s.w_px.max(1e-3)).ln(),
+            "ln_h" => f64::from(s.h_px.max(1e-3)).ln(),
+            _ => return None,
+        })
+    }
+
+    /// The network's output (a logit) for one detection; `None` where an input is missing.
+    pub fn logit(&self, confidence: f32, m: &Measured) -> Option<f64> {
+        let mut x = Vec::with_capacity(self.inputs.len());
+        for ((name, mean), scale) in self.inputs.iter().zip(&self.mean).zip(&self.scale) {
+            x.push((Perceptron::input(name, confidence, m)? - mean) / scale);
+        }
+        for (i, layer) in self.layers.iter().enumerate() {
+            let last = i + 1 == self.layers.len();
+            x = layer
+                .weights
+                .iter()
+                .zip(&layer.bias)
+                .map(|(row, b)| {
+                    let y = row.iter().zip(&x).map(|(w, v)| w * v).sum::<f64>() + b;
+                    if last { y } else { y.max(0.0) }
+                })
+                .collect();
+        }
+        x.first().copied()
+    }
+
+    fn check_shape(&self) -> Result<()> {
+        if let Some(bad) = self.inputs.iter().find(|i| !SHAPE_INPUTS.contains(&i.as_str())) {
+            bail!("the shape term reads {bad:?}, which is none of {SHAPE_INPUTS:?}");
+        }
+        let n = self.inputs.len();
+        if n == 0 || self.mean.len() != n || self.scale.len() != n {
+            bail!("the shape term needs a mean and a scale for each of its {n} inputs");
+        }
+        if self.scale.iter().any(|s| *s <= 0.0) {
+            bail!("the shape term's input scales must be positive");
+        }
+        let mut width = n;
+        for (i, l) in self.layers.iter().enumerate() {
+            if l.weights.is_empty() || l.weights.len() != l.bias.len() || l.weights.iter().any(|r| r.len() != width) {
+                bail!("the shape term's layer {i} does not take {width} inputs to one output per bias");
+            }
+            width = l.bias.len();
+        }
+        if self.layers.is_empty() || width != 1 {
+            bail!("the shape term's last layer must give one output");
+        }
+        let all = self
+            .mean
+            .iter()
+            .chain(&self.scale)
+            .chain(self.layers.iter().flat_map(|l| l.weights.iter().flatten().chain(&l.bias)));
+        if !all.copied().all(f64::is_finite) {
+            bail!("the shape term's weights must be finite numbers");
+        }
+        Ok(())
+    }
 }
 
 /// The knots of a fitted model, kelvin.
@@ -200,12 +345,72 @@ pub const KNOTS_K: [f64; 3] = [6.0, 12.0, 18.0];
 /// surfaces begin (the simulator draws them from 18 °C) and where sun-warmed rocks end.
 pub const KNOTS_C: [f64; 3] = [12.0, 18.0, 24.0];
 
-/// What the check measures of one detection: its peak contrast in kelvin above the scene and,
-/// where the camera's level is known, the box's warmest part in °C.
+/// What the check measures of one detection: its peak contrast in kelvin above the scene,
+/// where the camera's level is known the box's warmest part in °C, and the shape of its warm
+/// part.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measured {
     pub contrast_k: f32,
     pub peak_c: Option<f32>,
+    pub shape: Shape,
+}
+
+/// How the warm part of a box lies in the peak image: what the check's shape term
+/// ([`Perceptron`]) reads beside the contrast. A warm rock or a stump is one compact,
+/// evenly warm blob; a person seen through gaps is an elongated or broken one with warmer
+/// spots (face, hands), and the box the detector drew says how large it thought it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shape {
+    /// The box's warmest pixel above its contrast (its 95th percentile), K.
+    pub spike_k: f32,
+    /// The box's median above the scene, K.
+    pub median_k: f32,
+    /// Pixels warmer than half the contrast above the scene: the warm part.
+    pub warm_px: f32,
+    /// Those as a share of the box's pixels, invalid ones included.
+    pub warm_fraction: f32,
+    /// The warm part's principal axes' ratio ([`elongation`]): 1 for a disc.
+    pub elongation: f32,
+    /// The box's width and height, pixels.
+    pub w_px: f32,
+    pub h_px: f32,
+}
+
+/// Running sums of points (pixel centres, relative to the box's corner), for their
+/// [`Moments::elongation`].
+#[derive(Debug, Default, Clone, Copy)]
+struct Moments {
+    n: u32,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    syy: f64,
+    sxy: f64,
+}
+
+impl Moments {
+    fn add(&mut self, x: f64, y: f64) {
+        self.n += 1;
+        (self.sx, self.sy) = (self.sx + x, self.sy + y);
+        (self.sxx, self.syy, self.sxy) = (self.sxx + x * x, self.syy + y * y, self.sxy + x * y);
+    }
+
+    /// The ratio of the points' principal standard deviations, each variance softened by
+    /// 0.1 px² so that a line of pixels stays finite: 1 for a disc, about 3.4 for a lying
+    /// person seen whole; 1 for fewer than three points. The eigenvalues come from nalgebra's
+    /// symmetric eigendecomposition of the sample covariance.
+    fn elongation(&self) -> f32 {
+        if self.n < 3 {
+            return 1.0;
+        }
+        let n = f64::from(self.n);
+        let c = |sab: f64, sa: f64, sb: f64| (sab - sa * sb / n) / (n - 1.0);
+        let (cxx, cyy, cxy) =
+            (c(self.sxx, self.sx, self.sx), c(self.syy, self.sy, self.sy), c(self.sxy, self.sx, self.sy));
+        let ev = nalgebra::Matrix2::new(cxx, cxy, cxy, cyy).symmetric_eigenvalues();
+        let (lo, hi) = (ev.min(), ev.max());
+        ((hi.max(0.0) + 0.1) / (lo.max(0.0) + 0.1)).sqrt() as f32
+    }
 }
 
 /// Logit of a confidence, kept finite at 0 and 1.
@@ -234,38 +439,30 @@ fn features(confidence: f32, contrast_k: f32, knots_k: &[f64], peak_c: Option<(f
 }
 
 impl SignatureModel {
-    /// Fitted for the shipped model (`models/person-centernet.onnx`) by
-    /// `aos-agent eval --dataset FIT --fit-signature` on `aos-agent dataset --scenes 300
-    /// --seed 2` (training scenes, not the held-out set of seed 1000); see the model card.
+    /// The check shipped for the shipped detector (`models/person-centernet.onnx`), without
+    /// the absolute term (`models/check-relative.json`): the linear part fitted by `aos-agent
+    /// eval --dataset FIT --fit-signature` on `aos-agent dataset --scenes 300 --seed
+    /// 2` (training scenes, not the held-out set of seed 1000), the shape term trained on top
+    /// of it by `models/check.py`; see the model card.
     pub fn shipped() -> SignatureModel {
-        SignatureModel {
-            w_conf: 2.628_854_888_428_037_4,
-            knots_k: KNOTS_K.to_vec(),
-            w_kelvin: vec![
-                -0.183_219_741_283_532_47,
-                0.235_886_175_136_559_7,
-                0.140_845_692_620_293_67,
-                -0.236_399_861_868_425_38,
-            ],
-            knots_c: Vec::new(),
-            w_celsius: Vec::new(),
-            bias: 1.551_560_794_028_477_7,
-        }
+        SignatureModel::parse_shipped(include_str!("../../models/check-relative.json"), "check-relative.json")
     }
 
     /// With the absolute term, for a camera that gives each frame's level
-    /// ([`Signature::with_level`]), fitted for the shipped model by `aos-agent eval --dataset FIT
-    /// --fit-signature --absolute` on the same set as [`SignatureModel::shipped`], built with
-    /// the levels kept; see the model card.
+    /// ([`Signature::with_level`]; `models/check-absolute.json`): the linear part fitted by
+    /// `aos-agent eval --dataset FIT --fit-signature --absolute` on the same set as
+    /// [`SignatureModel::shipped`], built with the levels kept, and its own shape term; see
+    /// the model card.
     pub fn shipped_absolute() -> SignatureModel {
-        SignatureModel {
-            w_conf: 2.66338025236095,
-            knots_k: KNOTS_K.to_vec(),
-            w_kelvin: vec![-0.3535092284837801, 0.3128917133184316, 0.19419889041013536, -0.19477888579840294],
-            knots_c: KNOTS_C.to_vec(),
-            w_celsius: vec![-0.02149834441135129, 0.1465501758231297, 0.17254258638360098, -0.3771984211086358],
-            bias: 1.680477046613926,
-        }
+        SignatureModel::parse_shipped(include_str!("../../models/check-absolute.json"), "check-absolute.json")
+    }
+
+    /// A model file built into the binary; the unit tests parse both, so a broken one fails
+    /// `cargo test`, not a flight.
+    fn parse_shipped(json: &str, name: &str) -> SignatureModel {
+        let m: SignatureModel = serde_json::from_str(json).unwrap_or_else(|e| panic!("models/{name}: {e}"));
+        m.check_shape().unwrap_or_else(|e| panic!("models/{name}: {e}"));
+        m
     }
 
     /// The model of weights `w` as [`features`] orders them, with an absolute term where
@@ -280,12 +477,14 @@ impl SignatureModel {
             knots_c: knots_c.to_vec(),
             w_celsius,
             bias: w[n - 1],
+            shape: None,
         }
     }
 
-    /// Whether the model has the absolute term, which needs the camera's level.
+    /// Whether the model has the absolute term (or a shape term reading the absolute peak),
+    /// which needs the camera's level.
     pub fn needs_level(&self) -> bool {
-        !self.w_celsius.is_empty()
+        !self.w_celsius.is_empty() || self.shape.as_ref().is_some_and(Perceptron::needs_level)
     }
 
     fn check_shape(&self) -> Result<()> {
@@ -312,6 +511,9 @@ impl SignatureModel {
         if !all.clone().all(f64::is_finite) {
             bail!("the signature model's weights and knots must be finite numbers");
         }
+        if let Some(p) = &self.shape {
+            p.check_shape()?;
+        }
         Ok(())
     }
 
@@ -324,13 +526,13 @@ impl SignatureModel {
         Ok(m)
     }
 
-    /// The rescored confidence; `None` where the model has the absolute term and `m` no
-    /// absolute peak.
-    pub fn rescore(&self, confidence: f32, m: Measured) -> Option<f32> {
-        let abs = match (self.needs_level(), m.peak_c) {
-            (false, _) => None,
-            (true, Some(t)) => Some((t, &self.knots_c[..])),
-            (true, None) => return None,
+    /// The linear part's logit: confidence, contrast and, in a model with the absolute term,
+    /// the absolute peak; `None` where the model has that term and `m` no absolute peak.
+    pub fn linear_logit(&self, confidence: f32, m: &Measured) -> Option<f64> {
+        let abs = match (self.w_celsius.is_empty(), m.peak_c) {
+            (true, _) => None,
+            (false, Some(t)) => Some((t, &self.knots_c[..])),
+            (false, None) => return None,
         };
         let x = features(confidence, m.contrast_k, &self.knots_k, abs);
         // `w_celsius` is empty in a model without the term, where `abs` is None.
@@ -338,7 +540,16 @@ impl SignatureModel {
             .chain(self.w_kelvin.iter().copied())
             .chain(self.w_celsius.iter().copied())
             .chain([self.bias]);
-        let z: f64 = x.iter().zip(w).map(|(x, w)| x * w).sum();
+        Some(x.iter().zip(w).map(|(x, w)| x * w).sum())
+    }
+
+    /// The rescored confidence: the linear part and the shape term, where the model has one;
+    /// `None` where the model needs the absolute peak and `m` has none.
+    pub fn rescore(&self, confidence: f32, m: Measured) -> Option<f32> {
+        let mut z = self.linear_logit(confidence, &m)?;
+        if let Some(p) = &self.shape {
+            z += p.logit(confidence, &m)?;
+        }
         Some((1.0 / (1.0 + (-z).exp())) as f32)
     }
 
@@ -454,6 +665,21 @@ pub fn fit(samples: &[(f32, Measured, bool)], absolute: bool) -> Result<Signatur
 mod tests {
     use super::*;
 
+    impl Shape {
+        /// A shape for the tests of the linear part, which does not read it.
+        fn unknown() -> Shape {
+            Shape {
+                spike_k: 0.0,
+                median_k: 0.0,
+                warm_px: 0.0,
+                warm_fraction: 0.0,
+                elongation: 1.0,
+                w_px: 1.0,
+                h_px: 1.0,
+            }
+        }
+    }
+
     fn at(x: f32, y: f32, c: f32) -> Detection {
         Detection { x, y, w: 4.0, h: 4.0, confidence: c }
     }
@@ -492,7 +718,7 @@ mod tests {
     #[test]
     fn the_fit_learns_that_warm_boxes_are_persons() {
         // Persons at 15-30 K, others at 4-12 K, the detector's confidence alike for both.
-        let rel = |k: f32| Measured { contrast_k: k, peak_c: None };
+        let rel = |k: f32| Measured { contrast_k: k, peak_c: None, shape: Shape::unknown() };
         let mut samples = Vec::new();
         for i in 0..200 {
             let c = 0.1 + 0.8 * ((i * 37) % 100) as f32 / 100.0;
@@ -533,23 +759,33 @@ mod tests {
         for i in 0..300 {
             let c = 0.2 + 0.6 * ((i * 37) % 100) as f32 / 100.0;
             let k = 8.0 + (i % 13) as f32;
-            samples.push((c, Measured { contrast_k: k, peak_c: Some(18.0 + (i % 17) as f32) }, true));
-            samples.push((c, Measured { contrast_k: k, peak_c: Some(2.0 + (i % 15) as f32) }, false));
+            samples.push((
+                c,
+                Measured { contrast_k: k, peak_c: Some(18.0 + (i % 17) as f32), shape: Shape::unknown() },
+                true,
+            ));
+            samples.push((
+                c,
+                Measured { contrast_k: k, peak_c: Some(2.0 + (i % 15) as f32), shape: Shape::unknown() },
+                false,
+            ));
         }
         let m = fit(&samples, true).unwrap();
         assert!(m.needs_level() && m.w_celsius.len() == KNOTS_C.len() + 1, "{m:?}");
-        let person = m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(26.0) }).unwrap();
-        let rock = m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(8.0) }).unwrap();
+        let person =
+            m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(26.0), shape: Shape::unknown() }).unwrap();
+        let rock = m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: Some(8.0), shape: Shape::unknown() }).unwrap();
         assert!(person > 0.8 && rock < 0.2, "{person} {rock}");
         // Without the level it cannot score, and the check leaves the confidence be.
-        assert_eq!(m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: None }), None);
+        assert_eq!(m.rescore(0.5, Measured { contrast_k: 12.0, peak_c: None, shape: Shape::unknown() }), None);
         let mut k = vec![0.0f32; 400];
         k[..2].fill(12.0);
         let s = Signature::from_kelvin(20, k).unwrap();
         assert_eq!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence, 0.4);
         // With it, the box's warmest part in °C is its contrast over the scene plus the level.
         let s = s.with_level(Some(14.0));
-        assert_eq!(s.measure(&at(0.0, 0.0, 0.4)), Some(Measured { contrast_k: 12.0, peak_c: Some(26.0) }));
+        let got = s.measure(&at(0.0, 0.0, 0.4)).unwrap();
+        assert_eq!((got.contrast_k, got.peak_c), (12.0, Some(26.0)));
         assert!(m.check(vec![at(0.0, 0.0, 0.4)], &s, 0.05)[0].confidence > 0.8);
         // A model file's term must be whole.
         let mut bad = m.clone();
@@ -557,5 +793,112 @@ mod tests {
         assert!(bad.check_shape().is_err());
         let json = serde_json::to_string(&SignatureModel::shipped()).unwrap();
         assert!(!json.contains("celsius"), "{json}");
+    }
+    #[test]
+    fn the_shape_tells_a_long_warm_part_from_a_round_one() {
+        // A 40 x 40 scene at 0 K: a 16 x 4 bar at 10 K with one 14 K pixel, and a 6 x 6 block at 10 K.
+        let mut k = vec![0.0f32; 1600];
+        for r in 10..14 {
+            k[r * 40 + 2..r * 40 + 18].fill(10.0);
+        }
+        k[11 * 40 + 9] = 14.0;
+        for r in 25..31 {
+            k[r * 40 + 25..r * 40 + 31].fill(10.0);
+        }
+        let s = Signature::from_kelvin(40, k).unwrap();
+        let bar = s.measure(&Detection { x: 0.0, y: 8.0, w: 20.0, h: 8.0, confidence: 0.5 }).unwrap();
+        let block = s.measure(&Detection { x: 23.0, y: 23.0, w: 10.0, h: 10.0, confidence: 0.5 }).unwrap();
+        assert_eq!((bar.contrast_k, bar.shape.spike_k), (10.0, 4.0));
+        assert_eq!((bar.shape.warm_px, bar.shape.warm_fraction, bar.shape.median_k), (64.0, 0.4, 0.0));
+        // A 16 x 4 grid of pixel centres: sample variances 21.25 and 1.25 px² times 64 / 63.
+        let (vx, vy) = (21.25f64 * 64.0 / 63.0, 1.25 * 64.0 / 63.0);
+        let want = ((vx + 0.1) / (vy + 0.1)).sqrt() as f32;
+        assert!((bar.shape.elongation - want).abs() < 1e-4, "{:?}", bar.shape);
+        assert!((block.shape.elongation - 1.0).abs() < 1e-4, "{:?}", block.shape);
+        assert_eq!((block.shape.warm_px, block.shape.w_px, block.shape.h_px), (36.0, 10.0, 10.0));
+        // Too few warm pixels for a direction.
+        let mut two = Moments::default();
+        two.add(0.0, 0.0);
+        two.add(5.0, 0.0);
+        assert_eq!(two.elongation(), 1.0);
+    }
+
+    /// A shape term on the elongation alone: 2 relu(e - 1) - 1 (inputs standardised by mean 1,
+    /// scale 1).
+    fn elongation_term() -> Perceptron {
+        Perceptron {
+            inputs: vec!["elongation".into()],
+            mean: vec![1.0],
+            scale: vec![1.0],
+            layers: vec![
+                Dense { weights: vec![vec![1.0], vec![-1.0]], bias: vec![0.0, 0.0] },
+                Dense { weights: vec![vec![2.0, 0.0]], bias: vec![-1.0] },
+            ],
+        }
+    }
+
+    #[test]
+    fn the_shape_term_adds_its_output_to_the_linear_logit() {
+        let m = Measured { contrast_k: 10.0, peak_c: None, shape: Shape { elongation: 3.0, ..Shape::unknown() } };
+        let p = elongation_term();
+        assert_eq!(p.logit(0.5, &m), Some(3.0));
+        let round = Measured { shape: Shape::unknown(), ..m };
+        assert_eq!(p.logit(0.5, &round), Some(-1.0));
+        let mut model = SignatureModel::shipped();
+        let linear = model.linear_logit(0.5, &m).unwrap();
+        model.shape = Some(p.clone());
+        assert!(model.check_shape().is_ok() && !model.needs_level());
+        let want = 1.0 / (1.0 + (-(linear + 3.0)).exp());
+        assert!((f64::from(model.rescore(0.5, m).unwrap()) - want).abs() < 1e-6);
+        // A term reading the absolute peak needs the level, and cannot score without it.
+        let mut abs = p.clone();
+        abs.inputs = vec!["peak_c".into()];
+        assert!(abs.needs_level());
+        assert_eq!(abs.logit(0.5, &m), None);
+        model.shape = Some(abs);
+        assert!(model.needs_level());
+        assert_eq!(model.rescore(0.5, m), None);
+        // A model file round-trips, and a broken term is refused with a reason.
+        model.shape = Some(p.clone());
+        let back: SignatureModel = serde_json::from_str(&serde_json::to_string(&model).unwrap()).unwrap();
+        assert_eq!(back.shape, model.shape);
+        assert!((back.rescore(0.5, m).unwrap() - model.rescore(0.5, m).unwrap()).abs() < 1e-6);
+        let refused = |f: &dyn Fn(&mut Perceptron)| {
+            let mut bad = p.clone();
+            f(&mut bad);
+            SignatureModel { shape: Some(bad), ..SignatureModel::shipped() }.check_shape().unwrap_err().to_string()
+        };
+        assert!(refused(&|b| b.inputs[0] = "colour".into()).contains("colour"));
+        assert!(refused(&|b| b.scale[0] = 0.0).contains("positive"));
+        assert!(refused(&|b| b.layers[1].weights[0].pop().map(drop).unwrap_or(())).contains("layer 1"));
+        assert!(refused(&|b| b.layers[1].bias.push(0.0)).contains("layer 1"));
+        assert!(refused(&|b| b.layers.truncate(1)).contains("one output"));
+        assert!(refused(&|b| b.mean[0] = f64::NAN).contains("finite"));
+    }
+
+    #[test]
+    fn the_shipped_checks_parse_and_read_what_their_camera_gives() {
+        let (rel, abs) = (SignatureModel::shipped(), SignatureModel::shipped_absolute());
+        assert!(!rel.needs_level() && abs.needs_level());
+        let (rs, abs_s) = (rel.shape.as_ref().unwrap(), abs.shape.as_ref().unwrap());
+        assert!(!rs.inputs.iter().any(|i| i == "peak_c") && abs_s.inputs.iter().any(|i| i == "peak_c"));
+        // Confidence stays monotone in the detector's: a warm, person-sized, elongated box.
+        let m = Measured {
+            contrast_k: 18.0,
+            peak_c: Some(28.0),
+            shape: Shape {
+                spike_k: 2.0,
+                median_k: 3.0,
+                warm_px: 150.0,
+                warm_fraction: 0.3,
+                elongation: 2.5,
+                w_px: 30.0,
+                h_px: 14.0,
+            },
+        };
+        for model in [&rel, &abs] {
+            let (lo, hi) = (model.rescore(0.2, m).unwrap(), model.rescore(0.8, m).unwrap());
+            assert!(hi > lo && hi > 0.5, "{lo} {hi}");
+        }
     }
 }

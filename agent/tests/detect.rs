@@ -134,6 +134,23 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
     assert!(c.tp * 2 >= c.persons, "with the check found {} of {} persons", c.tp, c.persons);
     let conf = |e: &[agent::eval::Evaluated]| e.iter().flat_map(|i| i.found.iter().map(|d| d.confidence)).sum::<f32>();
     assert!((conf(&checked) - conf(&images)).abs() > 1e-3, "the check changed no confidence");
+    // What `models/check.py` trains the check's shape term on: a header, then one line per
+    // sample with every detection the check saw, labelled and measured.
+    let dump = a.path().join("dump.jsonl");
+    let n = agent::eval::dump_detections(a.path(), &mut det, 0.0, &shipped, &dump).unwrap();
+    let text = std::fs::read_to_string(&dump).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let columns = lines[0]["columns"].as_array().unwrap();
+    assert_eq!(columns.len(), 7 + agent::signature::SHAPE_INPUTS.len());
+    assert_eq!(lines[0]["model"]["w_conf"], serde_json::json!(shipped.w_conf));
+    assert_eq!(lines.len(), 1 + ma.samples.len());
+    let rows: Vec<&serde_json::Value> = lines[1..].iter().flat_map(|l| l["dets"].as_array().unwrap()).collect();
+    assert_eq!(rows.len(), n);
+    assert!(rows.iter().all(|r| r.as_array().unwrap().len() == columns.len()));
+    let persons = rows.iter().filter(|r| r[5] == serde_json::json!(1.0)).count();
+    assert!(persons > 0 && persons < n, "{persons} of {n} detections on persons");
+    // The logit of the linear part, where the box could be measured, and a sensible shape.
+    assert!(rows.iter().any(|r| r[6].is_f64() && r[14].as_f64().is_some_and(|e| e >= 1.0)));
     // The shipped model takes the peak image as its second channel; without it (a camera of
     // unknown scale) it still finds persons, from the integral alone.
     use agent::detect::Detector;

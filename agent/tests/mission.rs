@@ -202,9 +202,14 @@ fn a_two_channel_detector_gets_the_peak_channel_where_the_camera_knows_its_scale
 #[test]
 fn the_check_takes_the_absolute_term_where_the_camera_gives_its_level() {
     // The confidence flight gives the same warm patch (10 K above the scene) seen by a camera
-    // of `level`, with or without the absolute model in the setup.
+    // of `level`, with or without the absolute model in the setup. The checks' linear parts
+    // only: their shape terms read where each box lies on the patch, which the flight's timing
+    // moves by a pixel between runs.
     let confidence = |level: Option<f32>, absolute: bool| {
         let (_v, ap, mut setup, mut search) = flight(1, 40.0);
+        for m in [&mut setup.signature, &mut setup.signature_absolute].into_iter().flatten() {
+            m.shape = None;
+        }
         if !absolute {
             setup.signature_absolute = None;
         }
