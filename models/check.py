@@ -19,7 +19,7 @@ Inputs are what Rust measured, so training and flight cannot disagree on a featu
 
 The dump's first line holds the linear model its `z` column was computed with; the term reads
 the absolute peak only where that model has the absolute term. Training keeps the epoch of
-lowest validation log-loss. CPU only, under a minute on two cores. Deterministic for a seed.
+lowest validation log-loss. CPU only, about a minute on two cores. Deterministic for a seed.
 """
 
 import argparse

@@ -476,13 +476,13 @@ pub fn fit_signature(
 }
 
 /// Writes every detection the support rule keeps on a set from `aos-agent dataset`, before
-/// the thermal signature check, as JSON lines: first `{"columns": [...], "model": model}`, then one line per
-/// sample in the manifest's order, `{"sample": i, "frames": N, "dets": [[...], ...]}`, each
-/// detection (best first) as x, y, w, h, the detector's confidence, whether it finds a person
-/// (matched as [`fit_signature`] matches; null when it finds only a hidden one), the logit of
-/// `model`'s linear part, then the inputs a shape term may read ([`SHAPE_INPUTS`]); null where
-/// the check cannot measure the box or lacks the level. What `models/check.py` trains the
-/// check's shape term on. Returns how many detections.
+/// the thermal signature check, as JSON lines: first `{"columns": [...], "model": model}`,
+/// then one line per sample in the manifest's order, `{"sample": i, "frames": N, "dets":
+/// [[...], ...]}`, each detection (best first) as x, y, w, h, the detector's confidence,
+/// whether it finds a person (matched as [`fit_signature`] matches; null when it finds only a
+/// hidden one), the logit of `model`'s linear part, then the inputs a shape term may read
+/// ([`SHAPE_INPUTS`]); null where the check cannot measure the box or lacks the level. What
+/// `models/check.py` trains the check's shape term on. Returns how many detections.
 pub fn dump_detections(
     dir: &Path,
     det: &mut dyn Detector,
@@ -495,7 +495,8 @@ pub fn dump_detections(
     let unlevelled = unlevelled(&set);
     if model.needs_level() && unlevelled > 0 {
         bail!(
-            "{}: the signature model needs the windows' levels, and {unlevelled} samples have none: rebuild the set or dump with --relative",
+            "{}: the signature model needs the windows' levels, and {unlevelled} samples have none: \
+             rebuild the set or dump with --relative",
             dir.display()
         );
     }
