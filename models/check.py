@@ -45,11 +45,11 @@ def read_dump(path):
         missing = [c for c in ["person", "z"] + INPUTS if c not in cols]
         if missing:
             sys.exit(f"{path}: the dump lacks the columns {missing}; write it with this version of aos-agent")
-        at = [cols.index(c) for c in INPUTS]
+        at = [cols.index(c) for c in ["person", "z"] + INPUTS]
         rows = []
         for line in f:
             for d in json.loads(line)["dets"]:
-                rows.append([d[cols.index("person")], d[cols.index("z")]] + [d[i] for i in at])
+                rows.append([d[i] for i in at])
     a = np.array(rows, dtype=np.float64) if rows else np.zeros((0, 2 + len(INPUTS)))
     return head["model"], a[:, 2:], a[:, 1], a[:, 0]
 

@@ -3,7 +3,7 @@
 //! confidence threshold, per window size N, per scene and overall.
 
 use crate::detect::{Detection, Detector};
-use crate::signature::{Perceptron, SHAPE_INPUTS, Signature, SignatureModel};
+use crate::signature::{Measured, Perceptron, SHAPE_INPUTS, Signature, SignatureModel};
 use crate::sim::scene::ObjectKind;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
@@ -456,12 +456,10 @@ pub fn fit_signature(
         );
     }
     let mut samples = Vec::new();
-    each_sample(dir, &set, det, min_visibility, true, true, &mut |mut e, sig| {
-        let Some(sig) = sig else { return };
-        e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-        for (d, o) in e.found.iter().zip(outcomes(&e, &e.found).0) {
-            if let (Some((c, on)), Some(m)) = (o, sig.measure(d)) {
-                samples.push((c, m, on.is_none()));
+    each_sample(dir, &set, det, min_visibility, true, true, &mut |e, sig| {
+        for (d, person, m) in judged(e, sig.as_ref()) {
+            if let (Some(person), Some(m)) = (person, m) {
+                samples.push((d.confidence, m, person));
             }
         }
     })?;
@@ -473,6 +471,20 @@ pub fn fit_signature(
     }
     let persons = samples.iter().filter(|s| s.2).count();
     Ok((crate::signature::fit(&samples, absolute)?, samples.len(), persons))
+}
+
+/// Each of an image's detections, best first, with whether it finds a person (matched as
+/// [`report`] matches; `None` when it finds only a hidden one) and what the thermal signature
+/// check measures of it in `sig` (`None` without a peak image or valid pixel in the box): what
+/// the check is fitted and trained on.
+fn judged(mut e: Evaluated, sig: Option<&Signature>) -> Vec<(Detection, Option<bool>, Option<Measured>)> {
+    e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
+    let (outcome, _) = outcomes(&e, &e.found);
+    e.found
+        .iter()
+        .zip(outcome)
+        .map(|(d, o)| (*d, o.map(|(_, on)| on.is_none()), sig.and_then(|s| s.measure(d))))
+        .collect()
 }
 
 /// Writes every detection the support rule keeps on a set from `aos-agent dataset`, before
@@ -506,17 +518,14 @@ pub fn dump_detections(
     columns.extend(SHAPE_INPUTS);
     let (mut i, mut n) = (0usize, 0usize);
     let mut result = writeln!(w, "{}", serde_json::json!({ "columns": columns, "model": model }));
-    each_sample(dir, &set, det, min_visibility, true, true, &mut |mut e, sig| {
-        e.found.sort_by(|a, b| b.confidence.total_cmp(&a.confidence));
-        let dets: Vec<Vec<Option<f64>>> = e
-            .found
-            .iter()
-            .zip(outcomes(&e, &e.found).0)
-            .map(|(d, o)| {
-                let m = sig.as_ref().and_then(|s| s.measure(d));
+    each_sample(dir, &set, det, min_visibility, true, true, &mut |e, sig| {
+        let frames = e.frames;
+        let dets: Vec<Vec<Option<f64>>> = judged(e, sig.as_ref())
+            .into_iter()
+            .map(|(d, person, m)| {
                 let mut row: Vec<Option<f64>> =
                     [d.x, d.y, d.w, d.h, d.confidence].iter().map(|v| Some(f64::from(*v))).collect();
-                row.push(o.map(|(_, on)| f64::from(u8::from(on.is_none()))));
+                row.push(person.map(|p| f64::from(u8::from(p))));
                 row.push(m.as_ref().and_then(|m| model.linear_logit(d.confidence, m)));
                 row.extend(
                     SHAPE_INPUTS.iter().map(|name| m.as_ref().and_then(|m| Perceptron::input(name, d.confidence, m))),
@@ -526,7 +535,7 @@ pub fn dump_detections(
             .collect();
         n += dets.len();
         if result.is_ok() {
-            result = writeln!(w, "{}", serde_json::json!({ "sample": i, "frames": e.frames, "dets": dets }));
+            result = writeln!(w, "{}", serde_json::json!({ "sample": i, "frames": frames, "dets": dets }));
         }
         i += 1;
     })?;

@@ -156,12 +156,6 @@ impl Signature {
         Some(Measured { contrast_k, peak_c: self.level_c.map(|l| contrast_k + self.scene_k + l), shape })
     }
 
-    /// How many kelvin the warmest part of `d`'s box (its 95th percentile) is above the scene;
-    /// `None` when no valid pixel lies in the box.
-    pub fn contrast_k(&self, d: &Detection) -> Option<f32> {
-        self.measure(d).map(|m| m.contrast_k)
-    }
-
     /// The peak image as a detector's second input channel: kelvin above the scene's level
     /// over [`PEAK_SCALE_K`], clipped to [`PEAK_CLIP`], 0 where invalid. It must match
     /// `peak_channel` in `models/train.py`, which trains on the same from a set's peak PNGs.
@@ -687,6 +681,7 @@ mod tests {
 
     #[test]
     fn contrast_is_the_warm_part_of_the_box_above_the_scene() {
+        // The box's 95th percentile above the scene, as `measure` gives it.
         // A 20 x 20 scene at 1 K with a 4 x 4 object at 21 K; a third of the image invalid.
         let mut k = vec![1.0f32; 400];
         for r in 8..12 {
@@ -696,18 +691,21 @@ mod tests {
         }
         k[300..].fill(f32::NAN);
         let s = Signature::from_kelvin(20, k).unwrap();
-        assert_eq!(s.contrast_k(&at(8.0, 8.0, 0.5)), Some(20.0));
+        assert_eq!(s.measure(&at(8.0, 8.0, 0.5)).map(|m| m.contrast_k), Some(20.0));
         // Half on the object: its warm part still counts.
-        assert_eq!(s.contrast_k(&at(10.0, 6.0, 0.5)), Some(20.0));
-        assert_eq!(s.contrast_k(&at(0.0, 0.0, 0.5)), Some(0.0));
+        assert_eq!(s.measure(&at(10.0, 6.0, 0.5)).map(|m| m.contrast_k), Some(20.0));
+        assert_eq!(s.measure(&at(0.0, 0.0, 0.5)).map(|m| m.contrast_k), Some(0.0));
         // Only invalid pixels, or outside the image.
-        assert_eq!(s.contrast_k(&at(5.0, 16.0, 0.5)), None);
-        assert_eq!(s.contrast_k(&at(30.0, 2.0, 0.5)), None);
+        assert_eq!(s.measure(&at(5.0, 16.0, 0.5)).map(|m| m.contrast_k), None);
+        assert_eq!(s.measure(&at(30.0, 2.0, 0.5)).map(|m| m.contrast_k), None);
         assert!(Signature::from_kelvin(20, vec![f32::NAN; 400]).is_none());
         assert!(Signature::from_kelvin(21, vec![0.0; 400]).is_none());
         let peak = Integral { size: 2, values: vec![8.0, 16.0, 80.0, 0.0], count: vec![1, 1, 1, 0] };
         let s = Signature::new(&peak, 8.0).unwrap();
-        assert_eq!(s.contrast_k(&Detection { x: 0.0, y: 1.0, w: 1.0, h: 1.0, confidence: 0.5 }), Some(8.0));
+        assert_eq!(
+            s.measure(&Detection { x: 0.0, y: 1.0, w: 1.0, h: 1.0, confidence: 0.5 }).map(|m| m.contrast_k),
+            Some(8.0)
+        );
         assert!(Signature::new(&peak, 0.0).is_none());
         // As a detector's input: kelvin above the scene's median over 20 K, clipped, 0 where
         // invalid. The median of 1, 2, 10 K is 2 K.
