@@ -42,7 +42,8 @@
 //! their own. On the held-out set it took AP at N = 30 from 92.2 to 93.1 %, overall from 85.6
 //! to 87.4 %, and the false positives at 10 % from 436 to 282 (warm rocks 154 to 86, stumps
 //! 132 to 46); on the linear part's own training scenes, overall from 85.6 to 86.4 %; on a
-//! second held-out set (seed 2000) at N = 30 from 91.2 to 92.0 %, overall from 84.8 to 86.5 %.
+//! second held-out set (seed 2000) at N = 30 from 91.2 to 92.0 %, overall from 84.8 to 86.5 %;
+//! on a third (seed 3000) at N = 30 90.7 to 90.6 %, overall 83.1 to 84.0 %.
 //! The example figures above are the linear part's.
 
 use crate::detect::Detection;
