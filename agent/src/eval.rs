@@ -282,6 +282,9 @@ pub struct Report {
     pub weak: f32,
     /// What one look sees per N, at `weak` and the threshold.
     pub looks: BTreeMap<usize, Looks>,
+    /// AP's spread over the scenes ([`intervals`]), where asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intervals: Option<Intervals>,
 }
 
 pub fn report(images: &[Evaluated], threshold: f32) -> Report {
@@ -311,7 +314,113 @@ pub fn report(images: &[Evaluated], threshold: f32) -> Report {
                 (*n, looks(&of_n, weak, threshold))
             })
             .collect(),
+        intervals: None,
     }
+}
+
+/// How far AP would move on other scenes like these: the 2.5th and 97.5th percentiles of AP
+/// over `draws` resamplings of the scenes with replacement (a bootstrap), per N and overall.
+#[derive(Debug, Clone, Serialize)]
+pub struct Intervals {
+    pub draws: usize,
+    pub seed: u64,
+    pub by_frames: BTreeMap<usize, [f64; 2]>,
+    pub overall: [f64; 2],
+}
+
+/// The seed `aos-agent eval --bootstrap` draws with, so that a report can be repeated.
+pub const BOOTSTRAP_SEED: u64 = 1;
+
+/// [`Intervals`] of `images`. Scenes, not images, are drawn: a scene's windows share its
+/// persons and distractors, so they are not independent samples. Deterministic for a seed.
+pub fn intervals(images: &[Evaluated], draws: usize, seed: u64) -> Intervals {
+    use rand::{Rng, SeedableRng};
+    let scenes: Vec<&str> =
+        images.iter().map(|i| i.scene.as_str()).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    let scene_of = |i: &Evaluated| scenes.binary_search(&i.scene.as_str()).expect("listed");
+    // One group per N and one of all: its detections ranked once, each with its scene, and
+    // its persons per scene. A draw then only weighs each by how often its scene was drawn.
+    struct Group {
+        ranked: Vec<(f32, bool, usize)>,
+        persons: Vec<usize>,
+    }
+    let group = |keep: &dyn Fn(&Evaluated) -> bool| {
+        let mut g = Group { ranked: Vec::new(), persons: vec![0; scenes.len()] };
+        for img in images.iter().filter(|i| keep(i)) {
+            let s = scene_of(img);
+            g.persons[s] += img.truth.len();
+            g.ranked.extend(matches(img).into_iter().map(|(c, on)| (c, on.is_none(), s)));
+        }
+        g.ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        g
+    };
+    let ns: std::collections::BTreeSet<usize> = images.iter().map(|i| i.frames).collect();
+    let groups: Vec<(Option<usize>, Group)> = ns
+        .iter()
+        .map(|n| (Some(*n), group(&|i| i.frames == *n)))
+        .chain(std::iter::once((None, group(&|_| true))))
+        .collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut aps: Vec<Vec<f64>> = vec![Vec::with_capacity(draws); groups.len()];
+    let mut times = vec![0usize; scenes.len()];
+    for _ in 0..draws {
+        times.iter_mut().for_each(|t| *t = 0);
+        for _ in 0..scenes.len() {
+            times[rng.random_range(0..scenes.len())] += 1;
+        }
+        for ((_, g), out) in groups.iter().zip(&mut aps) {
+            out.push(weighted_ap(g.ranked.iter().map(|&(c, tp, s)| (c, tp, times[s])), g.persons.iter().zip(&times)));
+        }
+    }
+    let bounds = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v.get(((v.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(f64::NAN);
+        [at(0.025), at(0.975)]
+    };
+    let mut by_frames = BTreeMap::new();
+    let mut overall = [f64::NAN; 2];
+    for ((n, _), v) in groups.iter().zip(aps) {
+        match n {
+            Some(n) => {
+                by_frames.insert(*n, bounds(v));
+            }
+            None => overall = bounds(v),
+        }
+    }
+    Intervals { draws, seed, by_frames, overall }
+}
+
+/// [`average_precision`] with each detection counted `times` over (ranked best first), and
+/// `persons` of each scene counted as often as the scene was drawn. A run of copies of one
+/// true positive is one recall step at the run's end precision, which is what the
+/// interpolation makes of them one by one (precision rises along the run).
+fn weighted_ap<'a>(
+    ranked: impl Iterator<Item = (f32, bool, usize)>,
+    persons: impl Iterator<Item = (&'a usize, &'a usize)>,
+) -> f64 {
+    let persons: usize = persons.map(|(p, t)| p * t).sum();
+    if persons == 0 {
+        return 0.0;
+    }
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut curve: Vec<(f64, f64)> = Vec::new();
+    for (_, hit, times) in ranked.filter(|r| r.2 > 0) {
+        if hit {
+            tp += times
+        } else {
+            fp += times
+        }
+        curve.push((tp as f64 / persons as f64, tp as f64 / (tp + fp) as f64));
+    }
+    for i in (0..curve.len().saturating_sub(1)).rev() {
+        curve[i].1 = curve[i].1.max(curve[i + 1].1);
+    }
+    let (mut ap, mut prev) = (0.0, 0.0);
+    for (r, p) in curve {
+        ap += (r - prev) * p;
+        prev = r;
+    }
+    ap
 }
 
 /// The paper's fit of AP over N (Fig. 3): AP(N) = 0.943 N / (0.516 + N).
@@ -346,6 +455,17 @@ impl Report {
             s += &row(n.to_string(), sc, format!("{:.1}%", paper_ap(*n) * 100.0));
         }
         s += &row("all".into(), &self.overall, String::new());
+        if let Some(iv) = &self.intervals {
+            s += &format!(
+                "\nAP's 95 % interval over scenes ({} resamplings of the scenes, seed {})\n",
+                iv.draws, iv.seed
+            );
+            let span = |[lo, hi]: [f64; 2]| format!("{:.1}-{:.1}%", lo * 100.0, hi * 100.0);
+            for (n, b) in &iv.by_frames {
+                s += &format!("{n:>4} {:>14}\n", span(*b));
+            }
+            s += &format!("{:>4} {:>14}\n", "all", span(iv.overall));
+        }
         if self.distractors {
             s += &format!(
                 "\nfalse positives at {:.0} % by what they lie on (person: a second or misplaced box on one)\n{:>4}",
@@ -875,5 +995,43 @@ mod tests {
         assert!((r.overall.ap - 2.0 / 3.0).abs() < 1e-12);
         assert!(r.table().contains("all"));
         assert!((paper_ap(30) - 0.927).abs() < 1e-3);
+    }
+
+    #[test]
+    fn the_bootstrap_draws_scenes_and_spans_what_they_could_give() {
+        let mk = |n, scene: &str, found: Vec<Detection>| Evaluated {
+            frames: n,
+            size: 512,
+            scene: scene.into(),
+            truth: vec![b(0.0, 0.0, 1.0)],
+            hidden: vec![],
+            distractors: vec![],
+            found,
+        };
+        // Scene a finds its person, scene b only a false positive above it: AP 1 for a scene
+        // drawn alone, 0 for b alone, 0.5 for one of each (recall 1/2 at precision 1, then
+        // the false positive and the miss).
+        let images = [mk(30, "a", vec![b(0.0, 0.0, 0.9)]), mk(30, "b", vec![b(200.0, 200.0, 0.95)])];
+        let point = score(&images.iter().collect::<Vec<_>>(), 0.1).ap;
+        let iv = intervals(&images, 1000, 7);
+        // Each draw is both scenes once (half the draws), or one of them twice (a quarter each).
+        assert_eq!(iv.overall, [0.0, 1.0]);
+        assert_eq!(iv.by_frames[&30], [0.0, 1.0]);
+        assert!(iv.overall[0] <= point && point <= iv.overall[1]);
+        // Drawn twice, a scene counts twice: the same AP as once (a copy ranks beside its
+        // original); the weighting matches the plain computation on the images repeated.
+        let twice = [images[0].clone(), images[0].clone(), images[1].clone()];
+        let plain = score(&twice.iter().collect::<Vec<_>>(), 0.1).ap;
+        let ranked: Vec<(f32, bool, usize)> = vec![(0.95, false, 1), (0.9, true, 2)];
+        assert!((weighted_ap(ranked.into_iter(), [(&1, &2), (&1, &1)].into_iter()) - plain).abs() < 1e-12);
+        // Deterministic for a seed; one scene alone has no spread.
+        assert_eq!(intervals(&images, 1000, 7).overall, iv.overall);
+        let one = intervals(&images[..1], 100, 7);
+        assert_eq!(one.overall, [1.0, 1.0]);
+        // The table says what was drawn.
+        let mut r = report(&images, 0.1);
+        r.intervals = Some(iv);
+        let t = r.table();
+        assert!(t.contains("1000 resamplings") && t.contains("0.0-100.0%"), "{t}");
     }
 }

@@ -241,6 +241,11 @@ enum Command {
         /// Write the full report (per N, per scene) as JSON here.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
+        /// Also AP's 95 % interval per N, from this many resamplings of the scenes with
+        /// replacement (a bootstrap; 1000 is usual): how far AP would move on other scenes
+        /// like these (--dataset; an F6 line is one scene). 0: none.
+        #[arg(long, default_value_t = 0, conflicts_with_all = ["f6", "fit_signature", "dump_detections"])]
+        bootstrap: usize,
         /// Leave out the thermal signature check (confidences rescored by how warm each box
         /// showed through the canopy in the window's peak image; see `agent::signature`). On
         /// by default for --dataset, where the set keeps peak images.
@@ -724,6 +729,7 @@ fn run(cli: Cli) -> Result<()> {
             threshold,
             min_visibility,
             out,
+            bootstrap,
             no_signature,
             no_peak_channel,
             counts_per_k,
@@ -780,7 +786,14 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 (None, None) => anyhow::bail!("give --dataset or --f6"),
             };
-            let report = agent::eval::report(&images, threshold);
+            let mut report = agent::eval::report(&images, threshold);
+            if bootstrap > 0 {
+                let scenes = images.iter().map(|i| &i.scene).collect::<std::collections::BTreeSet<_>>().len();
+                // One scene resampled is that scene every time: an interval of no width, not
+                // a measure of anything.
+                anyhow::ensure!(scenes >= 2, "--bootstrap resamples scenes, and this evaluation has {scenes}");
+                report.intervals = Some(agent::eval::intervals(&images, bootstrap, agent::eval::BOOTSTRAP_SEED));
+            }
             print!("{}", report.table());
             if let Some(out) = out {
                 std::fs::write(&out, serde_json::to_string_pretty(&report)?)
