@@ -245,26 +245,7 @@ pub fn score(images: &[&Evaluated], threshold: f32) -> Score {
 
 /// All-point interpolation: precision made monotone from the right, summed over recall steps.
 fn average_precision(ranked: &[Ranked], persons: usize) -> f64 {
-    let (mut tp, mut fp) = (0usize, 0usize);
-    let mut curve: Vec<(f64, f64)> = Vec::with_capacity(ranked.len());
-    for (_, on) in ranked {
-        if on.is_none() {
-            tp += 1
-        } else {
-            fp += 1
-        }
-        curve.push((tp as f64 / persons as f64, tp as f64 / (tp + fp) as f64));
-    }
-    for i in (0..curve.len().saturating_sub(1)).rev() {
-        curve[i].1 = curve[i].1.max(curve[i + 1].1);
-    }
-    let mut ap = 0.0;
-    let mut prev_recall = 0.0;
-    for (r, p) in curve {
-        ap += (r - prev_recall) * p;
-        prev_recall = r;
-    }
-    ap
+    weighted_ap(ranked.iter().map(|(_, on)| (on.is_none(), 1)), persons)
 }
 
 /// The report: overall, per N, per scene, per (scene, N).
@@ -341,18 +322,20 @@ pub fn intervals(images: &[Evaluated], draws: usize, seed: u64) -> Intervals {
     // One group per N and one of all: its detections ranked once, each with its scene, and
     // its persons per scene. A draw then only weighs each by how often its scene was drawn.
     struct Group {
-        ranked: Vec<(f32, bool, usize)>,
+        /// Whether each detection, best first, found a person, and its scene.
+        ranked: Vec<(bool, usize)>,
         persons: Vec<usize>,
     }
     let group = |keep: &dyn Fn(&Evaluated) -> bool| {
-        let mut g = Group { ranked: Vec::new(), persons: vec![0; scenes.len()] };
+        let mut ranked: Vec<(f32, bool, usize)> = Vec::new();
+        let mut persons = vec![0; scenes.len()];
         for img in images.iter().filter(|i| keep(i)) {
             let s = scene_of(img);
-            g.persons[s] += img.truth.len();
-            g.ranked.extend(matches(img).into_iter().map(|(c, on)| (c, on.is_none(), s)));
+            persons[s] += img.truth.len();
+            ranked.extend(matches(img).into_iter().map(|(c, on)| (c, on.is_none(), s)));
         }
-        g.ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
-        g
+        ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        Group { ranked: ranked.into_iter().map(|(_, hit, s)| (hit, s)).collect(), persons }
     };
     let ns: std::collections::BTreeSet<usize> = images.iter().map(|i| i.frames).collect();
     let groups: Vec<(Option<usize>, Group)> = ns
@@ -369,7 +352,8 @@ pub fn intervals(images: &[Evaluated], draws: usize, seed: u64) -> Intervals {
             times[rng.random_range(0..scenes.len())] += 1;
         }
         for ((_, g), out) in groups.iter().zip(&mut aps) {
-            out.push(weighted_ap(g.ranked.iter().map(|&(c, tp, s)| (c, tp, times[s])), g.persons.iter().zip(&times)));
+            let persons = g.persons.iter().zip(&times).map(|(p, t)| p * t).sum();
+            out.push(weighted_ap(g.ranked.iter().map(|&(hit, s)| (hit, times[s])), persons));
         }
     }
     let bounds = |mut v: Vec<f64>| {
@@ -390,21 +374,17 @@ pub fn intervals(images: &[Evaluated], draws: usize, seed: u64) -> Intervals {
     Intervals { draws, seed, by_frames, overall }
 }
 
-/// [`average_precision`] with each detection counted `times` over (ranked best first), and
-/// `persons` of each scene counted as often as the scene was drawn. A run of copies of one
+/// [`average_precision`] of detections ranked best first, each a true positive or not and
+/// counted `times` over (0: left out), against `persons` (0: AP 0). A run of copies of one
 /// true positive is one recall step at the run's end precision, which is what the
 /// interpolation makes of them one by one (precision rises along the run).
-fn weighted_ap<'a>(
-    ranked: impl Iterator<Item = (f32, bool, usize)>,
-    persons: impl Iterator<Item = (&'a usize, &'a usize)>,
-) -> f64 {
-    let persons: usize = persons.map(|(p, t)| p * t).sum();
+fn weighted_ap(ranked: impl Iterator<Item = (bool, usize)>, persons: usize) -> f64 {
     if persons == 0 {
         return 0.0;
     }
     let (mut tp, mut fp) = (0usize, 0usize);
     let mut curve: Vec<(f64, f64)> = Vec::new();
-    for (_, hit, times) in ranked.filter(|r| r.2 > 0) {
+    for (hit, times) in ranked.filter(|r| r.1 > 0) {
         if hit {
             tp += times
         } else {
@@ -1022,8 +1002,7 @@ mod tests {
         // original); the weighting matches the plain computation on the images repeated.
         let twice = [images[0].clone(), images[0].clone(), images[1].clone()];
         let plain = score(&twice.iter().collect::<Vec<_>>(), 0.1).ap;
-        let ranked: Vec<(f32, bool, usize)> = vec![(0.95, false, 1), (0.9, true, 2)];
-        assert!((weighted_ap(ranked.into_iter(), [(&1, &2), (&1, &1)].into_iter()) - plain).abs() < 1e-12);
+        assert!((weighted_ap([(false, 1), (true, 2)].into_iter(), 3) - plain).abs() < 1e-12);
         // Deterministic for a seed; one scene alone has no spread.
         assert_eq!(intervals(&images, 1000, 7).overall, iv.overall);
         let one = intervals(&images[..1], 100, 7);
