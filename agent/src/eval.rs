@@ -326,13 +326,14 @@ pub fn intervals(images: &[Evaluated], draws: usize, seed: u64) -> Intervals {
         ranked: Vec<(bool, usize)>,
         persons: Vec<usize>,
     }
+    // Each image matched once, for its N's group and for the whole.
+    let matched: Vec<(usize, Vec<Ranked>)> = images.iter().map(|i| (scene_of(i), matches(i))).collect();
     let group = |keep: &dyn Fn(&Evaluated) -> bool| {
         let mut ranked: Vec<(f32, bool, usize)> = Vec::new();
         let mut persons = vec![0; scenes.len()];
-        for img in images.iter().filter(|i| keep(i)) {
-            let s = scene_of(img);
-            persons[s] += img.truth.len();
-            ranked.extend(matches(img).into_iter().map(|(c, on)| (c, on.is_none(), s)));
+        for (img, (s, m)) in images.iter().zip(&matched).filter(|(i, _)| keep(i)) {
+            persons[*s] += img.truth.len();
+            ranked.extend(m.iter().map(|&(c, on)| (c, on.is_none(), *s)));
         }
         ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
         Group { ranked: ranked.into_iter().map(|(_, hit, s)| (hit, s)).collect(), persons }
@@ -957,17 +958,22 @@ mod tests {
         assert!(report(&[img], 0.1).table().contains("one look"));
     }
 
-    #[test]
-    fn report_groups_by_n_and_scene() {
-        let mk = |n, scene: &str, hit: bool| Evaluated {
-            frames: n,
+    /// An image of N `frames` in `scene` with one person at the origin, and `found`.
+    fn one_person(frames: usize, scene: &str, found: Vec<Detection>) -> Evaluated {
+        Evaluated {
+            frames,
             size: 512,
             scene: scene.into(),
             truth: vec![b(0.0, 0.0, 1.0)],
             hidden: vec![],
             distractors: vec![],
-            found: if hit { vec![b(0.0, 0.0, 0.5)] } else { vec![] },
-        };
+            found,
+        }
+    }
+
+    #[test]
+    fn report_groups_by_n_and_scene() {
+        let mk = |n, scene: &str, hit: bool| one_person(n, scene, if hit { vec![b(0.0, 0.0, 0.5)] } else { vec![] });
         let r = report(&[mk(1, "a", false), mk(30, "a", true), mk(30, "b", true)], 0.1);
         assert_eq!(r.by_frames[&1].ap, 0.0);
         assert_eq!(r.by_frames[&30].ap, 1.0);
@@ -979,15 +985,7 @@ mod tests {
 
     #[test]
     fn the_bootstrap_draws_scenes_and_spans_what_they_could_give() {
-        let mk = |n, scene: &str, found: Vec<Detection>| Evaluated {
-            frames: n,
-            size: 512,
-            scene: scene.into(),
-            truth: vec![b(0.0, 0.0, 1.0)],
-            hidden: vec![],
-            distractors: vec![],
-            found,
-        };
+        let mk = one_person;
         // Scene a finds its person, scene b only a false positive above it: AP 1 for a scene
         // drawn alone, 0 for b alone, 0.5 for one of each (recall 1/2 at precision 1, then
         // the false positive and the miss).
