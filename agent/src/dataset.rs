@@ -50,6 +50,9 @@ pub struct DatasetConfig {
     /// warm rocks, 8 sunlit patches, 8 stumps, 2 animals): more negatives that look like persons
     /// for a training round aimed at them. 1 draws the scenes the shipped model was trained on.
     pub distractors: f64,
+    /// Chance that a person lies beside the one before ([`PersonsConfig::grouped`]): persons
+    /// that overlap in the integral, for a round aimed at them. 0 as the shipped model's.
+    pub groups: f64,
 }
 
 /// One labelled person in a sample.
@@ -147,7 +150,7 @@ pub struct Manifest {
 
 /// A random scene: forest type, season, density, temperatures, terrain, flight heading and
 /// altitude, pose-error scale all drawn from `rng`.
-pub fn random_scene(seed: u64, distractors: f64, rng: &mut impl Rng) -> SceneConfig {
+pub fn random_scene(seed: u64, distractors: f64, groups: f64, rng: &mut impl Rng) -> SceneConfig {
     let mut c = SceneConfig::from_toml(EXAMPLE_SCENE).expect("the example scene parses");
     c.seed = seed;
     c.terrain = TerrainConfig::Fractal {
@@ -164,6 +167,7 @@ pub fn random_scene(seed: u64, distractors: f64, rng: &mut impl Rng) -> SceneCon
     c.forest.height_m = [h, h + rng.random_range(3.0..10.0)];
     c.persons.random = rng.random_range(0..=6);
     c.persons.spread_m = 13.0;
+    c.persons.grouped = groups;
     let skin = rng.random_range(30.0..37.0);
     c.persons.surface_c = [rng.random_range(18.0..skin - 4.0), skin];
     let most = |n: f64| (n * distractors).round().max(0.0) as usize;
@@ -282,7 +286,7 @@ fn patch_outline(o: &crate::sim::scene::Object, dem: &Dem) -> Vec<[f32; 3]> {
 pub fn build_scene(cfg: &DatasetConfig, index: usize, out: &Path) -> Result<Vec<Sample>> {
     let mut rng = StdRng::seed_from_u64(cfg.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ index as u64);
     let scene_seed: u64 = rng.random();
-    let scene = random_scene(scene_seed, cfg.distractors, &mut rng);
+    let scene = random_scene(scene_seed, cfg.distractors, cfg.groups, &mut rng);
     let world = World::generate(&scene).with_context(|| format!("scene {index}"))?;
     let flight = render_flight(&scene, &world, &|| {});
     let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
@@ -443,6 +447,9 @@ struct Drawn {
     samples_per_scene: usize,
     augment: bool,
     distractors: f64,
+    /// Absent in sets begun before it was recorded: 0.
+    #[serde(default)]
+    groups: f64,
 }
 
 /// Records `cfg`'s [`Drawn`] in a new set, or checks a resumed set's against it. A set begun
@@ -454,6 +461,7 @@ fn check_drawn(cfg: &DatasetConfig, out: &Path) -> Result<()> {
         samples_per_scene: if cfg.windows.is_empty() { cfg.samples_per_scene } else { 0 },
         augment: cfg.augment,
         distractors: cfg.distractors,
+        groups: cfg.groups,
     };
     let path = out.join("set.json");
     match std::fs::read_to_string(&path) {
@@ -472,6 +480,7 @@ fn check_drawn(cfg: &DatasetConfig, out: &Path) -> Result<()> {
                 note("--samples-per-scene", was.samples_per_scene.to_string(), drawn.samples_per_scene.to_string());
                 note("augmentation", was.augment.to_string(), drawn.augment.to_string());
                 note("--distractors", was.distractors.to_string(), drawn.distractors.to_string());
+                note("--groups", was.groups.to_string(), drawn.groups.to_string());
                 bail!(
                     "{} was begun with {}: resuming would mix two kinds of scene in one set; use another --out, or the set's own options",
                     out.display(),
@@ -549,7 +558,7 @@ mod tests {
 
     #[test]
     fn the_distractor_scale_bounds_each_kind_of_distractor() {
-        let draw = |seed: u64, f: f64| random_scene(seed, f, &mut StdRng::seed_from_u64(seed));
+        let draw = |seed: u64, f: f64| random_scene(seed, f, 0.0, &mut StdRng::seed_from_u64(seed));
         let count = |c: &SceneConfig| {
             let d = &c.distractors;
             [d.warm_rocks, d.sunlit_patches, d.stumps, d.animals]

@@ -211,6 +211,10 @@ enum Command {
         /// as a multiple of the usual 6 / 8 / 8 / 2, for a training round aimed at them.
         #[arg(long, default_value_t = 1.0)]
         distractors: f64,
+        /// Chance (0..1) that a person lies 0.5-1.5 m from the one placed before it, so that
+        /// persons overlap in the integral, for a training round aimed at them.
+        #[arg(long, default_value_t = 0.0)]
+        groups: f64,
     },
     /// Evaluate the detector as the paper does: AP at IoU 0.25 and TP/FP at the threshold, per
     /// window size N, on a simulated test set or a real labelled F6 line.
@@ -677,11 +681,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => replay(&args)?,
         Command::Sim { command: SimCommand::ExampleScene } => print!("{}", agent::sim::EXAMPLE_SCENE),
         Command::Sim { command: SimCommand::Render { scene, out } } => sim_render(&scene, &out)?,
-        Command::Dataset { scenes, out, seed, windows, samples_per_scene, no_augment, relabel, distractors } => {
+        Command::Dataset {
+            scenes,
+            out,
+            seed,
+            windows,
+            samples_per_scene,
+            no_augment,
+            relabel,
+            distractors,
+            groups,
+        } => {
             anyhow::ensure!(
                 distractors.is_finite() && (0.0..=10.0).contains(&distractors),
                 "--distractors {distractors} must be 0..10"
             );
+            anyhow::ensure!((0.0..=1.0).contains(&groups), "--groups {groups} must be 0..1");
             if windows.iter().any(|w| !(1..=30).contains(w)) {
                 anyhow::bail!("--windows: every size must be 1..=30 (a simulated line has 30 frames)");
             }
@@ -696,6 +711,7 @@ fn run(cli: Cli) -> Result<()> {
                 augment: !no_augment,
                 relabel,
                 distractors,
+                groups,
             };
             let bar = indicatif::ProgressBar::new(scenes as u64).with_style(
                 indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scenes ({per_sec}, eta {eta})")

@@ -51,6 +51,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
         augment: false,
         relabel: false,
         distractors: 1.0,
+        groups: 0.0,
     };
     let a = tempfile::tempdir().unwrap();
     let b = tempfile::tempdir().unwrap();
@@ -98,6 +99,7 @@ fn simulated_set_is_deterministic_resumable_and_the_model_finds_its_persons() {
     for other in [
         DatasetConfig { seed: 78, ..cfg.clone() },
         DatasetConfig { distractors: 2.0, ..cfg.clone() },
+        DatasetConfig { groups: 0.4, ..cfg.clone() },
         DatasetConfig { windows: vec![1, 20], ..cfg.clone() },
     ] {
         let e = build(&other, a.path(), &|_| panic!("no scene may be built")).unwrap_err().to_string();

@@ -212,3 +212,31 @@ fn terrain_slopes_and_frames_follow_the_dem() {
     let step = f[1].true_pose.position() - f[0].true_pose.position();
     assert!((step - Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-9, "1 m per frame northwards");
 }
+
+#[test]
+fn grouped_persons_lie_beside_the_one_before() {
+    let persons = |c: &SceneConfig| -> Vec<[f64; 3]> {
+        World::generate(c)
+            .unwrap()
+            .objects
+            .iter()
+            .filter(|o| o.kind == ObjectKind::Person)
+            .map(|o| o.position)
+            .collect()
+    };
+    let mut c = small(9);
+    c.persons.random = 6;
+    let apart = persons(&c);
+    c.persons.grouped = 1.0;
+    let grouped = persons(&c);
+    assert_eq!(grouped.len(), 6);
+    for pair in grouped.windows(2) {
+        let d = (pair[1][0] - pair[0][0]).hypot(pair[1][1] - pair[0][1]);
+        assert!((0.5..1.5).contains(&d), "a grouped person {d} m from the one before");
+    }
+    // Placed independently, six persons along a 4 m line within 12 m of it are not all that close.
+    let far = apart.windows(2).filter(|p| (p[1][0] - p[0][0]).hypot(p[1][1] - p[0][1]) >= 1.5).count();
+    assert!(far > 0, "{apart:?}");
+    c.persons.grouped = 1.5;
+    assert!(World::generate(&c).unwrap_err().to_string().contains("persons.grouped"));
+}

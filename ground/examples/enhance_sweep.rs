@@ -4,6 +4,7 @@
 //! `ground::enhance`'s docs come from it.
 //!
 //! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
+//! (`--imu-noise-deg` and `--gps-walk-m` set each frame's own pose errors).
 
 use anyhow::{Result, bail};
 use clap::Parser;
@@ -27,6 +28,12 @@ struct Args {
     /// chosen).
     #[arg(long, default_value_t = 43)]
     held_out: u64,
+    /// Each frame's IMU roll/pitch noise, degrees.
+    #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.imu_noise_deg)]
+    imu_noise_deg: f64,
+    /// Each frame's GPS random-walk step, metres.
+    #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.gps_walk_m)]
+    gps_walk_m: f64,
 }
 
 struct Row {
@@ -69,10 +76,14 @@ fn run(a: Args) -> Result<()> {
     if !(a.density >= 0.0 && (0.0..=1.0).contains(&a.foliage)) {
         bail!("--density must be >= 0 and --foliage within 0..1");
     }
+    if !(a.imu_noise_deg >= 0.0 && a.gps_walk_m >= 0.0) {
+        bail!("--imu-noise-deg and --gps-walk-m must be >= 0");
+    }
+    let errors = agent::sim::finding::FrameErrors { gps_walk_m: a.gps_walk_m, imu_noise_deg: a.imu_noise_deg };
     println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds");
     let mut rows = Vec::new();
     for seed in first..=last {
-        let f = agent::sim::finding::finding(seed, a.roi, a.density, a.foliage)?;
+        let f = agent::sim::finding::finding_with(seed, a.roi, a.density, a.foliage, errors)?;
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
         let e = enhance(&f.bundle).map_err(anyhow::Error::msg)?;
         let before = f.registration_error(|i| f.flight[i].known_pose)?;

@@ -72,13 +72,29 @@
 //!   the time; not taken. Nor does how much the drift raises the frames' agreement over the
 //!   drone's poses tell the rises: 0.03 and 0.07 on the worst (2.04x and 1.92x) under 600
 //!   trees/ha, among good seeds at 0.01-0.18;
-//! - what limits it under canopy is each frame's own error: the IMU's tilt noise (0.2° is
-//!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m even after a fit of
-//!   degree 5 in time to the true corrections (seeds 11-26), against 0.2-0.45 m before on 12
-//!   of those 16. Only the per-frame stage could take it out, and under canopy a frame shows
-//!   mostly occluders: run on every seed under 600 trees/ha (no agreement gate), it halves
-//!   the error on 4 of 48 and raises it on 27 (1.06x). So under canopy the error is halved
-//!   only where the compass drift dominates it.
+//! - each frame's own error is not what limits it under canopy. The IMU's tilt noise (0.2° is
+//!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m after a fit of degree
+//!   5 in time to the true corrections (seeds 11-26), but without any error of its own in a
+//!   frame (`--imu-noise-deg 0 --gps-walk-m 0`: every error left is one the drift takes up)
+//!   600 trees/ha still halves it on only 16 of 48 and raises it on 14 (0.67x), where open
+//!   ground halves it on 8 of seeds 11-22 and raises it on none (0.26x; the other 4 start at
+//!   0.07-0.11 m, near the 0.06 m the person's height leaves). With 0.06° for the IMU, the
+//!   real F0 poses' frame-to-frame tilt jitter (0.04-0.06° RMS per axis from their first and
+//!   second differences, `../shared/data/aos-f0-first30`; a bound on their attitude's white
+//!   error): halved on 12 of 48, 0.70x; 0.1°: 10, 0.72x.
+//!   Under canopy a frame shows mostly occluders, and the frames agree best under corrections
+//!   that stack fragments, not at the poses: run on every seed under 600 trees/ha (no
+//!   agreement gate), the per-frame stage halves the error on 4 of 48 and raises it on 27
+//!   (1.06x). So under canopy the error is halved where the compass drift dominates it and
+//!   the search finds it;
+//! - knowing which pixels are occluded would be worth most of the rest: with the renderer's
+//!   own occlusion (each frame's foliage pixels left out of every image and objective, and
+//!   the focus counting a pixel any frame sees; a temporary edit, reverted) 600 trees/ha
+//!   halves it on 25 of 48 and raises it on 5 (0.46x; 16 and 0.62x with the focus' rule of
+//!   half the frames kept). A camera has no such mask, and a temperature rule would learn the
+//!   simulator: in these findings foliage shows colder than the ground in every seed (warmer
+//!   in 0-15 % of pixel pairs, seeds 11-22), where the training scenes draw the canopy from
+//!   5 °C below the ground to 2 °C above it.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!

@@ -50,9 +50,26 @@ impl Finding {
     }
 }
 
+/// Each frame's own pose errors of [`finding`]'s flights: GPS random walk per frame (m) and
+/// IMU roll/pitch noise (degrees).
+pub const FRAME_ERRORS: FrameErrors = FrameErrors { gps_walk_m: 0.08, imu_noise_deg: 0.2 };
+
+/// The pose errors that differ from frame to frame (the rest, GPS bias, height and compass,
+/// are the simulator's defaults).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameErrors {
+    pub gps_walk_m: f64,
+    pub imu_noise_deg: f64,
+}
+
 /// A finding under a forest of `density` trees/ha with `foliage` (0, 0: open ground), crops of
 /// `roi` pixels.
 pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding> {
+    finding_with(seed, roi, density, foliage, FRAME_ERRORS)
+}
+
+/// As [`finding`], with other per-frame pose errors.
+pub fn finding_with(seed: u64, roi: u8, density: f64, foliage: f64, errors: FrameErrors) -> Result<Finding> {
     let mut scene = SceneConfig::from_toml(&format!("seed = {seed}")).map_err(anyhow::Error::msg)?;
     scene.persons.random = 0;
     scene.persons.placed = vec![PlacedPerson { at: [0.0, 0.0], pose: PersonPose::Lying, heading_deg: 30.0 }];
@@ -61,7 +78,11 @@ pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding
     (scene.distractors.warm_rocks, scene.distractors.sunlit_patches, scene.distractors.animals) = (0, 0, 0);
     scene.flight.start = [-14.5, 0.0];
     scene.flight.heading_deg = 90.0;
-    scene.pose_errors = PoseErrorConfig { gps_walk_m: 0.08, imu_noise_deg: 0.2, ..PoseErrorConfig::default() };
+    scene.pose_errors = PoseErrorConfig {
+        gps_walk_m: errors.gps_walk_m,
+        imu_noise_deg: errors.imu_noise_deg,
+        ..PoseErrorConfig::default()
+    };
     let world = World::generate(&scene)?;
     let pin = Pinhole { size: scene.camera.size, f_factor: scene.camera.f_factor };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

@@ -134,11 +134,14 @@ pub struct PersonsConfig {
     pub placed: Vec<PlacedPerson>,
     /// Surface temperature range, Celsius (clothing to skin).
     pub surface_c: [f64; 2],
+    /// Chance that a random person lies 0.5-1.5 m from the one placed before (a party that
+    /// stayed together); 0 places every one independently.
+    pub grouped: f64,
 }
 
 impl Default for PersonsConfig {
     fn default() -> Self {
-        PersonsConfig { random: 3, spread_m: 12.0, placed: Vec::new(), surface_c: [25.0, 37.0] }
+        PersonsConfig { random: 3, spread_m: 12.0, placed: Vec::new(), surface_c: [25.0, 37.0], grouped: 0.0 }
     }
 }
 
@@ -306,6 +309,7 @@ impl SceneConfig {
         }
         let p = &self.persons;
         check(p.surface_c[0] <= p.surface_c[1], format!("persons.surface_c = {:?} must be [low, high]", p.surface_c))?;
+        check((0.0..=1.0).contains(&p.grouped), format!("persons.grouped = {} must be 0..1", p.grouped))?;
         let c = &self.camera;
         check((16..=4096).contains(&c.size), format!("camera.size = {} must be 16..4096", c.size))?;
         check(c.f_factor > 0.05 && c.f_factor < 5.0, format!("camera.f_factor = {} must be 0.05..5", c.f_factor))?;
@@ -542,9 +546,19 @@ impl World {
         let dir = (fl.heading_deg.to_radians().sin(), fl.heading_deg.to_radians().cos());
         let mut persons: Vec<PlacedPerson> = cfg.persons.placed.clone();
         for _ in 0..cfg.persons.random {
-            let along = rng.random_range(0.0..=fl.length_m.max(0.0));
-            let across = rng.random_range(-cfg.persons.spread_m..=cfg.persons.spread_m);
-            let at = [fl.start[0] + dir.0 * along + dir.1 * across, fl.start[1] + dir.1 * along - dir.0 * across];
+            // No draw when nobody is grouped: scenes of sets built before stay as they were.
+            let beside = match persons.last() {
+                Some(last) if cfg.persons.grouped > 0.0 && rng.random_bool(cfg.persons.grouped.min(1.0)) => {
+                    let (r, a) = (rng.random_range(0.5..1.5), rng.random_range(0.0..std::f64::consts::TAU));
+                    Some([last.at[0] + r * a.cos(), last.at[1] + r * a.sin()])
+                }
+                _ => None,
+            };
+            let at = beside.unwrap_or_else(|| {
+                let along = rng.random_range(0.0..=fl.length_m.max(0.0));
+                let across = rng.random_range(-cfg.persons.spread_m..=cfg.persons.spread_m);
+                [fl.start[0] + dir.0 * along + dir.1 * across, fl.start[1] + dir.1 * along - dir.0 * across]
+            });
             let pose =
                 [PersonPose::Lying, PersonPose::Lying, PersonPose::Sitting, PersonPose::Standing, PersonPose::Curled]
                     [rng.random_range(0..5)];
