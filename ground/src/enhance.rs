@@ -74,11 +74,12 @@
 //!   trees/ha, among good seeds at 0.01-0.18;
 //! - each frame's own error is not what limits it under canopy. The IMU's tilt noise (0.2° is
 //!   0.12 m at 35 m, a different one in every frame) leaves 0.15-0.21 m after a fit of degree
-//!   5 in time to the true corrections (seeds 11-26), but without any error of its own in a
-//!   frame (`--imu-noise-deg 0 --gps-walk-m 0`: every error left is one the drift takes up)
-//!   600 trees/ha still halves it on only 16 of 48 and raises it on 14 (0.67x), where open
-//!   ground halves it on 8 of seeds 11-22 and raises it on none (0.26x; the other 4 start at
-//!   0.07-0.11 m, near the 0.06 m the person's height leaves). With 0.06° for the IMU, the
+//!   5 in time to the true corrections (seeds 11-26), but with neither it nor the GPS walk
+//!   (`--imu-noise-deg 0 --gps-walk-m 0`; what is left of a frame's own error is the
+//!   heading's 0.3° jitter that the 2° compass misses, or a whole step where the heading lies
+//!   near one) 600 trees/ha still halves it on only 16 of 48 and raises it on 14 (0.67x),
+//!   where open ground halves it on 8 of seeds 11-22 and raises it on none (0.26x; the other
+//!   4 start at 0.07-0.11 m, near the 0.06 m the person's height leaves). With 0.06° for the IMU, the
 //!   real F0 poses' frame-to-frame tilt jitter (0.04-0.06° RMS per axis from their first and
 //!   second differences, `../shared/data/aos-f0-first30`; a bound on their attitude's white
 //!   error): halved on 12 of 48, 0.70x; 0.1°: 10, 0.72x.

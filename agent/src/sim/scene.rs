@@ -548,7 +548,7 @@ impl World {
         for _ in 0..cfg.persons.random {
             // No draw when nobody is grouped: scenes of sets built before stay as they were.
             let beside = match persons.last() {
-                Some(last) if cfg.persons.grouped > 0.0 && rng.random_bool(cfg.persons.grouped.min(1.0)) => {
+                Some(last) if cfg.persons.grouped > 0.0 && rng.random_bool(cfg.persons.grouped) => {
                     let (r, a) = (rng.random_range(0.5..1.5), rng.random_range(0.0..std::f64::consts::TAU));
                     Some([last.at[0] + r * a.cos(), last.at[1] + r * a.sin()])
                 }
