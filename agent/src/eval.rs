@@ -236,10 +236,11 @@ pub fn score(images: &[&Evaluated], threshold: f32) -> Score {
     }
     let fp = fp_on.values().sum();
     all.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let ap = if persons == 0 { 0.0 } else { average_precision(&all, persons) };
+    // No persons: AP 0 (`weighted_ap`).
+    let ap = average_precision(&all, persons);
     let background: Vec<Ranked> =
         all.iter().copied().filter(|(_, on)| !matches!(on, Some(LiesOn::Distractor(_)))).collect();
-    let ap_without_distractors = if persons == 0 { 0.0 } else { average_precision(&background, persons) };
+    let ap_without_distractors = average_precision(&background, persons);
     Score { images: images.len(), persons, ap, tp, fp, fp_on, ap_without_distractors }
 }
 
