@@ -123,4 +123,21 @@ fn main() {
             t, runs[0].1, runs[0].2
         );
     }
+    // Under canopy the occluders are found first (a plane sweep) and left out of the searches.
+    let f = agent::sim::finding::finding(11, 64, 600.0, 1.0).expect("finding");
+    let whole = median((0..5).map(|_| ground::enhance::enhance(&f.bundle).expect("enhance").seconds).collect());
+    let pr = ground::enhance::Problem::from_bundle(&f.bundle).expect("problem");
+    let find = median(
+        (0..5)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                std::hint::black_box(ground::enhance::occluders::find(&pr));
+                t0.elapsed().as_secs_f64()
+            })
+            .collect(),
+    );
+    println!(
+        "registration enhancement under 600 trees/ha, 30 frames of 64x64: {whole:.2} s median of 5, of which finding the occluders {find:.2} s ({:.0} %)",
+        100.0 * find / whole
+    );
 }

@@ -4,11 +4,12 @@
 //! `ground::enhance`'s docs come from it.
 //!
 //! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
-//! (`--imu-noise-deg` and `--gps-walk-m` set each frame's own pose errors).
+//! (`--imu-noise-deg` and `--gps-walk-m` set each frame's own pose errors, `--canopy-c` the
+//! crowns' temperature; `--no-occluders` keeps every pixel in the searches).
 
 use anyhow::{Result, bail};
 use clap::Parser;
-use ground::enhance::{Problem, enhance};
+use ground::enhance::{Options, Problem, enhance_with};
 
 #[derive(Parser, Debug)]
 struct Args {
@@ -31,6 +32,12 @@ struct Args {
     /// Each frame's IMU roll/pitch noise, degrees.
     #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.imu_noise_deg)]
     imu_noise_deg: f64,
+    /// The crowns' temperature, °C (default: the simulator's, 4 °C, 2 °C below the ground).
+    #[arg(long)]
+    canopy_c: Option<f64>,
+    /// Keep every pixel in the searches (the baseline of the occluders' step).
+    #[arg(long)]
+    no_occluders: bool,
     /// Each frame's GPS random-walk step, metres.
     #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.gps_walk_m)]
     gps_walk_m: f64,
@@ -79,24 +86,33 @@ fn run(a: Args) -> Result<()> {
     if !(a.imu_noise_deg >= 0.0 && a.gps_walk_m >= 0.0) {
         bail!("--imu-noise-deg and --gps-walk-m must be >= 0");
     }
+    if a.canopy_c.is_some_and(|c| !(-40.0..=60.0).contains(&c)) {
+        bail!("--canopy-c must be within -40..60 °C");
+    }
     let errors = agent::sim::finding::FrameErrors { gps_walk_m: a.gps_walk_m, imu_noise_deg: a.imu_noise_deg };
-    println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds");
+    println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds  occluders");
     let mut rows = Vec::new();
     for seed in first..=last {
-        let f = agent::sim::finding::finding_with(seed, a.roi, a.density, a.foliage, errors)?;
+        let f = agent::sim::finding::finding_in(seed, a.roi, a.density, a.foliage, errors, a.canopy_c)?;
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
-        let e = enhance(&f.bundle).map_err(anyhow::Error::msg)?;
+        let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders }).map_err(anyhow::Error::msg)?;
         let before = f.registration_error(|i| f.flight[i].known_pose)?;
         let after = f.registration_error(|i| pr.pose(i, &e.corrections[i]))?;
         let ratio = after / before;
         println!(
-            "{seed:>4}  {before:>8.3}  {after:>7.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}",
+            "{seed:>4}  {before:>8.3}  {after:>7.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}  {}",
             if e.kept_drone_poses { "yes" } else { "no" },
             if e.per_frame { "yes" } else { "no" },
             e.frame_agreement,
             e.halves_gap_mps,
             e.local_halves_gap_mps,
-            e.seconds
+            e.seconds,
+            e.occluders.map_or("none".to_string(), |o| format!(
+                "{:?} {:.0} % ({:.2})",
+                o.class,
+                o.share * 100.0,
+                o.score
+            ))
         );
         rows.push(Row { seed, ratio, kept: e.kept_drone_poses });
     }

@@ -5,6 +5,10 @@
 //! re-integrates the region on the ground and searches pose corrections that bring it into
 //! focus:
 //!
+//! 0. the occluders: under canopy the crops' pixels of the crowns, found by parallax from the
+//!    frames themselves ([`occluders`]), are left out of every search and objective, and the
+//!    focus then counts a pixel that any frame sees. On open ground nothing is left out;
+//!
 //! 1. globally: a GPS drift velocity, along and across the aperture, the one under which the
 //!    frames agree best with each other (the mean correlation of each frame's own integral
 //!    with the integral of the others, [`MIN_FRAME_AGREEMENT`]); not the sharpest integral,
@@ -54,15 +58,26 @@
 //!   focus and agreement both below those of the true poses (a search that stopped short, not
 //!   a wrong objective);
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
-//!   of the person can be stacked into a sharper image than at the true poses: halved on 9 of
-//!   48, falls on 26, rises on 11, keeps the drone's poses on 11; geometric mean 0.78x (0.91x
-//!   on seeds 43-58); the per-frame corrections are taken on 5 (through the camera: falls on
-//!   27, the drone's poses kept on 10, 0.80x and 0.94x);
-//! - under 300 trees/ha (foliage 0.5): halved on 21 of 48, falls on 39, rises on 4, keeps
-//!   the drone's poses on 5; 0.46x (0.49x on seeds 43-58); the per-frame corrections are
-//!   taken on 28 (through the camera: halved on 22, rose on 6, 0.46x and 0.50x);
+//!   of the person can be stacked into a sharper image than at the true poses: halved on 12
+//!   of 48, falls on 33, rises on 9 (at most 1.53x), keeps the drone's poses on 6; geometric
+//!   mean 0.70x (0.81x on seeds 43-58). The occluders are found on 47 (the coldest class on
+//!   45), on 49-78 % of the pixels. With every pixel in the searches, as before: halved on 9,
+//!   falls on 26, rises on 11 (up to 2.04x), kept on 11; 0.78x (0.91x); the per-frame
+//!   corrections taken on 5 (through the camera: falls on 27, the drone's poses kept on 10,
+//!   0.80x and 0.94x). With the crowns warmer than the ground, at 9 °C against 6 °C
+//!   (`--canopy-c 9`), the occluders are the middle class on 47 of 48: halved on 23, rises on
+//!   5, 0.51x, against 9, 9 and 0.76x with every pixel in (`--no-occluders`); at 11 °C the
+//!   middle class on 47, halved on 21, 0.49x;
+//! - under 300 trees/ha (foliage 0.5): halved on 36 of 48, falls on 46, rises on none, keeps
+//!   the drone's poses on 2; 0.28x (0.30x on seeds 43-58); occluders found on 42. With every
+//!   pixel in: halved on 21, falls on 39, rises on 4, kept on 5; 0.46x (0.49x); the
+//!   per-frame corrections taken on 28 (through the camera: halved on 22, rose on 6, 0.46x
+//!   and 0.50x);
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
-//!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x);
+//!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
+//!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]);
+//!
+//! The figures in the rest of this list were measured with every pixel in the searches:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
 //!   whole does not: under 600 trees/ha, seeds 11-42, halved on 9 (8), rises on 6 (7), 0.70x
 //!   (0.72x), but on seeds 43-58 rises on 6 (4), one of the drone's poses kept before to
@@ -92,19 +107,30 @@
 //!   own occlusion (each frame's foliage pixels left out of every image and objective, and
 //!   the focus counting a pixel any frame sees; a temporary edit, reverted) 600 trees/ha
 //!   halves it on 25 of 48 and raises it on 5 (0.46x; 16 and 0.62x with the focus' rule of
-//!   half the frames kept). A camera has no such mask, and a temperature rule would learn the
-//!   simulator: in these findings foliage shows colder than the ground in every seed (warmer
-//!   in 0-15 % of pixel pairs, seeds 11-22), where the training scenes draw the canopy from
-//!   5 °C below the ground to 2 °C above it.
+//!   half the frames kept). A camera has no such mask, and a fixed temperature rule would
+//!   learn the simulator: in these findings foliage shows colder than the ground in every
+//!   seed (warmer in 0-15 % of pixel pairs, seeds 11-22), where the training scenes draw the
+//!   canopy from 5 °C below the ground to 2 °C above it. So the occluders are a temperature
+//!   class that parallax picks per finding ([`occluders`]): against the renderer's mask the
+//!   coldest class covers 54-100 % of the foliage pixels (seeds 11-22) at a precision of
+//!   0.92-1.00 on 11 of those 12 (0.50 on seed 13, where the crowns hide 24 % of the pixels).
+//!   A plane sweep alone, pixel by pixel, tells foliage from ground too weakly to mask by
+//!   (area under the ROC curve 0.59-0.82, seeds 11-16), and the colder class of a two-way
+//!   split holds the ground too (it split the person from the rest).
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
 //! Speed: every correction the searches try is a shift without yaw, so each frame is
 //! resampled through the camera once onto the ground at twice the output's resolution (a
 //! `Field`), and a shifted frame is read from it with the same four weights at every pixel.
-//! 30 frames of 64 x 64 take 0.42-0.49 s against 2.02-2.07 s projecting every pixel through
+//! 30 frames of 64 x 64 took 0.42-0.49 s against 2.02-2.07 s projecting every pixel through
 //! the camera at every evaluation (`scripts/bench.sh ground`, seed 11, both in one run). The
-//! images served and their focus are still integrated through the camera.
+//! images served and their focus are still integrated through the camera. With the occluder
+//! sweep: 0.64 s on open ground and 0.79 s under 600 trees/ha, of which the sweep 0.15 s
+//! (19 %; the same bench, seed 11, medians of 5).
+//!
+//! The images served are integrals of every pixel, what the frames saw, before and after;
+//! the focus reported is that of what the searches ran on.
 //!
 //! A shift common to all frames does not change focus and is not recoverable from the images;
 //! corrections are therefore reported relative to their mean. The optimiser is `argmin`'s.
@@ -115,6 +141,8 @@ use argmin::solver::neldermead::NelderMead;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use proto::wire::EvidenceBundle;
 use rayon::prelude::*;
+
+pub mod occluders;
 
 /// Largest correction searched: per-frame shift in one sweep (m) and drift (m/s; 0.3 m/s is
 /// also a 17° compass error at 1 m/s). Beyond these a "sharper" image is more likely noise
@@ -211,6 +239,10 @@ pub struct Problem {
     drift_sigma: [f64; 2],
     /// Each frame resampled onto the output's ground grid (see [`Field`]).
     fields: Vec<Field>,
+    /// Whether the crops' occluder pixels are left out (NaN; see [`occluders`]): the focus
+    /// then counts a pixel that any frame sees, since under canopy most frames see no ground
+    /// at most pixels.
+    masked: bool,
 }
 
 /// Samples per output pixel, along each axis, of a frame's [`Field`].
@@ -261,6 +293,8 @@ pub struct Enhanced {
     /// Whether the drone's own poses were kept: the halves disagreed both ways (more than
     /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
     pub kept_drone_poses: bool,
+    /// The crop pixels left out of the searches as occluders, if a class of them was found.
+    pub occluders: Option<occluders::Occluders>,
     pub seconds: f64,
 }
 
@@ -329,6 +363,7 @@ impl Problem {
             drift_max,
             drift_sigma,
             fields: Vec::new(),
+            masked: false,
         }
         .with_fields())
     }
@@ -377,6 +412,19 @@ impl Problem {
         let mut values = vec![f64::NAN; w * h];
         self.resample(i, &Correction::default(), (x0, y0), 1.0 / s, (w, h), |k, v| values[k] = v);
         Field { x0, y0, w, h, values }
+    }
+
+    /// The same region with the pixels of `occ` left out of every crop.
+    pub fn without(&self, occ: &occluders::Occluders) -> Problem {
+        let mut crops = self.crops.clone();
+        for c in &mut crops {
+            for v in &mut c.values {
+                if occ.covers(*v) {
+                    *v = f32::NAN;
+                }
+            }
+        }
+        Problem { crops, fields: Vec::new(), masked: true, ..*self }.with_fields()
     }
 
     pub fn frames(&self) -> usize {
@@ -490,7 +538,10 @@ impl Problem {
                 let (top, bottom) = (&values[cy * w + cx..][..2], &values[(cy + 1) * w + cx..][..2]);
                 let val = (f64::from(top[0]) * (1.0 - ax) + f64::from(top[1]) * ax) * (1.0 - ay)
                     + (f64::from(bottom[0]) * (1.0 - ax) + f64::from(bottom[1]) * ax) * ay;
-                visit(y * nx + x, val);
+                // NaN: a pixel on an occluder (`without`).
+                if !val.is_nan() {
+                    visit(y * nx + x, val);
+                }
             }
         }
     }
@@ -512,7 +563,7 @@ impl Problem {
     /// would divide by nearly zero. Pixels seen by fewer than half the frames do not count, and
     /// losing them is penalised.
     fn focus(&self, sum: &[f64], cnt: &[f64]) -> f64 {
-        let need = (self.crops.len() as f64 / 2.0).max(1.0);
+        let need = if self.masked { 1.0 } else { (self.crops.len() as f64 / 2.0).max(1.0) };
         let s = self.size;
         let img = covered_mean(sum, cnt, need);
         // Summed-area tables of the valid values and their count, for the local means.
@@ -733,13 +784,41 @@ pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(V
 
 /// Brings the region of an evidence bundle into focus.
 pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
+    enhance_with(b, &Options::default())
+}
+
+/// What [`enhance`] does, for measuring its parts.
+#[derive(Debug, Clone, Copy)]
+pub struct Options {
+    /// Look for occluders and leave them out of the searches.
+    pub occluders: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { occluders: true }
+    }
+}
+
+/// As [`enhance`], with some of it switched off.
+pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, String> {
     let t0 = std::time::Instant::now();
-    let pr = Problem::from_bundle(b)?;
+    let seen = Problem::from_bundle(b)?;
+    // The searches run on the ground the frames see; the images served are what they saw.
+    let occluders = if opt.occluders { occluders::find(&seen) } else { None };
+    let pr = match &occluders {
+        Some(o) => seen.without(o),
+        None => seen.clone(),
+    };
+    let served = |cs: &[Correction]| {
+        let (sum, cnt) = seen.accumulate(cs);
+        seen.image(&sum, &cnt)
+    };
     let n = pr.frames();
     let zero = vec![Correction::default(); n];
     let (sum0, cnt0) = pr.accumulate(&zero);
     let focus_before = pr.focus(&sum0, &cnt0);
-    let before = pr.image(&sum0, &cnt0);
+    let before = served(&zero);
 
     let (g, mut evaluations) = drift(&pr)?;
     // The drift from each half of the aperture, with the same time origin: a registration
@@ -766,7 +845,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
     if halves_gap_mps.min(local_halves_gap_mps) <= MAX_HALVES_GAP_MPS {
         let focused = |cs: Vec<Correction>| {
             let (sum, cnt) = pr.accumulate(&cs);
-            (pr.focus(&sum, &cnt), cs, sum, cnt)
+            (pr.focus(&sum, &cnt), cs)
         };
         let mut best = focused(drifted.clone());
         if frame_agreement >= MIN_FRAME_AGREEMENT {
@@ -780,8 +859,11 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
                 per_frame = true;
             }
         }
-        let (focus, cs, sum, cnt) = best;
-        corrected = (focus >= focus_before).then(|| (cs, focus, pr.image(&sum, &cnt)));
+        let (focus, cs) = best;
+        corrected = (focus >= focus_before).then(|| {
+            let after = served(&cs);
+            (cs, focus, after)
+        });
     }
     let kept_drone_poses = corrected.is_none();
     let (cs, focus_after, after) = corrected.unwrap_or_else(|| (zero, focus_before, before.clone()));
@@ -800,6 +882,7 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
         frame_agreement,
         per_frame: per_frame && !kept_drone_poses,
         kept_drone_poses,
+        occluders,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }

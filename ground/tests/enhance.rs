@@ -68,7 +68,7 @@ fn enhancement_under_canopy_raises_focus() {
 /// Where they agree, the correction stands: the error falls to about a third.
 #[test]
 fn halves_that_disagree_keep_the_drone_poses() {
-    for seed in [16, 17] {
+    for seed in [16, 31] {
         let f = agent::sim::finding::finding(seed, 64, 600.0, 1.0).unwrap();
         let e = enhance(&f.bundle).unwrap();
         let max = ground::enhance::MAX_HALVES_GAP_MPS;
@@ -128,12 +128,12 @@ fn a_large_true_drift_under_canopy_is_kept() {
 
 /// Under dense canopy each frame shows mostly occluders and agrees little with the others, so
 /// the per-frame stage, which would fit their fragments, does not run: only the drift is
-/// corrected (seed 25 under 600 trees/ha: the error falls to 0.75x). On open ground the
+/// corrected (seed 26 under 600 trees/ha: the error falls to 0.78x). On open ground the
 /// frames agree and it runs.
 #[test]
 fn frames_that_disagree_get_the_drift_alone() {
     let min = ground::enhance::MIN_FRAME_AGREEMENT;
-    let f = agent::sim::finding::finding(25, 64, 600.0, 1.0).unwrap();
+    let f = agent::sim::finding::finding(26, 64, 600.0, 1.0).unwrap();
     let e = enhance(&f.bundle).unwrap();
     assert!(
         e.frame_agreement < min && !e.per_frame && !e.kept_drone_poses,
@@ -150,8 +150,8 @@ fn frames_that_disagree_get_the_drift_alone() {
         assert!((c.de - (c0.de + u * (c1.de - c0.de))).abs() < 1e-6, "{c:?} at {t} s");
         assert!((c.dn - (c0.dn + u * (c1.dn - c0.dn))).abs() < 1e-6, "{c:?} at {t} s");
     }
-    let (_, _, rb, ra) = case(25, 64, 600.0, 1.0);
-    assert!(ra <= rb * 0.85, "seed 25 under canopy: registration error {rb:.3} -> {ra:.3} m");
+    let (_, _, rb, ra) = case(26, 64, 600.0, 1.0);
+    assert!(ra <= rb * 0.85, "seed 26 under canopy: registration error {rb:.3} -> {ra:.3} m");
     let open = enhance(&agent::sim::finding::finding(11, 64, 0.0, 0.0).unwrap().bundle).unwrap();
     assert!(open.frame_agreement >= min && open.per_frame, "agreement {}", open.frame_agreement);
 }
@@ -165,4 +165,48 @@ fn the_drift_makes_the_frames_agree() {
         let (_, _, rb, ra) = case(seed, 64, 0.0, 0.0);
         assert!(ra <= rb / 2.0, "seed {seed}: registration error {rb:.3} -> {ra:.3} m");
     }
+}
+
+/// Under canopy the crowns' pixels are found by parallax and left out of the searches; on open
+/// ground nothing is. Seed 17 under 600 trees/ha, whose halves disagreed with every pixel in
+/// (the drone's poses kept, 0.90 m), is then corrected to under half; seed 28, which rose from
+/// 0.96 to 1.84 m, falls.
+#[test]
+fn the_canopy_is_left_out_of_the_searches() {
+    use ground::enhance::occluders::Class;
+    let open = enhance(&agent::sim::finding::finding(11, 64, 0.0, 0.0).unwrap().bundle).unwrap();
+    assert_eq!(open.occluders, None);
+    for seed in [17, 28] {
+        let f = agent::sim::finding::finding(seed, 64, 600.0, 1.0).unwrap();
+        let e = enhance(&f.bundle).unwrap();
+        let o = e.occluders.unwrap_or_else(|| panic!("seed {seed}: no occluders found"));
+        // The simulator's crowns are colder than its ground: 50-90 % of a frame's pixels.
+        assert_eq!(o.class, Class::Coldest, "seed {seed}");
+        assert!(o.share > 0.3 && o.share < 0.9, "seed {seed}: {:.2} of the pixels", o.share);
+        assert!(o.score >= ground::enhance::occluders::MIN_CANOPY_SCORE);
+    }
+    let (_, _, rb, ra) = case(17, 64, 600.0, 1.0);
+    assert!(ra <= rb / 2.0, "seed 17 under canopy: registration error {rb:.3} -> {ra:.3} m");
+    let (_, _, rb, ra) = case(28, 64, 600.0, 1.0);
+    assert!(ra < rb, "seed 28 under canopy: registration error {rb:.3} -> {ra:.3} m");
+}
+
+/// The occluders are whichever class parallax puts in the crowns, not the coldest by rule: with
+/// the crowns at 9 °C, 3 °C above the ground, seed 14 under 600 trees/ha finds them in the
+/// middle class, between the ground and the person, and its error (0.73 m, the drone's poses
+/// kept with every pixel in) falls to under half. Without the occluders it is kept.
+#[test]
+fn a_canopy_warmer_than_the_ground_is_the_middle_class() {
+    use ground::enhance::occluders::Class;
+    use ground::enhance::{Options, enhance_with};
+    let errors = agent::sim::finding::FRAME_ERRORS;
+    let f = agent::sim::finding::finding_in(14, 64, 600.0, 1.0, errors, Some(9.0)).unwrap();
+    let pr = Problem::from_bundle(&f.bundle).unwrap();
+    let before = f.registration_error(|i| f.flight[i].known_pose).unwrap();
+    let e = enhance(&f.bundle).unwrap();
+    assert_eq!(e.occluders.map(|o| o.class), Some(Class::Middle));
+    let after = f.registration_error(|i| pr.pose(i, &e.corrections[i])).unwrap();
+    assert!(after <= before / 2.0, "registration error {before:.3} -> {after:.3} m");
+    let all = enhance_with(&f.bundle, &Options { occluders: false }).unwrap();
+    assert!(all.occluders.is_none() && all.kept_drone_poses);
 }

@@ -70,7 +70,23 @@ pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding
 
 /// As [`finding`], with other per-frame pose errors.
 pub fn finding_with(seed: u64, roi: u8, density: f64, foliage: f64, errors: FrameErrors) -> Result<Finding> {
+    finding_in(seed, roi, density, foliage, errors, None)
+}
+
+/// As [`finding_with`], with the crowns at `canopy_c` °C where given (the simulator's
+/// default is 4 °C, 2 °C below its ground).
+pub fn finding_in(
+    seed: u64,
+    roi: u8,
+    density: f64,
+    foliage: f64,
+    errors: FrameErrors,
+    canopy_c: Option<f64>,
+) -> Result<Finding> {
     let mut scene = SceneConfig::from_toml(&format!("seed = {seed}")).map_err(anyhow::Error::msg)?;
+    if let Some(c) = canopy_c {
+        scene.temperatures.canopy_c = c;
+    }
     scene.persons.random = 0;
     scene.persons.placed = vec![PlacedPerson { at: [0.0, 0.0], pose: PersonPose::Lying, heading_deg: 30.0 }];
     scene.forest.density_per_ha = density;
