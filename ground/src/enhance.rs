@@ -61,7 +61,7 @@
 //!   of the person can be stacked into a sharper image than at the true poses: halved on 12
 //!   of 48, falls on 33, rises on 9 (at most 1.53x), keeps the drone's poses on 6; geometric
 //!   mean 0.70x (0.81x on seeds 43-58). The occluders are found on 47 (the coldest class on
-//!   45), on 49-78 % of the pixels. With every pixel in the searches, as before: halved on 9,
+//!   45), on 36-78 % of the pixels. With every pixel in the searches, as before: halved on 9,
 //!   falls on 26, rises on 11 (up to 2.04x), kept on 11; 0.78x (0.91x); the per-frame
 //!   corrections taken on 5 (through the camera: falls on 27, the drone's poses kept on 10,
 //!   0.80x and 0.94x). With the crowns warmer than the ground, at 9 °C against 6 °C
@@ -415,7 +415,7 @@ impl Problem {
     }
 
     /// The same region with the pixels of `occ` left out of every crop.
-    pub fn without(&self, occ: &occluders::Occluders) -> Problem {
+    fn without(&self, occ: &occluders::Occluders) -> Problem {
         let mut crops = self.crops.clone();
         for c in &mut crops {
             for v in &mut c.values {
@@ -806,10 +806,8 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
     let seen = Problem::from_bundle(b)?;
     // The searches run on the ground the frames see; the images served are what they saw.
     let occluders = if opt.occluders { occluders::find(&seen) } else { None };
-    let pr = match &occluders {
-        Some(o) => seen.without(o),
-        None => seen.clone(),
-    };
+    let masked = occluders.as_ref().map(|o| seen.without(o));
+    let pr = masked.as_ref().unwrap_or(&seen);
     let served = |cs: &[Correction]| {
         let (sum, cnt) = seen.accumulate(cs);
         seen.image(&sum, &cnt)
@@ -820,7 +818,7 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
     let focus_before = pr.focus(&sum0, &cnt0);
     let before = served(&zero);
 
-    let (g, mut evaluations) = drift(&pr)?;
+    let (g, mut evaluations) = drift(pr)?;
     // The drift from each half of the aperture, with the same time origin: a registration
     // signal is found by both halves; stacked fragments of a person under canopy are not.
     // Two ways, as each misjudges some true registrations: searched afresh, a half with a
@@ -849,7 +847,7 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
         };
         let mut best = focused(drifted.clone());
         if frame_agreement >= MIN_FRAME_AGREEMENT {
-            let (cs, e) = refine(&pr, drifted, PER_FRAME_SWEEPS)?;
+            let (cs, e) = refine(pr, drifted, PER_FRAME_SWEEPS)?;
             evaluations += e;
             // The frames registered to each other must also make the region sharper than the
             // drift alone did; where they do not, they fitted something else than the person.

@@ -35,9 +35,11 @@ const MIN_VIEWS: usize = 3;
 const SWEEP_STEP: usize = 2;
 
 /// The least mean canopy score (ln of a pixel's disagreement with its neighbours on the
-/// ground over its least at a canopy height) at which a class is masked. Set on seeds 11-42:
-/// on open ground the larger of the two classes' scores is -0.32..0.41, under 300 trees/ha
-/// (foliage 0.5) 0.33..1.52 where the canopy occludes at all, under 600 trees/ha 0.54..1.48.
+/// ground over its least at a canopy height) at which a class is masked. Set on seeds 11-42,
+/// above open ground's: there the larger of the two classes' scores is -0.33..0.42 (seeds
+/// 43-58: up to 0.37). Under 600 trees/ha it is 0.54-1.51 on every seed of 11-58 but 23
+/// (-0.14), whose person the crowns leave in view (its error is cut to 0.14x without the
+/// mask); under 300 trees/ha (foliage 0.5) it is below 0.5 on 6 of 48.
 pub const MIN_CANOPY_SCORE: f64 = 0.5;
 
 /// The occluders found: which temperature class, its bounds and score, and how much of the
