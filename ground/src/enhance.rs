@@ -67,7 +67,9 @@
 //!   0.80x and 0.94x). With the crowns warmer than the ground, at 9 °C against 6 °C
 //!   (`--canopy-c 9`), the occluders are the middle class on 47 of 48: halved on 23, rises on
 //!   5, 0.51x, against 9, 9 and 0.76x with every pixel in (`--no-occluders`); at 11 °C the
-//!   middle class on 47, halved on 21, 0.49x;
+//!   middle class on 47, halved on 21, 0.49x; at 18 °C (the middle class on 44) halved on
+//!   15, 0.63x, against 5 and 0.94x; crowns as warm as the person, at 30 °C, leave little to
+//!   register by either way: halved on 3, 0.99x, against 1 and 1.04x;
 //! - under 300 trees/ha (foliage 0.5): halved on 36 of 48, falls on 46, rises on none, keeps
 //!   the drone's poses on 2; 0.28x (0.30x on seeds 43-58); occluders found on 42. With every
 //!   pixel in: halved on 21, falls on 39, rises on 4, kept on 5; 0.46x (0.49x); the
