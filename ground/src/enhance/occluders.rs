@@ -16,22 +16,26 @@ use super::{Crop, Problem};
 use nalgebra::Point3;
 use rayon::prelude::*;
 
-/// Heights above the finding that the sweep tries for an occluder, metres: the simulator's
-/// crowns and the paper's forests reach from about 6 to 24 m; below 4 m the parallax between
-/// frames a few metres apart is a few pixels, too near the ground's own to tell apart.
+/// Heights above the finding that the sweep tries for an occluder, metres, 1 m apart: the
+/// simulator's crowns begin at 5-14 m and end at 14-24 m. From 35 m with the simulator's
+/// camera (539 px focal length) a point h above the ground moves 539 h / (35 (35 - h)) pixels
+/// per metre of baseline: 2 at 4 m, 6 at 10 m, 34 at 24 m; lower, a crown would look like the
+/// ground. Not tuned.
 const CANOPY_M: std::ops::RangeInclusive<u32> = 4..=24;
 
-/// Frames within this distance of a frame (m) are its neighbours in the sweep: at 24 m above
-/// the ground, from 35 m, a crop's canopy point leaves a neighbour's 64-pixel crop beyond
-/// about 6 m.
+/// Frames within this distance of a frame (m) are its neighbours in the sweep. By the
+/// parallax above, a canopy point stays inside a neighbour's 64-pixel crop only for a few
+/// metres of baseline (about 1 m at 24 m, 5 m at 10 m); this takes in all that can see it
+/// from about 9 m down. Not tuned.
 const NEIGHBOUR_M: f64 = 6.0;
 
 /// Fewest neighbours that must see a point for its agreement to count.
 const MIN_VIEWS: usize = 3;
 
 /// The sweep takes every `SWEEP_STEP`-th crop pixel along each axis: the decision is one per
-/// class over thousands of pixels, so a quarter of them decide as well in a quarter of the
-/// time.
+/// class over thousands of pixels. Every pixel swept (4x the time, in the experiment before
+/// this module) halved the error on as many seeds of 11-58: 12 under 600 trees/ha, 36 under
+/// 300, 48 on open ground.
 const SWEEP_STEP: usize = 2;
 
 /// The least mean canopy score (ln of a pixel's disagreement with its neighbours on the
