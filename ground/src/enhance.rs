@@ -77,7 +77,12 @@
 //!   and 0.50x);
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
-//!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]);
+//!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
+//!   trees/ha 32 x 32 crops are halved on 6, rise on 12, 0.90x, and with the occluders
+//!   looked for all the same (the size check off) on 7, rise on 18, 0.94x; under 300 trees/ha
+//!   halved on 12, 0.69x. The flight sends crops of 32 x 32 (`agent::fly::evidence`, for the
+//!   link), so under canopy the gain of the occluders needs crops of 64, four times the
+//!   fragments;
 //!
 //! The figures in the rest of this list were measured with every pixel in the searches:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
