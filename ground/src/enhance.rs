@@ -133,8 +133,9 @@
 //! 30 frames of 64 x 64 took 0.42-0.49 s against 2.02-2.07 s projecting every pixel through
 //! the camera at every evaluation (`scripts/bench.sh ground`, seed 11, both in one run). The
 //! images served and their focus are still integrated through the camera. With the occluder
-//! sweep: 0.64 s on open ground and 0.79 s under 600 trees/ha, of which the sweep 0.15 s
-//! (19 %; the same bench, seed 11, medians of 5).
+//! sweep: 0.51-0.84 s on open ground and 0.65-0.87 s under 600 trees/ha, of which the sweep
+//! 0.07-0.10 s (10-12 %; the same bench, seed 11, medians of 5, two runs on this shared
+//! host).
 //!
 //! The images served are integrals of every pixel, what the frames saw, before and after;
 //! the focus reported is that of what the searches ran on.
@@ -224,6 +225,27 @@ struct Crop {
     w: usize,
     h: usize,
     values: Vec<f32>,
+}
+
+impl Crop {
+    /// The crop's value at whole-frame pixel coordinates (u, v), bilinear; None off the crop
+    /// (NaN on a pixel left out, see `Problem::without`).
+    #[inline]
+    fn at(&self, u: f64, v: f64) -> Option<f64> {
+        // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
+        let (fx, fy) = (u - self.x0 - 0.5, v - self.y0 - 0.5);
+        if !(fx >= 0.0 && fy >= 0.0 && fx <= (self.w - 1) as f64 && fy <= (self.h - 1) as f64) {
+            return None;
+        }
+        let (w, values) = (self.w, self.values.as_slice());
+        let (cx, cy) = ((fx as usize).min(w - 2), (fy as usize).min(self.h - 2));
+        let (ax, ay) = (fx - cx as f64, fy - cy as f64);
+        let (top, bottom) = (&values[cy * w + cx..][..2], &values[(cy + 1) * w + cx..][..2]);
+        Some(
+            (f64::from(top[0]) * (1.0 - ax) + f64::from(top[1]) * ax) * (1.0 - ay)
+                + (f64::from(bottom[0]) * (1.0 - ax) + f64::from(bottom[1]) * ax) * ay,
+        )
+    }
 }
 
 /// The region around a finding and the frames that see it.
@@ -527,26 +549,16 @@ impl Problem {
         let origin = inv.transform_point(&self.ground(start.0, start.1)).coords;
         let (step_x, step_y) =
             (r * Vector3::new(self.gsd * step, 0.0, 0.0), r * Vector3::new(0.0, -self.gsd * step, 0.0));
-        // Locals, not fields: the compiler then keeps them in registers across `visit`.
-        let (pin, values, w) = (self.pin, crop.values.as_slice(), crop.w);
-        let (x0, y0, x_max, y_max) = (crop.x0, crop.y0, (crop.w - 1) as f64, (crop.h - 1) as f64);
+        let pin = self.pin;
         for y in 0..ny {
             let row = origin + step_y * y as f64;
             for x in 0..nx {
                 let pc = Point3::from(row + step_x * x as f64);
                 let Some((u, v)) = pin.project(&pc) else { continue };
-                // Crop pixel k covers [x0 + k, x0 + k + 1): its centre is at +0.5.
-                let (fx, fy) = (u - x0 - 0.5, v - y0 - 0.5);
-                if !(fx >= 0.0 && fy >= 0.0 && fx <= x_max && fy <= y_max) {
-                    continue;
-                }
-                let (cx, cy) = ((fx as usize).min(w - 2), (fy as usize).min(crop.h - 2));
-                let (ax, ay) = (fx - cx as f64, fy - cy as f64);
-                let (top, bottom) = (&values[cy * w + cx..][..2], &values[(cy + 1) * w + cx..][..2]);
-                let val = (f64::from(top[0]) * (1.0 - ax) + f64::from(top[1]) * ax) * (1.0 - ay)
-                    + (f64::from(bottom[0]) * (1.0 - ax) + f64::from(bottom[1]) * ax) * ay;
                 // NaN: a pixel on an occluder (`without`).
-                if !val.is_nan() {
+                if let Some(val) = crop.at(u, v)
+                    && !val.is_nan()
+                {
                     visit(y * nx + x, val);
                 }
             }

@@ -65,16 +65,11 @@ pub struct FrameErrors {
 /// A finding under a forest of `density` trees/ha with `foliage` (0, 0: open ground), crops of
 /// `roi` pixels.
 pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding> {
-    finding_with(seed, roi, density, foliage, FRAME_ERRORS)
+    finding_in(seed, roi, density, foliage, FRAME_ERRORS, None)
 }
 
-/// As [`finding`], with other per-frame pose errors.
-pub fn finding_with(seed: u64, roi: u8, density: f64, foliage: f64, errors: FrameErrors) -> Result<Finding> {
-    finding_in(seed, roi, density, foliage, errors, None)
-}
-
-/// As [`finding_with`], with the crowns at `canopy_c` °C where given (the simulator's
-/// default is 4 °C, 2 °C below its ground).
+/// As [`finding`], with other per-frame pose errors and, where given, the crowns at
+/// `canopy_c` °C (the simulator's default is 4 °C, 2 °C below its ground).
 pub fn finding_in(
     seed: u64,
     roi: u8,

@@ -96,8 +96,9 @@ pub fn find(pr: &Problem) -> Option<Occluders> {
     if score.is_nan() || score < MIN_CANOPY_SCORE {
         return None;
     }
-    let share = values.iter().filter(|v| **v >= lo && **v < hi).count() as f64 / values.len() as f64;
-    Some(Occluders { class, lo, hi, score, share })
+    let mut o = Occluders { class, lo, hi, score, share: 0.0 };
+    o.share = values.iter().filter(|v| o.covers(**v)).count() as f64 / values.len() as f64;
+    Some(o)
 }
 
 /// The mean canopy score of the pixels below `t1`, and of those in `t1..t2`.
@@ -107,6 +108,14 @@ fn class_scores(pr: &Problem, t1: f32, t2: f32) -> [f64; 2] {
         .map(|i| {
             let mut acc = [0.0; 4];
             let c = &pr.crops[i];
+            let at = c.pose.position();
+            let neighbours: Vec<&Crop> = (pr.crops.iter().enumerate())
+                .filter(|(j, o)| {
+                    let p = o.pose.position();
+                    *j != i && (p.x - at.x).hypot(p.y - at.y) <= NEIGHBOUR_M
+                })
+                .map(|(_, o)| o)
+                .collect();
             for y in (0..c.h).step_by(SWEEP_STEP) {
                 for x in (0..c.w).step_by(SWEEP_STEP) {
                     let v = c.values[y * c.w + x];
@@ -117,7 +126,7 @@ fn class_scores(pr: &Problem, t1: f32, t2: f32) -> [f64; 2] {
                     } else {
                         continue;
                     };
-                    if let Some(s) = canopy_score(pr, i, x, y) {
+                    if let Some(s) = canopy_score(pr, c, &neighbours, x, y) {
                         acc[2 * class] += s;
                         acc[2 * class + 1] += 1.0;
                     }
@@ -130,11 +139,10 @@ fn class_scores(pr: &Problem, t1: f32, t2: f32) -> [f64; 2] {
     [sum[0] / sum[1].max(1.0), sum[2] / sum[3].max(1.0)]
 }
 
-/// ln of how much worse crop pixel (x, y) of frame `i` agrees with its neighbours on the
+/// ln of how much worse crop pixel (x, y) of `crop` agrees with its `neighbours` on the
 /// ground than at its best canopy height (mean absolute difference of their values where its
 /// ray meets that height); None where too few neighbours see either.
-fn canopy_score(pr: &Problem, i: usize, x: usize, y: usize) -> Option<f64> {
-    let crop = &pr.crops[i];
+fn canopy_score(pr: &Problem, crop: &Crop, neighbours: &[&Crop], x: usize, y: usize) -> Option<f64> {
     let v = f64::from(crop.values[y * crop.w + x]);
     let c = crop.pose.position();
     let d = crop.pose.0.rotation * pr.pin.ray(crop.x0 + x as f64 + 0.5, crop.y0 + y as f64 + 0.5);
@@ -145,12 +153,9 @@ fn canopy_score(pr: &Problem, i: usize, x: usize, y: usize) -> Option<f64> {
         }
         let p = Point3::from(c + d * t);
         let (mut sum, mut n) = (0.0, 0usize);
-        for (j, other) in pr.crops.iter().enumerate() {
-            let o = other.pose.position();
-            if j == i || (o.x - c.x).hypot(o.y - c.y) > NEIGHBOUR_M {
-                continue;
-            }
-            if let Some(w) = value_at(pr, other, &p) {
+        for other in neighbours {
+            let Some((u, w)) = pr.pin.project(&other.pose.0.inverse_transform_point(&p)) else { continue };
+            if let Some(w) = other.at(u, w).filter(|w| w.is_finite()) {
                 sum += (w - v).abs();
                 n += 1;
             }
@@ -161,21 +166,6 @@ fn canopy_score(pr: &Problem, i: usize, x: usize, y: usize) -> Option<f64> {
     let canopy = CANOPY_M.filter_map(|h| at(f64::from(h))).fold(f64::INFINITY, f64::min);
     // The small constant keeps 0 / 0 (values that agree exactly) finite.
     canopy.is_finite().then(|| ((ground + 1e-3) / (canopy + 1e-3)).ln())
-}
-
-/// A crop's value where it sees world point `p` (bilinear), if it does.
-fn value_at(pr: &Problem, crop: &Crop, p: &Point3<f64>) -> Option<f64> {
-    let (u, v) = pr.pin.project(&crop.pose.0.inverse_transform_point(p))?;
-    let (fx, fy) = (u - crop.x0 - 0.5, v - crop.y0 - 0.5);
-    if !(fx >= 0.0 && fy >= 0.0 && fx <= (crop.w - 1) as f64 && fy <= (crop.h - 1) as f64) {
-        return None;
-    }
-    let (cx, cy) = ((fx as usize).min(crop.w - 2), (fy as usize).min(crop.h - 2));
-    let (ax, ay) = (fx - cx as f64, fy - cy as f64);
-    let g = |x: usize, y: usize| f64::from(crop.values[y * crop.w + x]);
-    let val = (g(cx, cy) * (1.0 - ax) + g(cx + 1, cy) * ax) * (1.0 - ay)
-        + (g(cx, cy + 1) * (1.0 - ax) + g(cx + 1, cy + 1) * ax) * ay;
-    val.is_finite().then_some(val)
 }
 
 /// The two thresholds that split `values` into three classes of least within-class variance
