@@ -41,6 +41,8 @@ altitude_agl_m = 35.0
 frame_spacing_m = 1.0
 battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
 # time_limit_s = 1200.0
+evidence_px = 64                     # crops per confirmed finding: 64 about 420 packets (the ground then
+                                     # finds the canopy's pixels), 32 about 107 (for Iridium SBD)
 
 [autopilot]
 address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600
@@ -99,11 +101,19 @@ pub struct FlightSection {
     /// Battery percentage at which the search ends and the vehicle flies home.
     pub battery_reserve_pct: u8,
     pub time_limit_s: Option<f64>,
+    /// Side of the evidence crops of a confirmed finding, pixels ([`crate::fly::EVIDENCE_PX`]).
+    pub evidence_px: u8,
 }
 
 impl Default for FlightSection {
     fn default() -> Self {
-        FlightSection { altitude_agl_m: 35.0, frame_spacing_m: 1.0, battery_reserve_pct: 20, time_limit_s: None }
+        FlightSection {
+            altitude_agl_m: 35.0,
+            frame_spacing_m: 1.0,
+            battery_reserve_pct: 20,
+            time_limit_s: None,
+            evidence_px: crate::fly::EVIDENCE_PX,
+        }
     }
 }
 
@@ -258,6 +268,10 @@ impl MissionFile {
         if f.battery_reserve_pct > 90 {
             bail!("[flight] battery_reserve_pct {} must be 0..90", f.battery_reserve_pct);
         }
+        let px = crate::fly::EVIDENCE_PX_RANGE;
+        if !px.contains(&f.evidence_px) {
+            bail!("[flight] evidence_px {} must be {}..{}", f.evidence_px, px.start(), px.end());
+        }
         if let CameraSection::Folder { counts_per_k: Some(k), .. } = &self.camera
             && !(k.is_finite() && *k > 0.0)
         {
@@ -308,6 +322,12 @@ mod tests {
         let bad = EXAMPLE.replace("altitude_agl_m = 35.0", "altitude_agl_m = 500.0");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
+        for bad in ["8", "128"] {
+            let m: MissionFile =
+                toml::from_str(&EXAMPLE.replace("evidence_px = 64", &format!("evidence_px = {bad}"))).unwrap();
+            assert!(m.validate().unwrap_err().to_string().contains("evidence_px"), "{bad}");
+        }
+        assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("evidence_px = 64", "evidence_px = 300")).is_err());
         let bad = EXAMPLE.replace("battery_reserve_pct = 20", "battery_reserve_pct = 95");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("battery_reserve_pct"));

@@ -56,6 +56,8 @@ pub struct DemoConfig {
     pub drain_s: f64,
     /// Record the mission for the rerun viewer into this `.rrd` file (feature `rerun`).
     pub record: Option<PathBuf>,
+    /// Side of the evidence crops, pixels ([`crate::fly::EVIDENCE_PX`]).
+    pub evidence_px: u8,
 }
 
 impl Default for DemoConfig {
@@ -80,6 +82,7 @@ impl Default for DemoConfig {
             link: None,
             drain_s: 60.0,
             record: None,
+            evidence_px: crate::fly::EVIDENCE_PX,
         }
     }
 }
@@ -190,6 +193,7 @@ pub fn run(
     let mut camera = SimCamera::new(s.world.clone(), Arc::new(s.scene.clone()), vehicle.captures.clone());
     let mut setup = FlightSetup::new(mission, FocalSurface::Dem(Arc::new(s.world.dem.clone())));
     setup.time_limit_s = cfg.time_limit_s;
+    setup.evidence_px = cfg.evidence_px;
     setup.out = Some(cfg.out.join("windows"));
     setup.recorder = cfg.record.as_deref().map(crate::record::Recorder::to_file).transpose()?;
     let mut search = Search::new(&s.priors, cfg.search.clone());

@@ -62,7 +62,21 @@ pub struct FlightSetup {
     /// The check with its absolute term, used instead of `signature` in a window where the
     /// camera gave every frame's level ([`Camera::level_c`]); `None` keeps `signature`.
     pub signature_absolute: Option<crate::signature::SignatureModel>,
+    /// Side of the evidence crops sent for each confirmed finding, pixels (see
+    /// [`EVIDENCE_PX`]).
+    pub evidence_px: u8,
 }
+
+/// The evidence crops' side by default: 64 px, the smallest at which the ground looks for the
+/// canopy's pixels (`ground::enhance::occluders`), about 420 fragments (125 kB) for 30 frames:
+/// half a minute at a 4 kB/s radio link. Over Iridium SBD (a 340-byte message per 40 s) that is
+/// hours; there 32 px, about 107 fragments, is the choice (with no occluder step on the ground).
+pub const EVIDENCE_PX: u8 = 64;
+
+/// The sides of evidence crops a flight accepts: at 96 px 30 frames take half of a bundle's
+/// [`proto::wire::evidence::BUNDLE_MAX_BYTES`] (longer apertures are thinned, see [`evidence`]);
+/// below 16 px there is too little around the person to register by.
+pub const EVIDENCE_PX_RANGE: std::ops::RangeInclusive<u8> = 16..=96;
 
 impl FlightSetup {
     pub fn new(mission: MissionFrame, surface: FocalSurface) -> FlightSetup {
@@ -81,6 +95,7 @@ impl FlightSetup {
             recorder: None,
             signature: Some(crate::signature::SignatureModel::shipped()),
             signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
+            evidence_px: EVIDENCE_PX,
         }
     }
 }
@@ -420,10 +435,17 @@ pub fn run(
                     d.log.messages += 1;
                 }
                 if cand.state == Verdict::Confirmed {
-                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s, 32);
-                    for f in bundle.fragments()? {
-                        emit(Message::Evidence(f))?;
-                        d.log.messages += 1;
+                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s, setup.evidence_px);
+                    // The alert is out already; a bundle that does not encode costs the ground its
+                    // enhancement of this finding, not the search.
+                    match bundle.fragments() {
+                        Ok(fs) => {
+                            for f in fs {
+                                emit(Message::Evidence(f))?;
+                                d.log.messages += 1;
+                            }
+                        }
+                        Err(e) => tracing::warn!("evidence of candidate {}: {e}", cand.id.0),
                     }
                 }
             }
@@ -596,8 +618,9 @@ fn thumbnail(
 }
 
 /// The evidence bundle of a detection: a `roi` x `roi` crop around its projection in every
-/// frame (32 in flight: about 110 fragments), with the pose used, for registration enhancement
-/// on the ground.
+/// frame (see [`EVIDENCE_PX`] for the sizes flown), with the pose used, for registration
+/// enhancement on the ground. Where the frames' crops would not fit one bundle, frames spread
+/// evenly over the aperture are taken, so its baseline stays whole.
 pub fn evidence(
     frames: &[(Frame, CameraPose)],
     pin: &Pinhole,
@@ -610,9 +633,15 @@ pub fn evidence(
     let r = i64::from(roi).clamp(4, i64::from(pin.size));
     let n = i64::from(pin.size);
     let target = Point3::from(at);
-    let list = frames
-        .iter()
-        .enumerate()
+    // A frame costs its codes and, with postcard's variable-length integers, at most 48 bytes
+    // of pose and time; the bundle's own fields fit the 256 bytes left.
+    let per_frame = (r * r) as usize + 48;
+    let fit =
+        ((proto::wire::evidence::BUNDLE_MAX_BYTES - 256) / per_frame).min(proto::wire::evidence::BUNDLE_MAX_FRAMES);
+    let take = frames.len().min(fit).max(1);
+    let picked = (0..take).map(|i| i * frames.len() / take).filter(|&k| k < frames.len());
+    let list = picked
+        .map(|k| (k, &frames[k]))
         .filter_map(|(k, (f, pose))| {
             let (u, v) = pin.project(&pose.to_camera(&target))?;
             let (x0, y0) = ((u as i64 - r / 2).clamp(0, n - r), (v as i64 - r / 2).clamp(0, n - r));
@@ -636,7 +665,6 @@ pub fn evidence(
                 pixels,
             })
         })
-        .take(proto::wire::evidence::BUNDLE_MAX_FRAMES)
         .collect();
     let cm = |m: f64| (m * 100.0).round() as i32;
     EvidenceBundle {
@@ -675,4 +703,43 @@ pub fn write_window_png(path: &std::path::Path, img: &Integral, dets: &[WindowDe
         }
     }
     rgb.save(path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// Frames every 0.25 m over a 30 m aperture at 35 m, each showing its index as value.
+    fn aperture(n: usize) -> (Vec<(Frame, CameraPose)>, Pinhole) {
+        let pin = Pinhole { size: 512, f_factor: 0.95 };
+        let frames = (0..n)
+            .map(|k| {
+                let data = vec![k as f32; 512 * 512];
+                let x = -15.0 + 30.0 * k as f64 / (n - 1) as f64;
+                (Frame { size: 512, data }, CameraPose::nadir(Vector3::new(x, 0.0, 35.0), 90.0, 0.0, 0.0))
+            })
+            .collect();
+        (frames, pin)
+    }
+
+    /// A long aperture of large crops is thinned to what one bundle holds, with frames from
+    /// its whole length; 30 frames are all kept.
+    #[test]
+    fn evidence_that_would_not_fit_keeps_the_apertures_length() {
+        let (frames, pin) = aperture(121);
+        let b = evidence(&frames, &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, 96);
+        assert!(b.encode().is_ok(), "the bundle fits");
+        assert!((40..121).contains(&b.frames.len()), "{} frames", b.frames.len());
+        let first = b.frames.first().unwrap().time_ds;
+        let last = b.frames.last().unwrap().time_ds;
+        // Frame k was taken 121 - k s before 200 s: the first frame and one near the last.
+        assert_eq!(first, quant::deciseconds(79.0));
+        assert!(last >= quant::deciseconds(197.0), "{last}");
+        let (frames, pin) = aperture(30);
+        let b = evidence(&frames, &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, EVIDENCE_PX);
+        assert_eq!((b.frames.len(), b.roi_w), (30, 64));
+        let fragments = b.fragments().unwrap().len();
+        assert!((400..450).contains(&fragments), "{fragments} fragments");
+    }
 }

@@ -350,6 +350,10 @@ enum Command {
         /// scene's density.
         #[arg(long, default_value_t = 1.0)]
         distractors: f64,
+        /// Side of the evidence crops of a confirmed finding, pixels (16..96): 64 about 420
+        /// packets, at which the ground finds the canopy's pixels; 32 about 107, for Iridium SBD.
+        #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
+        evidence_px: u8,
         /// Deliver everything to an `aos-ground serve --udp` port over the link (outbox,
         /// retransmission, acks); needs --key.
         #[arg(long, requires = "key")]
@@ -612,6 +616,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.frame_spacing_m = m.flight.frame_spacing_m;
     setup.time_limit_s = m.flight.time_limit_s;
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
+    setup.evidence_px = m.flight.evidence_px;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     (setup.signature, setup.signature_absolute) = match (
@@ -879,6 +884,7 @@ fn run(cli: Cli) -> Result<()> {
             speed,
             time_limit,
             distractors,
+            evidence_px,
             ground_udp,
             key,
             record,
@@ -890,6 +896,8 @@ fn run(cli: Cli) -> Result<()> {
             };
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
+            let px = agent::fly::EVIDENCE_PX_RANGE;
+            anyhow::ensure!(px.contains(&evidence_px), "--evidence-px must be {}..{}", px.start(), px.end());
             let search = agent::mission::SearchConfig {
                 mode,
                 resampling,
@@ -915,6 +923,7 @@ fn run(cli: Cli) -> Result<()> {
                 ground,
                 out: out.clone(),
                 record: record.clone(),
+                evidence_px,
                 ..agent::demo::DemoConfig::default()
             };
             let bar = mission_bar(u64::from(rows) * u64::from(cols));

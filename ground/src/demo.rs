@@ -32,6 +32,8 @@ pub struct DemoOptions {
     pub persons: usize,
     /// Datagram loss each way on the emulated link.
     pub loss: f64,
+    /// Side of the drone's evidence crops, pixels (`agent::fly::EVIDENCE_PX`).
+    pub evidence_px: u8,
     /// Where the agent writes its report (map, integrals, summary).
     pub out: PathBuf,
 }
@@ -88,6 +90,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
             rto_max_s: 30.0,
         }),
         drain_s: 120.0,
+        evidence_px: opts.evidence_px,
         ..agent::demo::DemoConfig::default()
     };
     let setup = tokio::task::block_in_place(|| agent::demo::setup(&cfg))?;

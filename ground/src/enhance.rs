@@ -80,9 +80,9 @@
 //!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
 //!   trees/ha 32 x 32 crops are halved on 6, rise on 12, 0.90x, and with the occluders
 //!   looked for all the same (the size check off) on 7, rise on 18, 0.94x; under 300 trees/ha
-//!   halved on 12, 0.69x. The flight sends crops of 32 x 32 (`agent::fly::evidence`, for the
-//!   link), so under canopy the gain of the occluders needs crops of 64, four times the
-//!   fragments;
+//!   halved on 12, 0.69x. So the flight sends crops of 64 x 64 by default
+//!   (`agent::fly::EVIDENCE_PX`, about 420 fragments), and 32 x 32 (about 107) where a drone
+//!   is set to for Iridium SBD; the report says whether the occluders were looked for;
 //!
 //! The figures in the rest of this list were measured with every pixel in the searches:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
@@ -322,6 +322,9 @@ pub struct Enhanced {
     /// Whether the drone's own poses were kept: the halves disagreed both ways (more than
     /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
     pub kept_drone_poses: bool,
+    /// Whether the occluders were looked for: not in crops under [`occluders::MIN_CROP_PX`]
+    /// (the drone sends 64 by default; a drone on Iridium SBD may send 32).
+    pub occluders_looked_for: bool,
     /// The crop pixels left out of the searches as occluders, if a class of them was found.
     pub occluders: Option<occluders::Occluders>,
     pub seconds: f64,
@@ -824,7 +827,8 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
     let t0 = std::time::Instant::now();
     let seen = Problem::from_bundle(b)?;
     // The searches run on the ground the frames see; the images served are what they saw.
-    let occluders = if opt.occluders { occluders::find(&seen) } else { None };
+    let looked_for = opt.occluders && occluders::tells(&seen);
+    let occluders = if looked_for { occluders::find(&seen) } else { None };
     let masked = occluders.as_ref().map(|o| seen.without(o));
     let pr = masked.as_ref().unwrap_or(&seen);
     let served = |cs: &[Correction]| {
@@ -899,6 +903,7 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
         frame_agreement,
         per_frame: per_frame && !kept_drone_poses,
         kept_drone_poses,
+        occluders_looked_for: looked_for,
         occluders,
         seconds: t0.elapsed().as_secs_f64(),
     })

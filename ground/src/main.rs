@@ -228,6 +228,10 @@ enum Command {
         /// Datagram loss each way on the emulated link (0..1).
         #[arg(long, default_value_t = 0.1)]
         loss: f64,
+        /// Side of the drone's evidence crops, pixels (16..96): 64 lets the enhancement find the
+        /// canopy's pixels; 32, a quarter of the bytes, is what a drone on Iridium SBD sends.
+        #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
+        evidence_px: u8,
         /// Where the demo writes the database (by default) and the agent's report.
         #[arg(long, default_value = "target/ground-demo")]
         out: std::path::PathBuf,
@@ -299,9 +303,11 @@ fn run(cli: Cli) -> Result<()> {
             let m = store.create_mission(&name, drone, origin, spec, mode)?;
             println!("{}", serde_json::to_string(&m)?);
         }
-        Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, out } => {
+        Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, evidence_px, out } => {
             anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be > 0");
             anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be in 0..1");
+            let px = agent::fly::EVIDENCE_PX_RANGE;
+            anyhow::ensure!(px.contains(&evidence_px), "--evidence-px must be {}..{}", px.start(), px.end());
             anyhow::ensure!(duration.is_none_or(|d| d > 0.0), "--duration must be > 0");
             let db = match db {
                 Some(d) => d,
@@ -329,6 +335,7 @@ fn run(cli: Cli) -> Result<()> {
                 cols: grid.1,
                 persons,
                 loss,
+                evidence_px,
                 out: out.join("agent"),
             };
             let rt = tokio::runtime::Runtime::new()?;

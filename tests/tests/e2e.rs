@@ -138,8 +138,8 @@ fn priors_painted_mid_mission_change_the_next_cell() {
 
 /// A whole adaptive mission with the shipped detector over the emulated link at 30 % loss each
 /// way, reordering and a 6 s outage: every candidate the agent reported is in the ground's
-/// database once, each confirmed one with its evidence reassembled and an enhanced image, and
-/// the agent's outbox ends empty.
+/// database once, each confirmed one with its evidence (64-pixel crops) reassembled and an
+/// enhanced image, and the agent's outbox ends empty.
 #[test]
 fn a_whole_mission_over_a_lossy_link() {
     if !aos_tests::onnxruntime_or_skip() {
@@ -206,6 +206,9 @@ fn a_whole_mission_over_a_lossy_link() {
         loop {
             let one = get(&base, &cookie, &format!("/api/missions/{id}/detections/1/{c}"));
             if one["enhanced"]["enhanced_url"].is_string() {
+                // The flight's 64-pixel crops are large enough for the canopy's pixels to be
+                // looked for.
+                assert_eq!(one["enhanced"]["report"]["occluders_looked_for"], true, "{one}");
                 break;
             }
             assert!(t.elapsed() < Duration::from_secs(60), "no enhanced image for {c}: {one}");

@@ -79,10 +79,15 @@ impl Occluders {
 /// 11-58) a class scored up to 0.98, as high as the canopy's.
 pub const MIN_CROP_PX: usize = 64;
 
+/// Whether the problem's crops are large enough to tell occluders by ([`MIN_CROP_PX`]).
+pub fn tells(pr: &Problem) -> bool {
+    pr.crops.iter().all(|c| c.w.min(c.h) >= MIN_CROP_PX)
+}
+
 /// The occluders in the problem's crops, if a class is one (and the crops are large enough to
-/// tell, [`MIN_CROP_PX`]).
+/// tell, [`tells`]).
 pub fn find(pr: &Problem) -> Option<Occluders> {
-    if pr.crops.iter().any(|c| c.w.min(c.h) < MIN_CROP_PX) {
+    if !tells(pr) {
         return None;
     }
     let values: Vec<f32> = pr.crops.iter().flat_map(|c| c.values.iter().copied()).filter(|v| v.is_finite()).collect();
