@@ -1,6 +1,8 @@
 //! The link: alerts sealed and opened per second (ChaCha20-Poly1305 + postcard, one core), and
 //! bytes on the wire per delivered alert through the whole delivery over the emulator at 0 %
-//! and 30 % loss (retransmissions included, acks excluded), against the alert's own size.
+//! and 30 % loss (retransmissions included, acks excluded), against the alert's own size; and
+//! the evidence bundles of simulated findings: their bytes compressed against bare, and the
+//! time to compress one on a core.
 //!
 //! `scripts/bench.sh link`
 
@@ -56,6 +58,25 @@ fn main() {
     println!("  seal  {:>10.0} /s", N as f64 / (seal_ms / 1e3));
     println!("  open  {:>10.0} /s", N as f64 / (open_ms / 1e3));
     println!("  seal + open {:>6.0} /s", N as f64 / ((seal_ms + open_ms) / 1e3));
+
+    println!("evidence of a simulated finding (30 frames), bytes compressed / bare, fragments, encode median of 11:");
+    for (density, foliage, name) in [(0.0, 0.0, "open ground"), (600.0, 1.0, "600 trees/ha")] {
+        for px in [32u8, 64] {
+            let f = agent::sim::finding::finding(11, px, density, foliage).expect("finding");
+            let b = &f.bundle;
+            let bytes = b.encode().expect("encode");
+            let bare = miniz_oxide::inflate::decompress_to_vec_zlib(&bytes).expect("a zlib stream").len();
+            let ms = median_ms(|| _ = std::hint::black_box(b.encode().expect("encode")), 11);
+            println!(
+                "  {name:<13} {px} px: {:>7} / {:>7} bytes ({:.2}x), {:>3} fragments (bare {:>3}), {ms:.1} ms",
+                bytes.len(),
+                bare,
+                bare as f64 / bytes.len() as f64,
+                bytes.len().div_ceil(proto::wire::evidence::FRAGMENT_DATA_MAX),
+                bare.div_ceil(proto::wire::evidence::FRAGMENT_DATA_MAX),
+            );
+        }
+    }
 
     println!("bytes on the wire per delivered alert (1000 alerts, 20 evidence bundles, 4 kB/s link):");
     for (loss, outage) in [(0.0, false), (0.3, false), (0.3, true)] {

@@ -41,8 +41,8 @@ altitude_agl_m = 35.0
 frame_spacing_m = 1.0
 battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
 # time_limit_s = 1200.0
-evidence_px = 64                     # crops per confirmed finding: 64 about 420 packets (the ground then
-                                     # finds the canopy's pixels), 32 about 107 (for Iridium SBD)
+evidence_px = 64                     # crops per confirmed finding: 64 about 150-180 packets (the ground
+                                     # then finds the canopy's pixels), 32 about 45-55 (Iridium SBD)
 
 [autopilot]
 address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600

@@ -68,9 +68,11 @@ pub struct FlightSetup {
 }
 
 /// The evidence crops' side by default: 64 px, the smallest at which the ground looks for the
-/// canopy's pixels (`ground::enhance::occluders`), about 420 fragments (125 kB) for 30 frames:
-/// half a minute at a 4 kB/s radio link. Over Iridium SBD (a 340-byte message per 40 s) that is
-/// hours; there 32 px, about 107 fragments, is the choice (with no occluder step on the ground).
+/// canopy's pixels (`ground::enhance::occluders`). A bundle of 30 frames is 124 kB bare and
+/// 44-53 kB compressed, 151-179 fragments (`scripts/bench.sh link`, simulated findings on open
+/// ground and under 600 trees/ha): a quarter of a minute at a 4 kB/s radio link. Over Iridium
+/// SBD (a 340-byte message per 40 s) that is two hours; there 32 px, 43-53 fragments, is the
+/// choice (with no occluder step on the ground).
 pub const EVIDENCE_PX: u8 = 64;
 
 /// The sides of evidence crops a flight accepts: at 96 px 30 frames take half of a bundle's
@@ -739,7 +741,9 @@ mod tests {
         let (frames, pin) = aperture(30);
         let b = evidence(&frames, &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, EVIDENCE_PX);
         assert_eq!((b.frames.len(), b.roi_w), (30, 64));
-        let fragments = b.fragments().unwrap().len();
-        assert!((400..450).contains(&fragments), "{fragments} fragments");
+        let fs = b.fragments().unwrap();
+        let mut r = proto::wire::evidence::Reassembler::new(&fs[0]).unwrap();
+        fs.iter().for_each(|f| _ = r.add(f).unwrap());
+        assert_eq!(r.finish().unwrap(), b);
     }
 }

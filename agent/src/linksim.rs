@@ -180,7 +180,8 @@ pub fn alert(i: usize) -> Message {
     Message::Alert(Alert::new(&info).expect("in range"))
 }
 
-/// An evidence bundle of 30 frames of 32 x 32 crops (about 107 fragments).
+/// An evidence bundle of 30 frames of 32 x 32 crops of noise, which does not deflate (about 107
+/// fragments).
 pub fn bundle(id: u16, rng: &mut StdRng) -> EvidenceBundle {
     EvidenceBundle {
         detection: id,

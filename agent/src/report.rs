@@ -74,7 +74,7 @@ pub fn scripted_detection() -> Result<Vec<Message>, EncodeError> {
                 crop_y: 240 - 3 * (i as i16 - 15),
                 lo: 0.1,
                 hi: 0.9,
-                pixels: (0..1024).map(|p| ((p * 7 + i as usize * 13) % 256) as u8).collect(),
+                pixels: noisy_crop(i),
             })
             .collect(),
     };
@@ -83,6 +83,22 @@ pub fn scripted_detection() -> Result<Vec<Message>, EncodeError> {
     out.push(Message::Alert(Alert::new(&resample)?));
     out.extend(bundle.fragments()?.into_iter().map(Message::Evidence));
     Ok(out)
+}
+
+/// A 32 x 32 crop of frame `i` as a thermal camera gives it: the person's warm blob, moving
+/// through the crop along the track, on a ground of sensor noise (seeded, so the packets are
+/// the same every run; the noise also keeps the bundle from deflating to a few messages).
+fn noisy_crop(i: i32) -> Vec<u8> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(i as u64);
+    let cy = 16.0 + 0.2 * f64::from(i - 15);
+    (0..32 * 32)
+        .map(|p| {
+            let (x, y) = (f64::from(p % 32), f64::from(p / 32));
+            let d2 = ((x - 16.0).powi(2) + (y - cy).powi(2)) / 20.0;
+            (60.0 + 150.0 * (-d2).exp() + rng.random_range(-12.0..12.0)).round() as u8
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -99,6 +115,13 @@ mod tests {
         assert_eq!(sealed.len(), msgs.len());
         assert_eq!(sealed[0].bytes.len(), 49);
         assert!(sealed.iter().all(|p| p.bytes.len() <= 340));
-        assert!(msgs.iter().filter(|m| matches!(m, Message::Evidence(_))).count() > 50);
+        let frags: Vec<_> =
+            msgs.iter().filter_map(|m| if let Message::Evidence(f) = m { Some(f) } else { None }).collect();
+        // Sensor noise deflates little: about 80 fragments, against 107 bare.
+        assert!((50..107).contains(&frags.len()), "{} fragments", frags.len());
+        let mut r = proto::wire::evidence::Reassembler::new(frags[0]).unwrap();
+        frags.iter().for_each(|f| _ = r.add(f).unwrap());
+        let b = r.finish().unwrap();
+        assert_eq!((b.frames.len(), b.roi_w, b.roi_h), (30, 32, 32));
     }
 }

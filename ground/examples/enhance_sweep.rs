@@ -5,7 +5,8 @@
 //!
 //! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
 //! (`--imu-noise-deg` and `--gps-walk-m` set each frame's own pose errors, `--canopy-c` the
-//! crowns' temperature; `--no-occluders` keeps every pixel in the searches).
+//! crowns' temperature, `--aperture-m` the aperture's length; `--no-occluders` keeps every
+//! pixel in the searches).
 
 use anyhow::{Result, bail};
 use clap::Parser;
@@ -41,6 +42,10 @@ struct Args {
     /// Each frame's GPS random-walk step, metres.
     #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.gps_walk_m)]
     gps_walk_m: f64,
+    /// The aperture, metres at one frame per metre: 29 a scan's 30 frames, 19 a re-sample's 20
+    /// (what a confirmed finding's evidence holds).
+    #[arg(long, default_value_t = 29.0)]
+    aperture_m: f64,
 }
 
 struct Row {
@@ -93,7 +98,8 @@ fn run(a: Args) -> Result<()> {
     println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds  occluders");
     let mut rows = Vec::new();
     for seed in first..=last {
-        let f = agent::sim::finding::finding_in(seed, a.roi, a.density, a.foliage, errors, a.canopy_c)?;
+        let c = agent::sim::finding::Conditions { errors, canopy_c: a.canopy_c, aperture_m: a.aperture_m };
+        let f = agent::sim::finding::finding_in(seed, a.roi, a.density, a.foliage, &c)?;
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
         let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders }).map_err(anyhow::Error::msg)?;
         let before = f.registration_error(|i| f.flight[i].known_pose)?;

@@ -75,14 +75,19 @@
 //!   pixel in: halved on 21, falls on 39, rises on 4, kept on 5; 0.46x (0.49x); the
 //!   per-frame corrections taken on 28 (through the camera: halved on 22, rose on 6, 0.46x
 //!   and 0.50x);
+//! - a re-sample's 20 frames over 19 m (`--aperture-m 19`), what a confirmed finding's
+//!   evidence holds in flight: open ground halved on 46 of 48, kept on 2, 0.137x; under 300
+//!   trees/ha halved on 34, rises on 6, 0.26x (every pixel in: 20, 8, 0.47x); under 600
+//!   trees/ha halved on 8, falls on 30, rises on 14, kept on 4, 0.73x (every pixel in: 7, 24,
+//!   11, 13, 0.83x);
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
 //!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
 //!   trees/ha 32 x 32 crops are halved on 6, rise on 12, 0.90x, and with the occluders
 //!   looked for all the same (the size check off) on 7, rise on 18, 0.94x; under 300 trees/ha
 //!   halved on 12, 0.69x. So the flight sends crops of 64 x 64 by default
-//!   (`agent::fly::EVIDENCE_PX`, about 420 fragments), and 32 x 32 (about 107) where a drone
-//!   is set to for Iridium SBD; the report says whether the occluders were looked for;
+//!   (`agent::fly::EVIDENCE_PX`, 151-179 fragments compressed), and 32 x 32 (43-53) where a
+//!   drone is set to for Iridium SBD; the report says whether the occluders were looked for;
 //!
 //! The figures in the rest of this list were measured with every pixel in the searches:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the

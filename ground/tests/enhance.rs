@@ -199,8 +199,8 @@ fn the_canopy_is_left_out_of_the_searches() {
 fn a_canopy_warmer_than_the_ground_is_the_middle_class() {
     use ground::enhance::occluders::Class;
     use ground::enhance::{Options, enhance_with};
-    let errors = agent::sim::finding::FRAME_ERRORS;
-    let f = agent::sim::finding::finding_in(14, 64, 600.0, 1.0, errors, Some(9.0)).unwrap();
+    let warm = agent::sim::finding::Conditions { canopy_c: Some(9.0), ..Default::default() };
+    let f = agent::sim::finding::finding_in(14, 64, 600.0, 1.0, &warm).unwrap();
     let pr = Problem::from_bundle(&f.bundle).unwrap();
     let before = f.registration_error(|i| f.flight[i].known_pose).unwrap();
     let e = enhance(&f.bundle).unwrap();

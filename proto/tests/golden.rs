@@ -10,23 +10,8 @@ use proto::wire::*;
 use proto::{CellId, DetectionId, Direction, DroneId, Enu};
 use std::path::PathBuf;
 
-fn vectors() -> Vec<(&'static str, Direction, Message)> {
-    let alert = Alert::new(&AlertInfo {
-        detection: DetectionId(3),
-        sample: 1,
-        verdict: Verdict::Confirmed,
-        time_s: 1234.5,
-        position: Enu::new(-87.3, 412.9, 2.4),
-        confidence: 0.511,
-        box_w: 21.0,
-        box_h: 34.0,
-        frames: 30,
-        cell: Some(CellId(42)),
-    })
-    .unwrap();
-    let crop: Vec<f32> = (0..64).map(|i| (i as f32 / 63.0).powi(2)).collect();
-    let thumb = AlertThumb::quantise(DetectionId(3), 1, 8, 8, &crop).unwrap();
-    let bundle = EvidenceBundle {
+fn evidence_bundle() -> EvidenceBundle {
+    EvidenceBundle {
         detection: 3,
         sample: 1,
         target_cm: [-8730, 41290, 240],
@@ -44,8 +29,26 @@ fn vectors() -> Vec<(&'static str, Direction, Message)> {
             hi: 0.75,
             pixels: (0..16).map(|i| i * 16).collect(),
         }],
-    };
-    let fragment = bundle.fragments().unwrap().remove(0);
+    }
+}
+
+fn vectors() -> Vec<(&'static str, Direction, Message)> {
+    let alert = Alert::new(&AlertInfo {
+        detection: DetectionId(3),
+        sample: 1,
+        verdict: Verdict::Confirmed,
+        time_s: 1234.5,
+        position: Enu::new(-87.3, 412.9, 2.4),
+        confidence: 0.511,
+        box_w: 21.0,
+        box_h: 34.0,
+        frames: 30,
+        cell: Some(CellId(42)),
+    })
+    .unwrap();
+    let crop: Vec<f32> = (0..64).map(|i| (i as f32 / 63.0).powi(2)).collect();
+    let thumb = AlertThumb::quantise(DetectionId(3), 1, 8, 8, &crop).unwrap();
+    let fragment = evidence_bundle().fragments().unwrap().remove(0);
     let status = Status::with_coverage(
         &Status {
             time_ds: 12345,
@@ -131,4 +134,15 @@ fn golden_vectors_open_to_their_messages() {
         assert_eq!(opened.header.drone, DroneId(0x0102));
         assert_eq!(opened.message, msg, "{name}");
     }
+}
+
+/// The golden bundle as drones sent it before bundles were compressed, bare postcard bytes:
+/// a ground still reads it (and what its store kept).
+#[test]
+fn a_bundle_from_before_compression_still_decodes() {
+    let bare = hex::decode("0301b38801948505e0038004b6070404018c60cf8c0180f104d83600feff030000f40388040000803e0000403f1000102030405060708090a0b0c0d0e0f0").unwrap();
+    assert_eq!(EvidenceBundle::decode(&bare).unwrap(), evidence_bundle());
+    let now = evidence_bundle().encode().unwrap();
+    assert_ne!(now, bare, "bundles are compressed now");
+    assert_eq!(EvidenceBundle::decode(&now).unwrap(), evidence_bundle());
 }

@@ -87,6 +87,18 @@ proptest! {
     }
 }
 
+/// A small zlib stream that would inflate to 64 MiB allocates at most the bundle limit (and the
+/// doubling that reaches it) and serde's 1 MiB for a claimed sequence, then fails.
+#[test]
+fn a_zlib_bomb_stops_at_the_bundle_limit() {
+    let bomb = miniz_oxide::deflate::compress_to_vec_zlib(&vec![0u8; 64 << 20], 9);
+    assert!(bomb.len() < proto::wire::evidence::BUNDLE_MAX_BYTES, "{} bytes", bomb.len());
+    let (r, peak) = peak_during(|| EvidenceBundle::decode(&bomb));
+    assert!(r.is_err());
+    let bound = (1 << 20) + 2 * proto::wire::evidence::BUNDLE_MAX_BYTES + (64 << 10);
+    assert!(peak <= bound, "allocated {peak}");
+}
+
 #[test]
 fn the_allocation_counter_counts() {
     let (_, peak) = peak_during(|| vec![0u8; 100_000]);

@@ -404,12 +404,20 @@ fn evidence_rejects_conflicts_and_strangers() {
                 crop_y: 0,
                 lo: 0.0,
                 hi: 1.0,
-                pixels: vec![i as u8; 4096],
+                // Noise (xorshift), so the bundle does not deflate to a handful of fragments.
+                pixels: (0..4096)
+                    .scan(0x9e37_79b9u32 + i, |x, _| {
+                        *x ^= *x << 13;
+                        *x ^= *x >> 17;
+                        *x ^= *x << 5;
+                        Some((*x >> 24) as u8)
+                    })
+                    .collect(),
             })
             .collect(),
     };
     let frags = b.fragments().unwrap();
-    assert!(frags.len() > 40);
+    assert!(frags.len() > 40, "{} fragments", frags.len());
     let mut r = Reassembler::new(&frags[3]).unwrap();
     let mut evil = frags[3].clone();
     evil.data[0] ^= 1;
@@ -439,4 +447,22 @@ fn coverage_splits_and_applies() {
         p.coverage.apply(&mut back);
     }
     assert_eq!(back, cells);
+}
+
+/// A zlib stream that inflates past the bundle limit, or a damaged one, is an error, not an
+/// allocation or a panic.
+#[test]
+fn evidence_that_inflates_too_far_or_is_damaged_is_refused() {
+    let bomb = miniz_oxide::deflate::compress_to_vec_zlib(&vec![0u8; evidence::BUNDLE_MAX_BYTES + 1], 9);
+    assert!(bomb.len() < 4096, "a small stream");
+    assert!(EvidenceBundle::decode(&bomb).is_err());
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let b = bundle().new_tree(&mut runner).unwrap().current();
+    let good = b.encode().unwrap();
+    assert_eq!(EvidenceBundle::decode(&good).unwrap(), b);
+    for at in [2, good.len() / 2, good.len() - 1] {
+        let mut bad = good.clone();
+        bad[at] ^= 0x5a;
+        assert!(EvidenceBundle::decode(&bad).is_err(), "byte {at} changed");
+    }
 }

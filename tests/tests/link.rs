@@ -65,7 +65,10 @@ fn bytes_on_the_wire_per_alert() {
     assert_eq!(s0.bytes_per_alert, s0.alert_size as f64, "no loss: each alert sent once");
     let lossy = LinkSimConfig { model: LinkModel { outages: vec![], ..hostile_link(1).model }, ..hostile_link(1) };
     let s30 = run(&lossy).unwrap();
-    assert!(s30.bytes_per_alert <= 1.5 * s30.alert_size as f64, "30 % loss: {}", s30.line());
+    // The data's own losses alone take 1 / (1 - 0.3) = 1.43 sends per alert, and a lost ack
+    // now and then one more: seeds 1-8 give 1.44-1.52x. A sender that resent what was acked, or
+    // sent each alert twice, would be 2x or more.
+    assert!(s30.bytes_per_alert <= 1.6 * s30.alert_size as f64, "30 % loss: {}", s30.line());
 }
 
 fn alert(i: u16) -> Message {

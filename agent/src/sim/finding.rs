@@ -62,22 +62,37 @@ pub struct FrameErrors {
     pub imu_noise_deg: f64,
 }
 
+/// What else [`finding_in`] may change.
+#[derive(Debug, Clone, Copy)]
+pub struct Conditions {
+    pub errors: FrameErrors,
+    /// The crowns' temperature, °C (`None`: the simulator's 4 °C, 2 °C below its ground).
+    pub canopy_c: Option<f64>,
+    /// The aperture's length, metres, one frame per metre and centred on the person: 29 m is
+    /// a scan's 30 frames, 19 m a re-sample's 20 (the evidence of a confirmed finding).
+    pub aperture_m: f64,
+}
+
+impl Default for Conditions {
+    fn default() -> Self {
+        Conditions { errors: FRAME_ERRORS, canopy_c: None, aperture_m: 29.0 }
+    }
+}
+
 /// A finding under a forest of `density` trees/ha with `foliage` (0, 0: open ground), crops of
 /// `roi` pixels.
 pub fn finding(seed: u64, roi: u8, density: f64, foliage: f64) -> Result<Finding> {
-    finding_in(seed, roi, density, foliage, FRAME_ERRORS, None)
+    finding_in(seed, roi, density, foliage, &Conditions::default())
 }
 
-/// As [`finding`], with other per-frame pose errors and, where given, the crowns at
-/// `canopy_c` °C (the simulator's default is 4 °C, 2 °C below its ground).
-pub fn finding_in(
-    seed: u64,
-    roi: u8,
-    density: f64,
-    foliage: f64,
-    errors: FrameErrors,
-    canopy_c: Option<f64>,
-) -> Result<Finding> {
+/// As [`finding`], under other [`Conditions`].
+pub fn finding_in(seed: u64, roi: u8, density: f64, foliage: f64, c: &Conditions) -> Result<Finding> {
+    anyhow::ensure!(
+        c.aperture_m.is_finite() && (2.0..=60.0).contains(&c.aperture_m),
+        "an aperture of {} m: 2..60 m",
+        c.aperture_m
+    );
+    let (errors, canopy_c) = (c.errors, c.canopy_c);
     let mut scene = SceneConfig::from_toml(&format!("seed = {seed}")).map_err(anyhow::Error::msg)?;
     if let Some(c) = canopy_c {
         scene.temperatures.canopy_c = c;
@@ -87,8 +102,9 @@ pub fn finding_in(
     scene.forest.density_per_ha = density;
     scene.forest.foliage = foliage;
     (scene.distractors.warm_rocks, scene.distractors.sunlit_patches, scene.distractors.animals) = (0, 0, 0);
-    scene.flight.start = [-14.5, 0.0];
+    scene.flight.start = [-c.aperture_m / 2.0, 0.0];
     scene.flight.heading_deg = 90.0;
+    scene.flight.length_m = c.aperture_m;
     scene.pose_errors = PoseErrorConfig {
         gps_walk_m: errors.gps_walk_m,
         imu_noise_deg: errors.imu_noise_deg,

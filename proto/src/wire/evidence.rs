@@ -1,6 +1,11 @@
 //! Evidence for registration enhancement on the ground: per-frame crops of the raw frames around
 //! a detection with the poses the drone used, fragmented into SBD-sized pieces that reassemble
 //! in any order.
+//!
+//! A bundle goes as its postcard bytes in a zlib stream (`miniz_oxide`): thermal crops of 8-bit
+//! codes deflate to 2.1-2.8x fewer bytes (`scripts/bench.sh link`, simulated findings), and
+//! evidence is most of what a drone sends. A bundle that is not a zlib stream is read as bare
+//! postcard bytes, what drones sent and grounds stored before the compression.
 
 use super::EncodeError;
 use super::fix;
@@ -8,8 +13,12 @@ use serde::{Deserialize, Serialize};
 
 /// Data bytes per fragment; with its header a fragment stays within one 340-byte SBD message.
 pub const FRAGMENT_DATA_MAX: usize = 296;
-/// Largest bundle accepted (30 frames of 96x96 8-bit crops fit with room to spare).
+/// Largest bundle accepted, compressed and inflated alike (30 frames of 96x96 8-bit crops fit
+/// with room to spare).
 pub const BUNDLE_MAX_BYTES: usize = 512 * 1024;
+/// The zlib level: the best, as a bundle is compressed once per finding (64-pixel crops of 30
+/// frames in milliseconds) and every byte saved is link time.
+const ZLIB_LEVEL: u8 = 9;
 /// Most frames a bundle may hold.
 pub const BUNDLE_MAX_FRAMES: usize = 255;
 
@@ -92,20 +101,31 @@ impl EvidenceBundle {
         Ok(())
     }
 
+    /// The bundle's bytes on the wire: its postcard bytes, deflated (zlib).
     pub fn encode(&self) -> Result<Vec<u8>, EncodeError> {
         self.check().map_err(|e| EncodeError::Invalid(e.to_string()))?;
-        let bytes = postcard::to_allocvec(self).map_err(EncodeError::Body)?;
+        let raw = postcard::to_allocvec(self).map_err(EncodeError::Body)?;
+        if raw.len() > BUNDLE_MAX_BYTES {
+            return Err(EncodeError::TooLarge { kind: "EvidenceBundle", len: raw.len(), max: BUNDLE_MAX_BYTES });
+        }
+        let bytes = miniz_oxide::deflate::compress_to_vec_zlib(&raw, ZLIB_LEVEL);
         if bytes.len() > BUNDLE_MAX_BYTES {
             return Err(EncodeError::TooLarge { kind: "EvidenceBundle", len: bytes.len(), max: BUNDLE_MAX_BYTES });
         }
         Ok(bytes)
     }
 
+    /// Reads a bundle's bytes: a zlib stream (inflating to at most [`BUNDLE_MAX_BYTES`]), or
+    /// bare postcard bytes as sent before the compression.
     pub fn decode(bytes: &[u8]) -> Result<EvidenceBundle, EvidenceError> {
         if bytes.len() > BUNDLE_MAX_BYTES {
             return Err(EvidenceError::Invalid("bundle too large".into()));
         }
-        let (b, rest): (EvidenceBundle, _) = postcard::take_from_bytes(bytes).map_err(EvidenceError::Decode)?;
+        // zlib's header check and Adler-32 trailer make bare postcard bytes that inflate as
+        // well too rare to matter; a damaged stream fails both ways.
+        let inflated = miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(bytes, BUNDLE_MAX_BYTES).ok();
+        let raw = inflated.as_deref().unwrap_or(bytes);
+        let (b, rest): (EvidenceBundle, _) = postcard::take_from_bytes(raw).map_err(EvidenceError::Decode)?;
         if !rest.is_empty() {
             return Err(EvidenceError::Decode(postcard::Error::DeserializeBadEncoding));
         }
