@@ -635,14 +635,14 @@ pub fn evidence(
     let r = i64::from(roi).clamp(4, i64::from(pin.size));
     let n = i64::from(pin.size);
     let target = Point3::from(at);
-    // A frame costs its codes and, with postcard's variable-length integers, at most 48 bytes
-    // of pose and time; the bundle's own fields fit the 256 bytes left.
-    let per_frame = (r * r) as usize + 48;
+    // A frame costs its codes and, with postcard's variable-length integers, at most 49 bytes
+    // of time, pose, crop origin, range and length; the bundle's own fields fit the 256 left.
+    let per_frame = (r * r) as usize + 64;
     let fit =
         ((proto::wire::evidence::BUNDLE_MAX_BYTES - 256) / per_frame).min(proto::wire::evidence::BUNDLE_MAX_FRAMES);
-    let take = frames.len().min(fit).max(1);
-    let picked = (0..take).map(|i| i * frames.len() / take).filter(|&k| k < frames.len());
-    let list = picked
+    let take = frames.len().min(fit);
+    let list = (0..take)
+        .map(|i| i * frames.len() / take)
         .map(|k| (k, &frames[k]))
         .filter_map(|(k, (f, pose))| {
             let (u, v) = pin.project(&pose.to_camera(&target))?;
@@ -712,7 +712,7 @@ mod tests {
     use super::*;
     use nalgebra::Vector3;
 
-    /// Frames every 0.25 m over a 30 m aperture at 35 m, each showing its index as value.
+    /// `n` frames evenly over a 30 m aperture at 35 m, each showing its index as value.
     fn aperture(n: usize) -> (Vec<(Frame, CameraPose)>, Pinhole) {
         let pin = Pinhole { size: 512, f_factor: 0.95 };
         let frames = (0..n)
@@ -738,6 +738,7 @@ mod tests {
         // Frame k was taken 121 - k s before 200 s: the first frame and one near the last.
         assert_eq!(first, quant::deciseconds(79.0));
         assert!(last >= quant::deciseconds(197.0), "{last}");
+        assert!(evidence(&[], &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, 64).frames.is_empty());
         let (frames, pin) = aperture(30);
         let b = evidence(&frames, &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, EVIDENCE_PX);
         assert_eq!((b.frames.len(), b.roi_w), (30, 64));
