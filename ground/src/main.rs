@@ -229,7 +229,7 @@ enum Command {
         #[arg(long, default_value_t = 0.1)]
         loss: f64,
         /// Side of the drone's evidence crops, pixels (16..96): 64 lets the enhancement find the
-        /// canopy's pixels; 32, a quarter of the bytes, is what a drone on Iridium SBD sends.
+        /// canopy's pixels; 32, under a third of the bytes, is what a drone on Iridium SBD sends.
         #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
         evidence_px: u8,
         /// Where the demo writes the database (by default) and the agent's report.

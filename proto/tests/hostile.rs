@@ -87,8 +87,9 @@ proptest! {
     }
 }
 
-/// A small zlib stream that would inflate to 64 MiB allocates at most the bundle limit (and the
-/// doubling that reaches it) and serde's 1 MiB for a claimed sequence, then fails.
+/// A small zlib stream that would inflate to 64 MiB is cut at the bundle limit and fails. The
+/// peak is miniz_oxide's inflating under its limit (1.58 MB for the 512 kB limit, measured with
+/// this counter); the bound leaves room for serde's 1 MiB for a claimed sequence as well.
 #[test]
 fn a_zlib_bomb_stops_at_the_bundle_limit() {
     let bomb = miniz_oxide::deflate::compress_to_vec_zlib(&vec![0u8; 64 << 20], 9);
