@@ -92,10 +92,10 @@ pub fn finding_in(seed: u64, roi: u8, density: f64, foliage: f64, c: &Conditions
         "an aperture of {} m: 2..60 m",
         c.aperture_m
     );
-    let (errors, canopy_c) = (c.errors, c.canopy_c);
+    let errors = c.errors;
     let mut scene = SceneConfig::from_toml(&format!("seed = {seed}")).map_err(anyhow::Error::msg)?;
-    if let Some(c) = canopy_c {
-        scene.temperatures.canopy_c = c;
+    if let Some(t) = c.canopy_c {
+        scene.temperatures.canopy_c = t;
     }
     scene.persons.random = 0;
     scene.persons.placed = vec![PlacedPerson { at: [0.0, 0.0], pose: PersonPose::Lying, heading_deg: 30.0 }];
