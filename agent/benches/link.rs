@@ -61,7 +61,7 @@ fn main() {
 
     println!("evidence of a simulated finding (30 frames), bytes compressed / bare, fragments, encode median of 11:");
     for (density, foliage, name) in [(0.0, 0.0, "open ground"), (600.0, 1.0, "600 trees/ha")] {
-        for px in [32u8, 64] {
+        for px in [32u8, 64, 96] {
             let f = agent::sim::finding::finding(11, px, density, foliage).expect("finding");
             let b = &f.bundle;
             let bytes = b.encode().expect("encode");

@@ -42,7 +42,8 @@ frame_spacing_m = 1.0
 battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
 # time_limit_s = 1200.0
 evidence_px = 64                     # crops per confirmed finding: 64 about 150-180 packets (the ground
-                                     # then finds the canopy's pixels), 32 about 45-55 (Iridium SBD)
+                                     # then finds the canopy's pixels), 32 about 45-55 (Iridium SBD),
+                                     # 96 about 330-390 (registers better under dense canopy)
 
 [autopilot]
 address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600

@@ -72,7 +72,8 @@ pub struct FlightSetup {
 /// 44-53 kB compressed, 151-179 fragments (`scripts/bench.sh link`, simulated findings on open
 /// ground and under 600 trees/ha): a quarter of a minute at a 4 kB/s radio link. Over Iridium
 /// SBD (a 340-byte message per 40 s) that is two hours; there 32 px, 43-53 fragments, is the
-/// choice (with no occluder step on the ground).
+/// choice (with no occluder step on the ground). Where the link can carry it, 96 px (330-393
+/// fragments) registers better under dense canopy (`ground::enhance`'s figures).
 pub const EVIDENCE_PX: u8 = 64;
 
 /// The sides of evidence crops a flight accepts: at 96 px 30 frames take half of a bundle's

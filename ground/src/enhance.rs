@@ -80,6 +80,12 @@
 //!   trees/ha halved on 34, rises on 6, 0.26x (every pixel in: 20, 8, 0.47x); under 600
 //!   trees/ha halved on 8, falls on 30, rises on 14, kept on 4, 0.73x (every pixel in: 7, 24,
 //!   11, 13, 0.83x);
+//! - crops of 96 x 96 (`--roi 96`), more of the ground around the person to register by:
+//!   open ground halved on 48 of 48, 0.144x; under 300 trees/ha on 40, rises on none, 0.21x;
+//!   under 600 trees/ha on 20, rises on 6, kept on 5, 0.55x (0.66x on seeds 43-58), and with
+//!   a re-sample's 20 frames on 17, rises on 10, 0.60x. They cost 2.2x the bytes of 64 x 64
+//!   (330-393 fragments compressed) and 1.5-1.6 s (median; at most 2.4 s) for 30 frames, so
+//!   they are a drone's choice (`[flight] evidence_px = 96`), not the default;
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
 //!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
