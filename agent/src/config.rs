@@ -269,9 +269,8 @@ impl MissionFile {
         if f.battery_reserve_pct > 90 {
             bail!("[flight] battery_reserve_pct {} must be 0..90", f.battery_reserve_pct);
         }
-        let px = crate::fly::EVIDENCE_PX_RANGE;
-        if !px.contains(&f.evidence_px) {
-            bail!("[flight] evidence_px {} must be {}..{}", f.evidence_px, px.start(), px.end());
+        if let Some(why) = crate::fly::evidence_px_problem(f.evidence_px) {
+            bail!("[flight] evidence_px {why}");
         }
         if let CameraSection::Folder { counts_per_k: Some(k), .. } = &self.camera
             && !(k.is_finite() && *k > 0.0)

@@ -81,6 +81,12 @@ pub const EVIDENCE_PX: u8 = 64;
 /// below 16 px there is too little around the person to register by.
 pub const EVIDENCE_PX_RANGE: std::ops::RangeInclusive<u8> = 16..=96;
 
+/// Why `px` is not a side evidence crops may have ([`EVIDENCE_PX_RANGE`]), if it is not.
+pub fn evidence_px_problem(px: u8) -> Option<String> {
+    let r = EVIDENCE_PX_RANGE;
+    (!r.contains(&px)).then(|| format!("{px} must be {}..{}", r.start(), r.end()))
+}
+
 impl FlightSetup {
     pub fn new(mission: MissionFrame, surface: FocalSurface) -> FlightSetup {
         FlightSetup {

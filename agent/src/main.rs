@@ -896,8 +896,9 @@ fn run(cli: Cli) -> Result<()> {
             };
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(rows > 0 && cols > 0, "--rows and --cols must be > 0");
-            let px = agent::fly::EVIDENCE_PX_RANGE;
-            anyhow::ensure!(px.contains(&evidence_px), "--evidence-px must be {}..{}", px.start(), px.end());
+            if let Some(why) = agent::fly::evidence_px_problem(evidence_px) {
+                anyhow::bail!("--evidence-px {why}");
+            }
             let search = agent::mission::SearchConfig {
                 mode,
                 resampling,

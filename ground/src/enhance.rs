@@ -842,15 +842,20 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
     let occluders = if looked_for { occluders::find(&seen) } else { None };
     let masked = occluders.as_ref().map(|o| seen.without(o));
     let pr = masked.as_ref().unwrap_or(&seen);
-    let served = |cs: &[Correction]| {
-        let (sum, cnt) = seen.accumulate(cs);
-        seen.image(&sum, &cnt)
+    // `sum` and `cnt` are the searches' own integral of `cs`: the image served where nothing
+    // was masked, integrated again from every pixel where something was.
+    let served = |cs: &[Correction], sum: &[f64], cnt: &[f64]| match masked {
+        None => seen.image(sum, cnt),
+        Some(_) => {
+            let (sum, cnt) = seen.accumulate(cs);
+            seen.image(&sum, &cnt)
+        }
     };
     let n = pr.frames();
     let zero = vec![Correction::default(); n];
     let (sum0, cnt0) = pr.accumulate(&zero);
     let focus_before = pr.focus(&sum0, &cnt0);
-    let before = served(&zero);
+    let before = served(&zero, &sum0, &cnt0);
 
     let (g, mut evaluations) = drift(pr)?;
     // The drift from each half of the aperture, with the same time origin: a registration
@@ -877,7 +882,7 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
     if halves_gap_mps.min(local_halves_gap_mps) <= MAX_HALVES_GAP_MPS {
         let focused = |cs: Vec<Correction>| {
             let (sum, cnt) = pr.accumulate(&cs);
-            (pr.focus(&sum, &cnt), cs)
+            (pr.focus(&sum, &cnt), cs, sum, cnt)
         };
         let mut best = focused(drifted.clone());
         if frame_agreement >= MIN_FRAME_AGREEMENT {
@@ -891,9 +896,9 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
                 per_frame = true;
             }
         }
-        let (focus, cs) = best;
+        let (focus, cs, sum, cnt) = best;
         corrected = (focus >= focus_before).then(|| {
-            let after = served(&cs);
+            let after = served(&cs, &sum, &cnt);
             (cs, focus, after)
         });
     }

@@ -306,8 +306,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, evidence_px, out } => {
             anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be > 0");
             anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be in 0..1");
-            let px = agent::fly::EVIDENCE_PX_RANGE;
-            anyhow::ensure!(px.contains(&evidence_px), "--evidence-px must be {}..{}", px.start(), px.end());
+            if let Some(why) = agent::fly::evidence_px_problem(evidence_px) {
+                anyhow::bail!("--evidence-px {why}");
+            }
             anyhow::ensure!(duration.is_none_or(|d| d > 0.0), "--duration must be > 0");
             let db = match db {
                 Some(d) => d,

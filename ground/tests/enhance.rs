@@ -6,6 +6,12 @@
 use ground::enhance::{Correction, Problem, enhance};
 
 fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) {
+    let (e, before, after) = enhanced_case(seed, roi, density, foliage);
+    (e.focus_before, e.focus_after, before, after)
+}
+
+/// A finding enhanced, with its registration error before and after.
+fn enhanced_case(seed: u64, roi: u8, density: f64, foliage: f64) -> (ground::enhance::Enhanced, f64, f64) {
     let f = agent::sim::finding::finding(seed, roi, density, foliage).unwrap();
     let bundle = &f.bundle;
     assert_eq!(bundle.frames.len(), 30);
@@ -26,7 +32,7 @@ fn case(seed: u64, roi: u8, density: f64, foliage: f64) -> (f64, f64, f64, f64) 
         "seed {seed} roi {roi} forest {density}/ha x{foliage}: focus {:.4} -> {:.4}, residual {:.3} -> {:.3} m, {} evaluations, {:.2} s",
         e.focus_before, e.focus_after, before, after, e.evaluations, e.seconds
     );
-    (e.focus_before, e.focus_after, before, after)
+    (e, before, after)
 }
 
 #[test]
@@ -177,18 +183,15 @@ fn the_canopy_is_left_out_of_the_searches() {
     let open = enhance(&agent::sim::finding::finding(11, 64, 0.0, 0.0).unwrap().bundle).unwrap();
     assert_eq!(open.occluders, None);
     for seed in [17, 28] {
-        let f = agent::sim::finding::finding(seed, 64, 600.0, 1.0).unwrap();
-        let e = enhance(&f.bundle).unwrap();
+        let (e, rb, ra) = enhanced_case(seed, 64, 600.0, 1.0);
         let o = e.occluders.unwrap_or_else(|| panic!("seed {seed}: no occluders found"));
         // The simulator's crowns are colder than its ground: 50-90 % of a frame's pixels.
         assert_eq!(o.class, Class::Coldest, "seed {seed}");
         assert!(o.share > 0.3 && o.share < 0.9, "seed {seed}: {:.2} of the pixels", o.share);
         assert!(o.score >= ground::enhance::occluders::MIN_CANOPY_SCORE);
+        let corrected = if seed == 17 { ra <= rb / 2.0 } else { ra < rb };
+        assert!(corrected, "seed {seed} under canopy: registration error {rb:.3} -> {ra:.3} m");
     }
-    let (_, _, rb, ra) = case(17, 64, 600.0, 1.0);
-    assert!(ra <= rb / 2.0, "seed 17 under canopy: registration error {rb:.3} -> {ra:.3} m");
-    let (_, _, rb, ra) = case(28, 64, 600.0, 1.0);
-    assert!(ra < rb, "seed 28 under canopy: registration error {rb:.3} -> {ra:.3} m");
 }
 
 /// The occluders are whichever class parallax puts in the crowns, not the coldest by rule: with
