@@ -41,9 +41,9 @@ altitude_agl_m = 35.0
 frame_spacing_m = 1.0
 battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
 # time_limit_s = 1200.0
-evidence_px = 64                     # crops per confirmed finding: 64 about 150-180 packets (the ground
-                                     # then finds the canopy's pixels), 32 about 45-55 (Iridium SBD),
-                                     # 96 about 330-390 (registers better under dense canopy)
+evidence_px = 96                     # crops per confirmed finding: 96 about 330-390 packets (registers
+                                     # best under dense canopy), 64 about 150-180 (the least at which the
+                                     # ground finds the canopy's pixels), 32 about 45-55 (Iridium SBD)
 
 [autopilot]
 address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600
@@ -324,10 +324,10 @@ mod tests {
         assert!(m.validate().unwrap_err().to_string().contains("altitude_agl_m"));
         for bad in ["8", "128"] {
             let m: MissionFile =
-                toml::from_str(&EXAMPLE.replace("evidence_px = 64", &format!("evidence_px = {bad}"))).unwrap();
+                toml::from_str(&EXAMPLE.replace("evidence_px = 96", &format!("evidence_px = {bad}"))).unwrap();
             assert!(m.validate().unwrap_err().to_string().contains("evidence_px"), "{bad}");
         }
-        assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("evidence_px = 64", "evidence_px = 300")).is_err());
+        assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("evidence_px = 96", "evidence_px = 300")).is_err());
         let bad = EXAMPLE.replace("battery_reserve_pct = 20", "battery_reserve_pct = 95");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("battery_reserve_pct"));

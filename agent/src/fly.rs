@@ -67,14 +67,16 @@ pub struct FlightSetup {
     pub evidence_px: u8,
 }
 
-/// The evidence crops' side by default: 64 px, the smallest at which the ground looks for the
-/// canopy's pixels (`ground::enhance::occluders`). A bundle of 30 frames is 124 kB bare and
-/// 44-53 kB compressed, 151-179 fragments (`scripts/bench.sh link`, simulated findings on open
-/// ground and under 600 trees/ha): a quarter of a minute at a 4 kB/s radio link. Over Iridium
-/// SBD (a 340-byte message per 40 s) that is two hours; there 32 px, 43-53 fragments, is the
-/// choice (with no occluder step on the ground). Where the link can carry it, 96 px (330-393
-/// fragments) registers better under dense canopy (`ground::enhance`'s figures).
-pub const EVIDENCE_PX: u8 = 64;
+/// The evidence crops' side by default: 96 px. The ground looks for the canopy's pixels only
+/// in crops of 64 px or more (`ground::enhance::occluders`), and the larger crop carries more
+/// ground around the person to register by: under 600 trees/ha the residual error is halved
+/// on 20 of 48 simulated findings at 96 px against 12 at 64 (17 against 8 with a re-sample's
+/// 20 frames), the same on open ground (`ground::enhance`'s figures). A bundle of 30 frames is
+/// 98-116 kB compressed, 330-393 fragments (64 px: 44-53 kB, 151-179; `scripts/bench.sh
+/// link`): half a minute at a 4 kB/s radio link, nothing over LTE. Over Iridium SBD (a
+/// 340-byte message per 40 s) even 64 px takes two hours; there 32 px, 43-53 fragments, is the
+/// choice (with no occluder step on the ground).
+pub const EVIDENCE_PX: u8 = 96;
 
 /// The sides of evidence crops a flight accepts: at 96 px 30 frames take half of a bundle's
 /// [`proto::wire::evidence::BUNDLE_MAX_BYTES`] (longer apertures are thinned, see [`evidence`]);
@@ -748,7 +750,7 @@ mod tests {
         assert!(evidence(&[], &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, 64).frames.is_empty());
         let (frames, pin) = aperture(30);
         let b = evidence(&frames, &pin, [0.0, 0.0, 0.0], 1, 0, 200.0, EVIDENCE_PX);
-        assert_eq!((b.frames.len(), b.roi_w), (30, 64));
+        assert_eq!((b.frames.len(), b.roi_w), (30, 96));
         let fs = b.fragments().unwrap();
         let mut r = proto::wire::evidence::Reassembler::new(&fs[0]).unwrap();
         fs.iter().for_each(|f| _ = r.add(f).unwrap());

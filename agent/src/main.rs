@@ -350,8 +350,9 @@ enum Command {
         /// scene's density.
         #[arg(long, default_value_t = 1.0)]
         distractors: f64,
-        /// Side of the evidence crops of a confirmed finding, pixels (16..96): 64 about 150-180
-        /// packets, at which the ground finds the canopy's pixels; 32 about 45-55, for Iridium SBD.
+        /// Side of the evidence crops of a confirmed finding, pixels (16..96): 96 about 330-390
+        /// packets, registering best under dense canopy; 64 about 150-180, the least at which the
+        /// ground finds the canopy's pixels; 32 about 45-55, for Iridium SBD.
         #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
         evidence_px: u8,
         /// Deliver everything to an `aos-ground serve --udp` port over the link (outbox,

@@ -84,16 +84,22 @@
 //!   open ground halved on 48 of 48, 0.144x; under 300 trees/ha on 40, rises on none, 0.21x;
 //!   under 600 trees/ha on 20, rises on 6, kept on 5, 0.55x (0.66x on seeds 43-58), and with
 //!   a re-sample's 20 frames on 17, rises on 10, 0.60x. They cost 2.2x the bytes of 64 x 64
-//!   (330-393 fragments compressed) and 1.5-1.6 s (median; at most 2.4 s) for 30 frames, so
-//!   they are a drone's choice (`[flight] evidence_px = 96`), not the default;
+//!   (330-393 fragments compressed) and 1.5-1.6 s (median; at most 2.4 s) for 30 frames, 1.0-1.2
+//!   s for a flown re-sample's 20; so the flight sends them by default (`agent::fly::EVIDENCE_PX`);
+//! - what is left under canopy, split along and across the track (geometric means over seeds
+//!   11-58 of the RMS landing error of the person's ground point, from 0.204 m along and 0.359
+//!   m across at the drone's poses): open ground leaves 0.063 m along (the person's height,
+//!   above) and 0.008 m across; under 600 trees/ha 64 x 64 crops leave 0.185 along and 0.210
+//!   across, 96 x 96 ones 0.163 and 0.156. So along the track, where a height and a drift look
+//!   alike and only the per-frame stage takes each frame's own error, the search gains least;
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
 //!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
 //!   trees/ha 32 x 32 crops are halved on 6, rise on 12, 0.90x, and with the occluders
 //!   looked for all the same (the size check off) on 7, rise on 18, 0.94x; under 300 trees/ha
-//!   halved on 12, 0.69x. So the flight sends crops of 64 x 64 by default
-//!   (`agent::fly::EVIDENCE_PX`, 151-179 fragments compressed), and 32 x 32 (43-53) where a
-//!   drone is set to for Iridium SBD; the report says whether the occluders were looked for;
+//!   halved on 12, 0.69x. So crops of 32 x 32 (43-53 fragments compressed) are for a drone on
+//!   Iridium SBD only (`[flight] evidence_px = 32`), and the report says whether the occluders
+//!   were looked for;
 //!
 //! The figures in the rest of this list were measured with every pixel in the searches:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
@@ -334,7 +340,7 @@ pub struct Enhanced {
     /// [`MAX_HALVES_GAP_MPS`]), or no correction raised the focus.
     pub kept_drone_poses: bool,
     /// Whether the occluders were looked for: not in crops under [`occluders::MIN_CROP_PX`]
-    /// (the drone sends 64 by default; a drone on Iridium SBD may send 32).
+    /// (the drone sends 96 by default; a drone on Iridium SBD may send 32).
     pub occluders_looked_for: bool,
     /// The crop pixels left out of the searches as occluders, if a class of them was found.
     pub occluders: Option<occluders::Occluders>,

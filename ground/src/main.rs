@@ -228,8 +228,9 @@ enum Command {
         /// Datagram loss each way on the emulated link (0..1).
         #[arg(long, default_value_t = 0.1)]
         loss: f64,
-        /// Side of the drone's evidence crops, pixels (16..96): 64 lets the enhancement find the
-        /// canopy's pixels; 32, under a third of the bytes, is what a drone on Iridium SBD sends.
+        /// Side of the drone's evidence crops, pixels (16..96): 96 registers best under dense
+        /// canopy; 64, under half the bytes, is the least at which the enhancement finds the
+        /// canopy's pixels; 32, under a seventh, is what a drone on Iridium SBD sends.
         #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
         evidence_px: u8,
         /// Where the demo writes the database (by default) and the agent's report.

@@ -138,7 +138,7 @@ fn priors_painted_mid_mission_change_the_next_cell() {
 
 /// A whole adaptive mission with the shipped detector over the emulated link at 30 % loss each
 /// way, reordering and a 6 s outage: every candidate the agent reported is in the ground's
-/// database once, each confirmed one with its evidence (64-pixel crops) reassembled and an
+/// database once, each confirmed one with its evidence (the default 96-pixel crops) reassembled and an
 /// enhanced image, and the agent's outbox ends empty.
 #[test]
 fn a_whole_mission_over_a_lossy_link() {
