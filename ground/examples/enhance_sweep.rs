@@ -1,6 +1,7 @@
 //! Registration enhancement over many simulated findings whose true poses are known: the
-//! residual registration error after / before per seed, and a summary (how many halved,
-//! fallen, risen, kept at the drone's poses; the geometric mean of the ratio). The figures in
+//! residual registration error after / before per seed, its parts along and across the flight
+//! line after, and a summary (how many halved, fallen, risen, kept at the drone's poses; the
+//! geometric mean of the ratio, and of each part before and after). The figures in
 //! `ground::enhance`'s docs come from it.
 //!
 //! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
@@ -8,6 +9,7 @@
 //! crowns' temperature, `--aperture-m` the aperture's length; `--no-occluders` keeps every
 //! pixel in the searches).
 
+use agent::sim::finding::Split;
 use anyhow::{Result, bail};
 use clap::Parser;
 use ground::enhance::{Options, Problem, enhance_with};
@@ -52,6 +54,8 @@ struct Row {
     seed: u64,
     ratio: f64,
     kept: bool,
+    before: Split,
+    after: Split,
 }
 
 fn summary(label: &str, rows: &[&Row]) {
@@ -59,7 +63,8 @@ fn summary(label: &str, rows: &[&Row]) {
         return;
     }
     let count = |f: &dyn Fn(&Row) -> bool| rows.iter().filter(|r| f(r)).count();
-    let gm = (rows.iter().map(|r| r.ratio.ln()).sum::<f64>() / rows.len() as f64).exp();
+    let gmean = |f: &dyn Fn(&Row) -> f64| (rows.iter().map(|r| f(r).ln()).sum::<f64>() / rows.len() as f64).exp();
+    let gm = gmean(&|r| r.ratio);
     println!(
         "{label}: {} seeds, halved on {}, falls on {}, rises on {}, drone's poses kept on {}; geometric mean {gm:.3}x",
         rows.len(),
@@ -67,6 +72,13 @@ fn summary(label: &str, rows: &[&Row]) {
         count(&|r| !r.kept && r.ratio < 1.0),
         count(&|r| !r.kept && r.ratio > 1.0),
         count(&|r| r.kept),
+    );
+    println!(
+        "{label}: geometric means along the line {:.3} m before, {:.3} m after; across {:.3} m, {:.3} m",
+        gmean(&|r| r.before.along),
+        gmean(&|r| r.after.along),
+        gmean(&|r| r.before.across),
+        gmean(&|r| r.after.across),
     );
 }
 
@@ -95,18 +107,23 @@ fn run(a: Args) -> Result<()> {
         bail!("--canopy-c must be within -40..60 °C");
     }
     let errors = agent::sim::finding::FrameErrors { gps_walk_m: a.gps_walk_m, imu_noise_deg: a.imu_noise_deg };
-    println!("seed  before m  after m  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds  occluders");
+    println!(
+        "seed  before m  after m  along  across  ratio  kept  per-frame  agreement  halves' gaps m/s  seconds  occluders"
+    );
     let mut rows = Vec::new();
     for seed in first..=last {
         let c = agent::sim::finding::Conditions { errors, canopy_c: a.canopy_c, aperture_m: a.aperture_m };
         let f = agent::sim::finding::finding_in(seed, a.roi, a.density, a.foliage, &c)?;
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
         let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders }).map_err(anyhow::Error::msg)?;
-        let before = f.registration_error(|i| f.flight[i].known_pose)?;
-        let after = f.registration_error(|i| pr.pose(i, &e.corrections[i]))?;
+        let split_before = f.registration_split(|i| f.flight[i].known_pose)?;
+        let split_after = f.registration_split(|i| pr.pose(i, &e.corrections[i]))?;
+        let (before, after) = (split_before.total(), split_after.total());
         let ratio = after / before;
         println!(
-            "{seed:>4}  {before:>8.3}  {after:>7.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}  {}",
+            "{seed:>4}  {before:>8.3}  {after:>7.3}  {:>5.3}  {:>6.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}  {}",
+            split_after.along,
+            split_after.across,
             if e.kept_drone_poses { "yes" } else { "no" },
             if e.per_frame { "yes" } else { "no" },
             e.frame_agreement,
@@ -120,7 +137,7 @@ fn run(a: Args) -> Result<()> {
                 o.score
             ))
         );
-        rows.push(Row { seed, ratio, kept: e.kept_drone_poses });
+        rows.push(Row { seed, ratio, kept: e.kept_drone_poses, before: split_before, after: split_after });
     }
     summary("all", &rows.iter().collect::<Vec<_>>());
     summary(&format!("seeds {} on", a.held_out), &rows.iter().filter(|r| r.seed >= a.held_out).collect::<Vec<_>>());

@@ -90,7 +90,8 @@
 //!   11-58 of the RMS landing error of the person's ground point, from 0.204 m along and 0.359
 //!   m across at the drone's poses): open ground leaves 0.063 m along (the person's height,
 //!   above) and 0.008 m across; under 600 trees/ha 64 x 64 crops leave 0.185 along and 0.210
-//!   across, 96 x 96 ones 0.163 and 0.156. So along the track, where a height and a drift look
+//!   across, 96 x 96 ones 0.163 and 0.155 (`enhance_sweep`'s second summary line; its `along`
+//!   and `across` columns per seed). So along the track, where a height and a drift look
 //!   alike and only the per-frame stage takes each frame's own error, the search gains least;
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The

@@ -30,6 +30,13 @@ impl Finding {
     /// frames after removing the landings' mean (a shift common to all frames does not blur),
     /// metres.
     pub fn registration_error(&self, pose: impl Fn(usize) -> CameraPose) -> Result<f64> {
+        self.registration_split(pose).map(|s| s.total())
+    }
+
+    /// [`Self::registration_error`] split along the flight line and across it: along a 1D
+    /// aperture a height error and a drift along the track look the same, across it a compass
+    /// bias and a drift across, so the two parts tell which of the pose errors are left.
+    pub fn registration_split(&self, pose: impl Fn(usize) -> CameraPose) -> Result<Split> {
         let w = Point3::from(self.at);
         let landings = self
             .flight
@@ -45,8 +52,31 @@ impl Finding {
             })
             .collect::<Result<Vec<_>>>()?;
         anyhow::ensure!(!landings.is_empty(), "the finding has no frames");
-        let mean = landings.iter().sum::<Vector2<f64>>() / landings.len() as f64;
-        Ok((landings.iter().map(|l| (l - mean).norm_squared()).sum::<f64>() / landings.len() as f64).sqrt())
+        let (first, last) = (&self.flight[0].true_pose, &self.flight[self.flight.len() - 1].true_pose);
+        // A single frame has no line; its one landing has no spread either way.
+        let track = (last.position() - first.position()).xy().try_normalize(1e-9).unwrap_or_else(Vector2::x);
+        let n = landings.len() as f64;
+        let mean = landings.iter().sum::<Vector2<f64>>() / n;
+        let (along, across) = landings.iter().fold((0.0, 0.0), |(a, c), l| {
+            let d = l - mean;
+            let on = d.dot(&track);
+            (a + on * on, c + (d.norm_squared() - on * on).max(0.0))
+        });
+        Ok(Split { along: (along / n).sqrt(), across: (across / n).sqrt() })
+    }
+}
+
+/// A registration error's parts along the flight line and across it, RMS, metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Split {
+    pub along: f64,
+    pub across: f64,
+}
+
+impl Split {
+    /// The whole error, [`Finding::registration_error`].
+    pub fn total(&self) -> f64 {
+        self.along.hypot(self.across)
     }
 }
 
@@ -136,19 +166,39 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, Vector3};
 
+    /// Frame `i`'s true pose moved by `by`.
+    fn moved(f: &Finding, i: usize, by: Vector3<f64>) -> CameraPose {
+        let p = f.flight[i].true_pose.0;
+        CameraPose(nalgebra::Isometry3::from_parts(Translation3::from(p.translation.vector + by), p.rotation))
+    }
+
     /// The true poses register perfectly, a shift common to all frames does not blur, and a
     /// drift of 0.1 m per frame east is its RMS about the mean, 0.1 sqrt((30^2 - 1) / 12) m.
     #[test]
     fn registration_error_is_the_spread_of_the_landings() {
         let f = finding(11, 16, 0.0, 0.0).unwrap();
-        let moved = |i: usize, by: Vector3<f64>| {
-            let p = f.flight[i].true_pose.0;
-            CameraPose(nalgebra::Isometry3::from_parts(Translation3::from(p.translation.vector + by), p.rotation))
-        };
         assert!(f.registration_error(|i| f.flight[i].true_pose).unwrap() < 1e-9);
-        assert!(f.registration_error(|i| moved(i, Vector3::new(1.0, 2.0, 0.0))).unwrap() < 1e-9);
-        let drift = f.registration_error(|i| moved(i, Vector3::new(0.1 * i as f64, 0.0, 0.0))).unwrap();
+        assert!(f.registration_error(|i| moved(&f, i, Vector3::new(1.0, 2.0, 0.0))).unwrap() < 1e-9);
+        let drift = f.registration_error(|i| moved(&f, i, Vector3::new(0.1 * i as f64, 0.0, 0.0))).unwrap();
         assert!((drift - 0.1 * (899.0f64 / 12.0).sqrt()).abs() < 1e-9, "{drift}");
         assert!(f.registration_error(|i| f.flight[i].known_pose).unwrap() > 0.1, "the drone's poses are off");
+    }
+
+    /// A drift along the flight line is all along, one square to it all across, and the
+    /// parts of the drone's own errors make up its whole.
+    #[test]
+    fn registration_split_follows_the_flight_line() {
+        let f = finding(11, 16, 0.0, 0.0).unwrap();
+        let line =
+            (f.flight[f.flight.len() - 1].true_pose.position() - f.flight[0].true_pose.position()).xy().normalize();
+        let (track, square) = (Vector3::new(line.x, line.y, 0.0), Vector3::new(-line.y, line.x, 0.0));
+        let spread = 0.1 * (899.0f64 / 12.0).sqrt();
+        let along = f.registration_split(|i| moved(&f, i, track * 0.1 * i as f64)).unwrap();
+        assert!((along.along - spread).abs() < 1e-6 && along.across < 1e-6, "{along:?}");
+        let across = f.registration_split(|i| moved(&f, i, square * 0.1 * i as f64)).unwrap();
+        assert!((across.across - spread).abs() < 1e-6 && across.along < 1e-6, "{across:?}");
+        let drone = f.registration_split(|i| f.flight[i].known_pose).unwrap();
+        let whole = f.registration_error(|i| f.flight[i].known_pose).unwrap();
+        assert!((drone.total() - whole).abs() < 1e-12 && drone.along > 0.0 && drone.across > 0.0, "{drone:?} {whole}");
     }
 }
