@@ -206,8 +206,8 @@ fn a_whole_mission_over_a_lossy_link() {
         loop {
             let one = get(&base, &cookie, &format!("/api/missions/{id}/detections/1/{c}"));
             if one["enhanced"]["enhanced_url"].is_string() {
-                // The flight's 64-pixel crops are large enough for the canopy's pixels to be
-                // looked for.
+                // The flight's 96-pixel crops are large enough for the canopy's pixels to be
+                // looked for (64 is the least).
                 assert_eq!(one["enhanced"]["report"]["occluders_looked_for"], true, "{one}");
                 break;
             }

@@ -16,8 +16,8 @@ pub const FRAGMENT_DATA_MAX: usize = 296;
 /// Largest bundle accepted, compressed and inflated alike (30 frames of 96x96 8-bit crops fit
 /// with room to spare).
 pub const BUNDLE_MAX_BYTES: usize = 512 * 1024;
-/// The zlib level: the best, as a bundle is compressed once per finding (64-pixel crops of 30
-/// frames in milliseconds) and every byte saved is link time.
+/// The zlib level: the best, as a bundle is compressed once per finding (the flight's 96-pixel
+/// crops of 30 frames in 40-57 ms, `scripts/bench.sh link`) and every byte saved is link time.
 const ZLIB_LEVEL: u8 = 9;
 /// Most frames a bundle may hold.
 pub const BUNDLE_MAX_FRAMES: usize = 255;
