@@ -70,7 +70,7 @@ pub struct FlightSetup {
 /// The evidence crops' side by default: 96 px. The ground looks for the canopy's pixels only
 /// in crops of 64 px or more (`ground::enhance::occluders`), and the larger crop carries more
 /// ground around the person to register by: under 600 trees/ha the residual error is halved
-/// on 20 of 48 simulated findings at 96 px against 12 at 64 (17 against 8 with a re-sample's
+/// on 22 of 48 simulated findings at 96 px against 14 at 64 (18 against 12 with a re-sample's
 /// 20 frames), the same on open ground (`ground::enhance`'s figures). A bundle of 30 frames is
 /// 98-116 kB compressed, 330-393 fragments (64 px: 44-53 kB, 151-179; `scripts/bench.sh
 /// link`): half a minute at a 4 kB/s radio link, nothing over LTE. Over Iridium SBD (a

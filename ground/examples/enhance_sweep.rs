@@ -7,7 +7,7 @@
 //! `cargo run --release -p aos-ground --example enhance_sweep -- --density 600 --foliage 1`
 //! (`--imu-noise-deg` and `--gps-walk-m` set each frame's own pose errors, `--canopy-c` the
 //! crowns' temperature, `--aperture-m` the aperture's length; `--no-occluders` keeps every
-//! pixel in the searches).
+//! pixel in the searches, `--shift-prior 0` leaves the per-frame shifts without their prior).
 
 use agent::sim::finding::Split;
 use anyhow::{Result, bail};
@@ -41,6 +41,9 @@ struct Args {
     /// Keep every pixel in the searches (the baseline of the occluders' step).
     #[arg(long)]
     no_occluders: bool,
+    /// The per-frame shifts' prior weight per m² (0: none, the baseline of the prior).
+    #[arg(long, default_value_t = ground::enhance::SHIFT_PRIOR_PER_M2)]
+    shift_prior: f64,
     /// Each frame's GPS random-walk step, metres.
     #[arg(long, default_value_t = agent::sim::finding::FRAME_ERRORS.gps_walk_m)]
     gps_walk_m: f64,
@@ -103,6 +106,9 @@ fn run(a: Args) -> Result<()> {
     if !(a.imu_noise_deg >= 0.0 && a.gps_walk_m >= 0.0) {
         bail!("--imu-noise-deg and --gps-walk-m must be >= 0");
     }
+    if !(a.shift_prior >= 0.0 && a.shift_prior.is_finite()) {
+        bail!("--shift-prior must be a finite weight >= 0");
+    }
     if a.canopy_c.is_some_and(|c| !(-40.0..=60.0).contains(&c)) {
         bail!("--canopy-c must be within -40..60 °C");
     }
@@ -115,7 +121,8 @@ fn run(a: Args) -> Result<()> {
         let c = agent::sim::finding::Conditions { errors, canopy_c: a.canopy_c, aperture_m: a.aperture_m };
         let f = agent::sim::finding::finding_in(seed, a.roi, a.density, a.foliage, &c)?;
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
-        let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders }).map_err(anyhow::Error::msg)?;
+        let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders, shift_prior_per_m2: a.shift_prior })
+            .map_err(anyhow::Error::msg)?;
         let split_before = f.registration_split(|i| f.flight[i].known_pose)?;
         let split_after = f.registration_split(|i| pr.pose(i, &e.corrections[i]))?;
         let (before, after) = (split_before.total(), split_after.total());

@@ -27,7 +27,8 @@
 //!    which takes up GPS random walk and roll/pitch noise (a small tilt moves the ground
 //!    point). Each frame in turn is registered to the integral of the others (their
 //!    correlation, as in the drift's agreement), from the best point of a grid of shifts, then
-//!    Nelder-Mead (at most `MAX_SHIFT_M`).
+//!    Nelder-Mead (at most `MAX_SHIFT_M`), under a weak Gaussian prior centred on where the
+//!    drift put the frame ([`SHIFT_PRIOR_PER_M2`]: under canopy the correlation is flat).
 //!
 //! 3. a check: the drift is found again from each half of the frames, two ways: searched
 //!    afresh (grid and prior, as for the whole), and refined from the whole's drift without
@@ -58,10 +59,12 @@
 //!   focus and agreement both below those of the true poses (a search that stopped short, not
 //!   a wrong objective);
 //! - under 600 trees/ha (50-90 % single-frame occlusion), where the frames' visible fragments
-//!   of the person can be stacked into a sharper image than at the true poses: halved on 12
+//!   of the person can be stacked into a sharper image than at the true poses: halved on 14
 //!   of 48, falls on 33, rises on 9 (at most 1.53x), keeps the drone's poses on 6; geometric
-//!   mean 0.70x (0.81x on seeds 43-58). The occluders are found on 47 (the coldest class on
-//!   45), on 36-78 % of the pixels. With every pixel in the searches, as before: halved on 9,
+//!   mean 0.66x (0.76x on seeds 43-58; without the per-frame prior, `--shift-prior 0`: 12,
+//!   33, 9, 6, 0.70x and 0.81x). The occluders are found on 47 (the coldest class on
+//!   45), on 36-78 % of the pixels. The rest of this item was measured without the prior.
+//!   With every pixel in the searches, as before: halved on 9,
 //!   falls on 26, rises on 11 (up to 2.04x), kept on 11; 0.78x (0.91x); the per-frame
 //!   corrections taken on 5 (through the camera: falls on 27, the drone's poses kept on 10,
 //!   0.80x and 0.94x). With the crowns warmer than the ground, at 9 °C against 6 °C
@@ -78,21 +81,28 @@
 //! - a re-sample's 20 frames over 19 m (`--aperture-m 19`), what a confirmed finding's
 //!   evidence holds in flight: open ground halved on 46 of 48, kept on 2, 0.137x; under 300
 //!   trees/ha halved on 34, rises on 6, 0.26x (every pixel in: 20, 8, 0.47x); under 600
-//!   trees/ha halved on 8, falls on 30, rises on 14, kept on 4, 0.73x (every pixel in: 7, 24,
-//!   11, 13, 0.83x);
+//!   trees/ha halved on 12, falls on 32, rises on 12, kept on 4, 0.68x (without the per-frame
+//!   prior 8, 30, 14, 4, 0.73x; every pixel in: 7, 24, 11, 13, 0.83x);
 //! - crops of 96 x 96 (`--roi 96`), more of the ground around the person to register by:
-//!   open ground halved on 48 of 48, 0.144x; under 300 trees/ha on 40, rises on none, 0.21x;
-//!   under 600 trees/ha on 20, rises on 6, kept on 5, 0.55x (0.66x on seeds 43-58), and with
-//!   a re-sample's 20 frames on 17, rises on 10, 0.60x. They cost 2.2x the bytes of 64 x 64
+//!   open ground halved on 48 of 48, 0.148x (a re-sample's 20 frames: 47, 0.127x); under 300
+//!   trees/ha on 40, rises on none, 0.21x; under 600 trees/ha on 22, rises on 2 (at most
+//!   1.09x), kept on 4, 0.50x (0.60x on seeds 43-58), and with a re-sample's 20 frames on 18,
+//!   rises on 6, 0.55x (without the per-frame prior: open ground 48, 0.144x; 300 trees/ha the
+//!   same; 600 trees/ha 20, 6, 5, 0.55x and 0.66x, with 20 frames 17, 10, 0.60x). They cost
+//!   2.2x the bytes of 64 x 64
 //!   (330-393 fragments compressed) and 1.5-1.6 s (median; at most 2.4 s) for 30 frames, 1.0-1.2
 //!   s for a flown re-sample's 20; so the flight sends them by default (`agent::fly::EVIDENCE_PX`);
 //! - what is left under canopy, split along and across the track (geometric means over seeds
 //!   11-58 of the RMS landing error of the person's ground point, from 0.204 m along and 0.359
 //!   m across at the drone's poses): open ground leaves 0.063 m along (the person's height,
-//!   above) and 0.008 m across; under 600 trees/ha 64 x 64 crops leave 0.185 along and 0.210
-//!   across, 96 x 96 ones 0.163 and 0.155 (`enhance_sweep`'s second summary line; its `along`
-//!   and `across` columns per seed). So along the track, where a height and a drift look
-//!   alike and only the per-frame stage takes each frame's own error, the search gains least;
+//!   above) and 0.008 m across; under 600 trees/ha 64 x 64 crops leave 0.171 along and 0.203
+//!   across, 96 x 96 ones 0.147 and 0.147 (without the per-frame prior 0.185 and 0.210, 0.163
+//!   and 0.155; `enhance_sweep`'s second summary line; its `along` and `across` columns per
+//!   seed). So along the track, where a height and a drift look alike and only the per-frame
+//!   stage takes each frame's own error, the search gains least. With neither IMU noise nor
+//!   GPS walk (`--imu-noise-deg 0 --gps-walk-m 0`, 96 x 96, no prior) the drone's poses are
+//!   0.040 m off along the track, and where the per-frame stage was taken it left 0.151: under
+//!   canopy it put in errors of its own as large as those it took out, hence its prior;
 //! - crops of 32 x 32, open ground: halved on 32 of 48, rises on 3 (up to 1.82x, seed 24),
 //!   keeps the drone's poses on 6; 0.31x (through the camera: 30, 1, 8 and 0.31x). The
 //!   occluders are not looked for in crops this small ([`occluders::MIN_CROP_PX`]): under 600
@@ -102,7 +112,8 @@
 //!   Iridium SBD only (`[flight] evidence_px = 32`), and the report says whether the occluders
 //!   were looked for;
 //!
-//! The figures in the rest of this list were measured with every pixel in the searches:
+//! The figures in the rest of this list were measured with every pixel in the searches and
+//! without the per-frame prior:
 //! - per-frame shifts under canopy for the frames that agree with the others (0.4) where the
 //!   whole does not: under 600 trees/ha, seeds 11-42, halved on 9 (8), rises on 6 (7), 0.70x
 //!   (0.72x), but on seeds 43-58 rises on 6 (4), one of the drone's poses kept before to
@@ -185,6 +196,19 @@ const MAX_SHIFT_M: f64 = 0.45;
 const SHIFT_GRID_M: f64 = 0.3;
 const SHIFT_GRID: i32 = 3;
 const PER_FRAME_SWEEPS: usize = 2;
+
+/// The per-frame shifts' Gaussian prior, centred on where the drift put each frame: its weight
+/// on the squared distance (per m²) against the correlation of the frame with the others
+/// (-1..1). Weak: 0.15 m off, a frame's typical own error, costs 0.007, the most searched
+/// (0.45 m) 0.06. On open ground the correlation's peak is sharp and it changes nothing; under
+/// dense canopy a frame's correlation with the others is flat and many-peaked (its visible
+/// fragments), and with no prior the per-frame stage trades the frames' own errors for errors
+/// of its own of the same size (with neither IMU noise nor GPS walk, 600 trees/ha, 96 x 96,
+/// seeds 11-58: 0.04 m along the track before, 0.15 after where it was taken). Chosen on
+/// seeds 11-42 under 600 trees/ha, 96 x 96 (halved on 15, rises on 4, 0.50x with none; 0.1:
+/// 17, 3, 0.48x; 0.3: 17, 1, 0.46x; 0.5: 16, 1, 0.47x; 1: 13, 2, 0.49x; 3: 12, 0, 0.55x);
+/// seeds 11-58 in `enhance`'s figures.
+pub const SHIFT_PRIOR_PER_M2: f64 = 0.3;
 const MAX_DRIFT_MPS: f64 = 0.3;
 
 /// Standard deviation of the drift's Gaussian prior (m/s): about a 9° compass error at the
@@ -743,6 +767,10 @@ struct Local<'a> {
     base: Correction,
     /// The integral of the others (NaN where none covers a pixel).
     others: &'a [f64],
+    /// Where the drift put the frame, and the prior's weight per square metre off it
+    /// ([`SHIFT_PRIOR_PER_M2`]).
+    drifted: Correction,
+    prior: f64,
 }
 
 impl CostFunction for Local<'_> {
@@ -759,7 +787,8 @@ impl CostFunction for Local<'_> {
                 r.add(v, self.others[k]);
             }
         });
-        Ok(-r.value())
+        let off = (c.de - self.drifted.de).powi(2) + (c.dn - self.drifted.dn).powi(2);
+        Ok(-r.value() + self.prior * off)
     }
 }
 
@@ -790,9 +819,16 @@ fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
 /// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times;
 /// each from the best point of a grid over +-[`SHIFT_GRID_M`] (the objective's maximum is
 /// about a person's half-width wide, so Nelder-Mead from zero alone stops short of a frame
-/// that lies further off), then Nelder-Mead.
-pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(Vec<Correction>, usize), String> {
+/// that lies further off), then Nelder-Mead. `prior` weighs each frame's squared distance
+/// from where `cs` put it, per square metre, against the correlation ([`SHIFT_PRIOR_PER_M2`]).
+pub fn refine(
+    pr: &Problem,
+    mut cs: Vec<Correction>,
+    sweeps: usize,
+    prior: f64,
+) -> Result<(Vec<Correction>, usize), String> {
     let mut evaluations = 0;
+    let drifted = cs.clone();
     let (mut sum, mut cnt) = pr.accumulate(&cs);
     let steps = f64::from(SHIFT_GRID);
     let grid: Vec<Vec<f64>> = (-SHIFT_GRID..=SHIFT_GRID)
@@ -803,7 +839,7 @@ pub fn refine(pr: &Problem, mut cs: Vec<Correction>, sweeps: usize) -> Result<(V
         for (i, c) in cs.iter_mut().enumerate() {
             pr.splat(i, c, -1.0, &mut sum, &mut cnt);
             let others = covered_mean(&sum, &cnt, 1.0);
-            let local = Local { pr, i, base: *c, others: &others };
+            let local = Local { pr, i, base: *c, others: &others, drifted: drifted[i], prior };
             // Evaluated in parallel, the first of the best in grid order taken: the result is
             // the sequential one.
             let costs = grid
@@ -832,11 +868,13 @@ pub fn enhance(b: &EvidenceBundle) -> Result<Enhanced, String> {
 pub struct Options {
     /// Look for occluders and leave them out of the searches.
     pub occluders: bool,
+    /// The per-frame shifts' prior weight ([`SHIFT_PRIOR_PER_M2`]; 0: none).
+    pub shift_prior_per_m2: f64,
 }
 
 impl Default for Options {
     fn default() -> Self {
-        Options { occluders: true }
+        Options { occluders: true, shift_prior_per_m2: SHIFT_PRIOR_PER_M2 }
     }
 }
 
@@ -893,7 +931,7 @@ pub fn enhance_with(b: &EvidenceBundle, opt: &Options) -> Result<Enhanced, Strin
         };
         let mut best = focused(drifted.clone());
         if frame_agreement >= MIN_FRAME_AGREEMENT {
-            let (cs, e) = refine(pr, drifted, PER_FRAME_SWEEPS)?;
+            let (cs, e) = refine(pr, drifted, PER_FRAME_SWEEPS, opt.shift_prior_per_m2)?;
             evaluations += e;
             // The frames registered to each other must also make the region sharper than the
             // drift alone did; where they do not, they fitted something else than the person.

@@ -210,6 +210,31 @@ fn a_canopy_warmer_than_the_ground_is_the_middle_class() {
     assert_eq!(e.occluders.map(|o| o.class), Some(Class::Middle));
     let after = f.registration_error(|i| pr.pose(i, &e.corrections[i])).unwrap();
     assert!(after <= before / 2.0, "registration error {before:.3} -> {after:.3} m");
-    let all = enhance_with(&f.bundle, &Options { occluders: false }).unwrap();
+    let all = enhance_with(&f.bundle, &Options { occluders: false, ..Default::default() }).unwrap();
     assert!(all.occluders.is_none() && all.kept_drone_poses);
+}
+
+/// Under dense canopy a frame's correlation with the others is flat and many-peaked, and the
+/// per-frame shifts' prior keeps them near where the drift put each frame: on seeds 24 and 48
+/// under 600 trees/ha (96 x 96, the flight's crops; 48 was held out when the weight was chosen)
+/// the per-frame stage raised the error without the prior (1.40x, 1.20x) and lowers it with it.
+#[test]
+fn the_per_frame_prior_keeps_canopy_fragments_from_raising_the_error() {
+    use ground::enhance::{Options, enhance_with};
+    for seed in [24, 48] {
+        let f = agent::sim::finding::finding(seed, 96, 600.0, 1.0).unwrap();
+        let pr = Problem::from_bundle(&f.bundle).unwrap();
+        let before = f.registration_error(|i| f.flight[i].known_pose).unwrap();
+        let error = |opt: &Options| {
+            let e = enhance_with(&f.bundle, opt).unwrap();
+            assert!(e.per_frame && !e.kept_drone_poses, "seed {seed}: the per-frame stage was not taken");
+            f.registration_error(|i| pr.pose(i, &e.corrections[i])).unwrap()
+        };
+        let with = error(&Options::default());
+        let without = error(&Options { shift_prior_per_m2: 0.0, ..Default::default() });
+        assert!(
+            with < before && without > before,
+            "seed {seed}: {before:.3} m -> {with:.3} with, {without:.3} without"
+        );
+    }
 }
