@@ -200,7 +200,8 @@ const PER_FRAME_SWEEPS: usize = 2;
 /// The per-frame shifts' Gaussian prior, centred on where the drift put each frame: its weight
 /// on the squared distance (per m²) against the correlation of the frame with the others
 /// (-1..1). Weak: 0.15 m off, a frame's typical own error, costs 0.007, the most searched
-/// (0.45 m) 0.06. On open ground the correlation's peak is sharp and it changes nothing; under
+/// (0.45 m) 0.06. On open ground the correlation's peak is sharp and it changes little
+/// (seeds 11-58, 96 x 96: 0.148x against 0.144x, halved on 48 of 48 either way); under
 /// dense canopy a frame's correlation with the others is flat and many-peaked (its visible
 /// fragments), and with no prior the per-frame stage trades the frames' own errors for errors
 /// of its own of the same size (with neither IMU noise nor GPS walk, 600 trees/ha, 96 x 96,

@@ -53,7 +53,8 @@ impl Finding {
             .collect::<Result<Vec<_>>>()?;
         anyhow::ensure!(!landings.is_empty(), "the finding has no frames");
         let (first, last) = (&self.flight[0].true_pose, &self.flight[self.flight.len() - 1].true_pose);
-        // A single frame has no line; its one landing has no spread either way.
+        // A hover or a single frame has no line: east stands for it (the split is then east
+        // and north).
         let track = (last.position() - first.position()).xy().try_normalize(1e-9).unwrap_or_else(Vector2::x);
         let n = landings.len() as f64;
         let mean = landings.iter().sum::<Vector2<f64>>() / n;
