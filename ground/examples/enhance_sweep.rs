@@ -55,10 +55,16 @@ struct Args {
 
 struct Row {
     seed: u64,
-    ratio: f64,
     kept: bool,
     before: Split,
     after: Split,
+}
+
+impl Row {
+    /// The residual registration error after / before.
+    fn ratio(&self) -> f64 {
+        self.after.total() / self.before.total()
+    }
 }
 
 fn summary(label: &str, rows: &[&Row]) {
@@ -67,13 +73,13 @@ fn summary(label: &str, rows: &[&Row]) {
     }
     let count = |f: &dyn Fn(&Row) -> bool| rows.iter().filter(|r| f(r)).count();
     let gmean = |f: &dyn Fn(&Row) -> f64| (rows.iter().map(|r| f(r).ln()).sum::<f64>() / rows.len() as f64).exp();
-    let gm = gmean(&|r| r.ratio);
+    let gm = gmean(&|r| r.ratio());
     println!(
         "{label}: {} seeds, halved on {}, falls on {}, rises on {}, drone's poses kept on {}; geometric mean {gm:.3}x",
         rows.len(),
-        count(&|r| r.ratio <= 0.5),
-        count(&|r| !r.kept && r.ratio < 1.0),
-        count(&|r| !r.kept && r.ratio > 1.0),
+        count(&|r| r.ratio() <= 0.5),
+        count(&|r| !r.kept && r.ratio() < 1.0),
+        count(&|r| !r.kept && r.ratio() > 1.0),
         count(&|r| r.kept),
     );
     println!(
@@ -123,15 +129,20 @@ fn run(a: Args) -> Result<()> {
         let pr = Problem::from_bundle(&f.bundle).map_err(anyhow::Error::msg)?;
         let e = enhance_with(&f.bundle, &Options { occluders: !a.no_occluders, shift_prior_per_m2: a.shift_prior })
             .map_err(anyhow::Error::msg)?;
-        let split_before = f.registration_split(|i| f.flight[i].known_pose)?;
-        let split_after = f.registration_split(|i| pr.pose(i, &e.corrections[i]))?;
-        let (before, after) = (split_before.total(), split_after.total());
-        let ratio = after / before;
+        let row = Row {
+            seed,
+            kept: e.kept_drone_poses,
+            before: f.registration_split(|i| f.flight[i].known_pose)?,
+            after: f.registration_split(|i| pr.pose(i, &e.corrections[i]))?,
+        };
         println!(
-            "{seed:>4}  {before:>8.3}  {after:>7.3}  {:>5.3}  {:>6.3}  {ratio:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}  {}",
-            split_after.along,
-            split_after.across,
-            if e.kept_drone_poses { "yes" } else { "no" },
+            "{seed:>4}  {:>8.3}  {:>7.3}  {:>5.3}  {:>6.3}  {:>5.2}  {:>4}  {:>9}  {:>9.2}  {:>7.3} {:>7.3}  {:>7.2}  {}",
+            row.before.total(),
+            row.after.total(),
+            row.after.along,
+            row.after.across,
+            row.ratio(),
+            if row.kept { "yes" } else { "no" },
             if e.per_frame { "yes" } else { "no" },
             e.frame_agreement,
             e.halves_gap_mps,
@@ -144,7 +155,7 @@ fn run(a: Args) -> Result<()> {
                 o.score
             ))
         );
-        rows.push(Row { seed, ratio, kept: e.kept_drone_poses, before: split_before, after: split_after });
+        rows.push(row);
     }
     summary("all", &rows.iter().collect::<Vec<_>>());
     summary(&format!("seeds {} on", a.held_out), &rows.iter().filter(|r| r.seed >= a.held_out).collect::<Vec<_>>());

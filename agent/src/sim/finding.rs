@@ -58,12 +58,8 @@ impl Finding {
         let track = (last.position() - first.position()).xy().try_normalize(1e-9).unwrap_or_else(Vector2::x);
         let n = landings.len() as f64;
         let mean = landings.iter().sum::<Vector2<f64>>() / n;
-        let (along, across) = landings.iter().fold((0.0, 0.0), |(a, c), l| {
-            let d = l - mean;
-            let on = d.dot(&track);
-            (a + on * on, c + (d.norm_squared() - on * on).max(0.0))
-        });
-        Ok(Split { along: (along / n).sqrt(), across: (across / n).sqrt() })
+        let rms = |dir: Vector2<f64>| (landings.iter().map(|l| (l - mean).dot(&dir).powi(2)).sum::<f64>() / n).sqrt();
+        Ok(Split { along: rms(track), across: rms(Vector2::new(-track.y, track.x)) })
     }
 }
 
