@@ -153,6 +153,20 @@
 //!   A plane sweep alone, pixel by pixel, tells foliage from ground too weakly to mask by
 //!   (area under the ROC curve 0.59-0.82, seeds 11-16), and the colder class of a two-way
 //!   split holds the ground too (it split the person from the rest).
+//!   With 96 x 96 crops and the per-frame prior (seeds 11-42, the choice set; experiments
+//!   on a branch, not in this crate) the renderer's mask halves the error on 27 of 32, 0.27x,
+//!   against 17 and 0.46x with the class. What the class costs is its recall, not its
+//!   precision: the renderer's mask with the class's cold ground added halves it on 26
+//!   (0.29x), the class's own foliage pixels alone on 15 (0.44x). The foliage it misses is
+//!   as warm as the ground seen through the gaps, in the same connected regions, so neither
+//!   temperature nor parallax found it without losing those gaps: the class bound raised a
+//!   fifth of the way to the person's class, halved on 16 (rises on 7); added to the class,
+//!   pixels whose share of agreeing neighbours (within 2 counts) is larger at a crown height
+//!   than on the ground, box-smoothed over 5 x 5 (recall 0.93-0.98, precision 0.83-0.95 on
+//!   seeds 11-18; area under the ROC curve 0.77-0.92), halved on 16 (0.45x) and, masking
+//!   more, on 6 (0.72x); a pixel's distance from the median of every frame's unmasked
+//!   samples where it lands caught 36-51 % of the missed foliage while masking 10-29 % of
+//!   the ground, at the true poses.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
