@@ -162,11 +162,13 @@
 //!   temperature nor parallax found it without losing those gaps: the class bound raised a
 //!   fifth of the way to the person's class, halved on 16 (rises on 7); added to the class,
 //!   pixels whose share of agreeing neighbours (within 2 counts) is larger at a crown height
-//!   than on the ground, box-smoothed over 5 x 5 (recall 0.93-0.98, precision 0.83-0.95 on
-//!   seeds 11-18; area under the ROC curve 0.77-0.92), halved on 16 (0.45x) and, masking
-//!   more, on 6 (0.72x); a pixel's distance from the median of every frame's unmasked
-//!   samples where it lands caught 36-51 % of the missed foliage while masking 10-29 % of
-//!   the ground, at the true poses.
+//!   than on the ground by 0.3, box-smoothed over 5 x 5 (with the class: recall 0.92-1.00,
+//!   precision 0.83-0.95 on seeds 11-18 but 13, 0.53 there; the share's area under the ROC
+//!   curve 0.76-0.92 within 1.5 or 3 counts, seeds 11-16), halved on 16 (0.45x) and, by 0.1,
+//!   masking more, on 6 (0.72x); a pixel's distance from the median of every frame's unmasked
+//!   samples where it lands (over 2 counts) caught 36-51 % of the missed foliage (seed 13:
+//!   92 %) while masking 10-29 % of the ground, at the true poses. Only 16-78 % of the
+//!   missed foliage lies in connected regions of the unmasked pixels that are mostly foliage.
 //!
 //! The enhanced image is therefore served beside the original, never instead of it.
 //!
