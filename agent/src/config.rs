@@ -63,6 +63,14 @@ dem = "dem.tif"                      # GeoTIFF; centre = [x, y] in its CRS is th
 # centre = [73674.8, 355747.6]
 # plane = 0.0                        # or a flat focal plane at this height
 
+[link]                               # how the packets reach the ground (default none: packets.hex only)
+kind = "udp"                         # udp: direct radio or LTE, to the ground's --udp port
+ground = "192.168.10.1:5600"
+# kind = "sbd", port = "/dev/ttyUSB0", baud = 19200   # Iridium SBD through a RockBLOCK (needs evidence_px = 32)
+# mailbox_check_s = 60.0             # sbd: how often to look for the ground's acks and orders when idle
+outbox = "outbox.log"                # in [mission] out; what is unacknowledged at the end: aos-agent deliver
+drain_s = 30.0                       # after landing, how long to wait for the ground's last acks
+
 [detector]
 # model = "models/person-centernet.onnx"
 threads = 2
@@ -151,6 +159,54 @@ pub enum CameraSection {
     },
 }
 
+/// How the drone's packets reach the ground.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum LinkSection {
+    /// No live link: the sealed packets are written to `packets.hex` only.
+    #[default]
+    None,
+    /// UDP datagrams to the ground's link port (`aos-ground serve --udp`), over a direct radio
+    /// or LTE.
+    Udp {
+        /// `host:port`.
+        ground: String,
+        #[serde(default = "outbox")]
+        outbox: PathBuf,
+        #[serde(default = "drain")]
+        drain_s: f64,
+    },
+    /// Iridium SBD through the modem on a serial port (a RockBLOCK 9603), to the ground's
+    /// RockBLOCK webhook.
+    Sbd {
+        port: String,
+        #[serde(default = "baud")]
+        baud: u32,
+        #[serde(default = "mailbox")]
+        mailbox_check_s: f64,
+        #[serde(default = "outbox")]
+        outbox: PathBuf,
+        #[serde(default = "drain")]
+        drain_s: f64,
+    },
+}
+
+fn outbox() -> PathBuf {
+    PathBuf::from("outbox.log")
+}
+
+fn drain() -> f64 {
+    30.0
+}
+
+fn baud() -> u32 {
+    19_200
+}
+
+fn mailbox() -> f64 {
+    crate::sbd::SbdConfig::default().mailbox_check_s
+}
+
 fn mean() -> Normalise {
     Normalise::Mean
 }
@@ -197,6 +253,8 @@ pub struct MissionFile {
     pub terrain: TerrainSection,
     #[serde(default)]
     pub detector: DetectorSection,
+    #[serde(default)]
+    pub link: LinkSection,
     /// The file's folder: relative paths inside are relative to it.
     #[serde(skip)]
     pub base: PathBuf,
@@ -291,6 +349,36 @@ impl MissionFile {
             (None, Some(z)) => crate::replay::check_plane(z).context("[terrain] plane")?,
             _ => {}
         }
+        match &self.link {
+            LinkSection::None => {}
+            LinkSection::Udp { ground, drain_s, .. } => {
+                if !ground.contains(':') {
+                    bail!("[link] ground {ground:?}: give host:port (the ground's UDP link port)");
+                }
+                if !(drain_s.is_finite() && *drain_s >= 0.0) {
+                    bail!("[link] drain_s must be a number of seconds >= 0");
+                }
+            }
+            LinkSection::Sbd { port, baud, mailbox_check_s, drain_s, .. } => {
+                if port.is_empty() || *baud == 0 {
+                    bail!("[link] sbd needs the modem's serial port and a baud rate > 0");
+                }
+                if !(mailbox_check_s.is_finite() && *mailbox_check_s >= 1.0) {
+                    bail!("[link] mailbox_check_s must be >= 1 s");
+                }
+                if !(drain_s.is_finite() && *drain_s >= 0.0) {
+                    bail!("[link] drain_s must be a number of seconds >= 0");
+                }
+                // One 340-byte message per session of about 40 s: 96-px evidence is some 350
+                // messages, four hours of sessions per finding.
+                if self.flight.evidence_px > 32 {
+                    bail!(
+                        "[link] kind = \"sbd\" with [flight] evidence_px = {}: over SBD that is hours of sessions per finding; set evidence_px = 32",
+                        self.flight.evidence_px
+                    );
+                }
+            }
+        }
         Ok(())
     }
 }
@@ -298,6 +386,12 @@ impl MissionFile {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn m_link(text: &str) -> MissionFile {
+        let m: MissionFile = toml::from_str(text).unwrap();
+        m.validate().unwrap();
+        m
+    }
 
     #[test]
     fn the_example_parses_and_typos_are_errors() {
@@ -328,6 +422,19 @@ mod tests {
             assert!(m.validate().unwrap_err().to_string().contains("evidence_px"), "{bad}");
         }
         assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("evidence_px = 96", "evidence_px = 300")).is_err());
+        assert!(matches!(m_link(EXAMPLE).link, LinkSection::Udp { drain_s: 30.0, .. }));
+        let sbd = EXAMPLE
+            .replace("kind = \"udp\"", "kind = \"sbd\"")
+            .replace("ground = \"192.168.10.1:5600\"", "port = \"/dev/ttyUSB0\"");
+        let m: MissionFile = toml::from_str(&sbd).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("evidence_px = 32"));
+        let m = m_link(&sbd.replace("evidence_px = 96", "evidence_px = 32"));
+        assert!(matches!(m.link, LinkSection::Sbd { baud: 19_200, .. }));
+        let m: MissionFile = toml::from_str(&EXAMPLE.replace("192.168.10.1:5600", "groundstation")).unwrap();
+        assert!(m.validate().unwrap_err().to_string().contains("host:port"));
+        assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("kind = \"udp\"", "kind = \"lora\"")).is_err());
+        let none = EXAMPLE.replace("kind = \"udp\"\n", "").replace("ground = \"192.168.10.1:5600\"\n", "");
+        assert!(toml::from_str::<MissionFile>(&none).is_err(), "outbox without a kind");
         let bad = EXAMPLE.replace("battery_reserve_pct = 20", "battery_reserve_pct = 95");
         let m: MissionFile = toml::from_str(&bad).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("battery_reserve_pct"));

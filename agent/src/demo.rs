@@ -5,20 +5,21 @@
 //! reports. Writes a map of the flight, every integral with its detections, the sealed packets
 //! for the ground, and a summary of persons found / missed / false alerts.
 
-use crate::autopilot::{Autopilot, AutopilotConfig, Flavour, Health};
+use crate::autopilot::{Autopilot, AutopilotConfig, Flavour};
 use crate::camera::SimCamera;
 use crate::detect::Detector;
 use crate::fly::{FlightLog, FlightSetup};
 use crate::integrate::FocalSurface;
-use crate::mission::{Applied, Search, SearchConfig, StopReason};
+use crate::mission::{Search, SearchConfig, StopReason};
 use crate::plan::Mode;
 use crate::sim::scene::{ObjectKind, PersonPose, PlacedPerson, SceneConfig, TerrainConfig, World};
 use crate::sim::vehicle::{SimVehicle, VehicleConfig};
 use crate::study::{PriorKind, random_priors, sample_from_priors};
+use crate::transport::{Carrier, Link};
 use anyhow::{Context, Result};
 use proto::geo::{MissionFrame, Wgs84};
 use proto::grid::{CellPriors, GridSpec};
-use proto::link::{LinkConfig, Sender};
+use proto::link::LinkConfig;
 use proto::wire::{Message, MissionKey, Sealer, Verdict};
 use proto::{Direction, DroneId};
 use rand::rngs::StdRng;
@@ -206,7 +207,6 @@ pub fn run(
         Some((addr, _)) => {
             let path = cfg.out.join("outbox.log");
             let _ = std::fs::remove_file(&path);
-            let (outbox, _, next) = crate::outbox::FileOutbox::open(&path)?;
             // Loopback: a fast link; the delivery logic is the same as over SBD.
             let lc = cfg.link.clone().unwrap_or(LinkConfig {
                 rate_bytes_per_s: 200_000.0,
@@ -214,25 +214,24 @@ pub fn run(
                 rto_s: 3.0,
                 ..LinkConfig::lte()
             });
-            let sender = Sender::new(Sealer::new(&key, DroneId(1), Direction::Downlink, next), lc);
-            Some((sender, outbox, crate::transport::UdpTransport::connect(*addr, &key)?))
+            let udp = crate::transport::UdpTransport::connect(*addr, &key)?;
+            Some(Link::open(&path, &key, DroneId(1), lc, Carrier::Udp(udp))?)
         }
         None => None,
     };
     let mut sealer = Sealer::new(&key, DroneId(1), Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(cfg.out.join("packets.hex"))?);
     let mut bytes = 0;
-    let t0 = std::time::Instant::now();
     let link_cell = std::cell::RefCell::new(&mut link);
     let mut alert_seqs: Vec<(u32, f64)> = Vec::new();
     let mut emit = |m: Message| -> Result<()> {
         let sealed = match link_cell.borrow_mut().as_mut() {
-            Some((sender, outbox, _)) => {
-                let seq = sender.push(&m, outbox)?;
+            Some(link) => {
+                let seq = link.push(&m)?;
                 if matches!(m, Message::Alert(_)) {
                     alert_seqs.push((seq, unix_now()));
                 }
-                sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
+                link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
             }
             None => sealer.seal(&m)?.bytes,
         };
@@ -242,28 +241,8 @@ pub fn run(
     };
     let reserve = setup.battery_reserve_pct;
     let mut hook = |sr: &mut Search, l: &FlightLog| {
-        if let Some((sender, outbox, udp)) = link_cell.borrow_mut().as_mut() {
-            let mut paused = false;
-            // Bounded: a pause ends with a resume, a return home, the battery reserve or the
-            // autopilot's loss (the vehicle holds its last setpoint meanwhile).
-            loop {
-                if let Err(e) = udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64()) {
-                    tracing::warn!("link: {e:#}");
-                }
-                for order in udp.take_orders() {
-                    match crate::uplink::obey(sr, &order) {
-                        Applied::Pause => paused = true,
-                        Applied::Resume | Applied::ReturnHome => paused = false,
-                        Applied::Done | Applied::Refused(_) => {}
-                    }
-                }
-                let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve)
-                    || matches!(ap.health(), Health::HeartbeatLost(_));
-                if !paused || grounded {
-                    break;
-                }
-                std::thread::sleep(std::time::Duration::from_millis(20));
-            }
+        if let Some(link) = link_cell.borrow_mut().as_mut() {
+            link.serve(sr, &ap, reserve);
         }
         progress(sr, l);
     };
@@ -271,13 +250,9 @@ pub fn run(
     packets.flush()?;
     // Let the link finish: everything acknowledged, or `drain_s`.
     let (acknowledged, outbox_left, link_bytes_sent) = match link.as_mut() {
-        Some((sender, outbox, udp)) => {
-            let t = std::time::Instant::now();
-            while sender.pending() > 0 && t.elapsed() < std::time::Duration::from_secs_f64(cfg.drain_s) {
-                udp.pump(DroneId(1), sender, outbox, t0.elapsed().as_secs_f64())?;
-                std::thread::sleep(std::time::Duration::from_millis(5));
-            }
-            (Some(sender.stats.acknowledged), Some(sender.pending()), Some(sender.stats.bytes_sent))
+        Some(link) => {
+            let left = link.drain(cfg.drain_s)?;
+            (Some(link.sender.stats.acknowledged), Some(left), Some(link.sender.stats.bytes_sent))
         }
         None => (None, None, None),
     };

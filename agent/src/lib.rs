@@ -13,7 +13,7 @@
 //!   recording of it for the rerun viewer (feature `rerun`).
 //! - [`demo`]: a whole simulated mission; [`study`]: the planners compared over many scenarios.
 //! - [`outbox`]: the persistent outbox of the link; [`transport`]: UDP to the ground;
-//!   [`uplink`]: the operator's priors and commands, obeyed;
+//!   [`sbd`]: Iridium SBD through the modem's AT interface; [`uplink`]: the operator's priors and commands, obeyed;
 //!   [`linksim`]: a lossy link emulator.
 //! - [`report`]: turns what the agent found into sealed `proto` messages for the link.
 //! - [`sim`]: the simulator (tests, training data, demo; never in flight paths).
@@ -39,6 +39,7 @@ pub mod preprocess;
 pub mod record;
 pub mod replay;
 pub mod report;
+pub mod sbd;
 pub mod signature;
 pub mod sim;
 pub mod study;

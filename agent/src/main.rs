@@ -575,6 +575,11 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         }
     };
     let key = MissionKey::from_hex(&key_hex).map_err(anyhow::Error::msg).context("mission key")?;
+    let out = m.path(&m.mission.out);
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Before the autopilot: a modem that is not there is an error before take-off.
+    let drone = DroneId(m.mission.drone);
+    let (mut link, drain_s) = open_link(&m, &out, &key, drone)?;
     let mut detector = agent::detect::OrtDetector::load(agent::detect::DetectorConfig {
         model: m.detector.model.as_ref().map_or_else(agent::detect::default_model, |p| m.path(p)),
         threads: m.detector.threads.max(1),
@@ -611,7 +616,6 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     ap_cfg.heartbeat_timeout = std::time::Duration::from_secs_f64(m.autopilot.heartbeat_timeout_s);
     let ap = agent::autopilot::Autopilot::connect(ap_cfg)?;
     println!("waiting for the autopilot on {} (heartbeat, position, guided mode)", m.autopilot.address);
-    let out = m.path(&m.mission.out);
     let mut setup = agent::fly::FlightSetup::new(proto::geo::MissionFrame::new(origin), surface);
     setup.altitude_agl_m = m.flight.altitude_agl_m;
     setup.frame_spacing_m = m.flight.frame_spacing_m;
@@ -653,19 +657,43 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         }
     };
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut sealer = Sealer::new(&key, DroneId(m.mission.drone), Direction::Downlink, 1);
+    let mut sealer = Sealer::new(&key, drone, Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(out.join("packets.hex"))?);
+    let link_cell = std::cell::RefCell::new(&mut link);
     let mut emit = |msg: proto::wire::Message| -> Result<()> {
-        writeln!(packets, "{}", hex::encode(&sealer.seal(&msg)?.bytes))?;
+        let sealed = match link_cell.borrow_mut().as_mut() {
+            Some(link) => {
+                let seq = link.push(&msg)?;
+                link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
+            }
+            None => sealer.seal(&msg)?.bytes,
+        };
+        writeln!(packets, "{}", hex::encode(&sealed))?;
         Ok(())
     };
     let bar = mission_bar(m.grid()?.cell_count() as u64);
+    let reserve = setup.battery_reserve_pct;
     let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
+        if let Some(link) = link_cell.borrow_mut().as_mut() {
+            link.serve(s, &ap, reserve);
+        }
         mission_progress(&bar, s, l)
     })?;
     packets.flush()?;
     bar.finish_and_clear();
+    if let Some(link) = link.as_mut() {
+        let held = link.sender.pending();
+        println!("link: waiting up to {drain_s:.0} s for the ground to acknowledge {held} messages");
+        let left = link.drain(drain_s)?;
+        if left > 0 {
+            println!(
+                "link: {left} messages unacknowledged; they stay in {} (aos-agent deliver sends them)",
+                link.outbox.path().display()
+            );
+        } else {
+            println!("link: the ground acknowledged everything");
+        }
+    }
     std::fs::write(out.join("flight.json"), serde_json::to_string_pretty(&log)?)?;
     std::fs::write(out.join("candidates.json"), serde_json::to_string_pretty(&search.candidates)?)?;
     println!(
@@ -680,6 +708,41 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         out.display()
     );
     Ok(())
+}
+
+/// The mission file's `[link]`: the outbox in the flight's folder and what carries it.
+fn open_link(
+    m: &agent::config::MissionFile,
+    out: &std::path::Path,
+    key: &MissionKey,
+    drone: DroneId,
+) -> Result<(Option<agent::transport::Link>, f64)> {
+    use agent::config::LinkSection;
+    use agent::transport::{Carrier, Link};
+    let (carrier, cfg, outbox, drain_s) = match &m.link {
+        LinkSection::None => return Ok((None, 0.0)),
+        LinkSection::Udp { ground, outbox, drain_s } => {
+            let addr = std::net::ToSocketAddrs::to_socket_addrs(ground)
+                .with_context(|| format!("[link] ground {ground}"))?
+                .next()
+                .with_context(|| format!("[link] ground {ground}: no address"))?;
+            let udp = agent::transport::UdpTransport::connect(addr, key)?;
+            (Carrier::Udp(udp), proto::link::LinkConfig::lte(), outbox, *drain_s)
+        }
+        LinkSection::Sbd { port, baud, mailbox_check_s, outbox, drain_s } => {
+            let cfg = agent::sbd::SbdConfig { mailbox_check_s: *mailbox_check_s, ..Default::default() };
+            println!("opening the SBD modem on {port} at {baud} baud");
+            let sbd = agent::sbd::SbdTransport::open(port, *baud, key, cfg)?;
+            (Carrier::Sbd(sbd), proto::link::LinkConfig::sbd(), outbox, *drain_s)
+        }
+    };
+    let path = out.join(outbox);
+    let link =
+        Link::open(&path, key, drone, cfg, carrier).with_context(|| format!("[link] outbox {}", path.display()))?;
+    if link.sender.pending() > 0 {
+        println!("link: {} messages left from before in {}, sent first", link.sender.pending(), path.display());
+    }
+    Ok((Some(link), drain_s))
 }
 
 fn run(cli: Cli) -> Result<()> {

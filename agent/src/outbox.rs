@@ -27,6 +27,11 @@ pub struct FileOutbox {
 }
 
 impl FileOutbox {
+    /// Where the outbox lives.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Opens (or creates) the outbox; returns it, what it still holds, and the first sequence
     /// number the sealer may use.
     pub fn open(path: &Path) -> Result<(FileOutbox, Vec<Stored>, u32)> {

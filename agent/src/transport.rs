@@ -1,7 +1,8 @@
-//! The drone's link transports: UDP datagrams to the ground (direct radio or LTE). The sender
-//! ([`proto::link::Sender`]) decides what goes when; this moves the bytes and feeds the ground's
-//! acknowledgements back. Iridium SBD goes through the modem's serial AT interface on the
-//! drone and arrives at the ground via the RockBLOCK webhook (see `ground::link`).
+//! The drone's link transports: UDP datagrams to the ground (direct radio or LTE), or Iridium
+//! SBD through the modem's serial AT interface ([`crate::sbd`]), which reaches the ground via
+//! the RockBLOCK webhook (see `ground::link`). The sender ([`proto::link::Sender`]) decides
+//! what goes when; a transport moves the bytes and feeds the ground's acknowledgements back;
+//! [`Link`] joins them to the outbox for the flight loop (`aos-agent fly`'s `[link]`, the demo).
 //!
 //! The uplink comes back the same way: the ground's acknowledgements, and the operator's
 //! priors and commands, which the drone commits (exactly once, commands in order, the newest
@@ -17,13 +18,87 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::net::{SocketAddr, UdpSocket};
 
+/// What comes up from the ground, whatever carried it: acknowledgements settle the sender,
+/// priors and commands are committed (exactly once) and queued as orders.
+#[derive(Debug)]
+pub struct Uplink {
+    inbox: Inbox,
+    priors: PriorsAssembler,
+    orders: Vec<Order>,
+    /// Acknowledgements from the ground taken.
+    pub acks: u64,
+}
+
+impl Uplink {
+    pub fn new(key: &MissionKey) -> Uplink {
+        Uplink {
+            inbox: Inbox::new(Opener::new(key, Direction::Uplink)),
+            priors: PriorsAssembler::new(),
+            orders: Vec::new(),
+            acks: 0,
+        }
+    }
+
+    /// Takes one uplink packet for `drone`; returns how many of the sender's messages it settled.
+    pub fn receive(
+        &mut self,
+        bytes: &[u8],
+        drone: DroneId,
+        sender: &mut Sender,
+        store: &mut dyn Store,
+        now_s: f64,
+    ) -> Result<usize> {
+        let Received::New(o) = self.inbox.receive(bytes, now_s) else { return Ok(0) };
+        if o.header.drone != drone {
+            return Ok(0);
+        }
+        let seq = o.header.seq;
+        let mut settled = 0;
+        match &o.message {
+            Message::Ack(a) => {
+                self.acks += 1;
+                settled += sender.on_ack(a, store)?;
+                self.inbox.commit_quiet(drone, seq);
+            }
+            Message::Priors(c) => {
+                match self.priors.add(c) {
+                    Ok(Some(p)) => self.orders.push(Order::Priors(p)),
+                    Ok(None) => {}
+                    Err(e) => tracing::warn!("uplinked priors: {e}"),
+                }
+                self.inbox.commit(drone, seq, now_s);
+            }
+            Message::Command(c) => {
+                self.orders.push(Order::Command(*c));
+                self.inbox.commit(drone, seq, now_s);
+            }
+            other => tracing::warn!("unexpected {:?} on the uplink", other.kind()),
+        }
+        Ok(settled)
+    }
+
+    /// The acknowledgements the drone owes the ground for its orders, sealed (not stored: a
+    /// lost one is sent again when the ground retransmits).
+    pub fn acks_due(&mut self, sender: &mut Sender, now_s: f64) -> Result<Vec<Vec<u8>>> {
+        self.inbox.poll_acks(now_s).into_iter().map(|(_, a)| Ok(sender.seal_unreliable(&Message::Ack(a))?)).collect()
+    }
+
+    /// Priors and commands from the operator that arrived since the last call, in order.
+    pub fn take_orders(&mut self) -> Vec<Order> {
+        std::mem::take(&mut self.orders)
+    }
+
+    /// Uplink packets taken (authentic and new), duplicates, and rejections.
+    pub fn counts(&self) -> (u64, u64, u64) {
+        (self.inbox.accepted, self.inbox.duplicates, self.inbox.rejected().total())
+    }
+}
+
 /// UDP to the ground, with optional seeded loss in each direction (link drills and tests).
 #[derive(Debug)]
 pub struct UdpTransport {
     sock: UdpSocket,
-    inbox: Inbox,
-    priors: PriorsAssembler,
-    orders: Vec<Order>,
+    uplink: Uplink,
     pub drop_out: f64,
     pub drop_in: f64,
     rng: StdRng,
@@ -38,9 +113,7 @@ impl UdpTransport {
         sock.set_nonblocking(true)?;
         Ok(UdpTransport {
             sock,
-            inbox: Inbox::new(Opener::new(key, Direction::Uplink)),
-            priors: PriorsAssembler::new(),
-            orders: Vec::new(),
+            uplink: Uplink::new(key),
             drop_out: 0.0,
             drop_in: 0.0,
             rng: StdRng::seed_from_u64(0x11d),
@@ -72,8 +145,7 @@ impl UdpTransport {
         settled += self.read_acks(drone, sender, store, now_s)?;
         // Acknowledge the operator's orders (acks are not stored: a lost one is sent again
         // when the ground retransmits).
-        for (_, a) in self.inbox.poll_acks(now_s) {
-            let pkt = sender.seal_unreliable(&Message::Ack(a))?;
+        for pkt in self.uplink.acks_due(sender, now_s)? {
             self.sent += 1;
             if !self.rng.random_bool(self.drop_out.clamp(0.0, 1.0)) {
                 let _ = self.sock.send(&pkt);
@@ -84,12 +156,12 @@ impl UdpTransport {
 
     /// Priors and commands from the operator that arrived since the last call, in order.
     pub fn take_orders(&mut self) -> Vec<Order> {
-        std::mem::take(&mut self.orders)
+        self.uplink.take_orders()
     }
 
     /// Uplink packets taken (authentic and new), duplicates, and rejections.
     pub fn uplink_counts(&self) -> (u64, u64, u64) {
-        (self.inbox.accepted, self.inbox.duplicates, self.inbox.rejected().total())
+        self.uplink.counts()
     }
 
     fn read_acks(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
@@ -101,31 +173,8 @@ impl UdpTransport {
                     if self.rng.random_bool(self.drop_in.clamp(0.0, 1.0)) {
                         continue;
                     }
-                    let Received::New(o) = self.inbox.receive(&buf[..n], now_s) else { continue };
-                    if o.header.drone != drone {
-                        continue;
-                    }
-                    let seq = o.header.seq;
-                    match &o.message {
-                        Message::Ack(a) => {
-                            self.acks += 1;
-                            settled += sender.on_ack(a, store)?;
-                            self.inbox.commit_quiet(drone, seq);
-                        }
-                        Message::Priors(c) => {
-                            match self.priors.add(c) {
-                                Ok(Some(p)) => self.orders.push(Order::Priors(p)),
-                                Ok(None) => {}
-                                Err(e) => tracing::warn!("uplinked priors: {e}"),
-                            }
-                            self.inbox.commit(drone, seq, now_s);
-                        }
-                        Message::Command(c) => {
-                            self.orders.push(Order::Command(*c));
-                            self.inbox.commit(drone, seq, now_s);
-                        }
-                        other => tracing::warn!("unexpected {:?} on the uplink", other.kind()),
-                    }
+                    settled += self.uplink.receive(&buf[..n], drone, sender, store, now_s)?;
+                    self.acks = self.uplink.acks;
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => break,
@@ -173,4 +222,107 @@ pub fn deliver_outbox(
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
     Ok(Delivery { held: n, acknowledged: n - sender.pending() })
+}
+
+/// What carries the drone's packets to the ground.
+#[derive(Debug)]
+pub enum Carrier {
+    Udp(UdpTransport),
+    Sbd(crate::sbd::SbdTransport),
+}
+
+impl Carrier {
+    fn pump(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
+        match self {
+            Carrier::Udp(t) => t.pump(drone, sender, store, now_s),
+            Carrier::Sbd(t) => t.pump(drone, sender, store, now_s),
+        }
+    }
+
+    fn take_orders(&mut self) -> Vec<Order> {
+        match self {
+            Carrier::Udp(t) => t.take_orders(),
+            Carrier::Sbd(t) => t.take_orders(),
+        }
+    }
+}
+
+/// The drone's end of the link in flight: every message is stored in the outbox before it is
+/// sent (so none is lost to a crash or a landing out of range: `aos-agent deliver` sends what
+/// is left), the sender decides what goes when, the carrier moves it, the operator's orders come
+/// back.
+#[derive(Debug)]
+pub struct Link {
+    pub sender: Sender,
+    pub outbox: crate::outbox::FileOutbox,
+    pub carrier: Carrier,
+    pub drone: DroneId,
+    t0: std::time::Instant,
+}
+
+impl Link {
+    /// Opens (or resumes) the outbox at `path`; sequence numbers go on from what it holds.
+    pub fn open(
+        path: &std::path::Path,
+        key: &MissionKey,
+        drone: DroneId,
+        cfg: proto::link::LinkConfig,
+        carrier: Carrier,
+    ) -> Result<Link> {
+        let (outbox, held, next) = crate::outbox::FileOutbox::open(path)?;
+        let sender = Sender::restore(proto::wire::Sealer::new(key, drone, Direction::Downlink, next), cfg, held);
+        Ok(Link { sender, outbox, carrier, drone, t0: std::time::Instant::now() })
+    }
+
+    /// Stores and queues `m`; returns its sequence number.
+    pub fn push(&mut self, m: &Message) -> Result<u32> {
+        Ok(self.sender.push(m, &mut self.outbox)?)
+    }
+
+    /// Moves what is due; returns how many messages the ground acknowledged meanwhile.
+    pub fn pump(&mut self) -> Result<usize> {
+        self.carrier.pump(self.drone, &mut self.sender, &mut self.outbox, self.t0.elapsed().as_secs_f64())
+    }
+
+    pub fn take_orders(&mut self) -> Vec<Order> {
+        self.carrier.take_orders()
+    }
+
+    /// Pumps until the ground has acknowledged everything or `timeout_s` passed; returns how
+    /// many messages are still unacknowledged (they stay in the outbox).
+    pub fn drain(&mut self, timeout_s: f64) -> Result<usize> {
+        let t = std::time::Instant::now();
+        while self.sender.pending() > 0 && t.elapsed().as_secs_f64() < timeout_s {
+            self.pump()?;
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        Ok(self.sender.pending())
+    }
+
+    /// The flight loop's turn at the link: moves what is due and obeys the operator's orders;
+    /// while the operator holds the search paused, keeps at it until a resume, a return home,
+    /// the battery reserve or the autopilot's loss (the vehicle holds its last setpoint
+    /// meanwhile). A link error is logged, never fatal to the flight.
+    pub fn serve(&mut self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
+        use crate::mission::Applied;
+        let mut paused = false;
+        loop {
+            if let Err(e) = self.pump() {
+                tracing::warn!("link: {e:#}");
+            }
+            for order in self.take_orders() {
+                match crate::uplink::obey(search, &order) {
+                    Applied::Pause => paused = true,
+                    Applied::Resume | Applied::ReturnHome => paused = false,
+                    Applied::Done | Applied::Refused(_) => {}
+                }
+            }
+            let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
+                || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_));
+            if !paused || grounded {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
 }

@@ -441,13 +441,18 @@ fn fly_command_against_the_vehicle_command() {
     )
     .unwrap();
     let key = proto::wire::MissionKey::from_bytes([9; 32]).to_hex();
+    // A stand-in for the ground's UDP link port: takes the live packets, acknowledges none.
+    let ground = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    ground.set_read_timeout(Some(std::time::Duration::from_millis(200))).unwrap();
+    let ground_addr = ground.local_addr().unwrap();
     let mission = format!(
         "[mission]\norigin = [48.3328, 14.3302, 300.0]\nout = \"flight\"\nkey = \"{key}\"\n\
          [grid]\norigin = [-15.0, -15.0]\ncell_size = 30.0\nrows = 1\ncols = 1\n\
          [search]\nstop_after_confirmed = 0\n\
          [autopilot]\naddress = \"{addr}\"\n\
          [camera]\nkind = \"sim\"\nscene = \"scene.toml\"\ntruth = \"truth.jsonl\"\n\
-         [terrain]\nplane = 0.0\n"
+         [terrain]\nplane = 0.0\n\
+         [link]\nkind = \"udp\"\nground = \"{ground_addr}\"\ndrain_s = 0.5\n"
     );
     let cfg = dir.path().join("mission.toml");
     std::fs::write(&cfg, mission).unwrap();
@@ -464,7 +469,32 @@ fn fly_command_against_the_vehicle_command() {
         (p[0].as_f64().unwrap() - 3.0).hypot(p[1].as_f64().unwrap() - 2.0) < 5.0 && c["state"] == "confirmed"
     });
     assert!(near, "the person at (3, 2) is confirmed: {cands}");
-    assert!(std::fs::read_to_string(dir.path().join("flight/packets.hex")).unwrap().lines().count() >= 3);
+    let packets = std::fs::read_to_string(dir.path().join("flight/packets.hex")).unwrap();
+    assert!(packets.lines().count() >= 3);
+    // What went over the link live: sealed with the mission's key, the same messages as the
+    // log; unacknowledged, they stay in the outbox for `aos-agent deliver`.
+    let mut opener =
+        proto::wire::Opener::new(&proto::wire::MissionKey::from_hex(&key).unwrap(), proto::Direction::Downlink);
+    let (mut buf, mut live) = ([0u8; 2048], std::collections::BTreeSet::new());
+    while let Ok(n) = ground.recv(&mut buf) {
+        live.insert(opener.open(&buf[..n]).expect("a sealed packet").header.seq);
+    }
+    assert!(live.len() >= 3, "{live:?}");
+    assert!(text.contains("unacknowledged; they stay in"), "{text}");
+    let (_, held, _) = agent::outbox::FileOutbox::open(&dir.path().join("flight/outbox.log")).unwrap();
+    // (A status superseded before it went is dropped from the outbox.)
+    assert!(held.len() >= live.len() && held.len() <= packets.lines().count(), "{} held", held.len());
+
+    // A modem that is not there is a clear error before take-off.
+    let sbd = std::fs::read_to_string(&cfg).unwrap().replace(
+        &format!("kind = \"udp\"\nground = \"{ground_addr}\""),
+        "kind = \"sbd\"\nport = \"/dev/aos-no-such-modem\"",
+    ) + "[flight]\nevidence_px = 32\n";
+    std::fs::write(&cfg, sbd).unwrap();
+    let out = std::process::Command::new(bin).arg("fly").arg("--config").arg(&cfg).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/dev/aos-no-such-modem"), "{err}");
 
     // A typo in the mission file is a clear error, not a default.
     std::fs::write(&cfg, std::fs::read_to_string(&cfg).unwrap().replace("cell_size", "cellsize")).unwrap();

@@ -315,6 +315,118 @@ fn rockblock_webhook_in_and_mt_api_out() {
 }
 
 #[test]
+fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    const IMEI: &str = "300234010753371";
+    let (modem, gateway) = agent::sbd::SimModem::new();
+    // The RockBLOCK MT API's stand-in hands what the ground posts to the drone's mailbox.
+    let ca = rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
+    let gw = gateway.clone();
+    let mt = rt.block_on(async {
+        let app = axum::Router::new().route(
+            "/rockblock/MT",
+            axum::routing::post(move |body: String| {
+                let gw = gw.clone();
+                async move {
+                    let kv: std::collections::HashMap<String, String> = body
+                        .split('&')
+                        .filter_map(|p| p.split_once('='))
+                        .map(|(k, v)| (k.to_string(), v.to_string()))
+                        .collect();
+                    assert_eq!(kv["imei"], IMEI);
+                    let mut g = gw.lock().unwrap();
+                    g.waiting.push_back(hex::decode(&kv["data"]).unwrap());
+                    format!("OK,{}", g.waiting.len())
+                }
+            }),
+        );
+        let tls = TlsListener::bind(&ca).await;
+        let a = axum::serve::Listener::local_addr(&tls).unwrap();
+        tokio::spawn(async move { axum::serve(tls, app).await.unwrap() });
+        a
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let key = MissionKey::from_bytes([8; 32]);
+    let mission = mission_for(&dir.path().join("g.db"), 4);
+    let server = rt
+        .block_on(start(ServerConfig {
+            rockblock_mt: Some(ground::link::RockBlockMt {
+                endpoint: format!("https://{mt}/rockblock/MT"),
+                username: "team".into(),
+                password: "secret".into(),
+                ca_pem: Some(ca.cert.pem().into_bytes()),
+            }),
+            ..ServerConfig::new(dir.path().join("g.db"), "127.0.0.1:0".parse().unwrap(), key.clone())
+        }))
+        .unwrap();
+    // The gateway posts each delivered message to the ground's webhook, as RockBLOCK does.
+    let hook = format!("http://{}/link/rockblock", server.http);
+    gateway.lock().unwrap().on_delivery = Some(Box::new(move |momsn, data| {
+        let r = ureq::post(&hook)
+            .send_form([("imei", IMEI), ("momsn", &momsn.to_string()), ("data", &hex::encode(data))])
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }));
+    // The first sessions find no satellite: the message stays in the modem and goes later.
+    gateway.lock().unwrap().outage_sessions = 3;
+    let quick = agent::sbd::SbdConfig { mailbox_check_s: 0.05, retry_s: 0.02, retry_max_s: 0.1 };
+    let mut sbd = agent::sbd::SbdTransport::with_port(modem, &key, quick).unwrap();
+    let cfg =
+        LinkConfig { min_interval_s: 0.01, rate_bytes_per_s: 1e6, burst_bytes: 1e6, rto_s: 5.0, ..LinkConfig::sbd() };
+    let mut sender = Sender::new(Sealer::new(&key, DroneId(4), Direction::Downlink, 1), cfg);
+    let mut store = proto::link::MemoryStore;
+    for i in 0..5 {
+        sender.push(&alert(i), &mut store).unwrap();
+    }
+    let t0 = Instant::now();
+    while sender.pending() > 0 {
+        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "{} unacknowledged after 20 s: {:?}",
+            sender.pending(),
+            sbd.stats
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(sbd.stats.failed_sessions >= 3 && sbd.stats.sent >= 5 && sbd.stats.received >= 1, "{:?}", sbd.stats);
+    let c = login(server.http, &dir.path().join("g.db"));
+    let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", server.http), &c);
+    assert_eq!(dets.as_array().unwrap().len(), 5, "{dets}");
+    // The operator's priors come up in a mailbox check, and the drone's ack goes back down.
+    let mut values = vec![0.1; 9];
+    values[4] = 1.0;
+    let r = ureq::put(&format!("http://{}/api/missions/{mission}/priors", server.http))
+        .header("Cookie", &c)
+        .header("Content-Type", "application/json")
+        .send(&serde_json::json!({ "values": values }).to_string())
+        .unwrap();
+    assert_eq!(r.status(), 202);
+    let t1 = Instant::now();
+    let priors = loop {
+        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        if let Some(agent::uplink::Order::Priors(p)) = sbd.take_orders().into_iter().next() {
+            break p;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(20), "no priors over SBD: {:?}", sbd.stats);
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert_eq!(priors.values.len(), 9);
+    assert!(priors.values[4] > priors.values[0], "{:?}", priors.values);
+    let t2 = Instant::now();
+    loop {
+        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        let p = get_json(&format!("http://{}/api/missions/{mission}/priors", server.http), &c);
+        if p["current"]["uplink"] == "acknowledged" {
+            break;
+        }
+        assert!(t2.elapsed() < Duration::from_secs(20), "the ground never saw the priors acknowledged: {p}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    rt.block_on(server.stop());
+}
+
+#[test]
 fn the_api_needs_a_session_and_logins_are_rate_limited() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let dir = tempfile::tempdir().unwrap();
