@@ -219,14 +219,16 @@ impl<P: Read + Write> Modem<P> {
         Ok(())
     }
 
-    /// The next non-empty line (CR/LF stripped).
+    /// The next non-empty line (CR/LF stripped), but for ring alerts: the modem announces a
+    /// waiting message unasked ("SBDRING", where ring alerts are registered), and the next
+    /// mailbox check fetches it.
     fn read_line(&mut self, timeout: Duration) -> Result<String> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
                 let line: Vec<u8> = self.pending.drain(..=end).collect();
                 let text = String::from_utf8_lossy(&line).trim().to_string();
-                if !text.is_empty() {
+                if !text.is_empty() && text != "SBDRING" {
                     return Ok(text);
                 }
                 continue;
@@ -468,6 +470,8 @@ pub struct Gateway {
     pub waiting: VecDeque<Vec<u8>>,
     /// Sessions still to fail with status 32 (no network service).
     pub outage_sessions: u32,
+    /// Ring alerts for the modem to announce before its next answer.
+    pub rings: u32,
     /// Called with each delivered message (a drill forwards it to the ground's webhook).
     #[allow(clippy::type_complexity)]
     pub on_delivery: Option<Box<dyn FnMut(u16, &[u8]) + Send>>,
@@ -522,6 +526,10 @@ impl SimModem {
     fn execute(&mut self, cmd: &str) {
         if self.echo {
             self.output.extend(format!("{cmd}\r").bytes());
+        }
+        let rings = std::mem::take(&mut self.gateway.lock().expect("gateway").rings);
+        for _ in 0..rings {
+            self.say("SBDRING");
         }
         match cmd {
             "AT" | "AT&K0" => self.say("OK"),
@@ -677,6 +685,8 @@ mod tests {
         let mut m = Modem::new(sim).unwrap();
         assert_eq!(m.signal().unwrap(), 5);
         gw.lock().unwrap().waiting.push_back(vec![7; 270]);
+        // A ring alert, unasked, before the answer to AT+SBDWB is not taken for it.
+        gw.lock().unwrap().rings = 1;
         m.write_mo(&[1, 2, 3]).unwrap();
         let s = m.session().unwrap();
         assert!(s.sent() && s.mt_status == 1 && s.mt_length == 270 && s.mt_queued == 0, "{s:?}");
