@@ -377,8 +377,15 @@ enum Command {
         #[arg(long)]
         outbox: std::path::PathBuf,
         /// The ground's link port (`aos-ground serve --udp ADDR`), as IP:PORT.
+        #[arg(long, required_unless_present = "sbd_port", conflicts_with = "sbd_port")]
+        ground_udp: Option<std::net::SocketAddr>,
+        /// Or the drone's Iridium SBD modem on this serial port (one message per session, so
+        /// give a --timeout of about a minute per message).
         #[arg(long)]
-        ground_udp: std::net::SocketAddr,
+        sbd_port: Option<String>,
+        /// The SBD modem's baud rate.
+        #[arg(long, default_value_t = 19_200)]
+        baud: u32,
         /// Mission key (64 hex digits) shared with the ground.
         #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
         key: String,
@@ -912,14 +919,25 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Fly { example: true, .. } => print!("{}", agent::config::EXAMPLE),
         Command::Fly { config, record, .. } => fly(&config.context("--config")?, record.as_deref())?,
-        Command::Deliver { outbox, ground_udp, key, timeout } => {
+        Command::Deliver { outbox, ground_udp, sbd_port, baud, key, timeout } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             anyhow::ensure!(outbox.exists(), "no outbox at {}", outbox.display());
+            let carrier = match (ground_udp, sbd_port) {
+                (Some(addr), _) => agent::transport::Carrier::Udp(agent::transport::UdpTransport::connect(addr, &key)?),
+                (None, Some(port)) => agent::transport::Carrier::Sbd(agent::sbd::SbdTransport::open(
+                    &port,
+                    baud,
+                    &key,
+                    agent::sbd::SbdConfig::default(),
+                )?),
+                (None, None) => unreachable!("clap requires one"),
+            };
             let bar = indicatif::ProgressBar::new(0).with_style(
                 indicatif::ProgressStyle::with_template("delivering [{bar:40}] {pos}/{len} acknowledged ({elapsed})")
                     .expect("template"),
             );
-            let d = agent::transport::deliver_outbox(&outbox, ground_udp, &key, timeout, &mut |a, n| {
+            let cfg = agent::transport::delivery_config(&carrier);
+            let d = agent::transport::deliver_outbox(&outbox, &key, carrier, cfg, timeout, &mut |a, n| {
                 bar.set_length(n as u64);
                 bar.set_position(a as u64);
             })?;

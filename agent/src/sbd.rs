@@ -420,8 +420,13 @@ impl SbdTransport {
         if self.loaded.is_none() {
             self.loaded = self.acks_out.pop_front().or_else(|| sender.poll_transmit(now_s));
         }
+        if self.loaded.as_ref().is_some_and(|d| d.len() > DOWNLINK_MAX) {
+            // Only from an outbox filled for a wider link: it stays there, unacknowledged, for
+            // `aos-agent deliver` over UDP; the link goes on with the rest.
+            let n = self.loaded.take().map_or(0, |d| d.len());
+            tracing::error!("a {n}-byte packet cannot go over SBD (at most {DOWNLINK_MAX}); it stays in the outbox");
+        }
         if let Some(data) = &self.loaded {
-            anyhow::ensure!(data.len() <= DOWNLINK_MAX, "a {}-byte packet for SBD: at most {DOWNLINK_MAX}", data.len());
             self.start(Some(data.clone()))?;
         } else if self.mt_queued > 0 || now_s >= self.next_session_s + self.cfg.mailbox_check_s {
             self.start(None)?;

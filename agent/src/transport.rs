@@ -195,33 +195,42 @@ pub struct Delivery {
 }
 
 /// Resends everything an outbox file holds unacknowledged (a drone's after a crash, a reboot or
-/// a landing out of range) to the ground over UDP, until the ground has acknowledged all of it
-/// or `timeout_s` passed; what is still unacknowledged stays in the outbox for the next try.
-/// `progress(acknowledged, held)` is called as acknowledgements come.
+/// a landing out of range) to the ground through `carrier` under `cfg` ([`delivery_config`]),
+/// until the ground has acknowledged all of it or `timeout_s` passed; what is still
+/// unacknowledged stays in the outbox for the next try. `progress(acknowledged, held)` is
+/// called as acknowledgements come.
 pub fn deliver_outbox(
     path: &std::path::Path,
-    ground: SocketAddr,
     key: &MissionKey,
+    carrier: Carrier,
+    cfg: proto::link::LinkConfig,
     timeout_s: f64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Delivery> {
-    let (mut outbox, held, next) = crate::outbox::FileOutbox::open(path)?;
+    let (_, held, _) = crate::outbox::FileOutbox::open(path)?;
     let n = held.len();
     let Some(first) = held.first() else { return Ok(Delivery { held: 0, acknowledged: 0 }) };
     // The messages are sealed already: their header names the drone the acks are for.
     let drone = proto::wire::Header::parse(&first.bytes)
         .map_err(|e| anyhow::anyhow!("outbox {}: a message with a bad header: {e}", path.display()))?
         .drone;
-    let cfg = proto::link::LinkConfig { rto_s: 1.0, rto_max_s: 8.0, ..proto::link::LinkConfig::lte() };
-    let mut sender = Sender::restore(proto::wire::Sealer::new(key, drone, Direction::Downlink, next), cfg, held);
-    let mut udp = UdpTransport::connect(ground, key)?;
+    let mut link = Link::open(path, key, drone, cfg, carrier)?;
     let t0 = std::time::Instant::now();
-    while sender.pending() > 0 && t0.elapsed().as_secs_f64() < timeout_s {
-        udp.pump(drone, &mut sender, &mut outbox, t0.elapsed().as_secs_f64())?;
-        progress(n - sender.pending(), n);
+    while link.sender.pending() > 0 && t0.elapsed().as_secs_f64() < timeout_s {
+        link.pump()?;
+        progress(n - link.sender.pending(), n);
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    Ok(Delivery { held: n, acknowledged: n - sender.pending() })
+    Ok(Delivery { held: n, acknowledged: n - link.sender.pending() })
+}
+
+/// The link's budget for [`deliver_outbox`]: over UDP the ground is near (the drone has
+/// landed by it), so retransmissions come quickly; over SBD one message per session.
+pub fn delivery_config(carrier: &Carrier) -> proto::link::LinkConfig {
+    match carrier {
+        Carrier::Udp(_) => proto::link::LinkConfig { rto_s: 1.0, rto_max_s: 8.0, ..proto::link::LinkConfig::lte() },
+        Carrier::Sbd(_) => proto::link::LinkConfig::sbd(),
+    }
 }
 
 /// What carries the drone's packets to the ground.

@@ -1,7 +1,9 @@
 //! The drone's outbox against the real ground server on 127.0.0.1: over UDP with loss both
 //! ways and a restart of the ground on the same database; over Iridium SBD the RockBLOCK way
 //! (delivery webhook in; acknowledgements out through a local server implementing the
-//! RockBLOCK mobile-terminated API); hostile packets counted in the link statistics.
+//! RockBLOCK mobile-terminated API), from the drone's modem (`agent::sbd`, a simulated 9603
+//! whose gateway posts to the webhook) in flight and in `deliver`; hostile packets counted in
+//! the link statistics.
 
 use agent::outbox::FileOutbox;
 use agent::transport::UdpTransport;
@@ -314,12 +316,22 @@ fn rockblock_webhook_in_and_mt_api_out() {
     rt.block_on(server.stop());
 }
 
-#[test]
-fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
+/// A ground server with its RockBLOCK side wired to a simulated modem: the gateway posts each
+/// delivered message to the ground's webhook, and a local HTTPS stand-in of the RockBLOCK MT
+/// API puts what the ground sends up into the modem's mailbox.
+struct SbdGround {
+    rt: tokio::runtime::Runtime,
+    server: ground::server::Server,
+    gateway: Arc<Mutex<agent::sbd::Gateway>>,
+    modem: Option<agent::sbd::SimModem>,
+    mission: i64,
+    dir: tempfile::TempDir,
+}
+
+fn sbd_ground(key: &MissionKey, drone: u16) -> SbdGround {
     let rt = tokio::runtime::Runtime::new().unwrap();
     const IMEI: &str = "300234010753371";
     let (modem, gateway) = agent::sbd::SimModem::new();
-    // The RockBLOCK MT API's stand-in hands what the ground posts to the drone's mailbox.
     let ca = rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
     let gw = gateway.clone();
     let mt = rt.block_on(async {
@@ -346,8 +358,7 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
         a
     });
     let dir = tempfile::tempdir().unwrap();
-    let key = MissionKey::from_bytes([8; 32]);
-    let mission = mission_for(&dir.path().join("g.db"), 4);
+    let mission = mission_for(&dir.path().join("g.db"), drone);
     let server = rt
         .block_on(start(ServerConfig {
             rockblock_mt: Some(ground::link::RockBlockMt {
@@ -359,7 +370,6 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
             ..ServerConfig::new(dir.path().join("g.db"), "127.0.0.1:0".parse().unwrap(), key.clone())
         }))
         .unwrap();
-    // The gateway posts each delivered message to the ground's webhook, as RockBLOCK does.
     let hook = format!("http://{}/link/rockblock", server.http);
     gateway.lock().unwrap().on_delivery = Some(Box::new(move |momsn, data| {
         let r = ureq::post(&hook)
@@ -367,13 +377,26 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
             .unwrap();
         assert_eq!(r.status(), 200);
     }));
+    SbdGround { rt, server, gateway, modem: Some(modem), mission, dir }
+}
+
+/// Sessions and mailbox checks in milliseconds, not minutes.
+const QUICK_SBD: agent::sbd::SbdConfig =
+    agent::sbd::SbdConfig { mailbox_check_s: 0.05, retry_s: 0.02, retry_max_s: 0.1 };
+
+fn quick_sbd_link() -> LinkConfig {
+    LinkConfig { min_interval_s: 0.01, rate_bytes_per_s: 1e6, burst_bytes: 1e6, rto_s: 5.0, ..LinkConfig::sbd() }
+}
+
+#[test]
+fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
+    let key = MissionKey::from_bytes([8; 32]);
+    let mut g = sbd_ground(&key, 4);
+    let (gateway, mission) = (g.gateway.clone(), g.mission);
     // The first sessions find no satellite: the message stays in the modem and goes later.
     gateway.lock().unwrap().outage_sessions = 3;
-    let quick = agent::sbd::SbdConfig { mailbox_check_s: 0.05, retry_s: 0.02, retry_max_s: 0.1 };
-    let mut sbd = agent::sbd::SbdTransport::with_port(modem, &key, quick).unwrap();
-    let cfg =
-        LinkConfig { min_interval_s: 0.01, rate_bytes_per_s: 1e6, burst_bytes: 1e6, rto_s: 5.0, ..LinkConfig::sbd() };
-    let mut sender = Sender::new(Sealer::new(&key, DroneId(4), Direction::Downlink, 1), cfg);
+    let mut sbd = agent::sbd::SbdTransport::with_port(g.modem.take().unwrap(), &key, QUICK_SBD).unwrap();
+    let mut sender = Sender::new(Sealer::new(&key, DroneId(4), Direction::Downlink, 1), quick_sbd_link());
     let mut store = proto::link::MemoryStore;
     for i in 0..5 {
         sender.push(&alert(i), &mut store).unwrap();
@@ -390,13 +413,14 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
         std::thread::sleep(Duration::from_millis(5));
     }
     assert!(sbd.stats.failed_sessions >= 3 && sbd.stats.sent >= 5 && sbd.stats.received >= 1, "{:?}", sbd.stats);
-    let c = login(server.http, &dir.path().join("g.db"));
-    let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", server.http), &c);
+    let (http, db) = (g.server.http, g.dir.path().join("g.db"));
+    let c = login(http, &db);
+    let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", http), &c);
     assert_eq!(dets.as_array().unwrap().len(), 5, "{dets}");
     // The operator's priors come up in a mailbox check, and the drone's ack goes back down.
     let mut values = vec![0.1; 9];
     values[4] = 1.0;
-    let r = ureq::put(&format!("http://{}/api/missions/{mission}/priors", server.http))
+    let r = ureq::put(&format!("http://{}/api/missions/{mission}/priors", http))
         .header("Cookie", &c)
         .header("Content-Type", "application/json")
         .send(&serde_json::json!({ "values": values }).to_string())
@@ -416,14 +440,49 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
     let t2 = Instant::now();
     loop {
         sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
-        let p = get_json(&format!("http://{}/api/missions/{mission}/priors", server.http), &c);
+        let p = get_json(&format!("http://{}/api/missions/{mission}/priors", http), &c);
         if p["current"]["uplink"] == "acknowledged" {
             break;
         }
         assert!(t2.elapsed() < Duration::from_secs(20), "the ground never saw the priors acknowledged: {p}");
         std::thread::sleep(Duration::from_millis(5));
     }
-    rt.block_on(server.stop());
+    g.rt.block_on(g.server.stop());
+}
+
+/// After a landing out of radio range, `deliver` sends the outbox through the drone's modem.
+#[test]
+fn an_outbox_is_delivered_through_the_sbd_modem() {
+    let key = MissionKey::from_bytes([10; 32]);
+    let mut g = sbd_ground(&key, 5);
+    let path = g.dir.path().join("drone.outbox");
+    {
+        let (mut outbox, _, next) = FileOutbox::open(&path).unwrap();
+        let mut sender = Sender::new(Sealer::new(&key, DroneId(5), Direction::Downlink, next), LinkConfig::sbd());
+        for i in 0..4 {
+            sender.push(&alert(i), &mut outbox).unwrap();
+        }
+    }
+    g.gateway.lock().unwrap().outage_sessions = 2;
+    let sbd = agent::sbd::SbdTransport::with_port(g.modem.take().unwrap(), &key, QUICK_SBD).unwrap();
+    let mut seen = Vec::new();
+    let d = agent::transport::deliver_outbox(
+        &path,
+        &key,
+        agent::transport::Carrier::Sbd(sbd),
+        quick_sbd_link(),
+        20.0,
+        &mut |a, n| seen.push((a, n)),
+    )
+    .unwrap();
+    assert_eq!((d.held, d.acknowledged), (4, 4), "{seen:?}");
+    assert_eq!(seen.last(), Some(&(4, 4)));
+    let (_, held, _) = FileOutbox::open(&path).unwrap();
+    assert!(held.is_empty(), "the outbox is empty once the ground acknowledged everything");
+    let c = login(g.server.http, &g.dir.path().join("g.db"));
+    let dets = get_json(&format!("http://{}/api/missions/{}/detections", g.server.http, g.mission), &c);
+    assert_eq!(dets.as_array().unwrap().len(), 4, "{dets}");
+    g.rt.block_on(g.server.stop());
 }
 
 #[test]
