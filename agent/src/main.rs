@@ -508,6 +508,16 @@ enum Command {
     },
     /// Print a fresh random 256-bit mission key (64 hex digits) for the agent and the ground.
     Keygen,
+    /// Check the drone's Iridium SBD modem before a flight: that it answers, its IMEI (what the
+    /// RockBLOCK account names it by) and its signal (0-5 bars; a session wants 2 or more, with
+    /// a clear view of the sky).
+    Modem {
+        /// The modem's serial port.
+        #[arg(long)]
+        port: String,
+        #[arg(long, default_value_t = 19_200)]
+        baud: u32,
+    },
     /// Print the sealed downlink packets of a scripted detection (first sighting, thumbnail,
     /// status, confirming re-sample, evidence), one hex packet per line, e.g. to feed
     /// `aos-ground inspect`.
@@ -1205,6 +1215,17 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::write(&out, serde_json::to_string_pretty(&doc)?)
                     .with_context(|| format!("cannot write {}", out.display()))?;
                 println!("rows -> {}", out.display());
+            }
+        }
+        Command::Modem { port, baud } => {
+            let serial = agent::sbd::open_port(&port, baud)?;
+            let mut modem =
+                agent::sbd::Modem::new(serial).with_context(|| format!("the SBD modem on {port} at {baud} baud"))?;
+            let imei = modem.imei()?;
+            let bars = modem.signal()?;
+            println!("SBD modem on {port}: IMEI {imei}, signal {bars}/5");
+            if bars < 2 {
+                println!("(a session is unlikely below 2 bars: give the antenna a clear view of the sky)");
             }
         }
         Command::Keygen => {

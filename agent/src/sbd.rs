@@ -103,6 +103,14 @@ impl<P: Read + Write> Modem<P> {
         Ok(m)
     }
 
+    /// The modem's IMEI (`AT+CGSN`): what the RockBLOCK account and the ground's MT messages
+    /// name it by.
+    pub fn imei(&mut self) -> Result<String> {
+        let lines = self.command("AT+CGSN", self.command_timeout)?;
+        let imei = lines.into_iter().find(|l| l.len() == 15 && l.bytes().all(|b| b.is_ascii_digit()));
+        imei.context("AT+CGSN gave no 15-digit IMEI")
+    }
+
     /// Signal strength, 0-5 bars (`AT+CSQ`).
     pub fn signal(&mut self) -> Result<u8> {
         let lines = self.command("AT+CSQ", self.command_timeout)?;
@@ -270,6 +278,14 @@ impl<P: Read + Write> Modem<P> {
     }
 }
 
+/// The modem's serial port (reads wait at most 200 ms, then [`Modem`] polls to its deadline).
+pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort>> {
+    serialport::new(path, baud)
+        .timeout(Duration::from_millis(200))
+        .open()
+        .with_context(|| format!("cannot open the SBD modem's port {path}"))
+}
+
 /// When the transport starts sessions.
 #[derive(Debug, Clone, Copy)]
 pub struct SbdConfig {
@@ -327,11 +343,7 @@ pub struct SbdTransport {
 impl SbdTransport {
     /// The modem on serial port `path` (a RockBLOCK: 19,200 baud).
     pub fn open(path: &str, baud: u32, key: &MissionKey, cfg: SbdConfig) -> Result<SbdTransport> {
-        let port = serialport::new(path, baud)
-            .timeout(Duration::from_millis(200))
-            .open()
-            .with_context(|| format!("cannot open the SBD modem's port {path}"))?;
-        Self::with_port(port, key, cfg).with_context(|| format!("the SBD modem on {path}"))
+        Self::with_port(open_port(path, baud)?, key, cfg).with_context(|| format!("the SBD modem on {path}"))
     }
 
     /// The modem on any byte stream; checks that it answers before returning.
@@ -477,6 +489,8 @@ pub struct Gateway {
     pub outage_sessions: u32,
     /// Ring alerts for the modem to announce before its next answer.
     pub rings: u32,
+    /// The modem's IMEI.
+    pub imei: String,
     /// Called with each delivered message (a drill forwards it to the ground's webhook).
     #[allow(clippy::type_complexity)]
     pub on_delivery: Option<Box<dyn FnMut(u16, &[u8]) + Send>>,
@@ -511,7 +525,7 @@ pub struct SimModem {
 impl SimModem {
     /// A modem (echo on, as after power-up) and its gateway.
     pub fn new() -> (SimModem, Arc<Mutex<Gateway>>) {
-        let g = Arc::new(Mutex::new(Gateway::default()));
+        let g = Arc::new(Mutex::new(Gateway { imei: "300234060000001".into(), ..Gateway::default() }));
         let m = SimModem {
             gateway: g.clone(),
             echo: true,
@@ -540,6 +554,11 @@ impl SimModem {
             "AT" | "AT&K0" => self.say("OK"),
             "ATE0" => {
                 self.echo = false;
+                self.say("OK");
+            }
+            "AT+CGSN" => {
+                let imei = self.gateway.lock().expect("gateway").imei.clone();
+                self.say(&imei);
                 self.say("OK");
             }
             "AT+CSQ" => {
@@ -689,6 +708,7 @@ mod tests {
         let (sim, gw) = SimModem::new();
         let mut m = Modem::new(sim).unwrap();
         assert_eq!(m.signal().unwrap(), 5);
+        assert_eq!(m.imei().unwrap(), "300234060000001");
         gw.lock().unwrap().waiting.push_back(vec![7; 270]);
         // A ring alert, unasked, before the answer to AT+SBDWB is not taken for it.
         gw.lock().unwrap().rings = 1;

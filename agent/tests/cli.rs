@@ -22,6 +22,19 @@ fn link_sim_keeps_an_existing_outbox() {
 }
 
 #[test]
+fn a_modem_that_is_not_there_is_named() {
+    for args in [
+        &["modem", "--port", "/dev/aos-no-such-modem"][..],
+        &["deliver", "--outbox", "/dev/null", "--key", &"ab".repeat(32), "--sbd-port", "/dev/aos-no-such-modem"],
+    ] {
+        let (rc, err) = agent(args);
+        assert!(rc == 2 && err.contains("/dev/aos-no-such-modem"), "{args:?}: {rc} {err}");
+    }
+    let (rc, err) = agent(&["deliver", "--outbox", "/dev/null", "--key", &"ab".repeat(32)]);
+    assert!(rc == 2 && err.contains("--ground-udp"), "one carrier is required: {rc} {err}");
+}
+
+#[test]
 fn replay_names_a_pose_that_is_no_camera_pose() {
     let dir = tempfile::tempdir().unwrap();
     let poses = dir.path().join("poses.json");
