@@ -932,6 +932,11 @@ fn run(cli: Cli) -> Result<()> {
         Command::Deliver { outbox, ground_udp, sbd_port, baud, key, timeout } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             anyhow::ensure!(outbox.exists(), "no outbox at {}", outbox.display());
+            // Nothing held: no need for the ground or the modem to be there.
+            if agent::outbox::FileOutbox::read(&outbox)?.0.is_empty() {
+                println!("the outbox {} holds nothing unacknowledged", outbox.display());
+                return Ok(());
+            }
             let carrier = match (ground_udp, sbd_port) {
                 (Some(addr), _) => agent::transport::Carrier::Udp(agent::transport::UdpTransport::connect(addr, &key)?),
                 (None, Some(port)) => agent::transport::Carrier::Sbd(agent::sbd::SbdTransport::open(

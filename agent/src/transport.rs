@@ -207,7 +207,7 @@ pub fn deliver_outbox(
     timeout_s: f64,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Delivery> {
-    let (_, held, _) = crate::outbox::FileOutbox::open(path)?;
+    let (held, _) = crate::outbox::FileOutbox::read(path)?;
     let n = held.len();
     let Some(first) = held.first() else { return Ok(Delivery { held: 0, acknowledged: 0 }) };
     // The messages are sealed already: their header names the drone the acks are for.

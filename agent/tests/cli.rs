@@ -3,9 +3,21 @@
 
 use std::process::Command;
 
+fn run(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_aos-agent")).args(args).output().expect("run aos-agent")
+}
+
+/// The exit status and what the command said on stderr.
 fn agent(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_aos-agent")).args(args).output().expect("run aos-agent");
+    let out = run(args);
     (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
+}
+
+/// As [`agent`], with what it printed on both streams.
+fn agent_out(args: &[&str]) -> (i32, String) {
+    let out = run(args);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.code().unwrap_or(-1), text)
 }
 
 #[test]
@@ -23,14 +35,46 @@ fn link_sim_keeps_an_existing_outbox() {
 
 #[test]
 fn a_modem_that_is_not_there_is_named() {
-    for args in [
-        &["modem", "--port", "/dev/aos-no-such-modem"][..],
-        &["deliver", "--outbox", "/dev/null", "--key", &"ab".repeat(32), "--sbd-port", "/dev/aos-no-such-modem"],
-    ] {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("drone.outbox");
+    let key = proto::wire::MissionKey::from_bytes([3; 32]);
+    let (rc, out) = agent_out(&[
+        "deliver",
+        "--outbox",
+        path.to_str().unwrap(),
+        "--key",
+        &key.to_hex(),
+        "--sbd-port",
+        "/dev/aos-no-such-modem",
+    ]);
+    assert_eq!(rc, 2, "no outbox yet: {out}");
+    {
+        // Empty: nothing to send, and no modem needed for it.
+        let _ = agent::outbox::FileOutbox::open(&path).unwrap();
+    }
+    let (rc, out) = agent_out(&[
+        "deliver",
+        "--outbox",
+        path.to_str().unwrap(),
+        "--key",
+        &key.to_hex(),
+        "--sbd-port",
+        "/dev/aos-no-such-modem",
+    ]);
+    assert!(rc == 0 && out.contains("nothing unacknowledged"), "{rc} {out}");
+    {
+        let (mut outbox, _, next) = agent::outbox::FileOutbox::open(&path).unwrap();
+        let sealer = proto::wire::Sealer::new(&key, proto::DroneId(1), proto::Direction::Downlink, next);
+        let mut sender = proto::link::Sender::new(sealer, proto::link::LinkConfig::sbd());
+        sender.push(&agent::linksim::alert(1), &mut outbox).unwrap();
+    }
+    let deliver =
+        ["deliver", "--outbox", path.to_str().unwrap(), "--key", &key.to_hex(), "--sbd-port", "/dev/aos-no-such-modem"];
+    for args in [&["modem", "--port", "/dev/aos-no-such-modem"][..], &deliver[..]] {
         let (rc, err) = agent(args);
         assert!(rc == 2 && err.contains("/dev/aos-no-such-modem"), "{args:?}: {rc} {err}");
     }
-    let (rc, err) = agent(&["deliver", "--outbox", "/dev/null", "--key", &"ab".repeat(32)]);
+    let (rc, err) = agent(&["deliver", "--outbox", path.to_str().unwrap(), "--key", &key.to_hex()]);
     assert!(rc == 2 && err.contains("--ground-udp"), "one carrier is required: {rc} {err}");
 }
 

@@ -129,7 +129,7 @@ fn a_killed_agent_delivers_what_its_outbox_held() {
         .arg(&outbox)
         .output()
         .unwrap();
-    assert!(again.status.success() && String::from_utf8_lossy(&again.stdout).contains("delivered 0"));
+    assert!(again.status.success() && String::from_utf8_lossy(&again.stdout).contains("nothing unacknowledged"));
     g.stop.store(true, Ordering::Relaxed);
     rx.join().unwrap();
 }
