@@ -38,29 +38,15 @@ fn a_modem_that_is_not_there_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("drone.outbox");
     let key = proto::wire::MissionKey::from_bytes([3; 32]);
-    let (rc, out) = agent_out(&[
-        "deliver",
-        "--outbox",
-        path.to_str().unwrap(),
-        "--key",
-        &key.to_hex(),
-        "--sbd-port",
-        "/dev/aos-no-such-modem",
-    ]);
+    let (hex, outbox) = (key.to_hex(), path.to_str().unwrap());
+    let deliver = ["deliver", "--outbox", outbox, "--key", &hex, "--sbd-port", "/dev/aos-no-such-modem"];
+    let (rc, out) = agent_out(&deliver);
     assert_eq!(rc, 2, "no outbox yet: {out}");
     {
         // Empty: nothing to send, and no modem needed for it.
         let _ = agent::outbox::FileOutbox::open(&path).unwrap();
     }
-    let (rc, out) = agent_out(&[
-        "deliver",
-        "--outbox",
-        path.to_str().unwrap(),
-        "--key",
-        &key.to_hex(),
-        "--sbd-port",
-        "/dev/aos-no-such-modem",
-    ]);
+    let (rc, out) = agent_out(&deliver);
     assert!(rc == 0 && out.contains("nothing unacknowledged"), "{rc} {out}");
     {
         let (mut outbox, _, next) = agent::outbox::FileOutbox::open(&path).unwrap();
@@ -68,13 +54,11 @@ fn a_modem_that_is_not_there_is_named() {
         let mut sender = proto::link::Sender::new(sealer, proto::link::LinkConfig::sbd());
         sender.push(&agent::linksim::alert(1), &mut outbox).unwrap();
     }
-    let deliver =
-        ["deliver", "--outbox", path.to_str().unwrap(), "--key", &key.to_hex(), "--sbd-port", "/dev/aos-no-such-modem"];
     for args in [&["modem", "--port", "/dev/aos-no-such-modem"][..], &deliver[..]] {
         let (rc, err) = agent(args);
         assert!(rc == 2 && err.contains("/dev/aos-no-such-modem"), "{args:?}: {rc} {err}");
     }
-    let (rc, err) = agent(&["deliver", "--outbox", path.to_str().unwrap(), "--key", &key.to_hex()]);
+    let (rc, err) = agent(&["deliver", "--outbox", outbox, "--key", &hex]);
     assert!(rc == 2 && err.contains("--ground-udp"), "one carrier is required: {rc} {err}");
 }
 
