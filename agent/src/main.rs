@@ -596,7 +596,9 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     // Before the autopilot: a modem that is not there is an error before take-off.
     let drone = DroneId(m.mission.drone);
-    let (mut link, drain_s) = open_link(&m, &out, &key, drone)?;
+    let (link, drain_s) = open_link(&m, &out, &key, drone)?;
+    // Pumped from now on: SBD mailbox checks bring the operator's priors before take-off.
+    let link = link.map(agent::transport::Pumped::start).transpose()?;
     let mut detector = agent::detect::OrtDetector::load(agent::detect::DetectorConfig {
         model: m.detector.model.as_ref().map_or_else(agent::detect::default_model, |p| m.path(p)),
         threads: m.detector.threads.max(1),
@@ -676,13 +678,12 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     let mut sealer = Sealer::new(&key, drone, Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(out.join("packets.hex"))?);
-    let link_cell = std::cell::RefCell::new(&mut link);
     let mut emit = |msg: proto::wire::Message| -> Result<()> {
-        let sealed = match link_cell.borrow_mut().as_mut() {
-            Some(link) => {
+        let sealed = match &link {
+            Some(p) => p.with(|link| -> Result<Vec<u8>> {
                 let seq = link.push(&msg)?;
-                link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
-            }
+                Ok(link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default())
+            })?,
             None => sealer.seal(&msg)?.bytes,
         };
         writeln!(packets, "{}", hex::encode(&sealed))?;
@@ -691,14 +692,15 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     let bar = mission_bar(m.grid()?.cell_count() as u64);
     let reserve = setup.battery_reserve_pct;
     let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
-        if let Some(link) = link_cell.borrow_mut().as_mut() {
-            link.serve(s, &ap, reserve);
+        if let Some(p) = &link {
+            p.serve(s, &ap, reserve);
         }
         mission_progress(&bar, s, l)
     })?;
     packets.flush()?;
     bar.finish_and_clear();
-    if let Some(link) = link.as_mut() {
+    if let Some(p) = link {
+        let mut link = p.stop();
         let held = link.sender.pending();
         println!("link: waiting up to {drain_s:.0} s for the ground to acknowledge {held} messages");
         let left = link.drain(drain_s)?;

@@ -308,30 +308,153 @@ impl Link {
         Ok(self.sender.pending())
     }
 
-    /// The flight loop's turn at the link: moves what is due and obeys the operator's orders;
-    /// while the operator holds the search paused, keeps at it until a resume, a return home,
-    /// the battery reserve or the autopilot's loss (the vehicle holds its last setpoint
-    /// meanwhile). A link error is logged, never fatal to the flight.
+    /// The flight loop's turn at the link: moves what is due and obeys the operator's orders
+    /// ([`obey_orders`]). A link error is logged, never fatal to the flight.
     pub fn serve(&mut self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
-        use crate::mission::Applied;
-        let mut paused = false;
-        loop {
-            if let Err(e) = self.pump() {
-                tracing::warn!("link: {e:#}");
-            }
-            for order in self.take_orders() {
-                match crate::uplink::obey(search, &order) {
-                    Applied::Pause => paused = true,
-                    Applied::Resume | Applied::ReturnHome => paused = false,
-                    Applied::Done | Applied::Refused(_) => {}
+        obey_orders(
+            &mut || {
+                if let Err(e) = self.pump() {
+                    tracing::warn!("link: {e:#}");
                 }
+                self.take_orders()
+            },
+            search,
+            ap,
+            reserve_pct,
+        );
+    }
+}
+
+/// Obeys the orders `take` hands over; while the operator holds the search paused, keeps at it
+/// until a resume, a return home, the battery reserve or the autopilot's loss (the vehicle
+/// holds its last setpoint meanwhile).
+fn obey_orders(
+    take: &mut dyn FnMut() -> Vec<Order>,
+    search: &mut crate::mission::Search,
+    ap: &crate::autopilot::Autopilot,
+    reserve_pct: u8,
+) {
+    use crate::mission::Applied;
+    let mut paused = false;
+    loop {
+        for order in take() {
+            match crate::uplink::obey(search, &order) {
+                Applied::Pause => paused = true,
+                Applied::Resume | Applied::ReturnHome => paused = false,
+                Applied::Done | Applied::Refused(_) => {}
             }
-            let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
-                || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_));
-            if !paused || grounded {
-                break;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(20));
         }
+        let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
+            || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_));
+        if !paused || grounded {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// A [`Link`] pumped by a thread of its own, so that packets move while the flight loop
+/// integrates and detects (it visits the link once an aperture): retransmissions, acks, SBD
+/// sessions and mailbox checks keep their pace. Stopped when dropped or [`Pumped::stop`]ped.
+#[derive(Debug)]
+pub struct Pumped {
+    /// Always there but in `stop`, which takes it out.
+    link: Option<std::sync::Arc<std::sync::Mutex<Link>>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Pumped {
+    /// How often the thread pumps.
+    const PERIOD: std::time::Duration = std::time::Duration::from_millis(20);
+
+    pub fn start(link: Link) -> Result<Pumped> {
+        let link = std::sync::Arc::new(std::sync::Mutex::new(link));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (l, s) = (link.clone(), stop.clone());
+        let thread = std::thread::Builder::new().name("link".into()).spawn(move || {
+            while !s.load(std::sync::atomic::Ordering::Relaxed) {
+                // A poisoned lock means the flight loop panicked: nothing left to serve.
+                let Ok(mut link) = l.lock() else { return };
+                if let Err(e) = link.pump() {
+                    tracing::warn!("link: {e:#}");
+                }
+                drop(link);
+                std::thread::sleep(Self::PERIOD);
+            }
+        })?;
+        Ok(Pumped { link: Some(link), stop, thread: Some(thread) })
+    }
+
+    /// `f` with the link (the pump thread waits meanwhile).
+    pub fn with<R>(&self, f: impl FnOnce(&mut Link) -> R) -> R {
+        let link = self.link.as_ref().expect("the link until stop");
+        f(&mut link.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
+    }
+
+    /// Obeys the operator's orders, as [`Link::serve`] does; the thread moves the packets.
+    pub fn serve(&self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
+        obey_orders(&mut || self.with(Link::take_orders), search, ap, reserve_pct);
+    }
+
+    /// Stops the thread and hands the link back (for [`Link::drain`] after the flight).
+    pub fn stop(mut self) -> Link {
+        self.halt();
+        let link = self.link.take().expect("the link until stop");
+        // The thread has ended: this is the only reference left.
+        let m = std::sync::Arc::into_inner(link).expect("the link thread has ended");
+        m.into_inner().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn halt(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Pumped {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Between the flight loop's visits the thread moves the packets: what is pushed reaches
+    /// the ground's socket with no pump called, and the link comes back whole.
+    #[test]
+    fn a_pumped_link_sends_between_the_flight_loops_visits() {
+        let dir = tempfile::tempdir().unwrap();
+        let key = MissionKey::from_bytes([5; 32]);
+        let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+        ground.set_read_timeout(Some(std::time::Duration::from_millis(100))).unwrap();
+        let udp = UdpTransport::connect(ground.local_addr().unwrap(), &key).unwrap();
+        let link = Link::open(
+            &dir.path().join("outbox.log"),
+            &key,
+            DroneId(2),
+            proto::link::LinkConfig::lte(),
+            Carrier::Udp(udp),
+        )
+        .unwrap();
+        let pumped = Pumped::start(link).unwrap();
+        for i in 0..3 {
+            pumped.with(|l| l.push(&crate::linksim::alert(i))).unwrap();
+        }
+        let mut opener = Opener::new(&key, Direction::Downlink);
+        let (mut seqs, mut buf) = (std::collections::BTreeSet::new(), [0u8; 2048]);
+        let t0 = std::time::Instant::now();
+        while seqs.len() < 3 {
+            assert!(t0.elapsed() < std::time::Duration::from_secs(5), "only {seqs:?} arrived");
+            if let Ok(n) = ground.recv(&mut buf) {
+                seqs.insert(opener.open(&buf[..n]).unwrap().header.seq);
+            }
+        }
+        let link = pumped.stop();
+        assert_eq!(link.sender.pending(), 3, "nothing acknowledged, all held");
     }
 }
