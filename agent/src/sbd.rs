@@ -451,16 +451,6 @@ impl SbdTransport {
         self.uplink.take_orders()
     }
 
-    /// Uplink packets taken (authentic and new), duplicates, and rejections.
-    pub fn uplink_counts(&self) -> (u64, u64, u64) {
-        self.uplink.counts()
-    }
-
-    /// Whether a session is under way.
-    pub fn busy(&self) -> bool {
-        self.busy
-    }
-
     fn start(&mut self, job: Option<Vec<u8>>) -> Result<()> {
         self.jobs.send(job).map_err(|_| anyhow::anyhow!("the SBD modem's thread has stopped"))?;
         self.busy = true;

@@ -103,7 +103,6 @@ pub struct UdpTransport {
     pub drop_in: f64,
     rng: StdRng,
     pub sent: u64,
-    pub acks: u64,
 }
 
 impl UdpTransport {
@@ -118,7 +117,6 @@ impl UdpTransport {
             drop_in: 0.0,
             rng: StdRng::seed_from_u64(0x11d),
             sent: 0,
-            acks: 0,
         })
     }
 
@@ -164,6 +162,11 @@ impl UdpTransport {
         self.uplink.counts()
     }
 
+    /// Acknowledgements from the ground taken.
+    pub fn acks(&self) -> u64 {
+        self.uplink.acks
+    }
+
     fn read_acks(&mut self, drone: DroneId, sender: &mut Sender, store: &mut dyn Store, now_s: f64) -> Result<usize> {
         let mut settled = 0;
         let mut buf = [0u8; 2048];
@@ -174,7 +177,6 @@ impl UdpTransport {
                         continue;
                     }
                     settled += self.uplink.receive(&buf[..n], drone, sender, store, now_s)?;
-                    self.acks = self.uplink.acks;
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => break,

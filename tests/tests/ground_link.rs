@@ -173,6 +173,33 @@ impl axum::serve::Listener for TlsListener {
     }
 }
 
+/// The fields of a form-encoded body (the values the tests use need no unescaping).
+fn form(body: &str) -> std::collections::HashMap<String, String> {
+    body.split('&').filter_map(|p| p.split_once('=')).map(|(k, v)| (k.to_string(), v.to_string())).collect()
+}
+
+/// A local stand-in for the RockBLOCK MT API over HTTPS, as the real one, with a certificate of
+/// its own for 127.0.0.1 (`ca`): `answer` gets each post's body and returns the reply.
+fn mt_stand_in(
+    rt: &tokio::runtime::Runtime,
+    ca: &rcgen::CertifiedKey,
+    answer: impl Fn(String) -> String + Clone + Send + Sync + 'static,
+) -> std::net::SocketAddr {
+    rt.block_on(async {
+        let app = axum::Router::new().route(
+            "/rockblock/MT",
+            axum::routing::post(move |body: String| {
+                let answer = answer.clone();
+                async move { answer(body) }
+            }),
+        );
+        let tls = TlsListener::bind(ca).await;
+        let a = axum::serve::Listener::local_addr(&tls).unwrap();
+        tokio::spawn(async move { axum::serve(tls, app).await.unwrap() });
+        a
+    })
+}
+
 #[test]
 fn rockblock_webhook_in_and_mt_api_out() {
     let rt = tokio::runtime::Runtime::new().unwrap();
@@ -180,23 +207,10 @@ fn rockblock_webhook_in_and_mt_api_out() {
     let posted: Arc<Mutex<Vec<String>>> = Arc::default();
     let p2 = posted.clone();
     let ca = rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
-    let mt = rt.block_on(async {
-        let app = axum::Router::new().route(
-            "/rockblock/MT",
-            axum::routing::post(move |body: String| {
-                let p = p2.clone();
-                async move {
-                    let mut v = p.lock().unwrap();
-                    v.push(body);
-                    format!("OK,{}", 1000 + v.len())
-                }
-            }),
-        );
-        // Over HTTPS, as the real API, with a certificate of its own for 127.0.0.1.
-        let tls = TlsListener::bind(&ca).await;
-        let a = axum::serve::Listener::local_addr(&tls).unwrap();
-        tokio::spawn(async move { axum::serve(tls, app).await.unwrap() });
-        a
+    let mt = mt_stand_in(&rt, &ca, move |body| {
+        let mut v = p2.lock().unwrap();
+        v.push(body);
+        format!("OK,{}", 1000 + v.len())
     });
     let mt_api = |ca_pem: Option<Vec<u8>>| ground::link::RockBlockMt {
         endpoint: format!("https://{mt}/rockblock/MT"),
@@ -275,8 +289,7 @@ fn rockblock_webhook_in_and_mt_api_out() {
         let forms = posted.lock().unwrap().clone();
         let mut acked = std::collections::BTreeSet::new();
         for f in &forms {
-            let kv: std::collections::HashMap<String, String> =
-                f.split('&').filter_map(|p| p.split_once('=')).map(|(k, v)| (k.to_string(), v.to_string())).collect();
+            let kv = form(f);
             assert_eq!(kv["imei"], "300234010753370");
             assert_eq!((kv["username"].as_str(), kv["password"].as_str()), ("team", "secret"));
             if let Ok(o) = opener.open(&hex::decode(&kv["data"]).unwrap())
@@ -334,28 +347,12 @@ fn sbd_ground(key: &MissionKey, drone: u16) -> SbdGround {
     let (modem, gateway) = agent::sbd::SimModem::new();
     let ca = rcgen::generate_simple_self_signed(vec!["127.0.0.1".to_string()]).unwrap();
     let gw = gateway.clone();
-    let mt = rt.block_on(async {
-        let app = axum::Router::new().route(
-            "/rockblock/MT",
-            axum::routing::post(move |body: String| {
-                let gw = gw.clone();
-                async move {
-                    let kv: std::collections::HashMap<String, String> = body
-                        .split('&')
-                        .filter_map(|p| p.split_once('='))
-                        .map(|(k, v)| (k.to_string(), v.to_string()))
-                        .collect();
-                    assert_eq!(kv["imei"], IMEI);
-                    let mut g = gw.lock().unwrap();
-                    g.waiting.push_back(hex::decode(&kv["data"]).unwrap());
-                    format!("OK,{}", g.waiting.len())
-                }
-            }),
-        );
-        let tls = TlsListener::bind(&ca).await;
-        let a = axum::serve::Listener::local_addr(&tls).unwrap();
-        tokio::spawn(async move { axum::serve(tls, app).await.unwrap() });
-        a
+    let mt = mt_stand_in(&rt, &ca, move |body| {
+        let kv = form(&body);
+        assert_eq!(kv["imei"], IMEI);
+        let mut g = gw.lock().unwrap();
+        g.waiting.push_back(hex::decode(&kv["data"]).unwrap());
+        format!("OK,{}", g.waiting.len())
     });
     let dir = tempfile::tempdir().unwrap();
     let mission = mission_for(&dir.path().join("g.db"), drone);
