@@ -68,6 +68,7 @@ kind = "udp"                         # udp: direct radio or LTE, to the ground's
 ground = "192.168.10.1:5600"
 # kind = "sbd", port = "/dev/ttyUSB0", baud = 19200   # Iridium SBD through a RockBLOCK (needs evidence_px = 32)
 # mailbox_check_s = 60.0             # sbd: how often to look for the ground's acks and orders when idle
+# ring_alerts = true                 # sbd: register for ring alerts, so the ground's orders come up at once
 outbox = "outbox.log"                # in [mission] out; what is unacknowledged at the end: aos-agent deliver
 drain_s = 30.0                       # after landing, how long to wait for the ground's last acks
 
@@ -184,6 +185,8 @@ pub enum LinkSection {
         baud: u32,
         #[serde(default = "mailbox")]
         mailbox_check_s: f64,
+        #[serde(default = "yes")]
+        ring_alerts: bool,
         #[serde(default = "outbox")]
         outbox: PathBuf,
         #[serde(default = "drain")]
@@ -201,6 +204,10 @@ fn drain() -> f64 {
 
 fn baud() -> u32 {
     19_200
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn mailbox() -> f64 {
@@ -429,7 +436,10 @@ mod tests {
         let m: MissionFile = toml::from_str(&sbd).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("evidence_px = 32"));
         let m = m_link(&sbd.replace("evidence_px = 96", "evidence_px = 32"));
-        assert!(matches!(m.link, LinkSection::Sbd { baud: 19_200, .. }));
+        assert!(matches!(m.link, LinkSection::Sbd { baud: 19_200, ring_alerts: true, .. }));
+        let quiet =
+            sbd.replace("evidence_px = 96", "evidence_px = 32").replace("# ring_alerts = true", "ring_alerts = false");
+        assert!(matches!(m_link(&quiet).link, LinkSection::Sbd { ring_alerts: false, .. }));
         let m: MissionFile = toml::from_str(&EXAMPLE.replace("192.168.10.1:5600", "groundstation")).unwrap();
         assert!(m.validate().unwrap_err().to_string().contains("host:port"));
         assert!(toml::from_str::<MissionFile>(&EXAMPLE.replace("kind = \"udp\"", "kind = \"lora\"")).is_err());

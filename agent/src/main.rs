@@ -748,8 +748,12 @@ fn open_link(
             let udp = agent::transport::UdpTransport::connect(addr, key)?;
             (Carrier::Udp(udp), proto::link::LinkConfig::lte(), outbox, *drain_s)
         }
-        LinkSection::Sbd { port, baud, mailbox_check_s, outbox, drain_s } => {
-            let cfg = agent::sbd::SbdConfig { mailbox_check_s: *mailbox_check_s, ..Default::default() };
+        LinkSection::Sbd { port, baud, mailbox_check_s, ring_alerts, outbox, drain_s } => {
+            let cfg = agent::sbd::SbdConfig {
+                mailbox_check_s: *mailbox_check_s,
+                ring_alerts: *ring_alerts,
+                ..Default::default()
+            };
             println!("opening the SBD modem on {port} at {baud} baud");
             let sbd = agent::sbd::SbdTransport::open(port, *baud, key, cfg)?;
             (Carrier::Sbd(sbd), proto::link::LinkConfig::sbd(), outbox, *drain_s)
@@ -1230,7 +1234,14 @@ fn run(cli: Cli) -> Result<()> {
                 agent::sbd::Modem::new(serial).with_context(|| format!("the SBD modem on {port} at {baud} baud"))?;
             let imei = modem.imei()?;
             let bars = modem.signal()?;
-            println!("SBD modem on {port}: IMEI {imei}, signal {bars}/5");
+            let reg = match modem.registration()? {
+                0 => "detached",
+                1 => "not registered",
+                2 => "registered",
+                3 => "registration denied",
+                _ => "registration unknown",
+            };
+            println!("SBD modem on {port}: IMEI {imei}, signal {bars}/5, SBD registration: {reg}");
             if bars < 2 {
                 println!("(a session is unlikely below 2 bars: give the antenna a clear view of the sky)");
             }

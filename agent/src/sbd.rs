@@ -8,9 +8,12 @@
 //! A session takes seconds to a minute and blocks the modem, so the modem runs in a thread of
 //! its own and [`SbdTransport::pump`] never waits for it. A message stays in the modem's
 //! buffer until a session delivered it (the modem keeps it across failed sessions, which are
-//! retried with backoff); between messages the transport checks the mailbox so that the
-//! ground's acknowledgements, priors and commands come up. [`SimModem`] is a modem in memory
-//! with its gateway, for tests and drills.
+//! retried with backoff). The ground's acknowledgements, priors and commands come up in
+//! sessions: the modem registers for ring alerts (`AT+SBDMTA=1`, `AT+SBDREG`), announces a
+//! message waiting at the gateway unasked (`SBDRING`), and the transport answers it with a
+//! session (`AT+SBDIXA`) within about a second; mailbox checks between messages are the
+//! fallback where rings do not come (no registration, or a ring missed). [`SimModem`] is a
+//! modem in memory with its gateway, for tests and drills.
 
 use crate::transport::Uplink;
 use crate::uplink::Order;
@@ -57,12 +60,7 @@ impl Session {
 
     /// `+SBDIX: <MO status>, <MOMSN>, <MT status>, <MTMSN>, <MT length>, <MT queued>`.
     pub fn parse(line: &str) -> Result<Session> {
-        let rest = line.trim().strip_prefix("+SBDIX:").with_context(|| format!("not an +SBDIX report: {line:?}"))?;
-        let f: Vec<u16> = rest
-            .split(',')
-            .map(|v| v.trim().parse::<u16>())
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("+SBDIX report with a field that is not a number: {line:?}"))?;
+        let f: Vec<u16> = report_fields(line, "+SBDIX:")?;
         let [mo, momsn, mt, mtmsn, len, queued] = f[..] else {
             bail!("+SBDIX report with {} fields, not 6: {line:?}", f.len())
         };
@@ -71,10 +69,63 @@ impl Session {
     }
 }
 
+/// The numbers of a report `PREFIX a, b, ...`.
+fn report_fields<T: std::str::FromStr>(line: &str, prefix: &str) -> Result<Vec<T>> {
+    let rest = line.trim().strip_prefix(prefix).with_context(|| format!("not an {prefix} report: {line:?}"))?;
+    rest.split(',')
+        .map(|v| v.trim().parse::<T>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("{prefix} report with a field that is not a number: {line:?}"))
+}
+
+/// What `AT+SBDREG` reports of a registration for ring alerts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Registration {
+    /// 0 detached, 1 not registered, 2 registered, 3 denied, 4 unknown.
+    pub status: u8,
+    /// 0: none; 2-15 from the gateway (15: access denied), 16-36 from the modem (32: no
+    /// network service, 36: try later, one registration a three minutes).
+    pub error: u8,
+}
+
+impl Registration {
+    /// `+SBDREG:<status>,<reg err>`.
+    pub fn parse(line: &str) -> Result<Registration> {
+        let f: Vec<u8> = report_fields(line, "+SBDREG:")?;
+        let [status, error] = f[..] else { bail!("+SBDREG report with {} fields, not 2: {line:?}", f.len()) };
+        Ok(Registration { status, error })
+    }
+}
+
+impl std::fmt::Display for Registration {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let status = match self.status {
+            0 => "detached",
+            1 => "not registered",
+            2 => "registered",
+            3 => "registration denied",
+            _ => "registration unknown",
+        };
+        let why = match self.error {
+            0 => "",
+            15 => " (the gateway denies access)",
+            17 => " (the gateway did not answer)",
+            18 | 19 => " (the link dropped)",
+            32 => " (no network service: no satellite in view)",
+            35 => " (the modem is busy)",
+            36 => " (try later: one registration a three minutes)",
+            _ => " (failed)",
+        };
+        write!(f, "{status}, error {}{why}", self.error)
+    }
+}
+
 /// The modem's AT interface over any byte stream (a serial port, or [`SimModem`]).
 pub struct Modem<P> {
     port: P,
     pending: Vec<u8>,
+    /// An `SBDRING` was read since [`Modem::take_ring`] last asked.
+    rang: bool,
     command_timeout: Duration,
     session_timeout: Duration,
 }
@@ -95,7 +146,8 @@ impl<P: Read + Write> Modem<P> {
     /// As [`Modem::new`], waiting at most `command` for a command's answer and `session` for
     /// a session's.
     pub fn with_timeouts(port: P, command: Duration, session: Duration) -> Result<Modem<P>> {
-        let mut m = Modem { port, pending: Vec::new(), command_timeout: command, session_timeout: session };
+        let mut m =
+            Modem { port, pending: Vec::new(), rang: false, command_timeout: command, session_timeout: session };
         // With echo still on, the first answer holds the command itself; `command` skips it.
         m.command("ATE0", m.command_timeout).context("the modem does not answer AT commands")?;
         m.command("AT&K0", m.command_timeout)?;
@@ -154,12 +206,60 @@ impl<P: Read + Write> Modem<P> {
         }
     }
 
-    /// A session with the satellite (`AT+SBDIX`): sends the buffer, if loaded, and checks the
-    /// mailbox.
-    pub fn session(&mut self) -> Result<Session> {
-        let lines = self.command("AT+SBDIX", self.session_timeout)?;
-        let line = lines.iter().find(|l| l.starts_with("+SBDIX:")).context("AT+SBDIX gave no report")?;
+    /// A session with the satellite (`AT+SBDIX`, or `AT+SBDIXA` in answer to a ring alert):
+    /// sends the buffer, if loaded, and checks the mailbox. Every such session also renews the
+    /// modem's registration for ring alerts.
+    pub fn session(&mut self, answering_ring: bool) -> Result<Session> {
+        let cmd = if answering_ring { "AT+SBDIXA" } else { "AT+SBDIX" };
+        let lines = self.command(cmd, self.session_timeout)?;
+        let line = lines.iter().find(|l| l.starts_with("+SBDIX:")).with_context(|| format!("{cmd} gave no report"))?;
         Session::parse(line)
+    }
+
+    /// Asks for ring alerts, so that a message the ground queues is announced (`SBDRING`) and
+    /// fetched at once rather than at the next mailbox check: ring indications on
+    /// (`AT+SBDMTA=1`), then a registration with the network (`AT+SBDREG`, a session of its own
+    /// that moves no message). Where the registration fails (no satellite in view, or the
+    /// modem's limit of one a three minutes) the indications stay on and the next `AT+SBDIX`
+    /// registers.
+    pub fn enable_ring_alerts(&mut self) -> Result<Registration> {
+        self.command("AT+SBDMTA=1", self.command_timeout)?;
+        let lines = self.command("AT+SBDREG", self.session_timeout)?;
+        let line = lines.iter().find(|l| l.starts_with("+SBDREG:")).context("AT+SBDREG gave no report")?;
+        let r = Registration::parse(line)?;
+        if r.status != 2 {
+            bail!("AT+SBDREG: {r}");
+        }
+        Ok(r)
+    }
+
+    /// The registration the modem holds, without a session (`AT+SBDREG?`): 0 detached, 1 not
+    /// registered, 2 registered, 3 denied.
+    pub fn registration(&mut self) -> Result<u8> {
+        let lines = self.command("AT+SBDREG?", self.command_timeout)?;
+        let v = lines.iter().find_map(|l| l.strip_prefix("+SBDREG:")).context("AT+SBDREG? gave no report")?;
+        v.trim().parse().with_context(|| format!("+SBDREG:{v}"))
+    }
+
+    /// Whether a ring alert came since the last call: read between commands within `wait`, or
+    /// seen while a command was answered.
+    pub fn take_ring(&mut self, wait: Duration) -> Result<bool> {
+        let deadline = Instant::now() + wait;
+        loop {
+            // Complete lines only: a line cut short waits for the rest at the next call.
+            while let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
+                let line: Vec<u8> = self.pending.drain(..=end).collect();
+                match String::from_utf8_lossy(&line).trim() {
+                    "" => {}
+                    "SBDRING" => self.rang = true,
+                    other => tracing::debug!("the SBD modem said {other:?} unasked"),
+                }
+            }
+            if Instant::now() >= deadline || !self.fill_until(deadline)? {
+                break;
+            }
+        }
+        Ok(std::mem::take(&mut self.rang))
     }
 
     /// The mobile-terminated message a session received (`AT+SBDRB`).
@@ -170,6 +270,16 @@ impl<P: Read + Write> Modem<P> {
         loop {
             while self.pending.first().is_some_and(|b| *b == b'\r' || *b == b'\n') {
                 self.pending.remove(0);
+            }
+            // A ring alert may come unasked before the answer; the length's high byte is
+            // never 'S'.
+            const RING: &[u8] = b"SBDRING";
+            if self.pending.starts_with(RING)
+                && self.pending.get(RING.len()).is_some_and(|b| *b == b'\r' || *b == b'\n')
+            {
+                self.pending.drain(..RING.len());
+                self.rang = true;
+                continue;
             }
             if !self.pending.is_empty() {
                 break;
@@ -228,15 +338,17 @@ impl<P: Read + Write> Modem<P> {
     }
 
     /// The next non-empty line (CR/LF stripped), but for ring alerts: the modem announces a
-    /// waiting message unasked ("SBDRING", where ring alerts are registered), and the next
-    /// mailbox check fetches it.
+    /// waiting message unasked ("SBDRING", where ring alerts are enabled), which is noted for
+    /// [`Modem::take_ring`].
     fn read_line(&mut self, timeout: Duration) -> Result<String> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
                 let line: Vec<u8> = self.pending.drain(..=end).collect();
                 let text = String::from_utf8_lossy(&line).trim().to_string();
-                if !text.is_empty() && text != "SBDRING" {
+                if text == "SBDRING" {
+                    self.rang = true;
+                } else if !text.is_empty() {
                     return Ok(text);
                 }
                 continue;
@@ -256,17 +368,25 @@ impl<P: Read + Write> Modem<P> {
     }
 
     fn fill(&mut self, deadline: Instant) -> Result<()> {
+        if !self.fill_until(deadline)? {
+            bail!("the modem did not answer in time");
+        }
+        Ok(())
+    }
+
+    /// Reads what the modem sends next; false where nothing came by `deadline`.
+    fn fill_until(&mut self, deadline: Instant) -> Result<bool> {
         let mut buf = [0u8; 512];
         loop {
             match self.port.read(&mut buf) {
                 Ok(0) => bail!("the modem's port closed"),
                 Ok(n) => {
                     self.pending.extend_from_slice(&buf[..n]);
-                    return Ok(());
+                    return Ok(true);
                 }
                 Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted) => {
                     if Instant::now() >= deadline {
-                        bail!("the modem did not answer in time");
+                        return Ok(false);
                     }
                     // A serial port's read waits for its own timeout; an empty stream in memory
                     // returns at once.
@@ -295,21 +415,45 @@ pub struct SbdConfig {
     /// First wait after a failed session, doubled per failure up to `retry_max_s`.
     pub retry_s: f64,
     pub retry_max_s: f64,
+    /// Register for ring alerts ([`Modem::enable_ring_alerts`]): a message the ground queues
+    /// is then fetched within about a second of the modem's announcing it, not at the next
+    /// mailbox check.
+    pub ring_alerts: bool,
 }
 
 impl Default for SbdConfig {
     fn default() -> Self {
         // A failed session most often means no satellite in view: the 9603 asks for a few
         // seconds to minutes (status 36: three minutes).
-        SbdConfig { mailbox_check_s: 60.0, retry_s: 20.0, retry_max_s: 300.0 }
+        SbdConfig { mailbox_check_s: 60.0, retry_s: 20.0, retry_max_s: 300.0, ring_alerts: true }
     }
 }
 
-/// What the modem's thread did with a job.
+/// How often the modem's thread, while idle, reads the port for a ring alert, and how long
+/// it waits there each time (a serial port's own read timeout may hold it longer).
+const RING_POLL: Duration = Duration::from_millis(500);
+const RING_READ: Duration = Duration::from_millis(20);
+
+/// A session for the modem's thread: the message to send, if any, and whether it answers a
+/// ring alert.
+#[derive(Debug)]
+struct Job {
+    data: Option<Vec<u8>>,
+    answering_ring: bool,
+}
+
+/// What the modem's thread did with a job, or heard between them.
 #[derive(Debug)]
 enum Outcome {
-    Session { session: Session, mt: Option<Vec<u8>> },
+    Session {
+        session: Session,
+        mt: Option<Vec<u8>>,
+    },
     Failed(String),
+    /// The modem announced a message waiting at the gateway.
+    Ring,
+    /// The registration for ring alerts, at the start.
+    Registered(Result<Registration, String>),
 }
 
 /// Counts of what the transport did.
@@ -320,14 +464,19 @@ pub struct SbdStats {
     /// Mobile-originated messages delivered, and mobile-terminated ones received.
     pub sent: u64,
     pub received: u64,
+    /// Ring alerts heard, and whether the registration for them succeeded at the start.
+    pub rings: u64,
+    pub ring_alerts_registered: bool,
 }
 
 /// The drone's link over Iridium SBD.
 #[derive(Debug)]
 pub struct SbdTransport {
-    jobs: mpsc::Sender<Option<Vec<u8>>>,
+    jobs: mpsc::Sender<Job>,
     outcomes: mpsc::Receiver<Outcome>,
     busy: bool,
+    /// A ring alert not yet answered by a session.
+    ring: bool,
     /// The message in the modem's buffer until a session delivered it.
     loaded: Option<Vec<u8>>,
     /// Acknowledgements owed to the ground for its orders, ahead of the sender's messages.
@@ -353,29 +502,64 @@ impl SbdTransport {
         cfg: SbdConfig,
     ) -> Result<SbdTransport> {
         let mut modem = Modem::new(port)?;
-        let (jobs, job_rx) = mpsc::channel::<Option<Vec<u8>>>();
+        let (jobs, job_rx) = mpsc::channel::<Job>();
         let (done, outcomes) = mpsc::channel();
+        let rings = cfg.ring_alerts;
         std::thread::Builder::new().name("sbd-modem".into()).spawn(move || {
+            if rings {
+                let r = modem.enable_ring_alerts().map_err(|e| format!("{e:#}"));
+                if done.send(Outcome::Registered(r)).is_err() {
+                    return;
+                }
+            }
+            // Said once while the port keeps failing between sessions.
+            let mut port_error = false;
             // Ends when the transport is dropped (its end of the channel closes).
-            for job in job_rx {
+            loop {
+                let job = match job_rx.recv_timeout(RING_POLL) {
+                    Ok(job) => job,
+                    Err(mpsc::RecvTimeoutError::Timeout) => {
+                        match modem.take_ring(RING_READ) {
+                            Ok(rang) => {
+                                port_error = false;
+                                if rang && done.send(Outcome::Ring).is_err() {
+                                    return;
+                                }
+                            }
+                            Err(e) if !port_error => {
+                                port_error = true;
+                                tracing::warn!("the SBD modem between sessions: {e:#}");
+                            }
+                            Err(_) => {}
+                        }
+                        continue;
+                    }
+                    Err(mpsc::RecvTimeoutError::Disconnected) => return,
+                };
                 let r = (|| -> Result<(Session, Option<Vec<u8>>)> {
-                    if let Some(data) = &job {
+                    if let Some(data) = &job.data {
                         modem.write_mo(data)?;
                     }
-                    let s = modem.session()?;
-                    if s.sent() && job.is_some() {
+                    let s = modem.session(job.answering_ring)?;
+                    if s.sent() && job.data.is_some() {
                         // Sent: a later mailbox check must not send it again.
                         modem.clear_mo()?;
                     }
                     let mt = if s.mt_status == 1 { Some(modem.read_mt()?) } else { None };
                     Ok((s, mt))
                 })();
+                // A ring heard while the modem answered is for a message this session did
+                // not bring (if it brought one, `mt_queued` tells of any more).
+                let rang = modem.take_ring(Duration::ZERO).unwrap_or(false);
                 let out = match r {
-                    Ok((session, mt)) => Outcome::Session { session, mt },
-                    Err(e) => Outcome::Failed(format!("{e:#}")),
+                    Ok((session, mt)) => {
+                        let again = rang && session.mt_status != 1;
+                        (Outcome::Session { session, mt }, again)
+                    }
+                    Err(e) => (Outcome::Failed(format!("{e:#}")), rang),
                 };
-                if done.send(out).is_err() {
-                    break;
+                if done.send(out.0).is_err() || (out.1 && done.send(Outcome::Ring).is_err()) {
+                    return;
                 }
             }
         })?;
@@ -383,6 +567,7 @@ impl SbdTransport {
             jobs,
             outcomes,
             busy: false,
+            ring: false,
             loaded: None,
             acks_out: VecDeque::new(),
             uplink: Uplink::new(key),
@@ -405,28 +590,48 @@ impl SbdTransport {
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => bail!("the SBD modem's thread has stopped"),
             };
-            self.busy = false;
-            self.stats.sessions += 1;
-            match out {
-                Outcome::Session { session, mt } => {
-                    if let Some(bytes) = mt {
-                        self.stats.received += 1;
-                        settled += self.uplink.receive(&bytes, drone, sender, store, now_s)?;
-                    }
-                    self.mt_queued = session.mt_queued;
-                    if session.sent() {
-                        self.stats.sent += u64::from(self.loaded.take().is_some());
-                        self.failures = 0;
-                        self.next_session_s = now_s;
-                    } else {
-                        self.failed(now_s, &format!("MO status {}", session.mo_status));
-                    }
+            let (session, mt) = match out {
+                Outcome::Ring => {
+                    self.stats.rings += 1;
+                    self.ring = true;
+                    continue;
                 }
-                Outcome::Failed(e) => self.failed(now_s, &e),
+                Outcome::Registered(Ok(r)) => {
+                    self.stats.ring_alerts_registered = true;
+                    tracing::info!("SBD ring alerts on ({r})");
+                    continue;
+                }
+                Outcome::Registered(Err(e)) => {
+                    tracing::warn!(
+                        "SBD ring alerts not registered ({e}): the ground's messages come up at the mailbox checks, every {:.0} s, until a session registers",
+                        self.cfg.mailbox_check_s
+                    );
+                    continue;
+                }
+                Outcome::Failed(e) => {
+                    (self.busy, self.stats.sessions) = (false, self.stats.sessions + 1);
+                    self.failed(now_s, &e);
+                    continue;
+                }
+                Outcome::Session { session, mt } => (session, mt),
+            };
+            (self.busy, self.stats.sessions) = (false, self.stats.sessions + 1);
+            if let Some(bytes) = mt {
+                self.stats.received += 1;
+                settled += self.uplink.receive(&bytes, drone, sender, store, now_s)?;
+            }
+            self.mt_queued = session.mt_queued;
+            if session.sent() {
+                self.stats.sent += u64::from(self.loaded.take().is_some());
+                self.failures = 0;
+                self.next_session_s = now_s;
+            } else {
+                self.failed(now_s, &format!("MO status {}", session.mo_status));
             }
         }
         self.acks_out.extend(self.uplink.acks_due(sender, now_s)?);
-        if self.busy || now_s < self.next_session_s {
+        // A ring alert says the satellite is in view: it does not wait out a failure's backoff.
+        if self.busy || (now_s < self.next_session_s && !self.ring) {
             return Ok(settled);
         }
         if self.loaded.is_none() {
@@ -440,7 +645,7 @@ impl SbdTransport {
         }
         if let Some(data) = &self.loaded {
             self.start(Some(data.clone()))?;
-        } else if self.mt_queued > 0 || now_s >= self.next_session_s + self.cfg.mailbox_check_s {
+        } else if self.ring || self.mt_queued > 0 || now_s >= self.next_session_s + self.cfg.mailbox_check_s {
             self.start(None)?;
         }
         Ok(settled)
@@ -451,7 +656,8 @@ impl SbdTransport {
         self.uplink.take_orders()
     }
 
-    fn start(&mut self, job: Option<Vec<u8>>) -> Result<()> {
+    fn start(&mut self, data: Option<Vec<u8>>) -> Result<()> {
+        let job = Job { data, answering_ring: std::mem::take(&mut self.ring) };
         self.jobs.send(job).map_err(|_| anyhow::anyhow!("the SBD modem's thread has stopped"))?;
         self.busy = true;
         Ok(())
@@ -510,6 +716,11 @@ pub struct SimModem {
     mo: Option<Vec<u8>>,
     mt: Option<Vec<u8>>,
     output: VecDeque<u8>,
+    /// Ring indications on (`AT+SBDMTA`), the registration they need (`AT+SBDREG` or any
+    /// session), and how many of the gateway's waiting messages were announced.
+    mta: bool,
+    registered: bool,
+    announced: usize,
 }
 
 impl SimModem {
@@ -524,6 +735,9 @@ impl SimModem {
             mo: None,
             mt: None,
             output: VecDeque::new(),
+            mta: false,
+            registered: false,
+            announced: 0,
         };
         (m, g)
     }
@@ -561,7 +775,32 @@ impl SimModem {
                 self.say("0");
                 self.say("OK");
             }
-            "AT+SBDIX" => {
+            "AT+SBDMTA=0" | "AT+SBDMTA=1" => {
+                self.mta = cmd.ends_with('1');
+                self.say("OK");
+            }
+            "AT+SBDMTA?" => {
+                self.say(&format!("+SBDMTA:{}", u8::from(self.mta)));
+                self.say("OK");
+            }
+            "AT+SBDREG" => {
+                let mut g = self.gateway.lock().expect("gateway");
+                let error = if g.outage_sessions > 0 {
+                    g.outage_sessions -= 1;
+                    32
+                } else {
+                    self.registered = true;
+                    0
+                };
+                drop(g);
+                self.say(&format!("+SBDREG:{},{error}", if self.registered { 2 } else { 0 }));
+                self.say("OK");
+            }
+            "AT+SBDREG?" => {
+                self.say(&format!("+SBDREG:{}", if self.registered { 2 } else { 0 }));
+                self.say("OK");
+            }
+            "AT+SBDIX" | "AT+SBDIXA" => {
                 let mut g = self.gateway.lock().expect("gateway");
                 if g.outage_sessions > 0 {
                     g.outage_sessions -= 1;
@@ -591,6 +830,9 @@ impl SimModem {
                 }
                 let len = mt.as_ref().map_or(0, Vec::len);
                 let line = format!("+SBDIX: 0, {}, {mt_status}, {}, {len}, {}", g.momsn, g.mtmsn, g.waiting.len());
+                // A session registers the modem too.
+                self.registered = true;
+                self.announced = self.announced.min(g.waiting.len());
                 drop(g);
                 if mt.is_some() {
                     self.mt = mt;
@@ -657,6 +899,15 @@ impl Write for SimModem {
 
 impl Read for SimModem {
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        // Between answers, a message new at the gateway is announced where ring alerts are on
+        // and registered, as the gateway rings a registered modem.
+        if self.output.is_empty() && self.mta && self.registered {
+            let waiting = self.gateway.lock().expect("gateway").waiting.len();
+            if waiting > self.announced {
+                self.announced = waiting;
+                self.say("SBDRING");
+            }
+        }
         if self.output.is_empty() {
             // As a serial port whose read timed out.
             return Err(ErrorKind::TimedOut.into());
@@ -703,13 +954,13 @@ mod tests {
         // A ring alert, unasked, before the answer to AT+SBDWB is not taken for it.
         gw.lock().unwrap().rings = 1;
         m.write_mo(&[1, 2, 3]).unwrap();
-        let s = m.session().unwrap();
+        let s = m.session(false).unwrap();
         assert!(s.sent() && s.mt_status == 1 && s.mt_length == 270 && s.mt_queued == 0, "{s:?}");
         assert_eq!(m.read_mt().unwrap(), vec![7; 270]);
         assert_eq!(gw.lock().unwrap().delivered, vec![(1, vec![1, 2, 3])]);
         // Cleared, a mailbox check sends nothing again.
         m.clear_mo().unwrap();
-        assert_eq!(m.session().unwrap().mt_status, 0);
+        assert_eq!(m.session(false).unwrap().mt_status, 0);
         assert_eq!(gw.lock().unwrap().delivered.len(), 1);
         // Too large for SBD, refused before the modem sees it; the modem refuses a size itself.
         assert!(m.write_mo(&[0; 341]).unwrap_err().to_string().contains("1..340"));
@@ -718,6 +969,95 @@ mod tests {
         assert_eq!(m.read_line(COMMAND_TIMEOUT).unwrap(), "3");
         m.finish(COMMAND_TIMEOUT).unwrap();
         assert!(m.command("AT+NOPE", COMMAND_TIMEOUT).unwrap_err().to_string().contains("ERROR"));
+    }
+
+    #[test]
+    fn sbdreg_reports_parse_and_say_what_failed() {
+        let r = Registration::parse("+SBDREG:2,0").unwrap();
+        assert_eq!(r, Registration { status: 2, error: 0 });
+        let r = Registration::parse("+SBDREG: 0, 36").unwrap();
+        assert!(r.to_string().contains("detached") && r.to_string().contains("three minutes"), "{r}");
+        for bad in ["+SBDREG:2", "+SBDREG:a,0", "+SBDIX:2,0", "+SBDREG:2,0,1"] {
+            assert!(Registration::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn ring_alerts_are_registered_announced_and_taken_even_before_a_binary_answer() {
+        let (sim, gw) = SimModem::new();
+        let mut m = Modem::new(sim).unwrap();
+        // Not registered, no ring: a message waits unannounced.
+        assert_eq!(m.registration().unwrap(), 0);
+        gw.lock().unwrap().waiting.push_back(vec![1; 10]);
+        assert!(!m.take_ring(Duration::from_millis(5)).unwrap());
+        // No satellite: the registration fails and says why.
+        gw.lock().unwrap().outage_sessions = 1;
+        let e = m.enable_ring_alerts().unwrap_err().to_string();
+        assert!(e.contains("no satellite"), "{e}");
+        assert_eq!(m.enable_ring_alerts().unwrap(), Registration { status: 2, error: 0 });
+        assert_eq!(m.registration().unwrap(), 2);
+        // What waits is announced once, between commands.
+        assert!(m.take_ring(Duration::from_millis(5)).unwrap());
+        assert!(!m.take_ring(Duration::from_millis(5)).unwrap());
+        let s = m.session(true).unwrap();
+        assert_eq!((s.mt_status, s.mt_queued), (1, 0), "{s:?}");
+        // A ring just before AT+SBDRB's binary answer is not read as the message's length.
+        gw.lock().unwrap().rings = 1;
+        assert_eq!(m.read_mt().unwrap(), vec![1; 10]);
+        assert!(m.take_ring(Duration::ZERO).unwrap());
+        // A message queued later rings again.
+        gw.lock().unwrap().waiting.push_back(vec![2; 3]);
+        assert!(m.take_ring(Duration::from_millis(5)).unwrap());
+    }
+
+    /// The transport fetches a message the ground queued as soon as the modem rings, with no
+    /// mailbox check due for an hour; without ring alerts it waits for that check.
+    #[test]
+    fn a_ring_alert_brings_the_grounds_message_up_before_the_mailbox_check() {
+        use proto::Direction;
+        use proto::wire::{Message, Sealer};
+        let key = MissionKey::from_bytes([3; 32]);
+        let drone = DroneId(2);
+        let order = Sealer::new(&key, drone, Direction::Uplink, 1)
+            .seal(&Message::Command(proto::MissionCommand::Pause))
+            .unwrap()
+            .bytes;
+        let hourly = |ring_alerts| SbdConfig { mailbox_check_s: 3600.0, ring_alerts, ..SbdConfig::default() };
+        let run = |ring_alerts: bool, outage: u32, wait: Duration| {
+            let (sim, gw) = SimModem::new();
+            gw.lock().unwrap().outage_sessions = outage;
+            let mut sbd = SbdTransport::with_port(sim, &key, hourly(ring_alerts)).unwrap();
+            let mut sender =
+                Sender::new(Sealer::new(&key, drone, Direction::Downlink, 1), proto::link::LinkConfig::sbd());
+            let mut store = proto::link::MemoryStore;
+            let t0 = Instant::now();
+            let mut queued = false;
+            let mut orders = Vec::new();
+            while t0.elapsed() < wait && orders.is_empty() {
+                let now = t0.elapsed().as_secs_f64();
+                sbd.pump(drone, &mut sender, &mut store, now).unwrap();
+                // Queued once the registration had its chance (or failed).
+                if !queued && (sbd.stats.ring_alerts_registered || !ring_alerts || outage > 0) {
+                    gw.lock().unwrap().waiting.push_back(order.clone());
+                    queued = true;
+                }
+                orders = sbd.take_orders();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            (orders, t0.elapsed(), sbd.stats)
+        };
+        let (orders, took, stats) = run(true, 0, Duration::from_secs(10));
+        assert!(
+            matches!(orders[..], [Order::Command(proto::MissionCommand::Pause)]),
+            "{orders:?} after {took:?}: {stats:?}"
+        );
+        assert!(stats.ring_alerts_registered && stats.rings >= 1 && stats.sessions == 1, "{stats:?}");
+        let (orders, _, stats) = run(false, 0, Duration::from_millis(1500));
+        assert!(orders.is_empty() && stats.sessions == 0 && stats.rings == 0, "{orders:?} {stats:?}");
+        // The registration failed (no satellite): no ring, and a warning; the next session
+        // would register.
+        let (orders, _, stats) = run(true, 1, Duration::from_millis(1500));
+        assert!(orders.is_empty() && !stats.ring_alerts_registered && stats.rings == 0, "{orders:?} {stats:?}");
     }
 
     #[test]

@@ -379,7 +379,7 @@ fn sbd_ground(key: &MissionKey, drone: u16) -> SbdGround {
 
 /// Sessions and mailbox checks in milliseconds, not minutes.
 const QUICK_SBD: agent::sbd::SbdConfig =
-    agent::sbd::SbdConfig { mailbox_check_s: 0.05, retry_s: 0.02, retry_max_s: 0.1 };
+    agent::sbd::SbdConfig { mailbox_check_s: 0.05, retry_s: 0.02, retry_max_s: 0.1, ring_alerts: false };
 
 fn quick_sbd_link() -> LinkConfig {
     LinkConfig { min_interval_s: 0.01, rate_bytes_per_s: 1e6, burst_bytes: 1e6, rto_s: 5.0, ..LinkConfig::sbd() }
@@ -415,6 +415,21 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
     let dets = get_json(&format!("http://{}/api/missions/{mission}/detections", http), &c);
     assert_eq!(dets.as_array().unwrap().len(), 5, "{dets}");
     // The operator's priors come up in a mailbox check, and the drone's ack goes back down.
+    priors_come_up_and_are_acknowledged(&g, &mut sbd, &mut sender, &mut store, t0);
+    g.rt.block_on(g.server.stop());
+}
+
+/// The operator puts priors; the drone's SBD link brings them up (through the RockBLOCK MT
+/// API and the gateway's mailbox) and its acknowledgement goes back down, each within 20 s.
+fn priors_come_up_and_are_acknowledged(
+    g: &SbdGround,
+    sbd: &mut agent::sbd::SbdTransport,
+    sender: &mut Sender,
+    store: &mut proto::link::MemoryStore,
+    t0: Instant,
+) {
+    let (http, mission) = (g.server.http, g.mission);
+    let c = login(http, &g.dir.path().join("g.db"));
     let mut values = vec![0.1; 9];
     values[4] = 1.0;
     let r = ureq::put(&format!("http://{}/api/missions/{mission}/priors", http))
@@ -425,7 +440,7 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
     assert_eq!(r.status(), 202);
     let t1 = Instant::now();
     let priors = loop {
-        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        sbd.pump(DroneId(4), sender, store, t0.elapsed().as_secs_f64()).unwrap();
         if let Some(agent::uplink::Order::Priors(p)) = sbd.take_orders().into_iter().next() {
             break p;
         }
@@ -436,7 +451,7 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
     assert!(priors.values[4] > priors.values[0], "{:?}", priors.values);
     let t2 = Instant::now();
     loop {
-        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        sbd.pump(DroneId(4), sender, store, t0.elapsed().as_secs_f64()).unwrap();
         let p = get_json(&format!("http://{}/api/missions/{mission}/priors", http), &c);
         if p["current"]["uplink"] == "acknowledged" {
             break;
@@ -444,6 +459,32 @@ fn the_drones_sbd_modem_reaches_the_ground_through_rockblock_and_back() {
         assert!(t2.elapsed() < Duration::from_secs(20), "the ground never saw the priors acknowledged: {p}");
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+/// With ring alerts the operator's priors do not wait for the drone's mailbox check (an hour
+/// here): the modem announces them and the drone fetches them at once.
+#[test]
+fn the_operators_priors_ring_the_drones_modem() {
+    let key = MissionKey::from_bytes([9; 32]);
+    let mut g = sbd_ground(&key, 4);
+    let cfg = agent::sbd::SbdConfig { mailbox_check_s: 3600.0, ring_alerts: true, ..QUICK_SBD };
+    let mut sbd = agent::sbd::SbdTransport::with_port(g.modem.take().unwrap(), &key, cfg).unwrap();
+    let mut sender = Sender::new(Sealer::new(&key, DroneId(4), Direction::Downlink, 1), quick_sbd_link());
+    let mut store = proto::link::MemoryStore;
+    // The drone reports first (the ground answers a modem it has heard from); the ground's
+    // ack rings the modem too.
+    sender.push(&alert(0), &mut store).unwrap();
+    let t0 = Instant::now();
+    while sender.pending() > 0 || !sbd.stats.ring_alerts_registered {
+        sbd.pump(DroneId(4), &mut sender, &mut store, t0.elapsed().as_secs_f64()).unwrap();
+        assert!(t0.elapsed() < Duration::from_secs(20), "the alert never acknowledged: {:?}", sbd.stats);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(sbd.stats.rings >= 1, "{:?}", sbd.stats);
+    let rings = sbd.stats.rings;
+    priors_come_up_and_are_acknowledged(&g, &mut sbd, &mut sender, &mut store, t0);
+    // Fetched at a ring of their own: no mailbox check was due.
+    assert!(sbd.stats.rings > rings, "{:?}", sbd.stats);
     g.rt.block_on(g.server.stop());
 }
 
