@@ -40,7 +40,7 @@ transit_speed_mps = 3.0
 altitude_agl_m = 35.0
 frame_spacing_m = 1.0
 battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
-# time_limit_s = 1200.0
+# time_limit_s = 1200.0             # mission time at which the search ends and the drone flies home
 evidence_px = 96                     # crops per confirmed finding: 96 about 330-390 packets (registers
                                      # best under dense canopy), 64 about 150-180 (the least at which the
                                      # ground finds the canopy's pixels), 32 about 45-55 (Iridium SBD)

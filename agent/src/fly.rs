@@ -46,7 +46,8 @@ pub struct FlightSetup {
     pub arrive_m: f64,
     /// How long (wall) to wait for guided mode after the pilot took over.
     pub yield_timeout: Duration,
-    /// End the flight after this much mission time, seconds.
+    /// End the search after this much mission time, seconds (then fly home, with
+    /// `return_home`).
     pub time_limit_s: Option<f64>,
     /// Where to write each window's integral (PNG with boxes) and `windows.json`.
     pub out: Option<PathBuf>,
@@ -166,9 +167,10 @@ struct Driver<'a> {
     t0_ms: u32,
     log: FlightLog,
     last: Option<[f64; 3]>,
-    /// Whether `fly_to` ends at the battery reserve (off for the flight home, which the reserve
-    /// is for).
-    watch_battery: bool,
+    /// Whether `fly_to` ends at the battery reserve and at the time limit (off for the flight
+    /// home, which the reserve is for and which the limit must not leave hovering where it
+    /// struck).
+    searching: bool,
 }
 
 impl Driver<'_> {
@@ -256,11 +258,11 @@ impl Driver<'_> {
             }
             // Checked with every fix, not only between tasks: a 30 s scan started just above
             // the reserve would otherwise spend the flight home.
-            if self.watch_battery && self.at_reserve() {
+            if self.searching && self.at_reserve() {
                 return Err(Interrupt::LowBattery);
             }
             let now = self.now_s();
-            if self.setup.time_limit_s.is_some_and(|l| now >= l) {
+            if self.searching && self.setup.time_limit_s.is_some_and(|l| now >= l) {
                 return Err(Interrupt::TimeLimit);
             }
             if now - t_start > budget_s || wall_start.elapsed() > Duration::from_secs(1800) {
@@ -296,7 +298,7 @@ pub fn run(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
-    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, watch_battery: true };
+    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, searching: true };
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
@@ -494,7 +496,7 @@ pub fn run(
         hook(search, &d.log);
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
-    d.watch_battery = false;
+    d.searching = false;
     if let (true, false, Some(h)) = (setup.return_home, failsafe, home)
         && d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err()
     {

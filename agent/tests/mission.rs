@@ -330,6 +330,22 @@ fn low_battery_ends_the_search_and_flies_home() {
     assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.0, "flew home: {home:?}");
 }
 
+/// The time limit ends the search, not the flight: the drone still flies home (it hovered
+/// where the limit struck, "could not fly home", before the flight home stopped checking it).
+#[test]
+fn the_time_limit_ends_the_search_and_flies_home() {
+    let (v, ap, mut setup, mut search) = flight(4, 40.0);
+    setup.time_limit_s = Some(45.0);
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
+        .unwrap();
+    assert_eq!(log.stop, Some(StopReason::Operator));
+    assert!(log.windows.len() < 4, "{} apertures within 45 s", log.windows.len());
+    assert!(log.time_s > 45.0, "the flight home comes after the limit: {:.1} s", log.time_s);
+    // As for the battery's reserve, above: home within 4 m, not where the limit struck.
+    let home = v.truth.lock().unwrap().position;
+    assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.0, "flew home: {home:?}");
+}
+
 #[test]
 fn frames_without_a_fix_are_not_used() {
     let (v, ap, setup, mut search) = flight(1, 40.0);
