@@ -8,8 +8,8 @@
 #    SBD-like lossy link (340-byte datagrams, seconds of latency, loss, reordering);
 #  - open the map on a phone or laptop (the printed team link, or log in as the operator to
 #    paint priors and send commands, which go up the same link and change the plan).
-# Arguments go to `aos-ground demo` (see `aos-ground demo --help`). Without a terminal it ends
-# after 240 s; with one, at Ctrl-C.
+# Arguments go to `aos-ground demo` (see `aos-ground demo --help`). Unless they say otherwise
+# it runs at 20x speed and, without a terminal, ends after 240 s (with one, at Ctrl-C).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -17,9 +17,16 @@ scripts/setup.sh
 source target/aos-env.sh
 cargo build -q --release --locked -p aos-agent -p aos-ground
 scripts/build-web.sh
-args=("$@")
-if [ ${#args[@]} -eq 0 ]; then
-  args=(--speed 20)
-  [ -t 0 ] || args+=(--duration 240)
-fi
-exec target/release/aos-ground demo --web target/web "${args[@]}"
+# The defaults, each only where the arguments do not name it (the demo takes an option once).
+given() {
+  local a
+  for a in "${@:2}"; do
+    [ "$a" = "$1" ] || [[ "$a" == "$1="* ]] && return 0
+  done
+  return 1
+}
+defaults=()
+given --speed "$@" || defaults+=(--speed 20)
+[ -t 0 ] || given --duration "$@" || defaults+=(--duration 240)
+given --web "$@" || defaults+=(--web target/web)
+exec target/release/aos-ground demo "${defaults[@]}" "$@"

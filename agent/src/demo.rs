@@ -53,8 +53,11 @@ pub struct DemoConfig {
     pub ground: Option<(std::net::SocketAddr, MissionKey)>,
     /// The drone's link budget towards the ground (default: a fast loopback).
     pub link: Option<LinkConfig>,
-    /// After the flight, how long to wait for the ground to acknowledge the rest, seconds.
+    /// After the flight, how long to wait for the ground to acknowledge the rest, seconds,
+    /// and the wall time by which that wait ends in any case (what is left stays in the
+    /// outbox).
     pub drain_s: f64,
+    pub drain_until: Option<std::time::Instant>,
     /// Record the mission for the rerun viewer into this `.rrd` file (feature `rerun`).
     pub record: Option<PathBuf>,
     /// Side of the evidence crops, pixels ([`crate::fly::EVIDENCE_PX`]).
@@ -82,6 +85,7 @@ impl Default for DemoConfig {
             ground: None,
             link: None,
             drain_s: 60.0,
+            drain_until: None,
             record: None,
             evidence_px: crate::fly::EVIDENCE_PX,
         }
@@ -248,10 +252,13 @@ pub fn run(
     };
     let log = crate::fly::run(&ap, &mut camera, detector, &mut search, &setup, &mut emit, &mut hook)?;
     packets.flush()?;
-    // Let the link finish: everything acknowledged, or `drain_s`.
+    // Let the link finish: everything acknowledged, or `drain_s`, or `drain_until`.
+    let drain_s = cfg
+        .drain_until
+        .map_or(cfg.drain_s, |d| cfg.drain_s.min(d.saturating_duration_since(std::time::Instant::now()).as_secs_f64()));
     let (acknowledged, outbox_left, link_bytes_sent) = match link.as_mut() {
         Some(link) => {
-            let left = link.drain(cfg.drain_s)?;
+            let left = link.drain(drain_s)?;
             (Some(link.sender.stats.acknowledged), Some(left), Some(link.sender.stats.bytes_sent))
         }
         None => (None, None, None),

@@ -370,8 +370,9 @@ enum Command {
         det: DetectArgs,
     },
     /// Deliver what a drone's outbox file holds unacknowledged (after a crash, a reboot, or a
-    /// landing out of range) to an `aos-ground serve --udp` port, until the ground has
-    /// acknowledged all of it; what is left stays in the outbox for the next try.
+    /// landing out of range) to an `aos-ground serve --udp` port or through the drone's SBD
+    /// modem, until the ground has acknowledged all of it; what is left stays in the outbox
+    /// for the next try.
     Deliver {
         /// The drone's outbox file (what `fly` or `demo` kept unacknowledged).
         #[arg(long)]
@@ -509,8 +510,8 @@ enum Command {
     /// Print a fresh random 256-bit mission key (64 hex digits) for the agent and the ground.
     Keygen,
     /// Check the drone's Iridium SBD modem before a flight: that it answers, its IMEI (what the
-    /// RockBLOCK account names it by) and its signal (0-5 bars; a session wants 2 or more, with
-    /// a clear view of the sky).
+    /// RockBLOCK account names it by), its signal (0-5 bars; a session wants 2 or more, with a
+    /// clear view of the sky) and its SBD registration (which ring alerts need).
     Modem {
         /// The modem's serial port.
         #[arg(long)]

@@ -622,6 +622,10 @@ impl SbdTransport {
             }
             self.mt_queued = session.mt_queued;
             if session.sent() {
+                if self.loaded.is_some() {
+                    // The number the RockBLOCK portal and the ground's webhook name it by.
+                    tracing::debug!(momsn = session.momsn, "SBD message delivered");
+                }
                 self.stats.sent += u64::from(self.loaded.take().is_some());
                 self.failures = 0;
                 self.next_session_s = now_s;

@@ -23,7 +23,9 @@ pub struct DemoOptions {
     pub db: PathBuf,
     /// Simulated seconds per wall second.
     pub speed: f64,
-    /// End after this many wall seconds (the flight is cut short if it is still going).
+    /// End after this many wall seconds: the search is cut short at 60 % of them if it is
+    /// still going (the drone then flies home), and the link drains what is left until the
+    /// end.
     pub duration: Option<f64>,
     pub web: Option<PathBuf>,
     pub seed: u64,
@@ -67,6 +69,10 @@ pub fn sbd_like(loss: f64) -> LinkModel {
     }
 }
 
+/// The share of `--duration` the search may take; the rest is the flight home and the link's
+/// drain of the evidence (a 96-pixel bundle is about 390 datagrams over the demo's link).
+const SEARCH_SHARE: f64 = 0.6;
+
 /// Runs the demo until the flight is over and `duration` has passed, or Ctrl-C.
 pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
     let wall = Instant::now();
@@ -79,7 +85,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
         persons: opts.persons,
         speed: opts.speed,
         out: opts.out.clone(),
-        time_limit_s: opts.duration.map(|d| d * opts.speed),
+        time_limit_s: opts.duration.map(|d| SEARCH_SHARE * d * opts.speed),
         // An SBD-sized budget, paced for a demo instead of one session per 40 s.
         link: Some(LinkConfig {
             mtu: proto::wire::DOWNLINK_MAX,
@@ -90,6 +96,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
             rto_max_s: 30.0,
         }),
         drain_s: 120.0,
+        drain_until: opts.duration.map(|d| wall + Duration::from_secs_f64(d)),
         evidence_px: opts.evidence_px,
         ..agent::demo::DemoConfig::default()
     };
@@ -196,6 +203,13 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
         s.alerts_sent,
         s.alert_latency_median_s.map_or("n/a".into(), |l| format!("{l:.1} s")),
     );
+    if let Some(n) = summary.outbox_left.filter(|n| *n > 0) {
+        println!(
+            "{n} packet{} unacknowledged when the link's time ran out; they stay in {}",
+            if n == 1 { "" } else { "s" },
+            opts.out.join("outbox.log").display()
+        );
+    }
     std::fs::write(opts.out.join("demo-summary.json"), serde_json::to_string_pretty(&s)?)?;
     // The map stays up for the rest of the duration (or until Ctrl-C without one).
     if deadline.is_none_or(|d| Instant::now() < d) {

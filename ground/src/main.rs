@@ -149,8 +149,7 @@ enum Command {
     /// the REST API (documented at /api/openapi.json), live events, share links and offline
     /// map tiles. Stops on Ctrl-C.
     Serve {
-        /// The SQLite database (created, migrated).
-        /// The ground station's SQLite database.
+        /// The ground station's SQLite database (created where missing, migrated).
         #[arg(long)]
         db: std::path::PathBuf,
         /// HTTP address.
@@ -210,7 +209,9 @@ enum Command {
         /// Simulated seconds per wall second.
         #[arg(long, default_value_t = 10.0)]
         speed: f64,
-        /// End after this many seconds (default: when the flight is over and Ctrl-C is pressed).
+        /// End after this many wall seconds: the search takes at most 60 % of them, the flight
+        /// home and the link's delivery of what is left the rest (default: when the flight is
+        /// over and Ctrl-C is pressed).
         #[arg(long)]
         duration: Option<f64>,
         /// The web UI's folder (default target/web when built there).
