@@ -207,7 +207,7 @@ pub fn run(
     // server delivered over UDP by the link (outbox, priorities, retransmission, acks).
     let key = cfg.ground.as_ref().map_or_else(|| MissionKey::from_bytes(rand::random()), |g| g.1.clone());
     std::fs::write(cfg.out.join("mission.key"), key.to_hex())?;
-    let mut link = match &cfg.ground {
+    let link = match &cfg.ground {
         Some((addr, _)) => {
             let path = cfg.out.join("outbox.log");
             let _ = std::fs::remove_file(&path);
@@ -223,20 +223,22 @@ pub fn run(
         }
         None => None,
     };
+    // Pumped by a thread of its own, as in `aos-agent fly`: packets move while the flight loop
+    // integrates and detects.
+    let link = link.map(crate::transport::Pumped::start).transpose()?;
     let mut sealer = Sealer::new(&key, DroneId(1), Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(cfg.out.join("packets.hex"))?);
     let mut bytes = 0;
-    let link_cell = std::cell::RefCell::new(&mut link);
     let mut alert_seqs: Vec<(u32, f64)> = Vec::new();
     let mut emit = |m: Message| -> Result<()> {
-        let sealed = match link_cell.borrow_mut().as_mut() {
-            Some(link) => {
+        let sealed = match &link {
+            Some(p) => p.with(|link| -> Result<Vec<u8>> {
                 let seq = link.push(&m)?;
                 if matches!(m, Message::Alert(_)) {
                     alert_seqs.push((seq, unix_now()));
                 }
-                link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default()
-            }
+                Ok(link.sender.stored(seq).map(<[u8]>::to_vec).unwrap_or_default())
+            })?,
             None => sealer.seal(&m)?.bytes,
         };
         bytes += sealed.len();
@@ -245,13 +247,14 @@ pub fn run(
     };
     let reserve = setup.battery_reserve_pct;
     let mut hook = |sr: &mut Search, l: &FlightLog| {
-        if let Some(link) = link_cell.borrow_mut().as_mut() {
-            link.serve(sr, &ap, reserve);
+        if let Some(p) = &link {
+            p.serve(sr, &ap, reserve);
         }
         progress(sr, l);
     };
     let log = crate::fly::run(&ap, &mut camera, detector, &mut search, &setup, &mut emit, &mut hook)?;
     packets.flush()?;
+    let mut link = link.map(crate::transport::Pumped::stop);
     // Let the link finish: everything acknowledged, or `drain_s`, or `drain_until`.
     let drain_s = cfg
         .drain_until

@@ -309,22 +309,6 @@ impl Link {
         }
         Ok(self.sender.pending())
     }
-
-    /// The flight loop's turn at the link: moves what is due and obeys the operator's orders
-    /// ([`obey_orders`]). A link error is logged, never fatal to the flight.
-    pub fn serve(&mut self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
-        obey_orders(
-            &mut || {
-                if let Err(e) = self.pump() {
-                    tracing::warn!("link: {e:#}");
-                }
-                self.take_orders()
-            },
-            search,
-            ap,
-            reserve_pct,
-        );
-    }
 }
 
 /// Obeys the orders `take` hands over; while the operator holds the search paused, keeps at it
@@ -394,7 +378,8 @@ impl Pumped {
         f(&mut link.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
     }
 
-    /// Obeys the operator's orders, as [`Link::serve`] does; the thread moves the packets.
+    /// The flight loop's turn at the link: obeys the operator's orders ([`obey_orders`]); the
+    /// thread moves the packets.
     pub fn serve(&self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
         obey_orders(&mut || self.with(Link::take_orders), search, ap, reserve_pct);
     }

@@ -95,7 +95,8 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
             rto_s: 6.0,
             rto_max_s: 30.0,
         }),
-        drain_s: 120.0,
+        // With --duration, the drain may take all that is left of it.
+        drain_s: if opts.duration.is_some() { f64::INFINITY } else { 120.0 },
         drain_until: opts.duration.map(|d| wall + Duration::from_secs_f64(d)),
         evidence_px: opts.evidence_px,
         ..agent::demo::DemoConfig::default()
