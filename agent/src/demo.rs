@@ -53,6 +53,10 @@ pub struct DemoConfig {
     pub ground: Option<(std::net::SocketAddr, MissionKey)>,
     /// The drone's link budget towards the ground (default: a fast loopback).
     pub link: Option<LinkConfig>,
+    /// With `ground`, the link goes through this Iridium modem (its gateway wired to the
+    /// ground's RockBLOCK webhook and MT API) instead of UDP; taken when the flight starts.
+    /// Its mailbox checks and retries keep the 9603's pace in simulated time.
+    pub sbd: Option<Arc<std::sync::Mutex<Option<crate::sbd::SimModem>>>>,
     /// After the flight, how long to wait for the ground to acknowledge the rest, seconds,
     /// and the wall time by which that wait ends in any case (what is left stays in the
     /// outbox).
@@ -84,6 +88,7 @@ impl Default for DemoConfig {
             out: PathBuf::from("target/demo"),
             ground: None,
             link: None,
+            sbd: None,
             drain_s: 60.0,
             drain_until: None,
             record: None,
@@ -218,8 +223,21 @@ pub fn run(
                 rto_s: 3.0,
                 ..LinkConfig::lte()
             });
-            let udp = crate::transport::UdpTransport::connect(*addr, &key)?;
-            Some(Link::open(&path, &key, DroneId(1), lc, Carrier::Udp(udp))?)
+            let modem = cfg.sbd.as_ref().and_then(|m| m.lock().ok()?.take());
+            let carrier = match modem {
+                Some(modem) => {
+                    let d = crate::sbd::SbdConfig::default();
+                    let sbd = crate::sbd::SbdConfig {
+                        mailbox_check_s: d.mailbox_check_s / cfg.speed,
+                        retry_s: d.retry_s / cfg.speed,
+                        retry_max_s: d.retry_max_s / cfg.speed,
+                        ring_alerts: true,
+                    };
+                    Carrier::Sbd(crate::sbd::SbdTransport::with_port(modem, &key, sbd)?)
+                }
+                None => Carrier::Udp(crate::transport::UdpTransport::connect(*addr, &key)?),
+            };
+            Some(Link::open(&path, &key, DroneId(1), lc, carrier)?)
         }
         None => None,
     };

@@ -687,6 +687,11 @@ pub struct Gateway {
     pub waiting: VecDeque<Vec<u8>>,
     /// Sessions still to fail with status 32 (no network service).
     pub outage_sessions: u32,
+    /// Beyond those, the chance that a session finds no satellite, and its generator.
+    pub sky: Option<(f64, rand::rngs::StdRng)>,
+    /// How long a session or a registration takes, wall time (a 9603's: 5-20 s; none in
+    /// tests).
+    pub session_time: Duration,
     /// Ring alerts for the modem to announce before its next answer.
     pub rings: u32,
     /// The modem's IMEI.
@@ -696,6 +701,17 @@ pub struct Gateway {
     pub on_delivery: Option<Box<dyn FnMut(u16, &[u8]) + Send>>,
     momsn: u16,
     mtmsn: u16,
+}
+
+impl Gateway {
+    /// Whether the next session finds no satellite.
+    fn clouded(&mut self) -> bool {
+        if self.outage_sessions > 0 {
+            self.outage_sessions -= 1;
+            return true;
+        }
+        self.sky.as_mut().is_some_and(|(p, rng)| rand::Rng::random_bool(rng, p.clamp(0.0, 1.0)))
+    }
 }
 
 impl std::fmt::Debug for Gateway {
@@ -746,6 +762,14 @@ impl SimModem {
         (m, g)
     }
 
+    /// A session's time, outside the gateway's lock (the ground queues messages meanwhile).
+    fn wait_for_the_satellite(&self) {
+        let t = self.gateway.lock().expect("gateway").session_time;
+        if !t.is_zero() {
+            std::thread::sleep(t);
+        }
+    }
+
     fn say(&mut self, text: &str) {
         self.output.extend(format!("\r\n{text}\r\n").bytes());
     }
@@ -788,9 +812,9 @@ impl SimModem {
                 self.say("OK");
             }
             "AT+SBDREG" => {
+                self.wait_for_the_satellite();
                 let mut g = self.gateway.lock().expect("gateway");
-                let error = if g.outage_sessions > 0 {
-                    g.outage_sessions -= 1;
+                let error = if g.clouded() {
                     32
                 } else {
                     self.registered = true;
@@ -805,9 +829,9 @@ impl SimModem {
                 self.say("OK");
             }
             "AT+SBDIX" | "AT+SBDIXA" => {
+                self.wait_for_the_satellite();
                 let mut g = self.gateway.lock().expect("gateway");
-                if g.outage_sessions > 0 {
-                    g.outage_sessions -= 1;
+                if g.clouded() {
                     let (momsn, mtmsn) = (g.momsn, g.mtmsn);
                     drop(g);
                     self.say(&format!("+SBDIX: 32, {momsn}, 2, {mtmsn}, 0, 0"));

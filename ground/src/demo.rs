@@ -3,7 +3,9 @@
 //! simulated drone running the real agent (planner, MAVLink autopilot against the simulated
 //! vehicle, simulated thermal camera, integration, the shipped detector, re-sampling) reporting
 //! over an SBD-like lossy loopback link (340-byte datagrams, seconds of latency, loss,
-//! reordering); the operator's priors and commands go up the same link and change the plan.
+//! reordering), or with `--link sbd` through its Iridium SBD driver, a simulated 9603 modem and
+//! gateway, the ground's RockBLOCK webhook and a stand-in of the RockBLOCK MT API; the
+//! operator's priors and commands go up the same link and change the plan.
 
 use crate::server::{ServerConfig, start};
 use crate::store::{PriorsRow, Role, Store};
@@ -32,12 +34,87 @@ pub struct DemoOptions {
     pub rows: u16,
     pub cols: u16,
     pub persons: usize,
-    /// Datagram loss each way on the emulated link.
+    /// Datagram loss each way on the emulated link; over SBD, the share of sessions that find
+    /// no satellite.
     pub loss: f64,
+    pub link: DemoLink,
     /// Side of the drone's evidence crops, pixels (`agent::fly::EVIDENCE_PX`).
     pub evidence_px: u8,
     /// Where the agent writes its report (map, integrals, summary).
     pub out: PathBuf,
+}
+
+/// How the demo's drone reaches the ground.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoLink {
+    /// SBD-sized datagrams over an emulated lossy loopback link to the ground's UDP port.
+    Udp,
+    /// The drone's Iridium SBD driver and a simulated modem and gateway: the gateway posts to
+    /// the ground's RockBLOCK webhook, and a stand-in of the RockBLOCK MT API on 127.0.0.1
+    /// queues the ground's messages for the modem.
+    Sbd,
+}
+
+/// A 9603's session, in simulated seconds.
+const SBD_SESSION_S: f64 = 10.0;
+
+/// The Iridium side of `--link sbd`: the drone's modem and its gateway, and a stand-in of the
+/// RockBLOCK MT API on 127.0.0.1 that queues what the ground sends up for the modem.
+struct SimulatedIridium {
+    modem: Arc<std::sync::Mutex<Option<agent::sbd::SimModem>>>,
+    gateway: Arc<std::sync::Mutex<agent::sbd::Gateway>>,
+    mt: crate::link::RockBlockMt,
+}
+
+impl SimulatedIridium {
+    async fn start(opts: &DemoOptions) -> Result<SimulatedIridium> {
+        use rand::SeedableRng;
+        let (modem, gateway) = agent::sbd::SimModem::new();
+        {
+            let mut g = gateway.lock().expect("gateway");
+            g.session_time = Duration::from_secs_f64(SBD_SESSION_S / opts.speed);
+            g.sky = Some((opts.loss, rand::rngs::StdRng::seed_from_u64(opts.seed)));
+        }
+        let (user, password) = ("demo".to_string(), hex::encode(rand::random::<[u8; 8]>()));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let addr = listener.local_addr()?;
+        let (g, u, p) = (gateway.clone(), user.clone(), password.clone());
+        let app = axum::Router::new().route(
+            "/rockblock/MT",
+            axum::routing::post(move |body: String| async move {
+                let form: std::collections::HashMap<String, String> =
+                    serde_urlencoded::from_str(&body).unwrap_or_default();
+                let field = |k: &str| form.get(k).map(String::as_str).unwrap_or("");
+                // The API's own answers: 10 for a bad login, 14 for data that is not hex.
+                if field("username") != u || field("password") != p {
+                    return "FAILED,10,Invalid login credentials".to_string();
+                }
+                let Ok(data) = hex::decode(field("data")) else { return "FAILED,14,Could not decode hex data".into() };
+                let mut g = g.lock().expect("gateway");
+                g.waiting.push_back(data);
+                format!("OK,{}", g.waiting.len())
+            }),
+        );
+        tokio::spawn(async move { axum::serve(listener, app).await });
+        let mt = crate::link::RockBlockMt {
+            endpoint: format!("http://{addr}/rockblock/MT"),
+            username: user,
+            password,
+            ca_pem: None,
+        };
+        Ok(SimulatedIridium { modem: Arc::new(std::sync::Mutex::new(Some(modem))), gateway, mt })
+    }
+
+    /// The gateway posts each message the drone delivers to the ground's webhook `url`.
+    fn deliver_to(&self, url: String) {
+        let imei = self.gateway.lock().expect("gateway").imei.clone();
+        self.gateway.lock().expect("gateway").on_delivery = Some(Box::new(move |momsn, data| {
+            let form = [("imei", imei.as_str()), ("momsn", &momsn.to_string()), ("data", &hex::encode(data))];
+            if let Err(e) = ureq::post(&url).send_form(form) {
+                tracing::warn!("the simulated gateway's post to the ground's webhook: {e}");
+            }
+        }));
+    }
 }
 
 /// What the demo measured.
@@ -128,16 +205,36 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
     let (_, token) = store.create_share(mission.id, &name, 7.0 * 86_400.0)?;
     drop(store);
 
+    let sbd = match opts.link {
+        DemoLink::Udp => None,
+        DemoLink::Sbd => Some(SimulatedIridium::start(&opts).await?),
+    };
     let server = start(ServerConfig {
         udp: Some("127.0.0.1:0".parse()?),
         terrain: Some(Arc::new(setup.world.dem.clone())),
         web: opts.web.clone(),
+        rockblock_mt: sbd.as_ref().map(|s| s.mt.clone()),
         ..ServerConfig::new(opts.db.clone(), opts.listen, key.clone())
     })
     .await?;
     let udp = server.udp.context("the ground's UDP port")?;
-    let relay = UdpRelay::spawn(udp, sbd_like(opts.loss), sbd_like(opts.loss), opts.seed)?;
-    cfg.ground = Some((relay.addr, key));
+    let relay = match &sbd {
+        None => {
+            let relay = UdpRelay::spawn(udp, sbd_like(opts.loss), sbd_like(opts.loss), opts.seed)?;
+            cfg.ground = Some((relay.addr, key));
+            Some(relay)
+        }
+        Some(s) => {
+            s.deliver_to(format!("http://{}/link/rockblock", server.http));
+            cfg.ground = Some((udp, key));
+            cfg.sbd = Some(s.modem.clone());
+            println!(
+                "link: Iridium SBD, the drone's modem driver against a simulated 9603 and gateway (RockBLOCK webhook and MT API); sessions of {SBD_SESSION_S:.0} s, {:.0} % of them without a satellite",
+                100.0 * opts.loss
+            );
+            None
+        }
+    };
     println!("operator: {name} password: {password}");
     println!("team link: http://{}/s/{token}", server.http);
     println!("map: http://{}/ (log in as the operator to paint priors and send commands)", server.http);

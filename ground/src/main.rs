@@ -226,14 +226,22 @@ enum Command {
         /// Persons hidden in the forest.
         #[arg(long, default_value_t = 2)]
         persons: usize,
-        /// Datagram loss each way on the emulated link (0..1).
+        /// Datagram loss each way on the emulated link (0..1); with `--link sbd`, the share of
+        /// sessions that find no satellite.
         #[arg(long, default_value_t = 0.1)]
         loss: f64,
+        /// The drone's link: `udp`, SBD-sized datagrams over an emulated lossy link; or `sbd`,
+        /// the drone's Iridium SBD driver against a simulated 9603 modem and gateway, which
+        /// posts to the ground's RockBLOCK webhook and takes its MT API's messages (ring
+        /// alerts, sessions of 10 simulated seconds; evidence crops of 32 px).
+        #[arg(long, value_enum, default_value_t = ground::demo::DemoLink::Udp)]
+        link: ground::demo::DemoLink,
         /// Side of the drone's evidence crops, pixels (16..96): 96 registers best under dense
         /// canopy; 64, under half the bytes, is the least at which the enhancement finds the
-        /// canopy's pixels; 32, under a seventh, is what a drone on Iridium SBD sends.
-        #[arg(long, default_value_t = agent::fly::EVIDENCE_PX)]
-        evidence_px: u8,
+        /// canopy's pixels; 32, under a seventh, is what a drone on Iridium SBD sends [default:
+        /// 96, with `--link sbd` 32].
+        #[arg(long)]
+        evidence_px: Option<u8>,
         /// Where the demo writes the database (by default) and the agent's report.
         #[arg(long, default_value = "target/ground-demo")]
         out: std::path::PathBuf,
@@ -305,12 +313,17 @@ fn run(cli: Cli) -> Result<()> {
             let m = store.create_mission(&name, drone, origin, spec, mode)?;
             println!("{}", serde_json::to_string(&m)?);
         }
-        Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, evidence_px, out } => {
+        Command::Demo { listen, db, speed, duration, web, seed, grid, persons, loss, link, evidence_px, out } => {
             anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be > 0");
             anyhow::ensure!((0.0..1.0).contains(&loss), "--loss must be in 0..1");
+            let sbd = link == ground::demo::DemoLink::Sbd;
+            let evidence_px = evidence_px.unwrap_or(if sbd { 32 } else { agent::fly::EVIDENCE_PX });
             if let Some(why) = agent::fly::evidence_px_problem(evidence_px) {
                 anyhow::bail!("--evidence-px {why}");
             }
+            // As `[link] kind = "sbd"` asks of a mission file: larger bundles would hold the
+            // link for hours.
+            anyhow::ensure!(!sbd || evidence_px == 32, "--link sbd needs --evidence-px 32, not {evidence_px}");
             anyhow::ensure!(duration.is_none_or(|d| d > 0.0), "--duration must be > 0");
             let db = match db {
                 Some(d) => d,
@@ -338,6 +351,7 @@ fn run(cli: Cli) -> Result<()> {
                 cols: grid.1,
                 persons,
                 loss,
+                link,
                 evidence_px,
                 out: out.join("agent"),
             };

@@ -1,0 +1,57 @@
+//! `aos-ground demo --link sbd`: the whole mission over the drone's Iridium SBD driver, a
+//! simulated 9603 and gateway, the ground's RockBLOCK webhook and its MT API (ring alerts
+//! bring the ground's acks up). Needs ONNX Runtime for the demo's detector: skips loudly
+//! without it, fails instead where it must run (CI, `AOS_REQUIRE_BROWSER`).
+
+mod common;
+use common::browser::or_skip;
+use std::time::{Duration, Instant};
+
+#[test]
+fn the_demo_over_iridium_sbd() {
+    let ready = agent::detect::onnxruntime_path().map_err(|e| format!("the demo's detector needs ONNX Runtime: {e:#}"));
+    if or_skip(ready).is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let http = common::free_port();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_aos-ground"))
+        .args(["demo", "--link", "sbd", "--listen", &format!("127.0.0.1:{http}"), "--speed", "40", "--duration", "80"])
+        .arg("--out")
+        .arg(dir.path())
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("aos-ground demo starts");
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > Duration::from_secs(150) {
+            let _ = child.kill();
+            panic!("the demo did not end within 150 s of its 80 s --duration");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let out = std::io::read_to_string(child.stdout.take().unwrap()).unwrap();
+    assert!(status.success(), "{status}: {out}");
+    assert!(out.contains("link: Iridium SBD"), "{out}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("agent/demo-summary.json")).unwrap()).unwrap();
+    let (sent, delivered) = (summary["alerts_sent"].as_u64().unwrap(), summary["alerts_delivered"].as_u64().unwrap());
+    println!("{summary}");
+    assert!(sent >= 1 && delivered == sent, "{summary}");
+    // Everything the ground holds came through its RockBLOCK webhook, evidence included.
+    let db = rusqlite::Connection::open(dir.path().join("ground.db")).unwrap();
+    let by: Vec<(String, String, i64)> = db
+        .prepare("SELECT transport, kind, count(*) FROM packets GROUP BY 1, 2")
+        .unwrap()
+        .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    assert!(by.iter().all(|(t, _, _)| t == "rockblock"), "{by:?}");
+    assert!(by.iter().any(|(_, k, _)| k == "Evidence"), "{by:?}");
+}
