@@ -1,6 +1,6 @@
 //! `aos-ground demo --link sbd`: the whole mission over the drone's Iridium SBD driver, a
 //! simulated 9603 and gateway, the ground's RockBLOCK webhook and its MT API (ring alerts
-//! bring the ground's acks up). Needs ONNX Runtime for the demo's detector: skips loudly
+//! bring the ground's acks and the operator's priors up). Needs ONNX Runtime for the demo's detector: skips loudly
 //! without it, fails instead where it must run (CI, `AOS_REQUIRE_BROWSER`).
 
 mod common;
@@ -25,6 +25,44 @@ fn the_demo_over_iridium_sbd() {
         .spawn()
         .expect("aos-ground demo starts");
     let t0 = Instant::now();
+    // The demo's lines, read on a thread so that a silent demo cannot hang the test.
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut out = Vec::new();
+    let (name, password) = loop {
+        let line = rx.recv_timeout(Duration::from_secs(30)).expect("the demo prints its operator within 30 s");
+        out.push(line.clone());
+        if let Some(rest) = line.strip_prefix("operator: ") {
+            let (n, p) = rest.split_once(" password: ").expect("operator: NAME password: PASS");
+            break (n.to_string(), p.to_string());
+        }
+    };
+    // The operator's priors go up through the MT API and the drone acknowledges them.
+    let cookie = common::login(http, &name, &password);
+    let mission = common::get(http, &cookie, "/api/missions")[0]["id"].as_i64().unwrap();
+    let r = ureq::put(&format!("http://127.0.0.1:{http}/api/missions/{mission}/priors"))
+        .header("Cookie", &cookie)
+        .header("Content-Type", "application/json")
+        .send(&serde_json::json!({ "values": [0.1, 0.1, 0.1, 0.1, 1.0, 0.1, 0.1, 0.1, 0.1] }).to_string())
+        .unwrap();
+    assert_eq!(r.status(), 202);
+    let acked = loop {
+        let p = common::get(http, &cookie, &format!("/api/missions/{mission}/priors"));
+        if p["current"]["uplink"] == "acknowledged" {
+            break t0.elapsed();
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "the drone never acknowledged the priors over SBD: {p}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    println!("priors acknowledged over SBD {:.1} s after the demo started", acked.as_secs_f64());
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
             break s;
@@ -35,7 +73,8 @@ fn the_demo_over_iridium_sbd() {
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    let out = std::io::read_to_string(child.stdout.take().unwrap()).unwrap();
+    out.extend(rx.try_iter());
+    let out = out.join("\n");
     assert!(status.success(), "{status}: {out}");
     assert!(out.contains("link: Iridium SBD"), "{out}");
     let summary: serde_json::Value =
