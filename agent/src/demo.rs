@@ -209,7 +209,7 @@ pub fn run(
     let mut search = Search::new(&s.priors, cfg.search.clone());
 
     // The ground gets sealed packets: logged as hex lines with the key, and with a ground
-    // server delivered over UDP by the link (outbox, priorities, retransmission, acks).
+    // server delivered over UDP or SBD by the link (outbox, priorities, retransmission, acks).
     let key = cfg.ground.as_ref().map_or_else(|| MissionKey::from_bytes(rand::random()), |g| g.1.clone());
     std::fs::write(cfg.out.join("mission.key"), key.to_hex())?;
     let link = match &cfg.ground {

@@ -1235,13 +1235,7 @@ fn run(cli: Cli) -> Result<()> {
                 agent::sbd::Modem::new(serial).with_context(|| format!("the SBD modem on {port} at {baud} baud"))?;
             let imei = modem.imei()?;
             let bars = modem.signal()?;
-            let reg = match modem.registration()? {
-                0 => "detached",
-                1 => "not registered",
-                2 => "registered",
-                3 => "registration denied",
-                _ => "registration unknown",
-            };
+            let reg = agent::sbd::registration_status(modem.registration()?);
             println!("SBD modem on {port}: IMEI {imei}, signal {bars}/5, SBD registration: {reg}");
             if bars < 2 {
                 println!("(a session is unlikely below 2 bars: give the antenna a clear view of the sky)");

@@ -97,15 +97,20 @@ impl Registration {
     }
 }
 
+/// What a registration status (`+SBDREG`) means.
+pub fn registration_status(status: u8) -> &'static str {
+    match status {
+        0 => "detached",
+        1 => "not registered",
+        2 => "registered",
+        3 => "registration denied",
+        _ => "registration unknown",
+    }
+}
+
 impl std::fmt::Display for Registration {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let status = match self.status {
-            0 => "detached",
-            1 => "not registered",
-            2 => "registered",
-            3 => "registration denied",
-            _ => "registration unknown",
-        };
+        let status = registration_status(self.status);
         let why = match self.error {
             0 => "",
             15 => " (the gateway denies access)",

@@ -94,3 +94,19 @@ fn the_demo_over_iridium_sbd() {
     assert!(by.iter().all(|(t, _, _)| t == "rockblock"), "{by:?}");
     assert!(by.iter().any(|(_, k, _)| k == "Evidence"), "{by:?}");
 }
+
+/// Crops wider than an SBD drone sends are refused before anything starts.
+#[test]
+fn the_sbd_demo_refuses_wide_evidence() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_aos-ground"))
+        // A second at most, should the check be gone.
+        .args(["demo", "--link", "sbd", "--evidence-px", "64", "--listen", "127.0.0.1:0", "--duration", "1"])
+        .arg("--out")
+        .arg(dir.path())
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--evidence-px 32"), "{err}");
+}
