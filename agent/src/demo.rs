@@ -57,8 +57,8 @@ pub struct DemoConfig {
     /// ground's RockBLOCK webhook and MT API) instead of UDP; taken when the flight starts.
     /// Its mailbox checks and retries keep the 9603's pace in simulated time.
     pub sbd: Option<Arc<std::sync::Mutex<Option<crate::sbd::SimModem>>>>,
-    /// After the flight, how long to wait for the ground to acknowledge the rest, seconds,
-    /// and the wall time by which that wait ends in any case (what is left stays in the
+    /// After the flight, how long to wait for the ground to acknowledge the rest, seconds; or,
+    /// where `drain_until` is set, until that wall time instead (what is left stays in the
     /// outbox).
     pub drain_s: f64,
     pub drain_until: Option<std::time::Instant>,
@@ -274,9 +274,8 @@ pub fn run(
     packets.flush()?;
     let mut link = link.map(crate::transport::Pumped::stop);
     // Let the link finish: everything acknowledged, or `drain_s`, or `drain_until`.
-    let drain_s = cfg
-        .drain_until
-        .map_or(cfg.drain_s, |d| cfg.drain_s.min(d.saturating_duration_since(std::time::Instant::now()).as_secs_f64()));
+    let drain_s =
+        cfg.drain_until.map_or(cfg.drain_s, |d| d.saturating_duration_since(std::time::Instant::now()).as_secs_f64());
     let (acknowledged, outbox_left, link_bytes_sent) = match link.as_mut() {
         Some(link) => {
             let left = link.drain(drain_s)?;

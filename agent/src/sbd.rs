@@ -595,7 +595,7 @@ impl SbdTransport {
                 Err(mpsc::TryRecvError::Empty) => break,
                 Err(mpsc::TryRecvError::Disconnected) => bail!("the SBD modem's thread has stopped"),
             };
-            let (session, mt) = match out {
+            let ended = match out {
                 Outcome::Ring => {
                     self.stats.rings += 1;
                     self.ring = true;
@@ -613,14 +613,18 @@ impl SbdTransport {
                     );
                     continue;
                 }
-                Outcome::Failed(e) => {
-                    (self.busy, self.stats.sessions) = (false, self.stats.sessions + 1);
+                Outcome::Failed(e) => Err(e),
+                Outcome::Session { session, mt } => Ok((session, mt)),
+            };
+            self.busy = false;
+            self.stats.sessions += 1;
+            let (session, mt) = match ended {
+                Ok(s) => s,
+                Err(e) => {
                     self.failed(now_s, &e);
                     continue;
                 }
-                Outcome::Session { session, mt } => (session, mt),
             };
-            (self.busy, self.stats.sessions) = (false, self.stats.sessions + 1);
             if let Some(bytes) = mt {
                 self.stats.received += 1;
                 settled += self.uplink.receive(&bytes, drone, sender, store, now_s)?;

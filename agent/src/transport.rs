@@ -217,13 +217,8 @@ pub fn deliver_outbox(
         .map_err(|e| anyhow::anyhow!("outbox {}: a message with a bad header: {e}", path.display()))?
         .drone;
     let mut link = Link::open(path, key, drone, cfg, carrier)?;
-    let t0 = std::time::Instant::now();
-    while link.sender.pending() > 0 && t0.elapsed().as_secs_f64() < timeout_s {
-        link.pump()?;
-        progress(n - link.sender.pending(), n);
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    Ok(Delivery { held: n, acknowledged: n - link.sender.pending() })
+    let left = link.drain_with(timeout_s, &mut |pending| progress(n - pending, n))?;
+    Ok(Delivery { held: n, acknowledged: n - left })
 }
 
 /// The link's budget for [`deliver_outbox`]: over UDP the ground is near (the drone has
@@ -302,9 +297,15 @@ impl Link {
     /// Pumps until the ground has acknowledged everything or `timeout_s` passed; returns how
     /// many messages are still unacknowledged (they stay in the outbox).
     pub fn drain(&mut self, timeout_s: f64) -> Result<usize> {
+        self.drain_with(timeout_s, &mut |_| {})
+    }
+
+    /// As [`Link::drain`], telling `progress` how many are unacknowledged after each pump.
+    pub fn drain_with(&mut self, timeout_s: f64, progress: &mut dyn FnMut(usize)) -> Result<usize> {
         let t = std::time::Instant::now();
         while self.sender.pending() > 0 && t.elapsed().as_secs_f64() < timeout_s {
             self.pump()?;
+            progress(self.sender.pending());
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         Ok(self.sender.pending())

@@ -107,8 +107,9 @@ impl SimulatedIridium {
 
     /// The gateway posts each message the drone delivers to the ground's webhook `url`.
     fn deliver_to(&self, url: String) {
-        let imei = self.gateway.lock().expect("gateway").imei.clone();
-        self.gateway.lock().expect("gateway").on_delivery = Some(Box::new(move |momsn, data| {
+        let mut g = self.gateway.lock().expect("gateway");
+        let imei = g.imei.clone();
+        g.on_delivery = Some(Box::new(move |momsn, data| {
             let form = [("imei", imei.as_str()), ("momsn", &momsn.to_string()), ("data", &hex::encode(data))];
             if let Err(e) = ureq::post(&url).send_form(form) {
                 tracing::warn!("the simulated gateway's post to the ground's webhook: {e}");
@@ -172,8 +173,8 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
             rto_s: 6.0,
             rto_max_s: 30.0,
         }),
-        // With --duration, the drain may take all that is left of it.
-        drain_s: if opts.duration.is_some() { f64::INFINITY } else { 120.0 },
+        // With --duration, the drain takes all that is left of it instead.
+        drain_s: 120.0,
         drain_until: opts.duration.map(|d| wall + Duration::from_secs_f64(d)),
         evidence_px: opts.evidence_px,
         ..agent::demo::DemoConfig::default()
