@@ -1,7 +1,7 @@
 //! The ground station's speed: durable ingest of alerts (one transaction per packet against
 //! batched commits, SQLite WAL with synchronous=FULL), live-event fan-out latency to 100
 //! browsers (SSE over HTTP on 127.0.0.1), and registration enhancement of a finding (30 frames,
-//! 64x64 and 32x32 crops).
+//! 96x96 crops, what the drone sends by default, 64x64 and 32x32).
 //!
 //! `scripts/bench.sh ground`
 
@@ -109,7 +109,7 @@ fn main() {
     let (p50, p99) = fan_out(100, 20);
     println!("event fan-out to 100 SSE clients (a priors change, 20 events): p50 {p50:.1} ms, p99 {p99:.1} ms");
 
-    for roi in [64u8, 32] {
+    for roi in [96u8, 64, 32] {
         let f = agent::sim::finding::finding(11, roi, 0.0, 0.0).expect("finding");
         let runs: Vec<(f64, f64, f64)> = (0..5)
             .map(|_| {
@@ -124,20 +124,22 @@ fn main() {
         );
     }
     // Under canopy the occluders are found first (a plane sweep) and left out of the searches.
-    let f = agent::sim::finding::finding(11, 64, 600.0, 1.0).expect("finding");
-    let whole = median((0..5).map(|_| ground::enhance::enhance(&f.bundle).expect("enhance").seconds).collect());
-    let pr = ground::enhance::Problem::from_bundle(&f.bundle).expect("problem");
-    let find = median(
-        (0..5)
-            .map(|_| {
-                let t0 = std::time::Instant::now();
-                std::hint::black_box(ground::enhance::occluders::find(&pr));
-                t0.elapsed().as_secs_f64()
-            })
-            .collect(),
-    );
-    println!(
-        "registration enhancement under 600 trees/ha, 30 frames of 64x64: {whole:.2} s median of 5, of which finding the occluders {find:.2} s ({:.0} %)",
-        100.0 * find / whole
-    );
+    for roi in [96u8, 64] {
+        let f = agent::sim::finding::finding(11, roi, 600.0, 1.0).expect("finding");
+        let whole = median((0..5).map(|_| ground::enhance::enhance(&f.bundle).expect("enhance").seconds).collect());
+        let pr = ground::enhance::Problem::from_bundle(&f.bundle).expect("problem");
+        let find = median(
+            (0..5)
+                .map(|_| {
+                    let t0 = std::time::Instant::now();
+                    std::hint::black_box(ground::enhance::occluders::find(&pr));
+                    t0.elapsed().as_secs_f64()
+                })
+                .collect(),
+        );
+        println!(
+            "registration enhancement under 600 trees/ha, 30 frames of {roi}x{roi}: {whole:.2} s median of 5, of which finding the occluders {find:.2} s ({:.0} %)",
+            100.0 * find / whole
+        );
+    }
 }

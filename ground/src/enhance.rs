@@ -90,8 +90,10 @@
 //!   rises on 6, 0.55x (without the per-frame prior: open ground 48, 0.144x; 300 trees/ha the
 //!   same; 600 trees/ha 20, 6, 5, 0.55x and 0.66x, with 20 frames 17, 10, 0.60x). They cost
 //!   2.2x the bytes of 64 x 64
-//!   (330-393 fragments compressed) and 1.5-1.6 s (median; at most 2.4 s) for 30 frames, 1.0-1.2
-//!   s for a flown re-sample's 20; so the flight sends them by default (`agent::fly::EVIDENCE_PX`);
+//!   (330-393 fragments compressed) and 1.0-1.1 s (median; at most 1.6 s) for 30 frames, 0.8
+//!   s (at most 1.2 s) for a flown re-sample's 20 (the sweep's `seconds`, seeds 11-58, on open
+//!   ground and under 600 trees/ha); so the flight sends them by default
+//!   (`agent::fly::EVIDENCE_PX`);
 //! - what is left under canopy, split along and across the track (geometric means over seeds
 //!   11-58 of the RMS landing error of the person's ground point, from 0.204 m along and 0.359
 //!   m across at the drone's poses): open ground leaves 0.063 m along (the person's height,
@@ -180,7 +182,11 @@
 //! images served and their focus are still integrated through the camera. With the occluder
 //! sweep: 0.51-0.84 s on open ground and 0.65-0.87 s under 600 trees/ha, of which the sweep
 //! 0.07-0.10 s (10-12 %; the same bench, seed 11, medians of 5, two runs on this shared
-//! host).
+//! host). The drift search's agreement writes each shifted frame row by row into its slice
+//! (`Problem::shifted_into`, which the compiler vectorises) instead of calling back per pixel,
+//! with bit-identical results: per seed 1.11x (open ground, 64 x 64) to 1.28x (600 trees/ha,
+//! 96 x 96, a re-sample's 20 frames) faster, medians of the per-seed ratios over seeds 11-58,
+//! the two builds in turns in blocks of 8 seeds, in one sitting.
 //!
 //! The images served are integrals of every pixel, what the frames saw, before and after;
 //! the focus reported is that of what the searches ran on.
@@ -351,6 +357,15 @@ struct Field {
     h: usize,
     /// NaN where the frame does not cover the ground.
     values: Vec<f64>,
+}
+
+/// A frame's field under a shift: see [`Problem::field_shift`].
+struct FieldShift {
+    ia: i64,
+    ib: i64,
+    weights: [f64; 4],
+    cols: std::ops::Range<i64>,
+    rows: std::ops::Range<i64>,
 }
 
 /// What enhancement found.
@@ -545,36 +560,80 @@ impl Problem {
         if c.dyaw != 0.0 {
             return self.sample(i, c, visit);
         }
+        let Some(sh) = self.field_shift(i, c) else { return };
+        let (f, o) = (&self.fields[i], FIELD_OVERSAMPLE as i64);
+        for y in sh.rows.clone() {
+            let top = ((y * o + sh.ib) as usize) * f.w;
+            let (row, next) = (&f.values[top..top + f.w], &f.values[top + f.w..top + 2 * f.w]);
+            for x in sh.cols.clone() {
+                let k = (x * o + sh.ia) as usize;
+                // NaN, where a sample is off the frame, propagates.
+                let v = row[k] * sh.weights[0]
+                    + row[k + 1] * sh.weights[1]
+                    + next[k] * sh.weights[2]
+                    + next[k + 1] * sh.weights[3];
+                if !v.is_nan() {
+                    visit(y as usize * self.size + x as usize, v);
+                }
+            }
+        }
+    }
+
+    /// As [`Problem::shifted`], written into `out` (one value per output pixel, left as it is
+    /// where the frame does not reach; NaN where a sample is off the frame). The same
+    /// arithmetic in the same order, without a call per pixel, so that the compiler can
+    /// vectorise it: the drift search spends most of its time here.
+    fn shifted_into(&self, i: usize, c: &Correction, out: &mut [f64]) {
+        if c.dyaw != 0.0 {
+            return self.sample(i, c, |k, v| out[k] = v);
+        }
+        let Some(sh) = self.field_shift(i, c) else { return };
+        let (f, o, w) = (&self.fields[i], FIELD_OVERSAMPLE, sh.weights);
+        let (x_lo, x_hi) = (sh.cols.start as usize, sh.cols.end as usize);
+        if x_hi <= x_lo {
+            return;
+        }
+        for y in sh.rows.clone() {
+            let top = ((y * o as i64 + sh.ib) as usize) * f.w;
+            let first = x_lo * o + sh.ia as usize;
+            // Output pixel j reads samples j * o and j * o + 1 from `first` on.
+            let len = (x_hi - x_lo - 1) * o + 2;
+            let (row, next) = (&f.values[top + first..][..len], &f.values[top + f.w + first..][..len]);
+            let dst = &mut out[y as usize * self.size + x_lo..y as usize * self.size + x_hi];
+            for (j, d) in dst.iter_mut().enumerate() {
+                let k = j * o;
+                *d = row[k] * w[0] + row[k + 1] * w[1] + next[k] * w[2] + next[k + 1] * w[3];
+            }
+        }
+    }
+
+    /// Where frame `i`'s field sits under a correction without yaw: output pixel (x, y) reads
+    /// field sample (x * FIELD_OVERSAMPLE + ia, y * FIELD_OVERSAMPLE + ib) and the next one
+    /// along each axis, with the same bilinear weights everywhere; the output columns and rows
+    /// whose four samples lie in the field. None for a shift beyond any field.
+    fn field_shift(&self, i: usize, c: &Correction) -> Option<FieldShift> {
         let (f, s) = (&self.fields[i], FIELD_OVERSAMPLE as f64);
-        // Output pixel x reads field column x * FIELD_OVERSAMPLE + a (and the next).
         let a = (0.5 - c.de / self.gsd - f.x0) * s;
         let b = (0.5 + c.dn / self.gsd - f.y0) * s;
         let (ia, ib) = (a.floor(), b.floor());
         let (fa, fb) = (a - ia, b - ib);
         if !(ia.abs() < 1e9 && ib.abs() < 1e9) {
-            return;
+            return None;
         }
         let (ia, ib, o) = (ia as i64, ib as i64, FIELD_OVERSAMPLE as i64);
         // The pixels whose four samples lie in the field: column c in 0..w - 1, row in 0..h - 1.
         let range = |start: i64, n: usize| {
             let first = (-start).div_euclid(o) + i64::from((-start).rem_euclid(o) != 0);
             let last = (n as i64 - 2 - start).div_euclid(o);
-            (first.max(0), (last + 1).min(self.size as i64))
+            first.max(0)..(last + 1).min(self.size as i64)
         };
-        let ((x_lo, x_hi), (y_lo, y_hi)) = (range(ia, f.w), range(ib, f.h));
-        let weights = [(1.0 - fa) * (1.0 - fb), fa * (1.0 - fb), (1.0 - fa) * fb, fa * fb];
-        for y in y_lo..y_hi {
-            let top = ((y * o + ib) as usize) * f.w;
-            let (row, next) = (&f.values[top..top + f.w], &f.values[top + f.w..top + 2 * f.w]);
-            for x in x_lo..x_hi {
-                let k = (x * o + ia) as usize;
-                // NaN, where a sample is off the frame, propagates.
-                let v = row[k] * weights[0] + row[k + 1] * weights[1] + next[k] * weights[2] + next[k + 1] * weights[3];
-                if !v.is_nan() {
-                    visit(y as usize * self.size + x as usize, v);
-                }
-            }
-        }
+        Some(FieldShift {
+            ia,
+            ib,
+            weights: [(1.0 - fa) * (1.0 - fb), fa * (1.0 - fb), (1.0 - fa) * fb, fa * fb],
+            cols: range(ia, f.w),
+            rows: range(ib, f.h),
+        })
     }
 
     /// Adds (sign 1) or removes (sign -1) frame `i` under correction `c` into `sum`/`cnt`.
@@ -708,8 +767,8 @@ impl Problem {
     /// under dense canopy a frame shows mostly occluders and this is low.
     fn agreement(&self, cs: &[Correction]) -> f64 {
         // Each frame's values are kept in its own slice (NaN where it does not cover a pixel),
-        // and summed into the whole as they come. No threads here: the drift search calls this
-        // from its parallel grid.
+        // and summed into the whole frame by frame. No threads here: the drift search calls
+        // this from its parallel grid.
         let n = self.size * self.size;
         if n == 0 {
             return 0.0;
@@ -717,11 +776,14 @@ impl Problem {
         let mut own = vec![f64::NAN; n * cs.len()];
         let (mut sum, mut cnt) = (vec![0.0; n], vec![0.0; n]);
         for (i, (c, o)) in cs.iter().zip(own.chunks_mut(n)).enumerate() {
-            self.shifted(i, c, |k, v| {
-                o[k] = v;
-                sum[k] += v;
-                cnt[k] += 1.0;
-            });
+            self.shifted_into(i, c, o);
+            // Adding 0 where the frame is NaN leaves the sums as adding nothing would, and
+            // without a branch the loop vectorises.
+            for ((s, k), v) in sum.iter_mut().zip(cnt.iter_mut()).zip(o.iter()) {
+                let seen = !v.is_nan();
+                *s += if seen { *v } else { 0.0 };
+                *k += if seen { 1.0 } else { 0.0 };
+            }
         }
         let total: f64 = own
             .chunks(n)
@@ -1166,5 +1228,36 @@ mod tests {
                 assert!(rms < 0.1 * spread, "frame {i}, {c:?}: differs by {rms} against a spread of {spread}");
             }
         }
+    }
+
+    /// The drift search's vectorised shift writes, bit for bit, what the per-pixel one
+    /// visits, and leaves the rest as it was: with and without occluders left out (NaN in the
+    /// fields), for shifts within the region, at its edge and beyond it, at two resolutions.
+    #[test]
+    fn a_shift_written_row_by_row_is_the_shift_visited_pixel_by_pixel() {
+        let f = agent::sim::finding::finding(12, 64, 600.0, 1.0).expect("finding");
+        let whole = Problem::from_bundle(&f.bundle).expect("problem");
+        let occ = occluders::find(&whole).expect("occluders under 600 trees/ha");
+        let masked = whole.without(&occ);
+        let mut compared = 0;
+        for pr in [whole.coarser(2), whole, masked.coarser(2), masked] {
+            let n = pr.size * pr.size;
+            let edge = pr.size as f64 * pr.gsd;
+            for (i, de, dn) in
+                [(0, 0.0, 0.0), (3, 0.31, -0.17), (29, -0.9, 0.47), (7, 0.5 * edge, 0.0), (9, 0.1, -3.0 * edge)]
+            {
+                let c = Correction { de, dn, dyaw: 0.0 };
+                let (mut visited, mut written) = (vec![-7.0; n], vec![-7.0; n]);
+                pr.shifted(i, &c, |k, v| visited[k] = v);
+                pr.shifted_into(i, &c, &mut written);
+                for (k, (v, w)) in visited.iter().zip(&written).enumerate() {
+                    // A NaN written is a pixel the visit passes over.
+                    let same = if w.is_nan() { *v == -7.0 } else { v.to_bits() == w.to_bits() };
+                    assert!(same, "frame {i}, {c:?}, {} px, pixel {k}: visited {v}, written {w}", pr.size);
+                    compared += usize::from(!w.is_nan() && *w != -7.0);
+                }
+            }
+        }
+        assert!(compared > 10_000, "only {compared} pixels compared");
     }
 }
