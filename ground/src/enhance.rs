@@ -113,6 +113,21 @@
 //!   halved on 12, 0.69x. So crops of 32 x 32 (43-53 fragments compressed) are for a drone on
 //!   Iridium SBD only (`[flight] evidence_px = 32`), and the report says whether the occluders
 //!   were looked for;
+//! - where the drift leaves most of a large error under 600 trees/ha (96 x 96; seeds 46, 31
+//!   and 28: 0.93, 0.42 and 0.74 m left of 1.06, 1.15 and 0.96 m, nearly all across the
+//!   track), the drift of least registration error (a grid of 121 x 121 drifts, the true poses
+//!   known) would leave 0.22-0.25 m. On 46 and 31 the objective is at fault, not the search:
+//!   the frames agree less at that drift than at the one found (0.228 against 0.242; 0.171
+//!   against 0.256), and across the track their agreement is a plateau from no drift to the
+//!   true one (seed 46: 0.221-0.233). On 28 they agree more there (0.322 against 0.298) and
+//!   the drift's prior outweighs it. Two ways to sharpen the objective, measured on seeds
+//!   11-58 and not taken:
+//!   - band-passing the crops for the drift search (each pixel minus the mean of the valid
+//!     pixels within 8 or 16 of it, or a 3 x 3 or 5 x 5 mean minus it) narrows the peak to
+//!     the true drift, but leaves it in the sensor's noise: halved on 16-18, 0.53-0.57x,
+//!     against 22 and 0.50x;
+//!   - crops of 128 x 128: halved on 20, rises on 3, the drone's poses kept on none, 0.46x,
+//!     for 1.8x the bytes of 96 x 96;
 //!
 //! The figures in the rest of this list were measured with every pixel in the searches and
 //! without the per-frame prior:
