@@ -236,7 +236,7 @@ impl Camera for FolderCamera {
 }
 
 /// The levels in °C of the frames a camera delivered last, by image index, for
-/// [`Camera::level_c`]; the oldest are forgotten beyond [`LEVELS_KEPT`].
+/// [`Camera::level_c`]; the oldest are forgotten beyond `LEVELS_KEPT`.
 #[derive(Debug, Default)]
 pub struct Levels(std::collections::BTreeMap<i32, f32>);
 

@@ -50,7 +50,7 @@ pub struct DatasetConfig {
     /// warm rocks, 8 sunlit patches, 8 stumps, 2 animals): more negatives that look like persons
     /// for a training round aimed at them. 1 draws the scenes the shipped model was trained on.
     pub distractors: f64,
-    /// Chance that a person lies beside the one before ([`PersonsConfig::grouped`]): persons
+    /// Chance that a person lies beside the one before ([`crate::sim::scene::PersonsConfig::grouped`]): persons
     /// that overlap in the integral, for a round aimed at them. 0 as the shipped model's.
     pub groups: f64,
 }

@@ -159,7 +159,7 @@ pub const OFFSET_BANDS: [f32; 4] = [0.25, 0.5, 0.75, 1.0];
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct Looks {
     pub images: usize,
-    /// Per band of [`OFFSET_BANDS`] (band k: r in [OFFSET_BANDS[k-1], OFFSET_BANDS[k])).
+    /// Per band of [`OFFSET_BANDS`] (band k: r in `[OFFSET_BANDS[k-1], OFFSET_BANDS[k])`).
     pub persons: [usize; 4],
     /// Persons matched at IoU 0.25 by a detection of at least `weak` / the threshold.
     pub detected_weak: [usize; 4],

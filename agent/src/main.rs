@@ -112,7 +112,7 @@ struct ReplayArgs {
     /// little from the direct method (the default, the authors' own).
     #[arg(long, conflicts_with = "gpu")]
     sliding: bool,
-    /// Output folder for integral-<K>.png and integral-<K>.json (and detections.json).
+    /// Output folder for `integral-<K>.png` and `integral-<K>.json` (and `detections.json`).
     #[arg(long)]
     out: std::path::PathBuf,
     /// Run the person detector on every integral and write OUT/detections.json (every
@@ -173,7 +173,7 @@ impl DetectArgs {
 #[derive(Subcommand)]
 enum Command {
     /// Integrate a recorded flight (AOS folder layout) into integral images, window by window.
-    /// K in integral-<K> is the 1-based index, in time order, of the window's last frame.
+    /// K in `integral-<K>` is the 1-based index, in time order, of the window's last frame.
     Replay(ReplayArgs),
     /// The simulator: procedural forest, thermal camera, pose errors.
     Sim {

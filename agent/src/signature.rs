@@ -216,7 +216,7 @@ pub struct SignatureModel {
     pub knots_k: Vec<f64>,
     pub w_kelvin: Vec<f64>,
     /// The absolute term, empty in a model without it: g(t) piecewise linear in the box's
-    /// warmest part in °C ([`Signature::peak_c`]), `w_celsius[0]` t + sum over i of
+    /// warmest part in °C ([`Measured::peak_c`]), `w_celsius[0]` t + sum over i of
     /// `w_celsius[i + 1]` max(t - `knots_c[i]`, 0), added to the logit.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub knots_c: Vec<f64>,
@@ -365,7 +365,7 @@ pub struct Shape {
     pub warm_px: f32,
     /// Those as a share of the box's pixels, invalid ones included.
     pub warm_fraction: f32,
-    /// The warm part's principal axes' ratio ([`elongation`]): 1 for a disc.
+    /// The warm part's principal axes' ratio (`elongation`): 1 for a disc.
     pub elongation: f32,
     /// The box's width and height, pixels.
     pub w_px: f32,

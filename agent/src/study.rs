@@ -186,7 +186,7 @@ const TRUE_POSITIVES_BY_N: [(f64, f64); 7] =
 
 impl SensorModel {
     /// How much an integral of `frames` frames finds relative to one of 30 (1 beyond 30),
-    /// interpolated in [`TRUE_POSITIVES_BY_N`].
+    /// interpolated in `TRUE_POSITIVES_BY_N`.
     pub fn relative_recall(frames: f64) -> f64 {
         let t = &TRUE_POSITIVES_BY_N;
         let full = t[t.len() - 1].1;

@@ -379,7 +379,7 @@ impl Pumped {
         f(&mut link.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
     }
 
-    /// The flight loop's turn at the link: obeys the operator's orders ([`obey_orders`]); the
+    /// The flight loop's turn at the link: obeys the operator's orders (`obey_orders`); the
     /// thread moves the packets.
     pub fn serve(&self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
         obey_orders(&mut || self.with(Link::take_orders), search, ap, reserve_pct);

@@ -911,7 +911,7 @@ fn minimise<C: CostFunction<Param = Vec<f64>, Output = f64>>(
 }
 
 /// The per-frame stage: each frame's residual shift in turn, the others fixed, `sweeps` times;
-/// each from the best point of a grid over +-[`SHIFT_GRID_M`] (the objective's maximum is
+/// each from the best point of a grid over +-`SHIFT_GRID_M` (the objective's maximum is
 /// about a person's half-width wide, so Nelder-Mead from zero alone stops short of a frame
 /// that lies further off), then Nelder-Mead. `prior` weighs each frame's squared distance
 /// from where `cs` put it, per square metre, against the correlation ([`SHIFT_PRIOR_PER_M2`]).

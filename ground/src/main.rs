@@ -162,7 +162,7 @@ enum Command {
         #[arg(long, env = "AOS_MISSION_KEY", hide_env_values = true)]
         key: String,
         /// RockBLOCK mobile-terminated API endpoint (acks over Iridium), e.g.
-        /// https://rockblock.rock7.com/rockblock/MT
+        /// <https://rockblock.rock7.com/rockblock/MT>
         #[arg(long)]
         rockblock_mt: Option<String>,
         /// RockBLOCK account user name for --rockblock-mt.

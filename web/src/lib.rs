@@ -5,7 +5,7 @@
 //! server-sent events, and the last known state kept on the phone when offline.
 //!
 //! The pure parts ([`style`], [`layout`], [`view`]) are plain Rust and tested on the host; the
-//! browser glue ([`app`]) exists on wasm32 only.
+//! browser glue (`app`) exists on wasm32 only.
 
 pub mod layout;
 pub mod style;

@@ -14,8 +14,8 @@
 //! in one pass over the tiles ([`reaim_and_integrate`]), or in two ([`VirtualView::rebuild`],
 //! then [`integrate_into`]), writing over its last integral: no allocation per window.
 //!
-//! Both run the same inner loop ([`kernel`]), in AVX-512 or AVX2 where the CPU has them; the
-//! view through a sliding window reads the raster in AVX2 too ([`raster`]). The direct method
+//! Both run the same inner loop (`kernel`), in AVX-512 or AVX2 where the CPU has them; the
+//! view through a sliding window reads the raster in AVX2 too (`raster`). The direct method
 //! reads f32 frames or frames packed to 16-bit steps ([`PackedFrame`]), which are half the
 //! bytes and read about a fifth faster where a frame takes part in several integrals.
 

@@ -11,7 +11,7 @@
 //!
 //! The 8-byte header is authenticated as associated data; the body is a postcard encoding of the
 //! message, encrypted. The nonce is derived from (drone, direction, seq) and never sent (see
-//! [`seal`]). An [`Alert`](messages::Alert) is 49 bytes on the wire whatever its values, so it
+//! [`seal`]). An [`Alert`] is 49 bytes on the wire whatever its values, so it
 //! fits one 50-byte credit.
 
 pub mod ack;
