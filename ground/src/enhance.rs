@@ -604,13 +604,15 @@ impl Problem {
         }
         let Some(sh) = self.field_shift(i, c) else { return };
         let (f, o, w) = (&self.fields[i], FIELD_OVERSAMPLE, sh.weights);
-        let (x_lo, x_hi) = (sh.cols.start as usize, sh.cols.end as usize);
-        if x_hi <= x_lo {
+        // Nothing to write where the shift puts the field beyond the region's columns (the
+        // range is then empty, its end possibly below zero).
+        if sh.cols.is_empty() {
             return;
         }
+        let (x_lo, x_hi) = (sh.cols.start as usize, sh.cols.end as usize);
         for y in sh.rows.clone() {
             let top = ((y * o as i64 + sh.ib) as usize) * f.w;
-            let first = x_lo * o + sh.ia as usize;
+            let first = (sh.cols.start * o as i64 + sh.ia) as usize;
             // Output pixel j reads samples j * o and j * o + 1 from `first` on.
             let len = (x_hi - x_lo - 1) * o + 2;
             let (row, next) = (&f.values[top + first..][..len], &f.values[top + f.w + first..][..len]);
@@ -1258,9 +1260,15 @@ mod tests {
         for pr in [whole.coarser(2), whole, masked.coarser(2), masked] {
             let n = pr.size * pr.size;
             let edge = pr.size as f64 * pr.gsd;
-            for (i, de, dn) in
-                [(0, 0.0, 0.0), (3, 0.31, -0.17), (29, -0.9, 0.47), (7, 0.5 * edge, 0.0), (9, 0.1, -3.0 * edge)]
-            {
+            for (i, de, dn) in [
+                (0, 0.0, 0.0),
+                (3, 0.31, -0.17),
+                (29, -0.9, 0.47),
+                (7, 0.5 * edge, 0.0),
+                (9, 0.1, -3.0 * edge),
+                (11, 3.0 * edge, 0.2),
+                (13, -3.0 * edge, 0.0),
+            ] {
                 let c = Correction { de, dn, dyaw: 0.0 };
                 let (mut visited, mut written) = (vec![-7.0; n], vec![-7.0; n]);
                 pr.shifted(i, &c, |k, v| visited[k] = v);
