@@ -76,6 +76,8 @@ async fn run(web: PathBuf, driver: PathBuf) {
     assert!(bar.contains("no contact yet") && bar.contains("uplink"), "{bar}");
     let tools = c.find(Locator::Id("tools")).await.unwrap().html(true).await.unwrap();
     assert!(!tools.contains("send-priors") && !tools.contains("cmd:"), "a team member has no brush or commands");
+    let out = b.cells_out_of_view(9).await;
+    assert_eq!(out, serde_json::json!([]), "the whole grid is in view of a team member's phone");
     b.shot("1-team-map").await;
     let timing = b
         .js("const n = performance.getEntriesByType('navigation')[0];
@@ -143,6 +145,9 @@ async fn run(web: PathBuf, driver: PathBuf) {
 
     // 3. The operator paints the centre cell at 0 % and sends it; the priors reach the API.
     b.login(&base, "op", "operator password").await;
+    // With the brush and the commands under the map, all of the grid is still in view.
+    let out = b.cells_out_of_view(9).await;
+    assert_eq!(out, serde_json::json!([]), "the whole grid is in view of an operator's phone");
     c.find(Locator::Css("[data-action=\"brush:0\"]")).await.unwrap().click().await.unwrap();
     c.find_all(Locator::Css(".leaflet-overlay-pane path")).await.unwrap()[4].click().await.unwrap();
     let tools = c.find(Locator::Id("tools")).await.unwrap().text().await.unwrap();

@@ -242,7 +242,8 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
     for (la, lo) in &corners {
         (s, w, n, e) = (f64::min(s, *la), f64::min(w, *lo), f64::max(n, *la), f64::max(e, *lo));
     }
-    map.fit_bounds(&leaflet::LatLngBounds::new(&LatLng::new(s, w), &LatLng::new(n, e)));
+    let bounds = leaflet::LatLngBounds::new(&LatLng::new(s, w), &LatLng::new(n, e));
+    map.fit_bounds(&bounds);
     let mut cells = Vec::new();
     for id in grid.cells() {
         let Some(c) = layout::cell_corners(&frame, &grid, id) else { continue };
@@ -264,6 +265,8 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
         &js(&json!({"radius": 9, "color": "#ffffff", "weight": 3, "fillColor": "#0050d0", "fillOpacity": 1.0})),
     );
     let n_cells = grid.cell_count();
+    // The app keeps the map; the same Leaflet object is fitted once the tools are drawn.
+    let shown = map.clone();
     let app = App {
         map,
         id: m["id"].as_i64().unwrap_or(1),
@@ -290,6 +293,13 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
     APP.with(|a| *a.borrow_mut() = Some(app));
     set_html("mission-name", &view::esc(m["name"].as_str().unwrap_or("mission")));
     render_tools();
+    // The tools under the map were filled in after the map was made, and took its lower part
+    // (on a phone an operator's brush took the grid's bottom row out of view): fit the grid
+    // to the map as it is now, and follow the map's size from here on (tools that grow or
+    // shrink, a phone turned), keeping the view's centre.
+    shown.invalidate_size(false);
+    shown.fit_bounds_with_options(&bounds, &fit_padding());
+    follow_size(&shown);
     // Time since last contact keeps counting between events.
     let tick = Closure::<dyn FnMut()>::new(render_bar);
     if let Some(w) = web_sys::window() {
@@ -297,6 +307,29 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
     }
     tick.forget();
     Ok(())
+}
+
+/// Leaflet's `fitBounds` options: a margin of 12 px around the grid, so that its edge cells
+/// are not flush with the map's edge.
+fn fit_padding() -> JsValue {
+    let o = js_sys::Object::new();
+    let pad: js_sys::Array = [12.0, 12.0].iter().map(|v| JsValue::from(*v)).collect();
+    let _ = js_sys::Reflect::set(&o, &"padding".into(), &pad);
+    o.into()
+}
+
+/// Tells Leaflet whenever the map's element changes size: it measures its container only
+/// when told (or when the window resizes), and otherwise draws for a size that is gone.
+fn follow_size(map: &Map) {
+    let Some(el) = el("map") else { return };
+    let map = map.clone();
+    let resized = Closure::<dyn FnMut()>::new(move || {
+        map.invalidate_size(false);
+    });
+    if let Ok(o) = web_sys::ResizeObserver::new(resized.as_ref().unchecked_ref()) {
+        o.observe(&el);
+    }
+    resized.forget();
 }
 
 fn line_options(colour: &str, weight: f64) -> PolylineOptions {

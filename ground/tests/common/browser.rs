@@ -122,6 +122,22 @@ impl Browser {
             .unwrap();
     }
 
+    /// The grid's cells (the map's first `cells` paths, drawn before anything else) that
+    /// stick out of the map's element by more than a pixel, with their screen rectangles and
+    /// the map's: none when the whole grid is in view.
+    pub async fn cells_out_of_view(&self, cells: usize) -> Value {
+        self.js(&format!(
+            "const m = document.getElementById('map').getBoundingClientRect();
+             const ps = [...document.querySelectorAll('.leaflet-overlay-pane path')].slice(0, {cells});
+             const r = (b) => [Math.round(b.left), Math.round(b.top), Math.round(b.right), Math.round(b.bottom)];
+             const out = ps.map(p => p.getBoundingClientRect())
+                 .filter(b => b.left < m.left - 1 || b.top < m.top - 1 || b.right > m.right + 1 || b.bottom > m.bottom + 1)
+                 .map(r);
+             return out.length ? {{ out, map: r(m) }} : [];"
+        ))
+        .await
+    }
+
     /// What the map shows, in a form two moments can be compared by: the detection markers by
     /// state with their drawn shapes, the scanned cells, the path's shape, and the bar's counts.
     pub async fn state(&self) -> Value {
