@@ -497,12 +497,27 @@ pub fn run(
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
     d.searching = false;
-    if let (true, false, Some(h)) = (setup.return_home, failsafe, home)
-        && d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err()
-    {
-        tracing::warn!("could not fly home; the autopilot holds position");
+    // The team's map follows the drone after the search too: that it flies home, then where
+    // it ended. Before, its last status was the last aperture's, far from where it was.
+    let homeward = match (setup.return_home, failsafe, home) {
+        (true, false, Some(h)) => Some(h),
+        _ => None,
+    };
+    if let Some(h) = homeward {
+        for s in status(&d, search, FlightMode::ReturnHome) {
+            emit(Message::Status(s))?;
+            d.log.messages += 1;
+        }
+        if d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err() {
+            tracing::warn!("could not fly home; the autopilot holds position");
+        }
     }
     ap.release();
+    let last = if search.stop == Some(StopReason::PilotTookOver) { FlightMode::Manual } else { FlightMode::Idle };
+    for s in status(&d, search, last) {
+        emit(Message::Status(s))?;
+        d.log.messages += 1;
+    }
     d.log.time_s = d.now_s();
     d.log.stop = search.stop;
     d.log.battery_pct = ap.state().battery_pct;

@@ -13,6 +13,7 @@ use agent::preprocess::Frame;
 use agent::sim::vehicle::{SimVehicle, VehicleConfig};
 use proto::geo::{MissionFrame, Wgs84};
 use proto::grid::{CellPriors, GridSpec};
+use proto::wire::{FlightMode, Message};
 use std::time::Duration;
 
 const ORIGIN: Wgs84 = Wgs84 { lat_deg: 48.3328, lon_deg: 14.3302, alt_m: 300.0 };
@@ -166,8 +167,9 @@ fn the_loop_scans_every_cell_and_reports() {
     assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
     assert!((60.0..130.0).contains(&log.time_s), "{} s", log.time_s);
     assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");
-    // Per aperture: the plan (in transit to the cell) and the report after the scan.
-    assert_eq!(messages.len(), 4);
+    // Per aperture: the plan (in transit to the cell) and the report after the scan; then the
+    // flight home and its end.
+    assert_eq!(messages.len(), 6);
     let cells: Vec<(proto::wire::FlightMode, u16)> = messages
         .iter()
         .filter_map(|m| if let proto::wire::Message::Status(s) = m { Some((s.mode, s.cell)) } else { None })
@@ -344,6 +346,32 @@ fn the_time_limit_ends_the_search_and_flies_home() {
     // As for the battery's reserve, above: home within 4 m, not where the limit struck.
     let home = v.truth.lock().unwrap().position;
     assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.0, "flew home: {home:?}");
+}
+
+/// After the search the drone says that it flies home, and where it ends: the team's map
+/// showed it at the last aperture, and the last contact growing old, while it was home.
+#[test]
+fn the_last_statuses_follow_the_drone_home() {
+    let (_v, ap, setup, mut search) = flight(2, 40.0);
+    let mut statuses = Vec::new();
+    let mut emit = |m: Message| {
+        if let Message::Status(s) = m {
+            statuses.push(s);
+        }
+        Ok(())
+    };
+    run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut |_, _| {}).unwrap();
+    let modes: Vec<FlightMode> = statuses.iter().map(|s| s.mode).collect();
+    let homeward = modes.iter().position(|m| *m == FlightMode::ReturnHome).expect("a status says it flies home");
+    assert!(modes[..homeward].iter().all(|m| *m != FlightMode::Idle), "{modes:?}");
+    assert!(modes[homeward + 1..].iter().all(|m| *m == FlightMode::Idle), "the search is over: {modes:?}");
+    let last = statuses.last().unwrap();
+    assert_eq!(last.mode, FlightMode::Idle, "{modes:?}");
+    let (e, n) = (f64::from(last.east_dm) / 10.0, f64::from(last.north_dm) / 10.0);
+    // Home is at (-5, -5), as above.
+    assert!((e + 5.0).hypot(n + 5.0) < 4.0, "the last status is at home: ({e}, {n})");
+    let scans = statuses.iter().filter(|s| s.mode == FlightMode::Scanning).count();
+    assert!(scans >= 2, "{modes:?}");
 }
 
 #[test]

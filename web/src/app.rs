@@ -25,6 +25,8 @@ struct LinkView {
     contact: Option<(f64, f64)>,
     uplink_pending: u64,
     battery: Option<u64>,
+    /// The flight mode of the drone's last status (`FlightMode` as the API writes it).
+    mode: Option<String>,
     online: bool,
     /// Drones the ground hears that are in no mission (their packets are refused).
     unknown: Vec<u16>,
@@ -420,7 +422,9 @@ fn apply_status(s: &Value) {
         if let Some(b) = s["battery_pct"].as_u64() {
             a.link.battery = Some(b);
         }
+        a.link.mode = s["mode"].as_str().map(String::from);
     });
+    render_bar();
 }
 
 fn redraw_cells() {
@@ -519,6 +523,7 @@ fn render_bar() {
         view::bar(
             a.link.online,
             contact,
+            a.link.mode.as_deref(),
             a.link.battery,
             a.link.uplink_pending,
             a.detections.len(),

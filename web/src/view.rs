@@ -46,9 +46,11 @@ pub fn clock(s: f64) -> String {
 }
 
 /// The status bar: link, battery, uplink queue, detections.
+#[allow(clippy::too_many_arguments)]
 pub fn bar(
     online: bool,
     contact_s: Option<f64>,
+    mode: Option<&str>,
     battery: Option<u64>,
     uplink: u64,
     dets: usize,
@@ -60,8 +62,13 @@ pub fn bar(
         None => "no contact yet".into(),
     };
     let stale = contact_s.is_none_or(|s| s > 120.0);
+    // What the drone last said it was doing; a pilot in control is flagged like a stale contact.
+    let doing = mode.map_or(String::new(), |m| {
+        let (text, class) = flight_mode(m);
+        format!(r#"<span class="{class}">{text}</span>"#)
+    });
     format!(
-        r#"<span class="{}">{}</span><span class="{}">{contact}</span><span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed</span>"#,
+        r#"<span class="{}">{}</span><span class="{}">{contact}</span>{doing}<span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed</span>"#,
         if online { "ok" } else { "bad" },
         if online { "live" } else { "offline" },
         if stale { "bad" } else { "ok" },
@@ -70,6 +77,23 @@ pub fn bar(
         .iter()
         .map(|d| format!(r#"<span class="bad">drone {d} sends but is in no mission</span>"#))
         .collect::<String>()
+}
+
+/// A status's flight mode (`proto::wire::FlightMode`, as the API writes it) in words, and the
+/// bar's class for it.
+fn flight_mode(mode: &str) -> (String, &'static str) {
+    let text = match mode {
+        "idle" => "search over",
+        "transit" => "flying to a cell",
+        "scanning" => "scanning",
+        "resampling" => "re-sampling a detection",
+        "paused" => "paused by the operator",
+        "return_home" => "flying home",
+        "landed" => "landed",
+        "manual" => "pilot in control",
+        other => return (esc(other), ""),
+    };
+    (text.to_string(), if mode == "manual" { "bad" } else { "" })
 }
 
 /// The operator's tools (brush, send, commands, share, import) or the team's legend only.
@@ -244,11 +268,19 @@ mod tests {
         assert_eq!(ago(12.0), "12 s");
         assert_eq!(ago(600.0), "10 min");
         assert_eq!((clock(612.0), clock(3725.0)), ("10:12".to_string(), "1:02:05".to_string()));
-        let b = bar(true, Some(300.0), Some(71), 2, 3, 1, &[]);
+        let b = bar(true, Some(300.0), Some("return_home"), Some(71), 2, 3, 1, &[]);
         assert!(b.contains("drone 5 min ago") && b.contains("71 %") && b.contains("2 queued"));
         assert!(b.contains(r#"<span class="bad">drone"#), "a stale contact is flagged");
-        assert!(bar(false, None, None, 0, 0, 0, &[]).contains("offline"));
-        let warned = bar(true, None, None, 0, 0, 0, &[9, 12]);
+        assert!(b.contains(r#"<span class="">flying home</span>"#), "{b}");
+        assert!(bar(true, Some(1.0), Some("idle"), None, 0, 0, 0, &[]).contains("search over"));
+        assert!(
+            bar(true, Some(1.0), Some("manual"), None, 0, 0, 0, &[]).contains(r#"<span class="bad">pilot in control"#)
+        );
+        // A mode this UI does not know yet is shown as sent, escaped.
+        assert!(bar(true, Some(1.0), Some("<new>"), None, 0, 0, 0, &[]).contains("&lt;new&gt;"));
+        let none = bar(false, None, None, None, 0, 0, 0, &[]);
+        assert!(none.contains("offline") && none.contains("no contact yet"), "{none}");
+        let warned = bar(true, None, None, None, 0, 0, 0, &[9, 12]);
         assert!(warned.contains("drone 9 sends but is in no mission") && warned.contains("drone 12 sends"), "{warned}");
     }
 }

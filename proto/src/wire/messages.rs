@@ -201,11 +201,14 @@ impl AlertThumb {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FlightMode {
+    /// No search under way: not begun, or over (the vehicle then holds where the agent left
+    /// it: home, after a flight home).
     Idle,
     Transit,
     Scanning,
     Resampling,
     Paused,
+    /// The search is over and the drone flies home.
     ReturnHome,
     Landed,
     /// The pilot took over (vehicle left guided mode); the agent only watches.
