@@ -514,9 +514,12 @@ pub fn run(
     }
     ap.release();
     let last = if search.stop == Some(StopReason::PilotTookOver) { FlightMode::Manual } else { FlightMode::Idle };
-    for s in status(&d, search, last) {
-        emit(Message::Status(s))?;
-        d.log.messages += 1;
+    // Without a position a status would put the drone at the mission's origin.
+    if d.position().is_some() {
+        for s in status(&d, search, last) {
+            emit(Message::Status(s))?;
+            d.log.messages += 1;
+        }
     }
     d.log.time_s = d.now_s();
     d.log.stop = search.stop;
