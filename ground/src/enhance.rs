@@ -90,10 +90,10 @@
 //!   rises on 6, 0.55x (without the per-frame prior: open ground 48, 0.144x; 300 trees/ha the
 //!   same; 600 trees/ha 20, 6, 5, 0.55x and 0.66x, with 20 frames 17, 10, 0.60x). They cost
 //!   2.2x the bytes of 64 x 64
-//!   (330-393 fragments compressed) and 1.0-1.1 s (median; at most 1.6 s) for 30 frames, 0.8
-//!   s (at most 1.2 s) for a flown re-sample's 20 (the sweep's `seconds`, seeds 11-58, on open
-//!   ground and under 600 trees/ha); so the flight sends them by default
-//!   (`agent::fly::EVIDENCE_PX`);
+//!   (330-393 fragments compressed) and 1.0-1.1 s (median; at most 1.6 s) for 30 frames on
+//!   open ground and under 600 trees/ha, 0.8 s (at most 1.2 s) for a flown re-sample's 20
+//!   under 600 trees/ha (the sweep's `seconds`, seeds 11-58); so the flight sends them by
+//!   default (`agent::fly::EVIDENCE_PX`);
 //! - what is left under canopy, split along and across the track (geometric means over seeds
 //!   11-58 of the RMS landing error of the person's ground point, from 0.204 m along and 0.359
 //!   m across at the drone's poses): open ground leaves 0.063 m along (the person's height,
