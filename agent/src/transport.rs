@@ -264,6 +264,8 @@ pub struct Link {
     pub carrier: Carrier,
     pub drone: DroneId,
     t0: std::time::Instant,
+    /// The last status pushed: what [`Link::report_mode`] says again with another mode.
+    last_status: Option<proto::wire::Status>,
 }
 
 impl Link {
@@ -277,12 +279,25 @@ impl Link {
     ) -> Result<Link> {
         let (outbox, held, next) = crate::outbox::FileOutbox::open(path)?;
         let sender = Sender::restore(proto::wire::Sealer::new(key, drone, Direction::Downlink, next), cfg, held);
-        Ok(Link { sender, outbox, carrier, drone, t0: std::time::Instant::now() })
+        Ok(Link { sender, outbox, carrier, drone, t0: std::time::Instant::now(), last_status: None })
     }
 
     /// Stores and queues `m`; returns its sequence number.
     pub fn push(&mut self, m: &Message) -> Result<u32> {
-        Ok(self.sender.push(m, &mut self.outbox)?)
+        let seq = self.sender.push(m, &mut self.outbox)?;
+        if let Message::Status(s) = m {
+            self.last_status = Some(s.clone());
+        }
+        Ok(seq)
+    }
+
+    /// Says again what the last status said, with `mode`: where the drone holds while the
+    /// operator has paused the search (the flight loop, waiting, sends nothing else). None
+    /// before any status.
+    pub fn report_mode(&mut self, mode: proto::wire::FlightMode) -> Result<Option<u32>> {
+        let Some(mut s) = self.last_status.clone() else { return Ok(None) };
+        s.mode = mode;
+        self.push(&Message::Status(s)).map(Some)
     }
 
     /// Moves what is due; returns how many messages the ground acknowledged meanwhile.
@@ -313,27 +328,31 @@ impl Link {
 }
 
 /// Obeys the orders `take` hands over; while the operator holds the search paused, keeps at it
-/// until a resume, a return home, the battery reserve or the autopilot's loss (the vehicle
-/// holds its last setpoint meanwhile).
+/// until a resume, a return home, or `grounded` (the battery reserve or the autopilot's loss;
+/// the vehicle holds its last setpoint meanwhile). `paused_now` is called once when a pause
+/// begins, so that the ground hears of it.
 fn obey_orders(
     take: &mut dyn FnMut() -> Vec<Order>,
     search: &mut crate::mission::Search,
-    ap: &crate::autopilot::Autopilot,
-    reserve_pct: u8,
+    grounded: &dyn Fn() -> bool,
+    paused_now: &mut dyn FnMut(),
 ) {
     use crate::mission::Applied;
     let mut paused = false;
     loop {
         for order in take() {
             match crate::uplink::obey(search, &order) {
-                Applied::Pause => paused = true,
+                Applied::Pause => {
+                    if !paused {
+                        paused_now();
+                    }
+                    paused = true;
+                }
                 Applied::Resume | Applied::ReturnHome => paused = false,
                 Applied::Done | Applied::Refused(_) => {}
             }
         }
-        let grounded = ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
-            || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_));
-        if !paused || grounded {
+        if !paused || grounded() {
             break;
         }
         std::thread::sleep(std::time::Duration::from_millis(20));
@@ -382,7 +401,16 @@ impl Pumped {
     /// The flight loop's turn at the link: obeys the operator's orders (`obey_orders`); the
     /// thread moves the packets.
     pub fn serve(&self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
-        obey_orders(&mut || self.with(Link::take_orders), search, ap, reserve_pct);
+        let grounded = || {
+            ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
+                || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_))
+        };
+        let mut paused = || {
+            if let Err(e) = self.with(|l| l.report_mode(proto::wire::FlightMode::Paused)) {
+                tracing::warn!("the pause's status was not stored: {e:#}");
+            }
+        };
+        obey_orders(&mut || self.with(Link::take_orders), search, &grounded, &mut paused);
     }
 
     /// Stops the thread and hands the link back (for [`Link::drain`] after the flight).
@@ -444,5 +472,80 @@ mod tests {
         }
         let link = pumped.stop();
         assert_eq!(link.sender.pending(), 3, "nothing acknowledged, all held");
+    }
+
+    /// A pause is announced once however often it is ordered, and the wait ends with the
+    /// resume, or when the drone is grounded.
+    #[test]
+    fn a_pause_is_announced_once_and_held_until_a_resume() {
+        use proto::MissionCommand as C;
+        let grid = proto::GridSpec::new(0.0, 0.0, 30.0, 2, 2).unwrap();
+        for (orders, ends_grounded) in [
+            (vec![vec![C::Pause], vec![C::Pause], vec![], vec![], vec![C::Resume]], false),
+            (vec![vec![C::Pause], vec![], vec![]], true),
+        ] {
+            let mut search =
+                crate::mission::Search::new(&proto::CellPriors::uniform(grid), crate::mission::SearchConfig::default());
+            let mut queue: std::collections::VecDeque<Vec<Order>> =
+                orders.into_iter().map(|o| o.into_iter().map(Order::Command).collect()).collect();
+            let takes = std::cell::Cell::new(0);
+            let mut take = || {
+                takes.set(takes.get() + 1);
+                queue.pop_front().unwrap_or_default()
+            };
+            // Grounded once the orders have run out (and, as a bound, after 100 visits).
+            let grounded = || takes.get() >= if ends_grounded { 3 } else { 100 };
+            let mut announced = 0;
+            obey_orders(&mut take, &mut search, &grounded, &mut || announced += 1);
+            assert_eq!(announced, 1, "one pause announced");
+            assert_eq!(takes.get(), if ends_grounded { 3 } else { 5 }, "held until the resume or the ground");
+        }
+    }
+
+    /// While paused the ground hears where the drone holds: the last status again, its mode
+    /// Paused; before any status there is nothing to say.
+    #[test]
+    fn a_pause_reports_the_last_status_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let key = MissionKey::from_bytes([5; 32]);
+        let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let udp = UdpTransport::connect(ground.local_addr().unwrap(), &key).unwrap();
+        let mut link = Link::open(
+            &dir.path().join("outbox.log"),
+            &key,
+            DroneId(2),
+            proto::link::LinkConfig::lte(),
+            Carrier::Udp(udp),
+        )
+        .unwrap();
+        assert_eq!(link.report_mode(proto::wire::FlightMode::Paused).unwrap(), None);
+        let status = proto::wire::Status {
+            time_ds: 1234,
+            east_dm: -400,
+            north_dm: 250,
+            up_dm: 350,
+            agl_dm: 350,
+            heading: 16_000,
+            battery_pct: 64,
+            mode: proto::wire::FlightMode::Scanning,
+            cell: 3,
+            distance_dm: 5000,
+            frames: 300,
+            detections: 2,
+            confirmed: 1,
+            coverage: proto::wire::CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+        };
+        link.push(&Message::Status(status.clone())).unwrap();
+        link.push(&crate::linksim::alert(1)).unwrap();
+        let seq = link.report_mode(proto::wire::FlightMode::Paused).unwrap().expect("a status to say again");
+        let mut opener = Opener::new(&key, Direction::Downlink);
+        let sealed = link.sender.stored(seq).expect("queued").to_vec();
+        match opener.open(&sealed).unwrap().message {
+            Message::Status(s) => {
+                assert_eq!(s.mode, proto::wire::FlightMode::Paused);
+                assert_eq!(s, proto::wire::Status { mode: proto::wire::FlightMode::Paused, ..status });
+            }
+            other => panic!("not a status: {other:?}"),
+        }
     }
 }
