@@ -322,9 +322,20 @@ pub fn run(
         let centre = ap_.centre();
         let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
         let z = ground + setup.altitude_agl_m;
-        let outcome = d
-            .fly_to([ap_.start[0], ap_.start[1], z], search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {})
-            .and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
+        let there =
+            d.fly_to([ap_.start[0], ap_.start[1], z], search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {});
+        // At the aperture's start, for the map: the scan (or re-sample) begins. Without it the
+        // transit status stood until the scan's report, and the next transit's status
+        // supersedes that one in the outbox before it goes out.
+        if there.is_ok() {
+            let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
+            for mut s in status(&d, search, mode) {
+                s.cell = ap_.cell.map_or(proto::CellId::NONE, |c| c.0);
+                emit(Message::Status(s))?;
+                d.log.messages += 1;
+            }
+        }
+        let outcome = there.and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
         let (captures, cut_short) = match outcome {
             Ok(c) => c,
             Err(i) => {

@@ -167,15 +167,16 @@ fn the_loop_scans_every_cell_and_reports() {
     assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
     assert!((60.0..130.0).contains(&log.time_s), "{} s", log.time_s);
     assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");
-    // Per aperture: the plan (in transit to the cell) and the report after the scan; then the
-    // flight home and its end.
-    assert_eq!(messages.len(), 6);
+    // Per aperture: the plan (in transit to the cell), the scan's start and its report; then
+    // the flight home and its end.
+    assert_eq!(messages.len(), 8);
     let cells: Vec<(proto::wire::FlightMode, u16)> = messages
         .iter()
         .filter_map(|m| if let proto::wire::Message::Status(s) = m { Some((s.mode, s.cell)) } else { None })
         .collect();
     assert_eq!(cells[0].0, proto::wire::FlightMode::Transit);
     assert_eq!(cells[0].1, log.windows[0].cell.unwrap(), "the transit status names the cell flown to");
+    assert_eq!(cells[1], (proto::wire::FlightMode::Scanning, cells[0].1), "then its scan begins");
 }
 
 #[test]
