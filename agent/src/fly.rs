@@ -314,11 +314,8 @@ pub fn run(
         let Some(task) = search.next_task([here[0], here[1]]) else { break };
         let ap_ = *task.aperture();
         // The plan, for the map: in transit, a status names the cell flown to.
-        for mut s in status(&d, search, FlightMode::Transit) {
-            s.cell = ap_.cell.map_or(proto::CellId::NONE, |c| c.0);
-            emit(Message::Status(s))?;
-            d.log.messages += 1;
-        }
+        let cell = Some(ap_.cell.map_or(proto::CellId::NONE, |c| c.0));
+        report(&mut d, search, FlightMode::Transit, cell, emit)?;
         let centre = ap_.centre();
         let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
         let z = ground + setup.altitude_agl_m;
@@ -329,11 +326,7 @@ pub fn run(
         // supersedes that one in the outbox before it goes out.
         if there.is_ok() {
             let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
-            for mut s in status(&d, search, mode) {
-                s.cell = ap_.cell.map_or(proto::CellId::NONE, |c| c.0);
-                emit(Message::Status(s))?;
-                d.log.messages += 1;
-            }
+            report(&mut d, search, mode, cell, emit)?;
         }
         let outcome = there.and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
         let (captures, cut_short) = match outcome {
@@ -475,10 +468,7 @@ pub fn run(
             }
         }
         let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
-        for s in status(&d, search, mode) {
-            emit(Message::Status(s))?;
-            d.log.messages += 1;
-        }
+        report(&mut d, search, mode, None, emit)?;
         if let Some(r) = &setup.recorder {
             let boxes: Vec<_> = window.detections.iter().map(|w| w.image_box).collect();
             let a = crate::record::Aperture {
@@ -515,10 +505,7 @@ pub fn run(
         _ => None,
     };
     if let Some(h) = homeward {
-        for s in status(&d, search, FlightMode::ReturnHome) {
-            emit(Message::Status(s))?;
-            d.log.messages += 1;
-        }
+        report(&mut d, search, FlightMode::ReturnHome, None, emit)?;
         if d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err() {
             tracing::warn!("could not fly home; the autopilot holds position");
         }
@@ -527,10 +514,7 @@ pub fn run(
     let last = if search.stop == Some(StopReason::PilotTookOver) { FlightMode::Manual } else { FlightMode::Idle };
     // Without a position a status would put the drone at the mission's origin.
     if d.position().is_some() {
-        for s in status(&d, search, last) {
-            emit(Message::Status(s))?;
-            d.log.messages += 1;
-        }
+        report(&mut d, search, last, None, emit)?;
     }
     d.log.time_s = d.now_s();
     d.log.stop = search.stop;
@@ -603,6 +587,25 @@ fn scan(
         tracing::warn!("{} of {} captures were not reported", triggered.len() - captures.len(), triggered.len());
     }
     Ok((captures, cut_short))
+}
+
+/// Sends the drone's status in `mode`: naming `cell` where given (an aperture's, the cell flown
+/// to or scanned; `CellId::NONE` for none), else the cell the drone is over.
+fn report(
+    d: &mut Driver,
+    search: &Search,
+    mode: FlightMode,
+    cell: Option<u16>,
+    emit: &mut dyn FnMut(Message) -> Result<()>,
+) -> Result<()> {
+    for mut s in status(d, search, mode) {
+        if let Some(c) = cell {
+            s.cell = c;
+        }
+        emit(Message::Status(s))?;
+        d.log.messages += 1;
+    }
+    Ok(())
 }
 
 fn status(d: &Driver, search: &Search, mode: FlightMode) -> Vec<Status> {

@@ -252,13 +252,8 @@ impl<P: Read + Write> Modem<P> {
         let deadline = Instant::now() + wait;
         loop {
             // Complete lines only: a line cut short waits for the rest at the next call.
-            while let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
-                let line: Vec<u8> = self.pending.drain(..=end).collect();
-                match String::from_utf8_lossy(&line).trim() {
-                    "" => {}
-                    "SBDRING" => self.rang = true,
-                    other => tracing::debug!("the SBD modem said {other:?} unasked"),
-                }
+            while let Some(other) = self.pending_line() {
+                tracing::debug!("the SBD modem said {other:?} unasked");
             }
             if Instant::now() >= deadline || !self.fill_until(deadline)? {
                 break;
@@ -348,18 +343,26 @@ impl<P: Read + Write> Modem<P> {
     fn read_line(&mut self, timeout: Duration) -> Result<String> {
         let deadline = Instant::now() + timeout;
         loop {
-            if let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
-                let line: Vec<u8> = self.pending.drain(..=end).collect();
-                let text = String::from_utf8_lossy(&line).trim().to_string();
-                if text == "SBDRING" {
-                    self.rang = true;
-                } else if !text.is_empty() {
-                    return Ok(text);
-                }
-                continue;
+            if let Some(text) = self.pending_line() {
+                return Ok(text);
             }
             self.fill(deadline)?;
         }
+    }
+
+    /// The next complete non-empty line read so far (CR/LF stripped); a ring alert among them
+    /// is noted for [`Modem::take_ring`] and passed over.
+    fn pending_line(&mut self) -> Option<String> {
+        while let Some(end) = self.pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
+            let line: Vec<u8> = self.pending.drain(..=end).collect();
+            let text = String::from_utf8_lossy(&line).trim().to_string();
+            if text == "SBDRING" {
+                self.rang = true;
+            } else if !text.is_empty() {
+                return Some(text);
+            }
+        }
+        None
     }
 
     fn read_exact(&mut self, out: &mut [u8], timeout: Duration) -> Result<()> {
@@ -556,14 +559,14 @@ impl SbdTransport {
                 // A ring heard while the modem answered is for a message this session did
                 // not bring (if it brought one, `mt_queued` tells of any more).
                 let rang = modem.take_ring(Duration::ZERO).unwrap_or(false);
-                let out = match r {
+                let (out, ring_again) = match r {
                     Ok((session, mt)) => {
                         let again = rang && session.mt_status != 1;
                         (Outcome::Session { session, mt }, again)
                     }
                     Err(e) => (Outcome::Failed(format!("{e:#}")), rang),
                 };
-                if done.send(out.0).is_err() || (out.1 && done.send(Outcome::Ring).is_err()) {
+                if done.send(out).is_err() || (ring_again && done.send(Outcome::Ring).is_err()) {
                     return;
                 }
             }

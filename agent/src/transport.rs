@@ -442,21 +442,21 @@ mod tests {
 
     /// Between the flight loop's visits the thread moves the packets: what is pushed reaches
     /// the ground's socket with no pump called, and the link comes back whole.
+    /// A drone's link over UDP to a socket standing for the ground, its outbox in `dir`.
+    fn udp_link(dir: &tempfile::TempDir, key: &MissionKey) -> (UdpSocket, Link) {
+        let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
+        ground.set_read_timeout(Some(std::time::Duration::from_millis(100))).unwrap();
+        let udp = UdpTransport::connect(ground.local_addr().unwrap(), key).unwrap();
+        let cfg = proto::link::LinkConfig::lte();
+        let link = Link::open(&dir.path().join("outbox.log"), key, DroneId(2), cfg, Carrier::Udp(udp)).unwrap();
+        (ground, link)
+    }
+
     #[test]
     fn a_pumped_link_sends_between_the_flight_loops_visits() {
         let dir = tempfile::tempdir().unwrap();
         let key = MissionKey::from_bytes([5; 32]);
-        let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
-        ground.set_read_timeout(Some(std::time::Duration::from_millis(100))).unwrap();
-        let udp = UdpTransport::connect(ground.local_addr().unwrap(), &key).unwrap();
-        let link = Link::open(
-            &dir.path().join("outbox.log"),
-            &key,
-            DroneId(2),
-            proto::link::LinkConfig::lte(),
-            Carrier::Udp(udp),
-        )
-        .unwrap();
+        let (ground, link) = udp_link(&dir, &key);
         let pumped = Pumped::start(link).unwrap();
         for i in 0..3 {
             pumped.with(|l| l.push(&crate::linksim::alert(i))).unwrap();
@@ -508,16 +508,7 @@ mod tests {
     fn a_pause_reports_the_last_status_again() {
         let dir = tempfile::tempdir().unwrap();
         let key = MissionKey::from_bytes([5; 32]);
-        let ground = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let udp = UdpTransport::connect(ground.local_addr().unwrap(), &key).unwrap();
-        let mut link = Link::open(
-            &dir.path().join("outbox.log"),
-            &key,
-            DroneId(2),
-            proto::link::LinkConfig::lte(),
-            Carrier::Udp(udp),
-        )
-        .unwrap();
+        let (_ground, mut link) = udp_link(&dir, &key);
         assert_eq!(link.report_mode(proto::wire::FlightMode::Paused).unwrap(), None);
         let status = proto::wire::Status {
             time_ds: 1234,
