@@ -44,6 +44,8 @@ battery_reserve_pct = 20               # the search ends here, mid-scan if need 
 evidence_px = 96                     # crops per confirmed finding: 96 about 330-390 packets (registers
                                      # best under dense canopy), 64 about 150-180 (the least at which the
                                      # ground finds the canopy's pixels), 32 about 45-55 (Iridium SBD)
+# status_every_s = 10.0              # in flight between events, a status this often (0: at events only);
+                                     # default 10, over SBD 60 (each SBD session is a credit)
 
 [autopilot]
 address = "udpin:0.0.0.0:14550"      # udpin:, udpout:, tcpout:, serial:/dev/ttyACM0:57600
@@ -103,6 +105,12 @@ pub struct GridSection {
     pub priors: Option<Vec<f32>>,
 }
 
+/// Over Iridium SBD a status between events every minute: each goes out in a session of its
+/// own when nothing else waits, a credit each (a ten-minute flight home: 10, not 15 at the
+/// session pace of about 40 s), and the map flags a contact older than two minutes
+/// (`web::view`), which a minute plus a session's wait stays within.
+pub const SBD_STATUS_EVERY_S: f64 = 60.0;
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FlightSection {
@@ -113,6 +121,9 @@ pub struct FlightSection {
     pub time_limit_s: Option<f64>,
     /// Side of the evidence crops of a confirmed finding, pixels ([`crate::fly::EVIDENCE_PX`]).
     pub evidence_px: u8,
+    /// How often a status goes out in flight between events, seconds; 0 only at events; unset,
+    /// the link's default ([`MissionFile::status_every_s`]).
+    pub status_every_s: Option<f64>,
 }
 
 impl Default for FlightSection {
@@ -123,6 +134,7 @@ impl Default for FlightSection {
             battery_reserve_pct: 20,
             time_limit_s: None,
             evidence_px: crate::fly::EVIDENCE_PX,
+            status_every_s: None,
         }
     }
 }
@@ -300,6 +312,17 @@ impl MissionFile {
         }
     }
 
+    /// How often a status goes out in flight between events (`fly::FlightSetup::status_every_s`):
+    /// `[flight] status_every_s`, else every [`crate::fly::STATUS_EVERY_S`], over Iridium SBD
+    /// every [`SBD_STATUS_EVERY_S`].
+    pub fn status_every_s(&self) -> Option<f64> {
+        match (self.flight.status_every_s, &self.link) {
+            (Some(t), _) => (t > 0.0).then_some(t),
+            (None, LinkSection::Sbd { .. }) => Some(SBD_STATUS_EVERY_S),
+            (None, _) => Some(crate::fly::STATUS_EVERY_S),
+        }
+    }
+
     fn validate(&self) -> Result<()> {
         if !self.origin().is_valid() {
             bail!("[mission] origin {:?} is not a valid latitude, longitude, altitude", self.mission.origin);
@@ -336,6 +359,11 @@ impl MissionFile {
         }
         if let Some(why) = crate::fly::evidence_px_problem(f.evidence_px) {
             bail!("[flight] evidence_px {why}");
+        }
+        if let Some(t) = f.status_every_s
+            && !(t == 0.0 || (t.is_finite() && t >= 1.0))
+        {
+            bail!("[flight] status_every_s {t} must be 0 (statuses at events only) or at least 1 s");
         }
         if let CameraSection::Folder { counts_per_k: Some(k), .. } = &self.camera
             && !(k.is_finite() && *k > 0.0)
@@ -461,6 +489,18 @@ mod tests {
             let key = line.split(' ').next().unwrap();
             let m: MissionFile = toml::from_str(&EXAMPLE.replace(line, &format!("{key} = nan"))).unwrap();
             assert!(m.validate().unwrap_err().to_string().starts_with(section), "{key} = nan");
+        }
+        assert_eq!(m_link(EXAMPLE).status_every_s(), Some(crate::fly::STATUS_EVERY_S));
+        let sbd32 = sbd.replace("evidence_px = 96", "evidence_px = 32");
+        assert_eq!(m_link(&sbd32).status_every_s(), Some(SBD_STATUS_EVERY_S));
+        for (set, every) in [("30.0", Some(30.0)), ("0", None)] {
+            let text = sbd32.replace("# status_every_s = 10.0", &format!("status_every_s = {set}"));
+            assert_eq!(m_link(&text).status_every_s(), every, "{set}");
+        }
+        for bad in ["0.5", "-1.0", "nan", "inf"] {
+            let text = EXAMPLE.replace("# status_every_s = 10.0", &format!("status_every_s = {bad}"));
+            let m: MissionFile = toml::from_str(&text).unwrap();
+            assert!(m.validate().unwrap_err().to_string().contains("status_every_s"), "{bad}");
         }
         let d = toml::from_str::<MissionFile>(EXAMPLE).unwrap().detector;
         assert!(d.signature && d.signature_model.is_none());

@@ -204,6 +204,10 @@ pub fn run(
     let mut setup = FlightSetup::new(mission, FocalSurface::Dem(Arc::new(s.world.dem.clone())));
     setup.time_limit_s = cfg.time_limit_s;
     setup.evidence_px = cfg.evidence_px;
+    if cfg.sbd.is_some() {
+        // As `aos-agent fly` over SBD: a credit per status.
+        setup.status_every_s = Some(crate::config::SBD_STATUS_EVERY_S);
+    }
     setup.out = Some(cfg.out.join("windows"));
     setup.recorder = cfg.record.as_deref().map(crate::record::Recorder::to_file).transpose()?;
     let mut search = Search::new(&s.priors, cfg.search.clone());
@@ -263,10 +267,10 @@ pub fn run(
         writeln!(packets, "{}", hex::encode(&sealed))?;
         Ok(())
     };
-    let reserve = setup.battery_reserve_pct;
+    let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
     let mut hook = |sr: &mut Search, l: &FlightLog| {
         if let Some(p) = &link {
-            p.serve(sr, &ap, reserve);
+            p.serve(sr, &ap, reserve, every);
         }
         progress(sr, l);
     };

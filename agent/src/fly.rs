@@ -66,7 +66,19 @@ pub struct FlightSetup {
     /// Side of the evidence crops sent for each confirmed finding, pixels (see
     /// [`EVIDENCE_PX`]).
     pub evidence_px: u8,
+    /// In flight between events (a transit, a scan, the flight home), the last status again at
+    /// the drone's position once this much mission time has passed since one, seconds; `None`
+    /// sends statuses only at events. See [`STATUS_EVERY_S`].
+    pub status_every_s: Option<f64>,
 }
+
+/// How often the drone's status goes out in flight between events by default, seconds of
+/// mission time. Without it the map showed the drone where its flight home began, the last
+/// contact growing old, for as long as the flight home took (minutes from a search area a
+/// kilometre off). The outbox keeps only the newest unsent status, so a slow link sends what
+/// it can carry, the newest; over Iridium SBD each is a session's credit, hence the mission
+/// file's longer default there (`agent::config`).
+pub const STATUS_EVERY_S: f64 = 10.0;
 
 /// The evidence crops' side by default: 96 px. The ground looks for the canopy's pixels only
 /// in crops of 64 px or more (`ground::enhance::occluders`), and the larger crop carries more
@@ -108,6 +120,7 @@ impl FlightSetup {
             signature: Some(crate::signature::SignatureModel::shipped()),
             signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
             evidence_px: EVIDENCE_PX,
+            status_every_s: Some(STATUS_EVERY_S),
         }
     }
 }
@@ -171,6 +184,9 @@ struct Driver<'a> {
     /// home, which the reserve is for and which the limit must not leave hovering where it
     /// struck).
     searching: bool,
+    /// The last status sent: its mission time, mode and the cell it named, if it named one
+    /// (what [`beacon`] sends again).
+    last_status: Option<(f64, FlightMode, Option<u16>)>,
 }
 
 impl Driver<'_> {
@@ -211,7 +227,7 @@ impl Driver<'_> {
         target: [f64; 3],
         speed: f64,
         arrive_m: f64,
-        each: &mut dyn FnMut(&Driver, [f64; 3]),
+        each: &mut dyn FnMut(&mut Driver, [f64; 3]),
     ) -> Result<(), Interrupt> {
         let wgs = self.setup.mission.to_wgs84(&Enu::new(target[0], target[1], target[2]));
         self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
@@ -298,7 +314,7 @@ pub fn run(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
-    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, searching: true };
+    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, searching: true, last_status: None };
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
@@ -319,8 +335,16 @@ pub fn run(
         let centre = ap_.centre();
         let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
         let z = ground + setup.altitude_agl_m;
-        let there =
-            d.fly_to([ap_.start[0], ap_.start[1], z], search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {});
+        let mut failed = None;
+        let there = d.fly_to(
+            [ap_.start[0], ap_.start[1], z],
+            search.cfg.transit_speed_mps,
+            setup.arrive_m,
+            &mut on_the_way(search, emit, &mut failed),
+        );
+        if let Some(e) = failed {
+            return Err(e);
+        }
         // At the aperture's start, for the map: the scan (or re-sample) begins. Without it the
         // transit status stood until the scan's report, and the next transit's status
         // supersedes that one in the outbox before it goes out.
@@ -328,7 +352,13 @@ pub fn run(
             let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
             report(&mut d, search, mode, cell, emit)?;
         }
-        let outcome = there.and_then(|()| scan(&mut d, camera, &ap_, z, search.cfg.scan_speed_mps));
+        let outcome = there.and_then(|()| {
+            let speed = search.cfg.scan_speed_mps;
+            scan(&mut d, camera, &ap_, z, speed, &mut on_the_way(search, emit, &mut failed))
+        });
+        if let Some(e) = failed {
+            return Err(e);
+        }
         let (captures, cut_short) = match outcome {
             Ok(c) => c,
             Err(i) => {
@@ -506,7 +536,13 @@ pub fn run(
     };
     if let Some(h) = homeward {
         report(&mut d, search, FlightMode::ReturnHome, None, emit)?;
-        if d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut |_, _| {}).is_err() {
+        let mut failed = None;
+        let flown =
+            d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut on_the_way(search, emit, &mut failed));
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        if flown.is_err() {
             tracing::warn!("could not fly home; the autopilot holds position");
         }
     }
@@ -538,6 +574,7 @@ fn scan(
     ap_: &crate::plan::Aperture,
     z: f64,
     speed: f64,
+    on_fix: &mut dyn FnMut(&mut Driver, [f64; 3]),
 ) -> Result<(Vec<Capture>, bool), Interrupt> {
     let len = ap_.length();
     let dir = [(ap_.end[0] - ap_.start[0]) / len, (ap_.end[1] - ap_.start[1]) / len];
@@ -562,6 +599,7 @@ fn scan(
             camera.captured(&c);
             captures.push(c);
         }
+        on_fix(drv, p);
     });
     let cut_short = match flown {
         Ok(()) => false,
@@ -605,7 +643,34 @@ fn report(
         emit(Message::Status(s))?;
         d.log.messages += 1;
     }
+    d.last_status = Some((d.now_s(), mode, cell));
     Ok(())
+}
+
+/// In flight between events: the last status again, at the drone's position now, once
+/// `status_every_s` of mission time has passed since one was sent ([`STATUS_EVERY_S`]).
+fn beacon(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Result<()>) -> Result<()> {
+    let (Some(every), Some((at, mode, cell))) = (d.setup.status_every_s, d.last_status) else { return Ok(()) };
+    if d.now_s() - at >= every {
+        report(d, search, mode, cell, emit)?;
+    }
+    Ok(())
+}
+
+/// `fly_to`'s callback with every fix: a [`beacon`], the first error kept in `failed` for the
+/// caller to return once the leg is flown (a leg is not broken off mid-air for it).
+fn on_the_way<'a>(
+    search: &'a Search,
+    emit: &'a mut dyn FnMut(Message) -> Result<()>,
+    failed: &'a mut Option<anyhow::Error>,
+) -> impl FnMut(&mut Driver, [f64; 3]) + 'a {
+    move |d, _| {
+        if failed.is_none()
+            && let Err(e) = beacon(d, search, emit)
+        {
+            *failed = Some(e);
+        }
+    }
 }
 
 fn status(d: &Driver, search: &Search, mode: FlightMode) -> Vec<Status> {

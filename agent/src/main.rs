@@ -642,6 +642,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.time_limit_s = m.flight.time_limit_s;
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
     setup.evidence_px = m.flight.evidence_px;
+    setup.status_every_s = m.status_every_s();
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     (setup.signature, setup.signature_absolute) = match (
@@ -691,10 +692,10 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         Ok(())
     };
     let bar = mission_bar(m.grid()?.cell_count() as u64);
-    let reserve = setup.battery_reserve_pct;
+    let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
     let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
         if let Some(p) = &link {
-            p.serve(s, &ap, reserve);
+            p.serve(s, &ap, reserve, every);
         }
         mission_progress(&bar, s, l)
     })?;

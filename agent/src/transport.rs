@@ -291,12 +291,20 @@ impl Link {
         Ok(seq)
     }
 
-    /// Says again what the last status said, with `mode`: where the drone holds while the
+    /// Says again what the last status said, with `mode`, `later_s` seconds of mission time
+    /// after it, with the battery as it is now where known: where the drone holds while the
     /// operator has paused the search (the flight loop, waiting, sends nothing else). None
     /// before any status.
-    pub fn report_mode(&mut self, mode: proto::wire::FlightMode) -> Result<Option<u32>> {
+    pub fn report_mode(
+        &mut self,
+        mode: proto::wire::FlightMode,
+        later_s: f64,
+        battery_pct: Option<u8>,
+    ) -> Result<Option<u32>> {
         let Some(mut s) = self.last_status.clone() else { return Ok(None) };
         s.mode = mode;
+        s.time_ds = s.time_ds.saturating_add(proto::wire::quant::deciseconds(later_s));
+        s.battery_pct = battery_pct.unwrap_or(s.battery_pct);
         self.push(&Message::Status(s)).map(Some)
     }
 
@@ -329,33 +337,64 @@ impl Link {
 
 /// Obeys the orders `take` hands over; while the operator holds the search paused, keeps at it
 /// until a resume, a return home, or `grounded` (the battery reserve or the autopilot's loss;
-/// the vehicle holds its last setpoint meanwhile). `paused_now` is called once when a pause
-/// begins, so that the ground hears of it.
+/// the vehicle holds its last setpoint meanwhile). `holding` is called on every turn of a
+/// pause, with `true` on its first, so that the ground hears of it and of the drone as it
+/// holds.
 fn obey_orders(
     take: &mut dyn FnMut() -> Vec<Order>,
     search: &mut crate::mission::Search,
     grounded: &dyn Fn() -> bool,
-    paused_now: &mut dyn FnMut(),
+    holding: &mut dyn FnMut(bool),
 ) {
     use crate::mission::Applied;
     let mut paused = false;
     loop {
+        let mut began = false;
         for order in take() {
             match crate::uplink::obey(search, &order) {
                 Applied::Pause => {
-                    if !paused {
-                        paused_now();
-                    }
+                    began |= !paused;
                     paused = true;
                 }
-                Applied::Resume | Applied::ReturnHome => paused = false,
+                Applied::Resume | Applied::ReturnHome => (paused, began) = (false, false),
                 Applied::Done | Applied::Refused(_) => {}
             }
+        }
+        if paused {
+            holding(began);
         }
         if !paused || grounded() {
             break;
         }
         std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// When a pause's statuses are due: at its start, then every `every_s` of the autopilot's
+/// clock, so that the map keeps the drone's contact and battery fresh through a long hold
+/// (it flags a contact older than two minutes).
+#[derive(Debug)]
+struct HoldReports {
+    every_s: Option<f64>,
+    /// The autopilot's clock at the last report, ms.
+    last_ms: Option<u32>,
+}
+
+impl HoldReports {
+    /// Whether a status is due at `now_ms` (the autopilot's clock, where it gives one), and
+    /// how long after the last one, seconds (0 at the pause's start: the flight loop's status
+    /// went out just before it).
+    fn due(&mut self, began: bool, now_ms: Option<u32>) -> Option<f64> {
+        let later_s = match (began, self.last_ms, now_ms) {
+            (true, _, _) => 0.0,
+            (false, Some(a), Some(b)) => f64::from(b.saturating_sub(a)) / 1e3,
+            _ => return None,
+        };
+        if !began && self.every_s.is_none_or(|e| later_s < e) {
+            return None;
+        }
+        self.last_ms = now_ms;
+        Some(later_s)
     }
 }
 
@@ -398,19 +437,29 @@ impl Pumped {
         f(&mut link.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
     }
 
-    /// The flight loop's turn at the link: obeys the operator's orders (`obey_orders`); the
-    /// thread moves the packets.
-    pub fn serve(&self, search: &mut crate::mission::Search, ap: &crate::autopilot::Autopilot, reserve_pct: u8) {
+    /// The flight loop's turn at the link: obeys the operator's orders (`obey_orders`); while
+    /// paused, reports so at once and then every `status_every_s` (as in flight,
+    /// `fly::FlightSetup::status_every_s`); the thread moves the packets.
+    pub fn serve(
+        &self,
+        search: &mut crate::mission::Search,
+        ap: &crate::autopilot::Autopilot,
+        reserve_pct: u8,
+        status_every_s: Option<f64>,
+    ) {
         let grounded = || {
             ap.state().battery_pct.is_some_and(|b| b <= reserve_pct)
                 || matches!(ap.health(), crate::autopilot::Health::HeartbeatLost(_))
         };
-        let mut paused = || {
-            if let Err(e) = self.with(|l| l.report_mode(proto::wire::FlightMode::Paused)) {
+        let mut due = HoldReports { every_s: status_every_s, last_ms: None };
+        let mut holding = |began: bool| {
+            let st = ap.state();
+            let Some(later_s) = due.due(began, st.position.map(|p| p.time_boot_ms)) else { return };
+            if let Err(e) = self.with(|l| l.report_mode(proto::wire::FlightMode::Paused, later_s, st.battery_pct)) {
                 tracing::warn!("the pause's status was not stored: {e:#}");
             }
         };
-        obey_orders(&mut || self.with(Link::take_orders), search, &grounded, &mut paused);
+        obey_orders(&mut || self.with(Link::take_orders), search, &grounded, &mut holding);
     }
 
     /// Stops the thread and hands the link back (for [`Link::drain`] after the flight).
@@ -495,9 +544,12 @@ mod tests {
             };
             // Grounded once the orders have run out (and, as a bound, after 100 visits).
             let grounded = || takes.get() >= if ends_grounded { 3 } else { 100 };
-            let mut announced = 0;
-            obey_orders(&mut take, &mut search, &grounded, &mut || announced += 1);
-            assert_eq!(announced, 1, "one pause announced");
+            let mut turns = Vec::new();
+            obey_orders(&mut take, &mut search, &grounded, &mut |began| turns.push(began));
+            assert_eq!(turns.iter().filter(|b| **b).count(), 1, "one pause announced: {turns:?}");
+            assert!(turns[0], "at its start: {turns:?}");
+            let held = if ends_grounded { 3 } else { 4 };
+            assert_eq!(turns.len(), held, "every turn of the pause: {turns:?}");
             assert_eq!(takes.get(), if ends_grounded { 3 } else { 5 }, "held until the resume or the ground");
         }
     }
@@ -509,7 +561,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let key = MissionKey::from_bytes([5; 32]);
         let (_ground, mut link) = udp_link(&dir, &key);
-        assert_eq!(link.report_mode(proto::wire::FlightMode::Paused).unwrap(), None);
+        assert_eq!(link.report_mode(proto::wire::FlightMode::Paused, 0.0, None).unwrap(), None);
         let status = proto::wire::Status {
             time_ds: 1234,
             east_dm: -400,
@@ -528,15 +580,37 @@ mod tests {
         };
         link.push(&Message::Status(status.clone())).unwrap();
         link.push(&crate::linksim::alert(1)).unwrap();
-        let seq = link.report_mode(proto::wire::FlightMode::Paused).unwrap().expect("a status to say again");
+        let seq = link.report_mode(proto::wire::FlightMode::Paused, 0.0, None).unwrap().expect("a status to say again");
         let mut opener = Opener::new(&key, Direction::Downlink);
-        let sealed = link.sender.stored(seq).expect("queued").to_vec();
-        match opener.open(&sealed).unwrap().message {
-            Message::Status(s) => {
-                assert_eq!(s.mode, proto::wire::FlightMode::Paused);
-                assert_eq!(s, proto::wire::Status { mode: proto::wire::FlightMode::Paused, ..status });
-            }
-            other => panic!("not a status: {other:?}"),
-        }
+        let mut said =
+            |link: &Link, seq: u32| match opener.open(link.sender.stored(seq).expect("queued")).unwrap().message {
+                Message::Status(s) => s,
+                other => panic!("not a status: {other:?}"),
+            };
+        let paused = proto::wire::Status { mode: proto::wire::FlightMode::Paused, ..status };
+        assert_eq!(said(&link, seq), paused);
+        // Held on: a minute later, the battery lower.
+        let seq = link.report_mode(proto::wire::FlightMode::Paused, 60.0, Some(58)).unwrap().unwrap();
+        assert_eq!(said(&link, seq), proto::wire::Status { time_ds: 1834, battery_pct: 58, ..paused });
+    }
+
+    /// A pause reports at its start, then every `every_s` of the autopilot's clock, not more
+    /// often; without a period, or without the clock, only at its start.
+    #[test]
+    fn a_long_pause_reports_on_the_autopilots_clock() {
+        let mut due = HoldReports { every_s: Some(10.0), last_ms: None };
+        assert_eq!(due.due(false, Some(1_000)), None, "not before the pause's start");
+        assert_eq!(due.due(true, Some(1_000)), Some(0.0));
+        assert_eq!(due.due(false, Some(10_999)), None);
+        assert_eq!(due.due(false, Some(11_000)), Some(10.0));
+        assert_eq!(due.due(false, Some(15_000)), None);
+        assert_eq!(due.due(false, None), None, "no clock, no report");
+        assert_eq!(due.due(false, Some(23_500)), Some(12.5));
+        // A pause after a resume starts afresh.
+        assert_eq!(due.due(true, Some(90_000)), Some(0.0));
+        assert_eq!(due.due(false, Some(95_000)), None);
+        let mut once = HoldReports { every_s: None, last_ms: None };
+        assert_eq!(once.due(true, Some(0)), Some(0.0));
+        assert_eq!(once.due(false, Some(600_000)), None);
     }
 }

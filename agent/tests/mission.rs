@@ -132,7 +132,9 @@ fn flight_with(cols: u16, speed: f64, endurance_s: f64) -> (SimVehicle, Autopilo
 
 #[test]
 fn the_loop_scans_every_cell_and_reports() {
-    let (v, ap, setup, mut search) = flight(2, 40.0);
+    let (v, ap, mut setup, mut search) = flight(2, 40.0);
+    // Statuses at events only here; those between them are the next test's.
+    setup.status_every_s = None;
     let mut messages = Vec::new();
     let log = run(
         &ap,
@@ -177,6 +179,44 @@ fn the_loop_scans_every_cell_and_reports() {
     assert_eq!(cells[0].0, proto::wire::FlightMode::Transit);
     assert_eq!(cells[0].1, log.windows[0].cell.unwrap(), "the transit status names the cell flown to");
     assert_eq!(cells[1], (proto::wire::FlightMode::Scanning, cells[0].1), "then its scan begins");
+}
+
+/// The statuses a flight of flat frames and no detections sends.
+fn statuses_of(ap: &Autopilot, setup: &FlightSetup, search: &mut Search) -> Vec<proto::wire::Status> {
+    let mut statuses = Vec::new();
+    let mut emit = |m: Message| {
+        if let Message::Status(s) = m {
+            statuses.push(s);
+        }
+        Ok(())
+    };
+    run(ap, &mut FlatCamera, &mut FixedDetector(0.0), search, setup, &mut emit, &mut |_, _| {}).unwrap();
+    statuses
+}
+
+/// Between events the status goes out every `status_every_s` of mission time, so the team's
+/// map follows the drone through transits, scans and the flight home: before, it showed the
+/// drone where the flight home began until it landed, the last contact growing old.
+#[test]
+fn statuses_follow_the_drone_between_events() {
+    let (_v, ap, setup, mut search) = flight(2, 40.0);
+    assert_eq!(setup.status_every_s, Some(agent::fly::STATUS_EVERY_S));
+    let statuses = statuses_of(&ap, &setup, &mut search);
+    let times: Vec<f64> = statuses.iter().map(|s| f64::from(s.time_ds) / 10.0).collect();
+    let gaps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    // One fix late at most (the simulated GPS gives 10 a second), and the time an aperture's
+    // integral takes at 40x.
+    let worst = gaps.iter().copied().fold(0.0, f64::max);
+    assert!(worst <= agent::fly::STATUS_EVERY_S + 2.0, "a gap of {worst:.1} s: {times:?}");
+    let home: Vec<f64> = statuses
+        .iter()
+        .filter(|s| s.mode == FlightMode::ReturnHome)
+        .map(|s| (f64::from(s.east_dm) / 10.0 + 5.0).hypot(f64::from(s.north_dm) / 10.0 + 5.0))
+        .collect();
+    // 68 m home at 3 m/s: the flight home's start, then every 10 s on the way.
+    assert!(home.len() >= 3, "{home:?}");
+    assert!(home.windows(2).all(|w| w[1] < w[0] - 10.0), "nearer home with each: {home:?}");
+    assert_eq!(statuses.last().unwrap().mode, FlightMode::Idle);
 }
 
 #[test]
@@ -354,18 +394,15 @@ fn the_time_limit_ends_the_search_and_flies_home() {
 #[test]
 fn the_last_statuses_follow_the_drone_home() {
     let (_v, ap, setup, mut search) = flight(2, 40.0);
-    let mut statuses = Vec::new();
-    let mut emit = |m: Message| {
-        if let Message::Status(s) = m {
-            statuses.push(s);
-        }
-        Ok(())
-    };
-    run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut |_, _| {}).unwrap();
+    let statuses = statuses_of(&ap, &setup, &mut search);
     let modes: Vec<FlightMode> = statuses.iter().map(|s| s.mode).collect();
     let homeward = modes.iter().position(|m| *m == FlightMode::ReturnHome).expect("a status says it flies home");
     assert!(modes[..homeward].iter().all(|m| *m != FlightMode::Idle), "{modes:?}");
-    assert!(modes[homeward + 1..].iter().all(|m| *m == FlightMode::Idle), "the search is over: {modes:?}");
+    // On the way home (every `status_every_s`, the next test's), then the search is over.
+    let after = &modes[homeward..];
+    let idle = after.iter().position(|m| *m == FlightMode::Idle).expect("a status at the end");
+    assert!(after[..idle].iter().all(|m| *m == FlightMode::ReturnHome), "{modes:?}");
+    assert!(after[idle..].iter().all(|m| *m == FlightMode::Idle), "the search is over: {modes:?}");
     let last = statuses.last().unwrap();
     assert_eq!(last.mode, FlightMode::Idle, "{modes:?}");
     let (e, n) = (f64::from(last.east_dm) / 10.0, f64::from(last.north_dm) / 10.0);
