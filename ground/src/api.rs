@@ -5,7 +5,7 @@
 
 use crate::link::{LinkState, UplinkState};
 use crate::server::{Access, AppState, Event, SHARE_COOKIE, access, internal, operator, unauthorised};
-use crate::store::{DetectionRow, Mission, PriorsRow, StoreError};
+use crate::store::{DetectionRow, Mission, Outcome, PriorsRow, StoreError};
 use axum::Router;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode, header};
@@ -31,6 +31,7 @@ pub(crate) fn routes() -> Router<Arc<AppState>> {
         .route("/api/missions/{id}/priors", get(priors).put(put_priors))
         .route("/api/missions/{id}/detections", get(detections))
         .route("/api/missions/{id}/detections/{drone}/{detection}", get(detection))
+        .route("/api/missions/{id}/detections/{drone}/{detection}/checks", post(add_check))
         .route("/api/missions/{id}/detections/{drone}/{detection}/thumbnail.png", get(thumbnail))
         .route("/api/missions/{id}/detections/{drone}/{detection}/waypoint.gpx", get(waypoint))
         .route("/api/missions/{id}/detections/{drone}/{detection}/original.png", get(original))
@@ -58,6 +59,11 @@ pub(crate) fn store_error(e: StoreError) -> Response {
         StoreError::Conflict(m) => (StatusCode::CONFLICT, m).into_response(),
         e => internal(e),
     }
+}
+
+/// A JSON body, or the 4xx that says what was expected (`what`) and why this is not it.
+fn json_body<T>(body: Result<Json<T>, axum::extract::rejection::JsonRejection>, what: &str) -> Result<T, Response> {
+    body.map(|Json(t)| t).map_err(|e| (e.status(), format!("{what}: {e}")).into_response())
 }
 
 /// The mission, if the caller may read it (404 either way otherwise: a share link does not
@@ -225,9 +231,9 @@ async fn create_mission(
     if let Err(r) = operator(&st, &headers) {
         return r;
     }
-    let Json(n) = match body {
+    let n = match json_body(body, "not a mission") {
         Ok(b) => b,
-        Err(e) => return (e.status(), format!("not a mission: {e}")).into_response(),
+        Err(r) => return r,
     };
     let made = st.link.lock().expect("link").store.create_mission(&n.name, n.drone, n.origin, n.grid, n.mode);
     match made {
@@ -324,12 +330,9 @@ async fn put_priors(
         Ok(x) => x,
         Err(r) => return r,
     };
-    let Json(body) = match body {
+    let body = match json_body(body, r#"priors must be {"values": [..]} or {"geojson": ..}"#) {
         Ok(b) => b,
-        Err(e) => {
-            return (e.status(), format!("priors must be {{\"values\": [..]}} or {{\"geojson\": ..}}: {e}"))
-                .into_response();
-        }
+        Err(r) => return r,
     };
     let values = match (body.values, body.geojson) {
         (Some(v), None) => v,
@@ -408,10 +411,15 @@ async fn detection(
         Err(r) => return r,
     };
     let samples = st.link.lock().expect("link").store.samples(drone, det);
+    let checks = match st.link.lock().expect("link").store.field_checks(drone, det) {
+        Ok(c) => c,
+        Err(e) => return internal(e),
+    };
     match samples {
         Ok(samples) => {
             let mut v = detection_json(&m, &d);
             v["samples"] = json!(samples);
+            v["checks"] = json!(checks);
             let base = format!("/api/missions/{id}/detections/{drone}/{det}");
             v["thumbnail_url"] = json!(samples.iter().any(|s| s.thumbnail).then(|| format!("{base}/thumbnail.png")));
             v["waypoint_url"] = json!(format!("{base}/waypoint.gpx"));
@@ -570,12 +578,9 @@ async fn send_command(
         Ok(x) => x,
         Err(r) => return r,
     };
-    let Json(c) = match body {
+    let c = match json_body(body, r#"not a command ("pause", "resume", "return_home", ...)"#) {
         Ok(b) => b,
-        Err(e) => {
-            return (e.status(), format!("not a command (\"pause\", \"resume\", \"return_home\", ...): {e}"))
-                .into_response();
-        }
+        Err(r) => return r,
     };
     let mut link = st.link.lock().expect("link");
     let r = link.queue(DroneId(m.drone), &Message::Command(c)).and_then(|seq| {
@@ -587,6 +592,48 @@ async fn send_command(
         Ok(v) => {
             st.publish(Some(id), "command", v.clone());
             (StatusCode::ACCEPTED, Json(v)).into_response()
+        }
+        Err(e) => store_error(e),
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NewCheck {
+    outcome: Outcome,
+    #[serde(default)]
+    note: String,
+}
+
+/// An operator logs what a field team found at a detection; everyone's map hears of it.
+async fn add_check(
+    State(st): State<Arc<AppState>>,
+    headers: HeaderMap,
+    Path((id, drone, det)): Path<(i64, u16, u16)>,
+    body: Result<Json<NewCheck>, axum::extract::rejection::JsonRejection>,
+) -> Response {
+    let (name, m) = match writable(&st, &headers, id) {
+        Ok(x) => x,
+        Err(r) => return r,
+    };
+    let c =
+        match json_body(body, r#"not a field check ({"outcome": "dispatched" | "found" | "not_found", "note": ..})"#) {
+            Ok(b) => b,
+            Err(r) => return r,
+        };
+    if let Err(r) = find_detection(&st, &m, drone, det) {
+        return r;
+    }
+    let link = st.link.lock().expect("link");
+    let r = link.store.add_field_check(drone, det, c.outcome, &c.note, &name).and_then(|check| {
+        let d = link.store.detection(drone, det)?.ok_or_else(|| StoreError::Internal("the detection went".into()))?;
+        Ok((check, detection_json(&m, &d)))
+    });
+    drop(link);
+    match r {
+        Ok((check, d)) => {
+            st.publish(Some(id), "detection", d);
+            (StatusCode::CREATED, Json(check)).into_response()
         }
         Err(e) => store_error(e),
     }

@@ -25,8 +25,10 @@ fn area(m: &Mission) -> Vec<Wgs84> {
         .collect()
 }
 
+/// A detection's name: the drone's verdict, and what the field team found where one went.
 fn label(d: &DetectionRow) -> String {
-    format!("{} {}-{} ({:.0} %)", d.state, d.drone, d.detection, d.confidence * 100.0)
+    let check = d.check.map(|c| format!(", {}", c.label())).unwrap_or_default();
+    format!("{} {}-{} ({:.0} %){check}", d.state, d.drone, d.detection, d.confidence * 100.0)
 }
 
 /// RFC 7946 GeoJSON (longitude first).
@@ -59,6 +61,7 @@ pub fn geojson(m: &Mission, dets: &[DetectionRow], path: &[StatusRow]) -> String
             "properties": {
                 "kind": "detection", "name": label(d), "state": d.state, "confidence": d.confidence,
                 "drone": d.drone, "detection": d.detection, "looks": d.looks, "time_s": d.last_time_s,
+                "check": d.check,
             },
         }));
     }

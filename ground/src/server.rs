@@ -92,6 +92,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("put", "/api/missions/{id}/priors"),
     ("get", "/api/missions/{id}/detections"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}"),
+    ("post", "/api/missions/{id}/detections/{drone}/{detection}/checks"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}/thumbnail.png"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}/waypoint.gpx"),
     ("get", "/api/missions/{id}/detections/{drone}/{detection}/original.png"),

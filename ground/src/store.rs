@@ -141,6 +141,20 @@ CREATE TABLE enhanced (
 "#,
     // The newest reports of a drone, read for every live status event.
     "CREATE INDEX status_by_time ON status (drone, time_s, id);",
+    // What the field teams found at a detection, as the operator logs it.
+    r#"
+CREATE TABLE field_checks (
+    id INTEGER PRIMARY KEY,
+    drone INTEGER NOT NULL,
+    detection INTEGER NOT NULL,
+    outcome TEXT NOT NULL CHECK (outcome IN ('dispatched', 'found', 'not_found')),
+    note TEXT NOT NULL,
+    author TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    FOREIGN KEY (drone, detection) REFERENCES detections (drone, detection)
+);
+CREATE INDEX field_checks_by_detection ON field_checks (drone, detection, id);
+"#,
 ];
 
 /// A search mission: its area (grid over the mission frame at `origin`) and its drone.
@@ -165,6 +179,55 @@ pub struct PriorsRow {
     pub created_at: f64,
     pub uplink_seqs: Vec<u32>,
     pub superseded: bool,
+}
+
+/// What a field team found at a detection: the drone's verdict says what the camera saw, this
+/// what was there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// A team is on its way.
+    Dispatched,
+    /// The team found the person.
+    Found,
+    /// The team found nobody there (a false alert, or the person moved on).
+    NotFound,
+}
+
+impl Outcome {
+    /// How maps and exports say it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Outcome::Dispatched => "team sent",
+            Outcome::Found => "person found",
+            Outcome::NotFound => "nobody there",
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Outcome::Dispatched => "dispatched",
+            Outcome::Found => "found",
+            Outcome::NotFound => "not_found",
+        }
+    }
+
+    fn parse(s: &str) -> Option<Outcome> {
+        [Outcome::Dispatched, Outcome::Found, Outcome::NotFound].into_iter().find(|o| o.name() == s)
+    }
+}
+
+/// The longest note a field check keeps, in characters (a radio message, not a report).
+pub const MAX_CHECK_NOTE: usize = 500;
+
+/// A field check as stored.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FieldCheck {
+    pub id: i64,
+    pub outcome: Outcome,
+    pub note: String,
+    pub author: String,
+    pub created_at: f64,
 }
 
 /// An operator command as stored.
@@ -385,6 +448,8 @@ pub struct DetectionRow {
     pub cell: Option<u16>,
     pub first_time_s: f64,
     pub last_time_s: f64,
+    /// The newest field check's outcome, if a team was sent.
+    pub check: Option<Outcome>,
 }
 
 #[derive(Debug)]
@@ -463,7 +528,9 @@ impl Store {
             "SELECT d.drone, d.detection, d.state, d.east, d.north, d.up, d.confidence,
                     (SELECT COUNT(*) FROM detection_samples s WHERE s.drone = d.drone AND s.detection = d.detection),
                     EXISTS (SELECT 1 FROM evidence e WHERE e.drone = d.drone AND e.detection = d.detection),
-                    d.cell, d.first_time_s, d.last_time_s
+                    d.cell, d.first_time_s, d.last_time_s,
+                    (SELECT c.outcome FROM field_checks c WHERE c.drone = d.drone AND c.detection = d.detection
+                     ORDER BY c.id DESC LIMIT 1)
              FROM detections d WHERE (?1 IS NULL OR d.drone = ?1) AND (?2 IS NULL OR d.detection = ?2)
              ORDER BY d.first_time_s, d.drone, d.detection",
         )?;
@@ -481,9 +548,56 @@ impl Store {
                 cell: r.get(9)?,
                 first_time_s: r.get(10)?,
                 last_time_s: r.get(11)?,
+                check: r.get::<_, Option<String>>(12)?.as_deref().and_then(Outcome::parse),
             })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Logs what a field team found at a detection; the note is trimmed, at most
+    /// [`MAX_CHECK_NOTE`] characters.
+    pub fn add_field_check(
+        &self,
+        drone: u16,
+        detection: u16,
+        outcome: Outcome,
+        note: &str,
+        author: &str,
+    ) -> Result<FieldCheck, StoreError> {
+        let note = note.trim();
+        if note.chars().count() > MAX_CHECK_NOTE {
+            return Err(StoreError::User(format!("the note has more than {MAX_CHECK_NOTE} characters")));
+        }
+        if note.chars().any(|c| c.is_control() && c != '\n') {
+            return Err(StoreError::User("the note holds control characters".into()));
+        }
+        if self.detection(drone, detection)?.is_none() {
+            return Err(StoreError::User(format!("no detection {detection} of drone {drone}")));
+        }
+        let created_at = unix_now();
+        self.conn.execute(
+            "INSERT INTO field_checks (drone, detection, outcome, note, author, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            params![drone, detection, outcome.name(), note, author, created_at],
+        )?;
+        let id = self.conn.last_insert_rowid();
+        Ok(FieldCheck { id, outcome, note: note.to_string(), author: author.to_string(), created_at })
+    }
+
+    /// A detection's field checks, oldest first.
+    pub fn field_checks(&self, drone: u16, detection: u16) -> Result<Vec<FieldCheck>, StoreError> {
+        let mut st = self.conn.prepare_cached(
+            "SELECT id, outcome, note, author, created_at FROM field_checks WHERE drone = ?1 AND detection = ?2 ORDER BY id",
+        )?;
+        let rows = st.query_map(params![drone, detection], |r| {
+            Ok((r.get(0)?, r.get::<_, String>(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+        })?;
+        rows.map(|row| {
+            let (id, outcome, note, author, created_at) = row?;
+            let outcome = Outcome::parse(&outcome)
+                .ok_or_else(|| StoreError::Internal(format!("field check {id}: outcome {outcome:?}")))?;
+            Ok(FieldCheck { id, outcome, note, author, created_at })
+        })
+        .collect()
     }
 
     /// Packets committed per kind.

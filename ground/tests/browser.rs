@@ -167,6 +167,26 @@ async fn run(web: PathBuf, driver: PathBuf) {
     let tools = c.find(Locator::Id("tools")).await.unwrap().text().await.unwrap();
     assert!(tools.contains("revision 2") && tools.contains("queued"), "the uplink state is shown: {tools}");
     b.shot("5-operator-sent").await;
+
+    // 4. The team radios in what it found: the operator logs it on the detection's card, and
+    // its marker gets the found ring.
+    c.find(Locator::Css("path[fill=\"#ffb000\"]")).await.unwrap().click().await.unwrap();
+    let note = c.wait().at_most(Duration::from_secs(5)).for_element(Locator::Id("check-note")).await.unwrap();
+    note.send_keys("walking, cold").await.unwrap();
+    c.find(Locator::Css("[data-action=\"check:5:1:found\"]")).await.unwrap().click().await.unwrap();
+    wait_until("the found ring", Duration::from_secs(5), || async {
+        b.js("return document.querySelectorAll('path[stroke=\"#00a000\"]').length").await.as_u64().unwrap_or(0) == 1
+    })
+    .await;
+    let check =
+        c.wait().at_most(Duration::from_secs(5)).for_element(Locator::Css("#panel .check.found")).await.unwrap();
+    assert!(check.text().await.unwrap().contains("person found"));
+    let bar = c.find(Locator::Id("bar")).await.unwrap().text().await.unwrap();
+    assert!(bar.contains("1 found"), "the bar counts it: {bar}");
+    let cookie = blocking(move || common::login(http, "op", "operator password")).await;
+    let d = blocking(move || common::get(http, &cookie, &format!("/api/missions/{id}/detections/5/1"))).await;
+    assert_eq!((d["check"].as_str(), d["checks"][0]["note"].as_str()), (Some("found"), Some("walking, cold")), "{d}");
+    b.shot("6-operator-found").await;
     b.c.clone().close().await.unwrap();
     server.stop().await;
 }

@@ -178,6 +178,9 @@ fn roles_share_links_and_the_openapi_document() {
     assert_eq!(phone.call("GET", &format!("/api/missions/{other}"), None).0, 404);
     assert_eq!(phone.call("GET", &format!("/api/missions/{id}/detections"), None).0, 200);
     assert_eq!(phone.call("PUT", &format!("/api/missions/{id}/priors"), Some(json!({"values": vec![1.0; 80]}))).0, 403);
+    let check = Some(json!({"outcome": "found"}));
+    assert_eq!(phone.call("POST", &format!("/api/missions/{id}/detections/1/1/checks"), check.clone()).0, 403);
+    assert_eq!(team.call("POST", &format!("/api/missions/{id}/detections/1/1/checks"), check).0, 403);
     assert_eq!(phone.call("GET", "/api/link", None).0, 200);
     let bad = Client { base: base.clone(), cookie: "aos_share=00".into() };
     assert_eq!(bad.call("GET", &format!("/api/missions/{id}"), None).0, 401);
@@ -385,6 +388,33 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     assert_eq!(team.call("GET", &format!("/api/missions/{id}/detections/5/9"), None).0, 404);
     assert_eq!(team.call("GET", &format!("/api/missions/{id}/detections/4/1"), None).0, 404);
 
+    // What the field team found there, as the operator logs it; every map hears of it.
+    let checks = format!("/api/missions/{id}/detections/5/1/checks");
+    let (s, why) = op.call("POST", &checks, Some(json!({"outcome": "maybe"})));
+    assert_eq!(s, 422, "{why}");
+    assert!(why.contains("not_found"), "the reason names the outcomes: {why}");
+    assert_eq!(op.call("POST", &checks, Some(json!({"outcome": "found", "by": "x"}))).0, 422);
+    let long = "x".repeat(501);
+    let (s, why) = op.call("POST", &checks, Some(json!({"outcome": "found", "note": long})));
+    assert_eq!(s, 400, "{why}");
+    assert_eq!(
+        op.call("POST", &format!("/api/missions/{id}/detections/5/9/checks"), Some(json!({"outcome": "found"}))).0,
+        404
+    );
+    let sent = op.json("POST", &checks, Some(json!({"outcome": "dispatched", "note": "  team 2, 10 min "})), 201);
+    assert_eq!(
+        (sent["outcome"].as_str(), sent["note"].as_str(), sent["author"].as_str()),
+        (Some("dispatched"), Some("team 2, 10 min"), Some("op"))
+    );
+    assert_eq!(team.json("GET", &format!("/api/missions/{id}/detections"), None, 200)[0]["check"], "dispatched");
+    op.json("POST", &checks, Some(json!({"outcome": "found", "note": "conscious, walking"})), 201);
+    let one = team.json("GET", &format!("/api/missions/{id}/detections/5/1"), None, 200);
+    assert_eq!(one["check"], "found", "the newest check: {one}");
+    let outcomes: Vec<&str> =
+        one["checks"].as_array().unwrap().iter().map(|c| c["outcome"].as_str().unwrap()).collect();
+    assert_eq!(outcomes, ["dispatched", "found"], "every check, oldest first");
+    assert_eq!(one["state"], "confirmed", "the drone's verdict stays");
+
     // Exports parse as what they claim to be.
     let (s, gj) = team.call("GET", &format!("/api/missions/{id}/export.geojson"), None);
     assert_eq!(s, 200);
@@ -392,6 +422,7 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     let kinds: Vec<&str> =
         gj["features"].as_array().unwrap().iter().map(|f| f["geometry"]["type"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["Polygon", "Point"], "area and detection (one status: no path line yet)");
+    assert_eq!(gj["features"][1]["properties"]["check"], "found");
     let (s, gpx) = team.call("GET", &format!("/api/missions/{id}/export.gpx"), None);
     assert_eq!(s, 200);
     let doc = roxmltree::Document::parse(&gpx).unwrap();
@@ -400,6 +431,10 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     assert_eq!(s, 200);
     let doc = roxmltree::Document::parse(&kml).unwrap();
     assert_eq!(doc.descendants().filter(|n| n.has_tag_name("Placemark")).count(), 2);
+    assert!(
+        doc.descendants().any(|n| n.has_tag_name("name") && n.text() == Some("confirmed 5-1 (51 %), person found")),
+        "{kml}"
+    );
     let (s, wpt) = team.call("GET", &format!("/api/missions/{id}/detections/5/1/waypoint.gpx"), None);
     assert_eq!(s, 200);
     assert!(roxmltree::Document::parse(&wpt).unwrap().descendants().any(|n| n.has_tag_name("wpt")));
@@ -408,12 +443,15 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     // Live: the detection, the status and the acknowledged priors came as events.
     let mut seen = std::collections::HashSet::new();
     let t2 = Instant::now();
-    while !(seen.contains("detection") && seen.contains("status") && seen.contains("priors-acknowledged")) {
+    while !(seen.contains("checked") && seen.contains("status") && seen.contains("priors-acknowledged")) {
         let left = Duration::from_secs(5).saturating_sub(t2.elapsed());
         let Ok((kind, v)) = events.recv_timeout(left) else { panic!("events seen: {seen:?}") };
         assert!(v["mission"].is_null() || v["mission"] == id, "{v}");
         if kind == "priors" && v["data"]["uplink"] == "acknowledged" {
             seen.insert("priors-acknowledged".to_string());
+        }
+        if kind == "detection" && v["data"]["check"] == "found" {
+            seen.insert("checked".to_string());
         }
         seen.insert(kind);
     }

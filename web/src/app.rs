@@ -449,7 +449,8 @@ fn upsert_detection(d: &Value) {
     let state = d["state"].as_str().unwrap_or("candidate");
     let conf = d["confidence"].as_f64().unwrap_or(0.0);
     let (colour, radius) = style::detection_marker(state, conf);
-    let o = json!({"radius": radius, "color": "#000000", "weight": 2, "fillColor": colour, "fillOpacity": 0.95});
+    let (ring, weight) = style::detection_outline(d["check"].as_str());
+    let o = json!({"radius": radius, "color": ring, "weight": weight, "fillColor": colour, "fillOpacity": 0.95});
     with_app(|a| {
         if let Some((m, v)) = a.detections.get_mut(&key) {
             m.set_lat_lng(&LatLng::new(lat, lon));
@@ -470,11 +471,11 @@ fn upsert_detection(d: &Value) {
 
 /// The card of a detection: confidence history, time, coordinates, images, export.
 fn open_card(key: (u64, u64)) {
-    let Some(id) = with_app(|a| a.id) else { return };
+    let Some((id, operator)) = with_app(|a| (a.id, a.role == "operator")) else { return };
     spawn_local(async move {
         match call("GET", &format!("/api/missions/{id}/detections/{}/{}", key.0, key.1), None).await {
             Ok((200, d)) => {
-                set_html("panel", &view::card(&d));
+                set_html("panel", &view::card(&d, operator));
                 show("panel", true);
             }
             Ok((s, v)) => toast(&format!("detection: {s} {v}")),
@@ -519,15 +520,19 @@ fn render_tools() {
 fn render_bar() {
     let html = with_app(|a| {
         let contact = a.link.contact.map(|(s, at)| s + (now_ms() - at) / 1000.0);
-        let confirmed = a.detections.values().filter(|(_, v)| v["state"] == "confirmed").count();
+        let count = |key: &str, value: &str| a.detections.values().filter(|(_, v)| v[key] == value).count();
+        let tally = view::Tally {
+            detections: a.detections.len(),
+            confirmed: count("state", "confirmed"),
+            found: count("check", "found"),
+        };
         view::bar(
             a.link.online,
             contact,
             a.link.mode.as_deref(),
             a.link.battery,
             a.link.uplink_pending,
-            a.detections.len(),
-            confirmed,
+            tally,
             &a.link.unknown,
         )
     });
@@ -711,6 +716,29 @@ fn act(action: &str) {
             match call("POST", &format!("/api/missions/{id}/commands"), Some(body)).await {
                 Ok((202, v)) => toast(&format!("command {} queued for the drone", v["command"])),
                 Ok((s, v)) => toast(&format!("command refused ({s}): {}", v.as_str().unwrap_or(""))),
+                Err(e) => toast(&e),
+            }
+        });
+    } else if let Some(c) = action.strip_prefix("check:") {
+        let mut parts = c.splitn(3, ':');
+        let (Some(Ok(drone)), Some(Ok(det)), Some(outcome)) =
+            (parts.next().map(str::parse::<u64>), parts.next().map(str::parse::<u64>), parts.next())
+        else {
+            return;
+        };
+        let note = document()
+            .get_element_by_id("check-note")
+            .and_then(|e| e.dyn_into::<web_sys::HtmlInputElement>().ok())
+            .map(|i| i.value())
+            .unwrap_or_default();
+        let body = json!({"outcome": outcome, "note": note});
+        spawn_local(async move {
+            match call("POST", &format!("/api/missions/{id}/detections/{drone}/{det}/checks"), Some(body)).await {
+                Ok((201, v)) => {
+                    toast(view::outcome(v["outcome"].as_str().unwrap_or("")));
+                    open_card((drone, det));
+                }
+                Ok((s, v)) => toast(&format!("check refused ({s}): {}", v.as_str().unwrap_or(""))),
                 Err(e) => toast(&e),
             }
         });

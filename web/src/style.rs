@@ -34,6 +34,18 @@ pub fn detection_marker(state: &str, confidence: f64) -> (&'static str, f64) {
     (colour, 9.0 + 9.0 * confidence.clamp(0.0, 1.0))
 }
 
+/// Outline (colour, weight) of a detection marker by its field check: a thick green ring once
+/// the person is found, blue while a team is on its way, grey once nobody was there; black
+/// before any.
+pub fn detection_outline(check: Option<&str>) -> (&'static str, f64) {
+    match check {
+        Some("found") => ("#00a000", 6.0),
+        Some("dispatched") => ("#0050d0", 5.0),
+        Some("not_found") => ("#606060", 4.0),
+        _ => ("#000000", 2.0),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -54,5 +66,7 @@ mod tests {
         assert_eq!(detection_marker("candidate", 2.0).1, 18.0);
         assert_eq!(cell_outline(true, true).0, cell_outline(false, true).0.replace("202020", "0050d0"));
         assert_ne!(cell_outline(true, false), cell_outline(false, false));
+        assert_eq!(detection_outline(None), detection_outline(Some("later")));
+        assert!(detection_outline(Some("found")).1 > detection_outline(None).1);
     }
 }

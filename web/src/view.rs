@@ -45,18 +45,27 @@ pub fn clock(s: f64) -> String {
     if h > 0 { format!("{h}:{m:02}:{sec:02}") } else { format!("{m}:{sec:02}") }
 }
 
+/// The detections the bar counts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Tally {
+    pub detections: usize,
+    pub confirmed: usize,
+    /// Those where a field team found the person.
+    pub found: usize,
+}
+
 /// The status bar: link, battery, uplink queue, detections.
-#[allow(clippy::too_many_arguments)]
 pub fn bar(
     online: bool,
     contact_s: Option<f64>,
     mode: Option<&str>,
     battery: Option<u64>,
     uplink: u64,
-    dets: usize,
-    confirmed: usize,
+    tally: Tally,
     unknown: &[u16],
 ) -> String {
+    let Tally { detections: dets, confirmed, found } = tally;
+    let found = if found > 0 { format!(r#", <b class="ok">{found} found</b>"#) } else { String::new() };
     let contact = match contact_s {
         Some(s) => format!("drone {} ago", ago(s)),
         None => "no contact yet".into(),
@@ -68,7 +77,7 @@ pub fn bar(
         format!(r#"<span class="{class}">{text}</span>"#)
     });
     format!(
-        r#"<span class="{}">{}</span><span class="{}">{contact}</span>{doing}<span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed</span>"#,
+        r#"<span class="{}">{}</span><span class="{}">{contact}</span>{doing}<span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed{found}</span>"#,
         if online { "ok" } else { "bad" },
         if online { "live" } else { "offline" },
         if stale { "bad" } else { "ok" },
@@ -142,8 +151,64 @@ pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, upli
     h
 }
 
-/// The card of one detection (`GET /api/missions/{id}/detections/{drone}/{detection}`).
-pub fn card(d: &Value) -> String {
+/// How a field check's outcome reads on the map (the server's `Outcome`).
+pub fn outcome(o: &str) -> &'static str {
+    match o {
+        "dispatched" => "team sent",
+        "found" => "person found",
+        "not_found" => "nobody there",
+        _ => "checked",
+    }
+}
+
+/// Unix seconds as UTC wall-clock time, "14:05" (the phone's zone is unknown to the page's
+/// Rust; the command post works in one zone and says so).
+fn utc_clock(unix_s: f64) -> String {
+    if !unix_s.is_finite() || unix_s < 0.0 {
+        return "?".into();
+    }
+    let t = unix_s as u64 % 86_400;
+    format!("{:02}:{:02} UTC", t / 3600, t / 60 % 60)
+}
+
+/// The card's field checks: the newest outcome with its history, and for an operator the
+/// buttons that log a new one (with the team's note).
+fn checks(h: &mut String, d: &Value, operator: bool) {
+    let list = d["checks"].as_array().cloned().unwrap_or_default();
+    if let Some(last) = list.last() {
+        let _ = write!(
+            h,
+            r#"<p class="check {o}"><b>{}</b> · {} · {}</p>"#,
+            outcome(last["outcome"].as_str().unwrap_or("")),
+            esc(last["author"].as_str().unwrap_or("?")),
+            utc_clock(last["created_at"].as_f64().unwrap_or(f64::NAN)),
+            o = esc(last["outcome"].as_str().unwrap_or(""))
+        );
+        h.push_str("<ul class=\"checks\">");
+        for c in list.iter().rev() {
+            let note = c["note"].as_str().unwrap_or("");
+            let _ = write!(
+                h,
+                "<li>{} {}{}</li>",
+                utc_clock(c["created_at"].as_f64().unwrap_or(f64::NAN)),
+                outcome(c["outcome"].as_str().unwrap_or("")),
+                if note.is_empty() { String::new() } else { format!(": {}", esc(note)) }
+            );
+        }
+        h.push_str("</ul>");
+    }
+    if operator {
+        let key = format!("{}:{}", d["drone"].as_u64().unwrap_or(0), d["detection"].as_u64().unwrap_or(0));
+        let _ = write!(
+            h,
+            r#"<div class="row"><input id="check-note" maxlength="500" placeholder="the team's word (optional)" aria-label="note"></div><div class="row"><button data-action="check:{key}:dispatched">team sent</button><button data-action="check:{key}:found" class="primary">person found</button><button data-action="check:{key}:not_found">nobody there</button></div>"#
+        );
+    }
+}
+
+/// The card of one detection (`GET /api/missions/{id}/detections/{drone}/{detection}`); an
+/// operator also gets the field check's buttons.
+pub fn card(d: &Value, operator: bool) -> String {
     let num = |k: &str| d[k].as_f64().unwrap_or(f64::NAN);
     let (lat, lon) = (num("lat"), num("lon"));
     let state = d["state"].as_str().unwrap_or("?");
@@ -161,6 +226,7 @@ pub fn card(d: &Value) -> String {
         esc(d["waypoint_url"].as_str().unwrap_or("#")),
         c = esc(&coords)
     );
+    checks(&mut h, d, operator);
     // Confidence over the looks (the paper's re-sampling), as a small chart and a table.
     let samples = d["samples"].as_array().cloned().unwrap_or_default();
     if !samples.is_empty() {
@@ -229,7 +295,8 @@ mod tests {
     #[test]
     fn escapes_server_text() {
         assert_eq!(esc(r#"<img src=x onerror="a">&'"#), "&lt;img src=x onerror=&quot;a&quot;&gt;&amp;&#39;");
-        let c = card(&json!({"state": "<b>", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "waypoint_url": "\"x"}));
+        let c =
+            card(&json!({"state": "<b>", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "waypoint_url": "\"x"}), false);
         assert!(!c.contains("<b>") && c.contains("&lt;b&gt;") && c.contains("&quot;x"));
     }
 
@@ -244,13 +311,39 @@ mod tests {
             "samples": [{"sample": 0, "time_s": 612.0, "confidence": 0.27, "verdict": "candidate"},
                         {"sample": 1, "time_s": 671.0, "confidence": 0.51, "verdict": "confirmed"}],
         });
-        let c = card(&d);
+        let c = card(&d, false);
         assert!(c.contains("48.303712, 14.298822"));
         assert!(c.contains(r#"href="geo:48.303712,14.298822""#));
         assert!(c.contains("waypoint.gpx"));
         assert_eq!(c.matches("<tr>").count(), 3);
         assert!(c.contains("/t.png") && c.contains("/o.png") && c.contains("/e.png"));
         assert!(c.contains("polyline points=\"10.0,41.5 190.0,29.5\""), "{c}");
+    }
+
+    /// The newest check leads, the history follows newest first with the team's notes
+    /// escaped; only an operator gets the buttons, naming the detection.
+    #[test]
+    fn card_shows_field_checks_and_operators_log_them() {
+        let d = json!({
+            "state": "confirmed", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "drone": 5, "detection": 1,
+            "checks": [
+                {"outcome": "dispatched", "note": "team <2>", "author": "op", "created_at": 1_798_189_649.0},
+                {"outcome": "found", "note": "", "author": "op", "created_at": 1_798_190_600.0},
+            ],
+        });
+        let c = card(&d, false);
+        assert!(c.contains(r#"<p class="check found"><b>person found</b> · op · 09:23 UTC</p>"#), "{c}");
+        let (found, sent) =
+            (c.find("<li>09:23 UTC person found</li>").unwrap(), c.find("team sent: team &lt;2&gt;").unwrap());
+        assert!(found < sent, "newest first: {c}");
+        assert!(!c.contains("data-action=\"check:"), "no buttons for the team");
+        let o = card(&d, true);
+        for outcome in ["dispatched", "found", "not_found"] {
+            assert!(o.contains(&format!("data-action=\"check:5:1:{outcome}\"")), "{outcome}: {o}");
+        }
+        let none = card(&json!({"state": "candidate", "drone": 5, "detection": 2}), false);
+        assert!(!none.contains("class=\"check"), "no check yet: {none}");
+        assert_eq!(outcome("later"), "checked");
     }
 
     #[test]
@@ -268,19 +361,31 @@ mod tests {
         assert_eq!(ago(12.0), "12 s");
         assert_eq!(ago(600.0), "10 min");
         assert_eq!((clock(612.0), clock(3725.0)), ("10:12".to_string(), "1:02:05".to_string()));
-        let b = bar(true, Some(300.0), Some("return_home"), Some(71), 2, 3, 1, &[]);
+        let b = bar(
+            true,
+            Some(300.0),
+            Some("return_home"),
+            Some(71),
+            2,
+            Tally { detections: 3, confirmed: 1, found: 0 },
+            &[],
+        );
         assert!(b.contains("drone 5 min ago") && b.contains("71 %") && b.contains("2 queued"));
         assert!(b.contains(r#"<span class="bad">drone"#), "a stale contact is flagged");
         assert!(b.contains(r#"<span class="">flying home</span>"#), "{b}");
-        assert!(bar(true, Some(1.0), Some("idle"), None, 0, 0, 0, &[]).contains("search over"));
+        assert!(b.contains("3 detections, 1 confirmed</span>"), "nothing found yet: {b}");
+        let found = bar(true, Some(1.0), None, None, 0, Tally { detections: 3, confirmed: 1, found: 1 }, &[]);
+        assert!(found.contains(r#"1 confirmed, <b class="ok">1 found</b>"#), "{found}");
+        assert!(bar(true, Some(1.0), Some("idle"), None, 0, Tally::default(), &[]).contains("search over"));
         assert!(
-            bar(true, Some(1.0), Some("manual"), None, 0, 0, 0, &[]).contains(r#"<span class="bad">pilot in control"#)
+            bar(true, Some(1.0), Some("manual"), None, 0, Tally::default(), &[])
+                .contains(r#"<span class="bad">pilot in control"#)
         );
         // A mode this UI does not know yet is shown as sent, escaped.
-        assert!(bar(true, Some(1.0), Some("<new>"), None, 0, 0, 0, &[]).contains("&lt;new&gt;"));
-        let none = bar(false, None, None, None, 0, 0, 0, &[]);
+        assert!(bar(true, Some(1.0), Some("<new>"), None, 0, Tally::default(), &[]).contains("&lt;new&gt;"));
+        let none = bar(false, None, None, None, 0, Tally::default(), &[]);
         assert!(none.contains("offline") && none.contains("no contact yet"), "{none}");
-        let warned = bar(true, None, None, None, 0, 0, 0, &[9, 12]);
+        let warned = bar(true, None, None, None, 0, Tally::default(), &[9, 12]);
         assert!(warned.contains("drone 9 sends but is in no mission") && warned.contains("drone 12 sends"), "{warned}");
     }
 }
