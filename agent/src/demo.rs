@@ -267,6 +267,7 @@ pub fn run(
         writeln!(packets, "{}", hex::encode(&sealed))?;
         Ok(())
     };
+    setup.orders_waiting = link.as_ref().map(crate::transport::Pumped::waiter);
     let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
     let mut hook = |sr: &mut Search, l: &FlightLog| {
         if let Some(p) = &link {

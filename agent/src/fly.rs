@@ -9,6 +9,9 @@
 //! 4. tell the search, send alerts (with a thumbnail for a new candidate and the evidence bundle
 //!    for a confirmed one) and a status.
 //!
+//! The operator's orders are obeyed in the hook, after every aperture, and with
+//! [`FlightSetup::orders_waiting`] at once: in transit any, in a scan a pause or a return home.
+//!
 //! Failsafes come from [`Autopilot::health`]: a lost heartbeat ends the flight (nothing more is
 //! commanded); leaving guided mode makes the agent release its setpoint and wait for guided mode
 //! to come back (`yield_timeout`), else it ends; frames taken without a 3D fix are not used.
@@ -21,6 +24,7 @@ use crate::mission::{GeoDetection, Search, StopReason};
 use crate::plan::Axis;
 use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::Frame;
+use crate::uplink::Waiting;
 use anyhow::{Context, Result};
 use nalgebra::{Point3, Vector3};
 use proto::geo::{Enu, MissionFrame};
@@ -28,6 +32,7 @@ use proto::wire::{
     Alert, AlertThumb, CoverageChunk, EvidenceBundle, EvidenceFrame, FlightMode, Message, Status, Verdict, quant,
 };
 use serde::Serialize;
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -70,6 +75,23 @@ pub struct FlightSetup {
     /// the drone's position once this much mission time has passed since one, seconds; `None`
     /// sends statuses only at events. See [`STATUS_EVERY_S`].
     pub status_every_s: Option<f64>,
+    /// What orders of the operator's wait on the link. In transit, any: the drone stops where
+    /// it is and obeys them at once (the flight's hook), then plans again from there. In a
+    /// scan, a pause or a return home ([`Waiting::Urgent`]): the scan is broken off, its frames
+    /// dropped, and flown again whole later (a part of one would count its cell as searched).
+    /// Other orders wait for the scan's end. `None`: orders are obeyed between apertures only.
+    pub orders_waiting: Option<OrdersWaiting>,
+}
+
+/// Asks the link what orders wait (`transport::Pumped::waiter`); called with every fix, so it
+/// must not block.
+#[derive(Clone)]
+pub struct OrdersWaiting(pub std::sync::Arc<dyn Fn() -> Waiting + Send + Sync>);
+
+impl std::fmt::Debug for OrdersWaiting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("OrdersWaiting")
+    }
 }
 
 /// How often the drone's status goes out in flight between events by default, seconds of
@@ -121,6 +143,7 @@ impl FlightSetup {
             signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
             evidence_px: EVIDENCE_PX,
             status_every_s: Some(STATUS_EVERY_S),
+            orders_waiting: None,
         }
     }
 }
@@ -171,6 +194,8 @@ enum Interrupt {
     TimeLimit,
     /// The battery reached the reserve while flying a task.
     LowBattery,
+    /// The operator's orders came ([`FlightSetup::orders_waiting`]).
+    Orders,
     Stalled(String),
 }
 
@@ -221,13 +246,23 @@ impl Driver<'_> {
         }
     }
 
-    /// Flies to `target` (mission ENU) at `speed`, calling `each` with every new position.
+    /// Holds where the drone is: its position now as the setpoint.
+    fn hold(&mut self) {
+        let Some((p, _)) = self.position() else { return };
+        let wgs = self.setup.mission.to_wgs84(&Enu::new(p[0], p[1], p[2]));
+        if let Err(e) = self.ap.goto(wgs, 1.0) {
+            tracing::warn!("could not hold position: {e}");
+        }
+    }
+
+    /// Flies to `target` (mission ENU) at `speed`, calling `each` with every new position (a
+    /// break from it ends the leg, [`Interrupt::Orders`]).
     fn fly_to(
         &mut self,
         target: [f64; 3],
         speed: f64,
         arrive_m: f64,
-        each: &mut dyn FnMut(&mut Driver, [f64; 3]),
+        each: &mut dyn FnMut(&mut Driver, [f64; 3]) -> ControlFlow<()>,
     ) -> Result<(), Interrupt> {
         let wgs = self.setup.mission.to_wgs84(&Enu::new(target[0], target[1], target[2]));
         self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
@@ -268,7 +303,9 @@ impl Driver<'_> {
             }
             last_ms = ms;
             self.track(p);
-            each(self, p);
+            if each(self, p).is_break() {
+                return Err(Interrupt::Orders);
+            }
             if (p[0] - target[0]).hypot(p[1] - target[1]) <= arrive_m && (p[2] - target[2]).abs() <= 1.5 {
                 return Ok(());
             }
@@ -319,6 +356,7 @@ pub fn run(
     let home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
     let mut view: Option<VirtualView> = None;
+    let mut orders = setup.orders_waiting.as_ref();
     loop {
         let Some((here, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
         if d.at_reserve() {
@@ -340,7 +378,7 @@ pub fn run(
             [ap_.start[0], ap_.start[1], z],
             search.cfg.transit_speed_mps,
             setup.arrive_m,
-            &mut on_the_way(search, emit, &mut failed),
+            &mut on_the_way(search, emit, &mut failed, orders.map(|o| (o, Waiting::Orders))),
         );
         if let Some(e) = failed {
             return Err(e);
@@ -354,10 +392,24 @@ pub fn run(
         }
         let outcome = there.and_then(|()| {
             let speed = search.cfg.scan_speed_mps;
-            scan(&mut d, camera, &ap_, z, speed, &mut on_the_way(search, emit, &mut failed))
+            let urgent = orders.map(|o| (o, Waiting::Urgent));
+            scan(&mut d, camera, &ap_, z, speed, &mut on_the_way(search, emit, &mut failed, urgent))
         });
         if let Some(e) = failed {
             return Err(e);
+        }
+        if let Err(Interrupt::Orders) = outcome {
+            // Stop here, obey (a pause holds in the hook), and plan again from where the drone
+            // is; a scan broken off is flown again whole.
+            d.hold();
+            search.put_back(task);
+            hook(search, &d.log);
+            // A hook that leaves them waiting would break off every leg at its first fix.
+            if orders.is_some_and(|o| (o.0)() != Waiting::Nothing) {
+                tracing::warn!("the operator's orders still wait after the hook: obeyed between apertures from now on");
+                orders = None;
+            }
+            continue;
         }
         let (captures, cut_short) = match outcome {
             Ok(c) => c,
@@ -365,7 +417,8 @@ pub fn run(
                 search.halt(match i {
                     Interrupt::Lost => StopReason::AutopilotLost,
                     Interrupt::PilotTookOver => StopReason::PilotTookOver,
-                    Interrupt::TimeLimit => StopReason::Operator,
+                    // Handled above.
+                    Interrupt::TimeLimit | Interrupt::Orders => StopReason::Operator,
                     Interrupt::LowBattery => {
                         tracing::warn!("battery at the reserve in transit: ending the search");
                         StopReason::LowBattery
@@ -538,7 +591,7 @@ pub fn run(
         report(&mut d, search, FlightMode::ReturnHome, None, emit)?;
         let mut failed = None;
         let flown =
-            d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut on_the_way(search, emit, &mut failed));
+            d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut on_the_way(search, emit, &mut failed, None));
         if let Some(e) = failed {
             return Err(e);
         }
@@ -574,7 +627,7 @@ fn scan(
     ap_: &crate::plan::Aperture,
     z: f64,
     speed: f64,
-    on_fix: &mut dyn FnMut(&mut Driver, [f64; 3]),
+    on_fix: &mut dyn FnMut(&mut Driver, [f64; 3]) -> ControlFlow<()>,
 ) -> Result<(Vec<Capture>, bool), Interrupt> {
     let len = ap_.length();
     let dir = [(ap_.end[0] - ap_.start[0]) / len, (ap_.end[1] - ap_.start[1]) / len];
@@ -599,7 +652,7 @@ fn scan(
             camera.captured(&c);
             captures.push(c);
         }
-        on_fix(drv, p);
+        on_fix(drv, p)
     });
     let cut_short = match flown {
         Ok(()) => false,
@@ -658,17 +711,23 @@ fn beacon(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Resu
 }
 
 /// `fly_to`'s callback with every fix: a [`beacon`], the first error kept in `failed` for the
-/// caller to return once the leg is flown (a leg is not broken off mid-air for it).
+/// caller to return once the leg is flown (a leg is not broken off mid-air for it); and, given
+/// `orders` and the least [`Waiting`] that breaks the leg off, a break when such wait.
 fn on_the_way<'a>(
     search: &'a Search,
     emit: &'a mut dyn FnMut(Message) -> Result<()>,
     failed: &'a mut Option<anyhow::Error>,
-) -> impl FnMut(&mut Driver, [f64; 3]) + 'a {
+    orders: Option<(&'a OrdersWaiting, Waiting)>,
+) -> impl FnMut(&mut Driver, [f64; 3]) -> ControlFlow<()> + 'a {
     move |d, _| {
         if failed.is_none()
             && let Err(e) = beacon(d, search, emit)
         {
             *failed = Some(e);
+        }
+        match orders {
+            Some((o, least)) if (o.0)() >= least => ControlFlow::Break(()),
+            _ => ControlFlow::Continue(()),
         }
     }
 }

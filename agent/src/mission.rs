@@ -318,6 +318,15 @@ impl Search {
         }
     }
 
+    /// Gives back a task the drone set out on but did not fly (the operator's orders broke off
+    /// its transit): a re-sample waits again in the queue, a scan's cell is planned afresh.
+    pub fn put_back(&mut self, task: Task) {
+        match task {
+            Task::Scan(_) => self.planner.take_back_cell(),
+            Task::Resample { .. } => self.queue.push_front(task),
+        }
+    }
+
     /// The waiting candidate whose potential (Eq. 1 with its value for P) beats every cell's
     /// from `at`, if any; with no cell left, the best waiting one.
     fn best_pending(&self, at: [f64; 2]) -> Option<usize> {
@@ -589,6 +598,25 @@ mod tests {
         s.complete(&last, &[], 120.0, 30, None);
         assert_eq!(s.next_task(last.aperture().end), None);
         assert_eq!(s.stop, Some(StopReason::Covered));
+    }
+
+    /// A task whose transit the operator broke off is flown later, not lost: the re-sample
+    /// taken from the candidates, the lawnmower's turn.
+    #[test]
+    fn a_task_put_back_is_flown_later() {
+        let mut s = valued(vec![1.0, 20.0, 20.0]);
+        let scan = Task::Scan(s.planner.scan_of(CellId(1), [30.0, 15.0]).unwrap());
+        s.complete(&scan, &[det(45.0, 15.0, 0.3)], 30.0, 30, None);
+        let at = scan.aperture().end;
+        let first = s.next_task(at).unwrap();
+        assert!(matches!(first, Task::Resample { candidate: 0, .. }), "{first:?}");
+        s.put_back(first);
+        assert_eq!(s.next_task(at), Some(first), "the same re-sample again");
+        let mut lawn = search(Mode::Predefined);
+        let cell = |t: Option<Task>| t.and_then(|t| t.aperture().cell).map(|c| c.0);
+        let first = lawn.next_task([0.0, 0.0]);
+        lawn.put_back(first.unwrap());
+        assert_eq!(cell(lawn.next_task([0.0, 0.0])), cell(first), "the lawnmower's turn taken back");
     }
 
     #[test]

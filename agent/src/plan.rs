@@ -302,6 +302,14 @@ impl Planner {
         self.scan_ahead(cell, at)
     }
 
+    /// Takes back the last [`Planner::next_cell`] of a scan not flown (the predefined
+    /// lawnmower's turn; the other modes keep no turn).
+    pub fn take_back_cell(&mut self) {
+        if self.mode == Mode::Predefined {
+            self.next_lawn = self.next_lawn.saturating_sub(1);
+        }
+    }
+
     /// Records a finished scan of `cell`. Adaptive: P = 0. Bayesian: P' = P (1 - POD) / (1 - P POD)
     /// and the others divided by (1 - P POD), so they still sum to one.
     pub fn record_scan(&mut self, cell: CellId, pod: Option<f64>) {

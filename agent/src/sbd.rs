@@ -672,6 +672,10 @@ impl SbdTransport {
         self.uplink.take_orders()
     }
 
+    pub fn waiting(&self) -> crate::uplink::Waiting {
+        self.uplink.waiting()
+    }
+
     fn start(&mut self, data: Option<Vec<u8>>) -> Result<()> {
         let job = Job { data, answering_ring: std::mem::take(&mut self.ring) };
         self.jobs.send(job).map_err(|_| anyhow::anyhow!("the SBD modem's thread has stopped"))?;

@@ -88,6 +88,11 @@ impl Uplink {
         std::mem::take(&mut self.orders)
     }
 
+    /// What orders wait to be taken.
+    pub fn waiting(&self) -> crate::uplink::Waiting {
+        crate::uplink::Waiting::of(&self.orders)
+    }
+
     /// Uplink packets taken (authentic and new), duplicates, and rejections.
     pub fn counts(&self) -> (u64, u64, u64) {
         (self.inbox.accepted, self.inbox.duplicates, self.inbox.rejected().total())
@@ -155,6 +160,10 @@ impl UdpTransport {
     /// Priors and commands from the operator that arrived since the last call, in order.
     pub fn take_orders(&mut self) -> Vec<Order> {
         self.uplink.take_orders()
+    }
+
+    pub fn waiting(&self) -> crate::uplink::Waiting {
+        self.uplink.waiting()
     }
 
     /// Uplink packets taken (authentic and new), duplicates, and rejections.
@@ -251,6 +260,13 @@ impl Carrier {
             Carrier::Sbd(t) => t.take_orders(),
         }
     }
+
+    fn waiting(&self) -> crate::uplink::Waiting {
+        match self {
+            Carrier::Udp(t) => t.waiting(),
+            Carrier::Sbd(t) => t.waiting(),
+        }
+    }
 }
 
 /// The drone's end of the link in flight: every message is stored in the outbox before it is
@@ -315,6 +331,11 @@ impl Link {
 
     pub fn take_orders(&mut self) -> Vec<Order> {
         self.carrier.take_orders()
+    }
+
+    /// What orders of the operator's wait to be taken.
+    pub fn waiting(&self) -> crate::uplink::Waiting {
+        self.carrier.waiting()
     }
 
     /// Pumps until the ground has acknowledged everything or `timeout_s` passed; returns how
@@ -437,6 +458,18 @@ impl Pumped {
         f(&mut link.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
     }
 
+    /// What orders wait, for the flight loop (`fly::FlightSetup::orders_waiting`). Nothing
+    /// while the link's thread holds the link: the flight loop does not wait on it, and asks
+    /// again with the next fix. It holds the link weakly, so that [`Pumped::stop`] still gets
+    /// it back; after that, nothing.
+    pub fn waiter(&self) -> crate::fly::OrdersWaiting {
+        use crate::uplink::Waiting;
+        let link = std::sync::Arc::downgrade(self.link.as_ref().expect("the link until stop"));
+        crate::fly::OrdersWaiting(std::sync::Arc::new(move || {
+            link.upgrade().and_then(|l| l.try_lock().ok().map(|l| l.waiting())).unwrap_or(Waiting::Nothing)
+        }))
+    }
+
     /// The flight loop's turn at the link: obeys the operator's orders (`obey_orders`); while
     /// paused, reports so at once and then every `status_every_s` (as in flight,
     /// `fly::FlightSetup::status_every_s`); the thread moves the packets.
@@ -511,16 +544,34 @@ mod tests {
             pumped.with(|l| l.push(&crate::linksim::alert(i))).unwrap();
         }
         let mut opener = Opener::new(&key, Direction::Downlink);
-        let (mut seqs, mut buf) = (std::collections::BTreeSet::new(), [0u8; 2048]);
+        let (mut seqs, mut buf, mut drone) = (std::collections::BTreeSet::new(), [0u8; 2048], None);
         let t0 = std::time::Instant::now();
         while seqs.len() < 3 {
             assert!(t0.elapsed() < std::time::Duration::from_secs(5), "only {seqs:?} arrived");
-            if let Ok(n) = ground.recv(&mut buf) {
+            if let Ok((n, from)) = ground.recv_from(&mut buf) {
                 seqs.insert(opener.open(&buf[..n]).unwrap().header.seq);
+                drone = Some(from);
             }
         }
+        // An order from the ground: the flight loop's waiter sees it between visits, and a
+        // visit takes it.
+        let waiting = pumped.waiter();
+        assert_eq!((waiting.0)(), crate::uplink::Waiting::Nothing);
+        let mut sealer = proto::wire::Sealer::new(&key, DroneId(2), Direction::Uplink, 1);
+        let pause = sealer.seal(&Message::Command(proto::MissionCommand::Pause)).unwrap().bytes;
+        ground.send_to(&pause, drone.unwrap()).unwrap();
+        let t1 = std::time::Instant::now();
+        while (waiting.0)() != crate::uplink::Waiting::Urgent {
+            assert!(t1.elapsed() < std::time::Duration::from_secs(5), "the order is not seen waiting");
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let orders = pumped.with(Link::take_orders);
+        assert!(matches!(orders[..], [Order::Command(proto::MissionCommand::Pause)]), "{orders:?}");
+        assert_eq!((waiting.0)(), crate::uplink::Waiting::Nothing, "taken");
+        // The waiter does not keep the link from the flight's end.
         let link = pumped.stop();
         assert_eq!(link.sender.pending(), 3, "nothing acknowledged, all held");
+        assert_eq!((waiting.0)(), crate::uplink::Waiting::Nothing);
     }
 
     /// A pause is announced once however often it is ordered, and the wait ends with the

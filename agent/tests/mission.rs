@@ -11,6 +11,7 @@ use agent::mission::{Search, SearchConfig, StopReason};
 use agent::pose::Pinhole;
 use agent::preprocess::Frame;
 use agent::sim::vehicle::{SimVehicle, VehicleConfig};
+use proto::MissionCommand;
 use proto::geo::{MissionFrame, Wgs84};
 use proto::grid::{CellPriors, GridSpec};
 use proto::wire::{FlightMode, Message};
@@ -217,6 +218,78 @@ fn statuses_follow_the_drone_between_events() {
     assert!(home.len() >= 3, "{home:?}");
     assert!(home.windows(2).all(|w| w[1] < w[0] - 10.0), "nearer home with each: {home:?}");
     assert_eq!(statuses.last().unwrap().mode, FlightMode::Idle);
+}
+
+/// The operator's orders are obeyed at once: the drone stops where it is, the flight's hook
+/// obeys them, and the search plans again from there. Here they come as the transit to the
+/// second cell begins, or as its scan begins. A pause (resumed at once) loses no cell, not even
+/// the lawnmower's turn, and a scan it broke off is flown again whole; a return home flies no
+/// further scan; priors do not break off a scan.
+#[test]
+fn orders_are_obeyed_at_once() {
+    use agent::uplink::{Order, Waiting};
+    use std::sync::{Arc, Mutex};
+    let pause = Order::Command(MissionCommand::Pause);
+    let home = Order::Command(MissionCommand::ReturnHome);
+    let grid = GridSpec::new(0.0, 0.0, 30.0, 1, 3).unwrap();
+    let priors = Order::Priors(CellPriors::uniform(grid));
+    for (order, in_scan) in [(&pause, false), (&home, false), (&pause, true), (&home, true), (&priors, true)] {
+        let (_v, ap, mut setup, _) = flight(3, 40.0);
+        let cfg = SearchConfig { mode: agent::plan::Mode::Predefined, stop_after_confirmed: 0, ..Default::default() };
+        let mut search = Search::new(&CellPriors::uniform(grid), cfg);
+        // The order that waits on the link, if one does.
+        let link: Arc<Mutex<Vec<Order>>> = Arc::default();
+        let l = link.clone();
+        setup.orders_waiting = Some(agent::fly::OrdersWaiting(Arc::new(move || Waiting::of(&l.lock().unwrap()))));
+        let (mut sent, mut scans) = (false, 0);
+        let mut emit = |m: Message| {
+            if let Message::Status(s) = &m
+                && s.mode == FlightMode::Scanning
+                && s.cell == 1
+            {
+                scans += 1;
+                if in_scan && !sent && scans == 1 {
+                    link.lock().unwrap().push(order.clone());
+                    sent = true;
+                }
+            }
+            Ok(())
+        };
+        // (apertures flown, distance flown) at each call of the hook.
+        let mut calls: Vec<(usize, f64)> = Vec::new();
+        let mut hook = |s: &mut Search, l: &agent::fly::FlightLog| {
+            calls.push((l.windows.len(), l.distance_m));
+            for o in std::mem::take(&mut *link.lock().unwrap()) {
+                agent::uplink::obey(s, &o);
+            }
+            if !in_scan && l.windows.len() == 1 && calls.len() == 1 {
+                link.lock().unwrap().push(order.clone());
+            }
+        };
+        let log =
+            run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut hook).unwrap();
+        let case = format!("{order:?} in {}", if in_scan { "a scan" } else { "transit" });
+        let cells: Vec<Option<u16>> = log.windows.iter().map(|w| w.cell).collect();
+        let frames: Vec<usize> = log.windows.iter().map(|w| w.frames).collect();
+        if order == &priors {
+            assert_eq!(calls[1].0, 2, "{case}: obeyed after the scan: {calls:?}");
+            assert_eq!((cells[1], frames[1]), (Some(1), 30), "{case}: the scan flown whole");
+            continue;
+        }
+        assert_eq!(calls[1].0, 1, "{case}: obeyed before the second aperture's end: {calls:?}");
+        let flown = calls[1].1 - calls[0].1;
+        // In a scan: the 21 m transit to its start, then the first fix of it.
+        let at_once = if in_scan { 21.0 + 3.0 } else { 2.0 };
+        assert!(flown < at_once, "{case}: {flown:.1} m flown before the orders were obeyed");
+        if order == &pause {
+            assert_eq!(cells, [Some(0), Some(1), Some(2)], "{case}: every cell, in the lawnmower's order");
+            assert_eq!(frames, [30, 30, 30], "{case}: the scan broken off is flown again whole");
+            assert_eq!(log.stop, Some(StopReason::Covered), "{case}");
+        } else {
+            assert_eq!(cells, [Some(0)], "{case}: no scan after the order");
+            assert_eq!(log.stop, Some(StopReason::Operator), "{case}");
+        }
+    }
 }
 
 #[test]
