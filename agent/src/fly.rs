@@ -402,6 +402,10 @@ pub fn run(
             // Stop here, obey (a pause holds in the hook), and plan again from where the drone
             // is; a scan broken off is flown again whole.
             d.hold();
+            // Where it stopped, for the map, and for a pause's status, which says it again.
+            if let Some((_, mode, cell)) = d.last_status {
+                report(&mut d, search, mode, cell, emit)?;
+            }
             search.put_back(task);
             hook(search, &d.log);
             // A hook that leaves them waiting would break off every leg at its first fix.

@@ -234,36 +234,47 @@ fn orders_are_obeyed_at_once() {
     let grid = GridSpec::new(0.0, 0.0, 30.0, 1, 3).unwrap();
     let priors = Order::Priors(CellPriors::uniform(grid));
     for (order, in_scan) in [(&pause, false), (&home, false), (&pause, true), (&home, true), (&priors, true)] {
-        let (_v, ap, mut setup, _) = flight(3, 40.0);
+        let (v, ap, mut setup, _) = flight(3, 40.0);
         let cfg = SearchConfig { mode: agent::plan::Mode::Predefined, stop_after_confirmed: 0, ..Default::default() };
         let mut search = Search::new(&CellPriors::uniform(grid), cfg);
-        // The order that waits on the link, if one does.
-        let link: Arc<Mutex<Vec<Order>>> = Arc::default();
+        // The order that waits on the link, if one does, and how often the flight loop has
+        // asked since it came: it is seen only a few seconds of fixes later (4 s in transit, 8
+        // s in a scan, at 10 a second), as from over a link, mid-leg.
+        let link: Arc<Mutex<(Vec<Order>, usize)>> = Arc::default();
         let l = link.clone();
-        setup.orders_waiting = Some(agent::fly::OrdersWaiting(Arc::new(move || Waiting::of(&l.lock().unwrap()))));
+        let late = if in_scan { 80 } else { 40 };
+        setup.orders_waiting = Some(agent::fly::OrdersWaiting(Arc::new(move || {
+            let mut l = l.lock().unwrap();
+            l.1 += 1;
+            if l.1 > late { Waiting::of(&l.0) } else { Waiting::Nothing }
+        })));
         let (mut sent, mut scans) = (false, 0);
+        let last = std::cell::Cell::new([0.0f64; 2]);
         let mut emit = |m: Message| {
-            if let Message::Status(s) = &m
-                && s.mode == FlightMode::Scanning
-                && s.cell == 1
-            {
-                scans += 1;
-                if in_scan && !sent && scans == 1 {
-                    link.lock().unwrap().push(order.clone());
-                    sent = true;
+            if let Message::Status(s) = &m {
+                last.set([f64::from(s.east_dm) / 10.0, f64::from(s.north_dm) / 10.0]);
+                if s.mode == FlightMode::Scanning && s.cell == 1 {
+                    scans += 1;
+                    if in_scan && !sent && scans == 1 {
+                        *link.lock().unwrap() = (vec![order.clone()], 0);
+                        sent = true;
+                    }
                 }
             }
             Ok(())
         };
-        // (apertures flown, distance flown) at each call of the hook.
-        let mut calls: Vec<(usize, f64)> = Vec::new();
+        // (apertures flown, distance flown, from the last status to where the drone is) at
+        // each call of the hook.
+        let mut calls: Vec<(usize, f64, f64)> = Vec::new();
         let mut hook = |s: &mut Search, l: &agent::fly::FlightLog| {
-            calls.push((l.windows.len(), l.distance_m));
-            for o in std::mem::take(&mut *link.lock().unwrap()) {
+            let truth = v.truth.lock().unwrap().position;
+            let [e, n] = last.get();
+            calls.push((l.windows.len(), l.distance_m, (truth[0] - e).hypot(truth[1] - n)));
+            for o in std::mem::take(&mut link.lock().unwrap().0) {
                 agent::uplink::obey(s, &o);
             }
             if !in_scan && l.windows.len() == 1 && calls.len() == 1 {
-                link.lock().unwrap().push(order.clone());
+                *link.lock().unwrap() = (vec![order.clone()], 0);
             }
         };
         let log =
@@ -278,9 +289,11 @@ fn orders_are_obeyed_at_once() {
         }
         assert_eq!(calls[1].0, 1, "{case}: obeyed before the second aperture's end: {calls:?}");
         let flown = calls[1].1 - calls[0].1;
-        // In a scan: the 21 m transit to its start, then the first fix of it.
-        let at_once = if in_scan { 21.0 + 3.0 } else { 2.0 };
-        assert!(flown < at_once, "{case}: {flown:.1} m flown before the orders were obeyed");
+        // Short of the leg's end: the 21 m transit to the scan's start, or the 30 m scan.
+        let short_of = if in_scan { 21.0 + 30.0 } else { 21.0 };
+        assert!(flown < short_of - 5.0, "{case}: {flown:.1} m flown before the orders were obeyed");
+        // A status from where it stopped (the GPS bias, 1 m per axis, and braking apart).
+        assert!(calls[1].2 < 4.0, "{case}: the last status {:.1} m from the drone", calls[1].2);
         if order == &pause {
             assert_eq!(cells, [Some(0), Some(1), Some(2)], "{case}: every cell, in the lawnmower's order");
             assert_eq!(frames, [30, 30, 30], "{case}: the scan broken off is flown again whole");
