@@ -475,7 +475,9 @@ fn open_card(key: (u64, u64)) {
     spawn_local(async move {
         match call("GET", &format!("/api/missions/{id}/detections/{}/{}", key.0, key.1), None).await {
             Ok((200, d)) => {
-                set_html("panel", &view::card(&d, operator));
+                // getTimezoneOffset is minutes *behind* UTC.
+                let east = -js_sys::Date::new_0().get_timezone_offset() as i32;
+                set_html("panel", &view::card(&d, operator, east));
                 show("panel", true);
             }
             Ok((s, v)) => toast(&format!("detection: {s} {v}")),

@@ -161,19 +161,19 @@ pub fn outcome(o: &str) -> &'static str {
     }
 }
 
-/// Unix seconds as UTC wall-clock time, "14:05" (the phone's zone is unknown to the page's
-/// Rust; the command post works in one zone and says so).
-fn utc_clock(unix_s: f64) -> String {
+/// Unix seconds as the wall-clock time of a zone `utc_offset_min` minutes east of UTC (the
+/// phone's), "14:05".
+fn wall_clock(unix_s: f64, utc_offset_min: i32) -> String {
     if !unix_s.is_finite() || unix_s < 0.0 {
         return "?".into();
     }
-    let t = unix_s as u64 % 86_400;
-    format!("{:02}:{:02} UTC", t / 3600, t / 60 % 60)
+    let t = (unix_s as i64 + i64::from(utc_offset_min) * 60).rem_euclid(86_400);
+    format!("{:02}:{:02}", t / 3600, t / 60 % 60)
 }
 
-/// The card's field checks: the newest outcome with its history, and for an operator the
-/// buttons that log a new one (with the team's note).
-fn checks(h: &mut String, d: &Value, operator: bool) {
+/// The card's field checks: the newest outcome with its history (times in the phone's zone,
+/// `utc_offset_min`), and for an operator the buttons that log a new one (with the team's note).
+fn checks(h: &mut String, d: &Value, operator: bool, utc_offset_min: i32) {
     let list = d["checks"].as_array().cloned().unwrap_or_default();
     if let Some(last) = list.last() {
         let _ = write!(
@@ -181,7 +181,7 @@ fn checks(h: &mut String, d: &Value, operator: bool) {
             r#"<p class="check {o}"><b>{}</b> · {} · {}</p>"#,
             outcome(last["outcome"].as_str().unwrap_or("")),
             esc(last["author"].as_str().unwrap_or("?")),
-            utc_clock(last["created_at"].as_f64().unwrap_or(f64::NAN)),
+            wall_clock(last["created_at"].as_f64().unwrap_or(f64::NAN), utc_offset_min),
             o = esc(last["outcome"].as_str().unwrap_or(""))
         );
         h.push_str("<ul class=\"checks\">");
@@ -190,7 +190,7 @@ fn checks(h: &mut String, d: &Value, operator: bool) {
             let _ = write!(
                 h,
                 "<li>{} {}{}</li>",
-                utc_clock(c["created_at"].as_f64().unwrap_or(f64::NAN)),
+                wall_clock(c["created_at"].as_f64().unwrap_or(f64::NAN), utc_offset_min),
                 outcome(c["outcome"].as_str().unwrap_or("")),
                 if note.is_empty() { String::new() } else { format!(": {}", esc(note)) }
             );
@@ -207,8 +207,9 @@ fn checks(h: &mut String, d: &Value, operator: bool) {
 }
 
 /// The card of one detection (`GET /api/missions/{id}/detections/{drone}/{detection}`); an
-/// operator also gets the field check's buttons.
-pub fn card(d: &Value, operator: bool) -> String {
+/// operator also gets the field check's buttons. Wall-clock times are shown in the zone
+/// `utc_offset_min` minutes east of UTC.
+pub fn card(d: &Value, operator: bool, utc_offset_min: i32) -> String {
     let num = |k: &str| d[k].as_f64().unwrap_or(f64::NAN);
     let (lat, lon) = (num("lat"), num("lon"));
     let state = d["state"].as_str().unwrap_or("?");
@@ -226,7 +227,7 @@ pub fn card(d: &Value, operator: bool) -> String {
         esc(d["waypoint_url"].as_str().unwrap_or("#")),
         c = esc(&coords)
     );
-    checks(&mut h, d, operator);
+    checks(&mut h, d, operator, utc_offset_min);
     // Confidence over the looks (the paper's re-sampling), as a small chart and a table.
     let samples = d["samples"].as_array().cloned().unwrap_or_default();
     if !samples.is_empty() {
@@ -295,8 +296,11 @@ mod tests {
     #[test]
     fn escapes_server_text() {
         assert_eq!(esc(r#"<img src=x onerror="a">&'"#), "&lt;img src=x onerror=&quot;a&quot;&gt;&amp;&#39;");
-        let c =
-            card(&json!({"state": "<b>", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "waypoint_url": "\"x"}), false);
+        let c = card(
+            &json!({"state": "<b>", "lat": 48.3, "lon": 14.3, "confidence": 0.5, "waypoint_url": "\"x"}),
+            false,
+            0,
+        );
         assert!(!c.contains("<b>") && c.contains("&lt;b&gt;") && c.contains("&quot;x"));
     }
 
@@ -311,7 +315,7 @@ mod tests {
             "samples": [{"sample": 0, "time_s": 612.0, "confidence": 0.27, "verdict": "candidate"},
                         {"sample": 1, "time_s": 671.0, "confidence": 0.51, "verdict": "confirmed"}],
         });
-        let c = card(&d, false);
+        let c = card(&d, false, 0);
         assert!(c.contains("48.303712, 14.298822"));
         assert!(c.contains(r#"href="geo:48.303712,14.298822""#));
         assert!(c.contains("waypoint.gpx"));
@@ -331,19 +335,21 @@ mod tests {
                 {"outcome": "found", "note": "", "author": "op", "created_at": 1_798_190_600.0},
             ],
         });
-        let c = card(&d, false);
-        assert!(c.contains(r#"<p class="check found"><b>person found</b> · op · 09:23 UTC</p>"#), "{c}");
+        // In a zone an hour east of UTC (Central Europe in winter).
+        let c = card(&d, false, 60);
+        assert!(c.contains(r#"<p class="check found"><b>person found</b> · op · 10:23</p>"#), "{c}");
         let (found, sent) =
-            (c.find("<li>09:23 UTC person found</li>").unwrap(), c.find("team sent: team &lt;2&gt;").unwrap());
+            (c.find("<li>10:23 person found</li>").unwrap(), c.find("team sent: team &lt;2&gt;").unwrap());
         assert!(found < sent, "newest first: {c}");
         assert!(!c.contains("data-action=\"check:"), "no buttons for the team");
-        let o = card(&d, true);
+        let o = card(&d, true, 0);
         for outcome in ["dispatched", "found", "not_found"] {
             assert!(o.contains(&format!("data-action=\"check:5:1:{outcome}\"")), "{outcome}: {o}");
         }
-        let none = card(&json!({"state": "candidate", "drone": 5, "detection": 2}), false);
+        let none = card(&json!({"state": "candidate", "drone": 5, "detection": 2}), false, 0);
         assert!(!none.contains("class=\"check"), "no check yet: {none}");
         assert_eq!(outcome("later"), "checked");
+        assert_eq!((wall_clock(30.0, -60), wall_clock(86_399.0, 90)), ("23:00".to_string(), "01:29".to_string()));
     }
 
     #[test]
