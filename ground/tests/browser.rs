@@ -169,9 +169,19 @@ async fn run(web: PathBuf, driver: PathBuf) {
     b.shot("5-operator-sent").await;
 
     // 4. The team radios in what it found: the operator logs it on the detection's card, and
-    // its marker gets the found ring.
+    // its marker gets the found ring. A check another operator logs meanwhile shows on the
+    // open card.
     c.find(Locator::Css("path[fill=\"#ffb000\"]")).await.unwrap().click().await.unwrap();
-    let note = c.wait().at_most(Duration::from_secs(5)).for_element(Locator::Id("check-note")).await.unwrap();
+    c.wait().at_most(Duration::from_secs(5)).for_element(Locator::Id("check-note")).await.unwrap();
+    let cookie = blocking(move || common::login(http, "op", "operator password")).await;
+    let sent = blocking(move || {
+        let path = format!("/api/missions/{id}/detections/5/1/checks");
+        common::post(http, &cookie, &path, &serde_json::json!({"outcome": "dispatched"}))
+    })
+    .await;
+    assert_eq!(sent.0, 201, "{sent:?}");
+    c.wait().at_most(Duration::from_secs(5)).for_element(Locator::Css("#panel .check.dispatched")).await.unwrap();
+    let note = c.find(Locator::Id("check-note")).await.unwrap();
     note.send_keys("walking, cold").await.unwrap();
     c.find(Locator::Css("[data-action=\"check:5:1:found\"]")).await.unwrap().click().await.unwrap();
     wait_until("the found ring", Duration::from_secs(5), || async {
@@ -185,7 +195,7 @@ async fn run(web: PathBuf, driver: PathBuf) {
     assert!(bar.contains("1 found"), "the bar counts it: {bar}");
     let cookie = blocking(move || common::login(http, "op", "operator password")).await;
     let d = blocking(move || common::get(http, &cookie, &format!("/api/missions/{id}/detections/5/1"))).await;
-    assert_eq!((d["check"].as_str(), d["checks"][0]["note"].as_str()), (Some("found"), Some("walking, cold")), "{d}");
+    assert_eq!((d["check"].as_str(), d["checks"][1]["note"].as_str()), (Some("found"), Some("walking, cold")), "{d}");
     b.shot("6-operator-found").await;
     b.c.clone().close().await.unwrap();
     server.stop().await;

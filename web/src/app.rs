@@ -57,6 +57,9 @@ struct App {
     brush: f32,
     brush_size: u32,
     link: LinkView,
+    /// The detection whose card the panel shows, if it shows one: read again when its
+    /// detection changes (a look, a field check from another operator).
+    card: Option<(u64, u64)>,
 }
 
 thread_local! {
@@ -291,6 +294,7 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
         brush: 1.0,
         brush_size: 1,
         link: LinkView { online: true, ..LinkView::default() },
+        card: None,
     };
     APP.with(|a| *a.borrow_mut() = Some(app));
     set_html("mission-name", &view::esc(m["name"].as_str().unwrap_or("mission")));
@@ -451,13 +455,13 @@ fn upsert_detection(d: &Value) {
     let (colour, radius) = style::detection_marker(state, conf);
     let (ring, weight) = style::detection_outline(d["check"].as_str());
     let o = json!({"radius": radius, "color": ring, "weight": weight, "fillColor": colour, "fillOpacity": 0.95});
-    with_app(|a| {
+    let shown = with_app(|a| {
         if let Some((m, v)) = a.detections.get_mut(&key) {
             m.set_lat_lng(&LatLng::new(lat, lon));
             m.set_style(&js(&o).unchecked_into());
             m.set_radius(radius);
             *v = d.clone();
-            return;
+            return a.card == Some(key);
         }
         let m = leaflet::CircleMarker::new_with_options(&LatLng::new(lat, lon), &js(&o));
         m.add_to(&a.map);
@@ -465,8 +469,21 @@ fn upsert_detection(d: &Value) {
         Evented::on(m.unchecked_ref(), "click", click.as_ref().unchecked_ref());
         click.forget();
         a.detections.insert(key, (m, d.clone()));
+        false
     });
+    // Its card, open, shows the change too; not while an operator writes a note on it.
+    if shown == Some(true) && !writing_note() {
+        open_card(key);
+    }
     render_bar();
+}
+
+/// Whether the card's note field holds text or the cursor.
+fn writing_note() -> bool {
+    let Some(note) = document().get_element_by_id("check-note") else { return false };
+    let focused = document().active_element().is_some_and(|e| e == note);
+    let text = note.dyn_into::<web_sys::HtmlInputElement>().map(|i| i.value()).unwrap_or_default();
+    focused || !text.is_empty()
 }
 
 /// The card of a detection: confidence history, time, coordinates, images, export.
@@ -479,6 +496,7 @@ fn open_card(key: (u64, u64)) {
                 let east = -js_sys::Date::new_0().get_timezone_offset() as i32;
                 set_html("panel", &view::card(&d, operator, east));
                 show("panel", true);
+                with_app(|a| a.card = Some(key));
             }
             Ok((s, v)) => toast(&format!("detection: {s} {v}")),
             Err(e) => toast(&e),
@@ -691,6 +709,7 @@ fn act(action: &str) {
         render_tools();
     } else if action == "close" {
         show("panel", false);
+        with_app(|a| a.card = None);
     } else if action == "send-priors" {
         let values = with_app(|a| a.values.clone()).unwrap_or_default();
         spawn_local(async move {
@@ -750,6 +769,7 @@ fn act(action: &str) {
                 Ok((201, v)) => {
                     set_html("panel", &view::share(&v));
                     show("panel", true);
+                    with_app(|a| a.card = None);
                 }
                 Ok((s, v)) => toast(&format!("share link refused ({s}): {}", v.as_str().unwrap_or(""))),
                 Err(e) => toast(&e),

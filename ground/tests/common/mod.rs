@@ -57,3 +57,18 @@ pub fn get(http: u16, cookie: &str, path: &str) -> Value {
     let body = ureq::get(&format!("http://127.0.0.1:{http}{path}")).header("Cookie", cookie).call().unwrap();
     serde_json::from_str(&body.into_body().read_to_string().unwrap()).unwrap()
 }
+
+/// POSTs JSON; the response's status and JSON body.
+pub fn post(http: u16, cookie: &str, path: &str, body: &Value) -> (u16, Value) {
+    let r = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .build()
+        .new_agent()
+        .post(&format!("http://127.0.0.1:{http}{path}"))
+        .header("Cookie", cookie)
+        .header("Content-Type", "application/json")
+        .send(&body.to_string())
+        .unwrap();
+    let status = r.status().as_u16();
+    (status, serde_json::from_str(&r.into_body().read_to_string().unwrap()).unwrap_or(Value::Null))
+}
