@@ -11,7 +11,8 @@
 //! | speed | MAV_CMD_DO_CHANGE_SPEED (param1 1 = ground speed) | param1 of DO_REPOSITION |
 //! | setpoint stream | resent at 4 Hz (harmless) | resent at 4 Hz (OFFBOARD drops out below 2 Hz) |
 //! | camera | MAV_CMD_IMAGE_START_CAPTURE, one image, param4 = sequence; CAMERA_IMAGE_CAPTURED back | same |
-//! | telemetry used | HEARTBEAT, GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS | same |
+//! | landing at home | MAV_CMD_NAV_LAND (COMMAND_LONG): LAND mode (`custom_mode` 9) | same: AUTO.LAND (main 4, sub 6) |
+//! | telemetry used | HEARTBEAT (mode, armed), GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE (landed state) | same |
 //!
 //! Failsafes: no HEARTBEAT for `heartbeat_timeout` stops the setpoint stream and makes
 //! [`Autopilot::health`] report it; a mode other than guided means the pilot took over and the
@@ -20,8 +21,8 @@
 
 use anyhow::{Context, Result, bail};
 use mavlink::dialects::ardupilotmega::{
-    COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavMessage,
-    MavModeFlag, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavLandedState,
+    MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 use mavlink::{MavConnection, MavHeader, MavlinkVersion};
 use proto::geo::Wgs84;
@@ -36,6 +37,9 @@ pub const ARDUPILOT_GUIDED: u32 = 4;
 pub const PX4_MAIN_AUTO: u32 = 4;
 pub const PX4_MAIN_OFFBOARD: u32 = 6;
 pub const PX4_SUB_AUTO_LOITER: u32 = 3;
+/// ArduCopter's LAND and PX4's AUTO.LAND sub mode: what MAV_CMD_NAV_LAND switches to.
+pub const ARDUPILOT_LAND: u32 = 9;
+pub const PX4_SUB_AUTO_LAND: u32 = 6;
 
 /// The autopilot firmware family, from its heartbeat.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -66,6 +70,14 @@ impl Flavour {
         match self {
             Flavour::ArduPilot => ARDUPILOT_GUIDED,
             Flavour::Px4 => PX4_MAIN_OFFBOARD << 16,
+        }
+    }
+
+    /// The `custom_mode` of the autopilot's own landing.
+    pub fn land_mode(self) -> u32 {
+        match self {
+            Flavour::ArduPilot => ARDUPILOT_LAND,
+            Flavour::Px4 => (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LAND << 24),
         }
     }
 
@@ -144,6 +156,8 @@ pub struct VehicleState {
     /// GPS_RAW_INT fix type (3 = 3D).
     pub fix_type: u8,
     pub battery_pct: Option<u8>,
+    /// EXTENDED_SYS_STATE's MAV_LANDED_STATE (1 on the ground, 2 in the air, 4 landing).
+    pub landed_state: Option<u8>,
     pub captures: Vec<Capture>,
     /// (command id, MAV_RESULT) of each COMMAND_ACK.
     pub acks: Vec<(u32, u8)>,
@@ -375,6 +389,27 @@ impl Autopilot {
         *self.setpoint.lock().expect("setpoint lock") = None;
     }
 
+    /// Lands where the vehicle is: the setpoint stream stops and MAV_CMD_NAV_LAND goes out (the
+    /// autopilot's own landing: ArduPilot's LAND mode, PX4's AUTO.LAND; NaN for "here" and the
+    /// heading held). Refuses without a heartbeat.
+    pub fn land(&self) -> Result<()> {
+        let st = self.state();
+        if let h @ (Health::Waiting | Health::HeartbeatLost(_)) = health_of(&st, self.cfg.heartbeat_timeout) {
+            bail!("not commanding the vehicle: {h:?}");
+        }
+        self.release();
+        let here = f32::NAN;
+        self.command_long(&st, MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, here, here, here, here])
+    }
+
+    /// Whether the vehicle is on the ground: its landed state says so, or it disarmed (both
+    /// autopilots disarm a little after touching down; not every one sends EXTENDED_SYS_STATE).
+    pub fn landed(&self) -> bool {
+        let st = self.state();
+        st.landed_state == Some(MavLandedState::MAV_LANDED_STATE_ON_GROUND as u8)
+            || (st.last_heartbeat.is_some() && !st.armed)
+    }
+
     /// Triggers one image; returns the sequence number CAMERA_IMAGE_CAPTURED will carry.
     pub fn trigger(&self) -> Result<i32> {
         let st = self.state();
@@ -510,6 +545,7 @@ fn absorb(st: &mut VehicleState, h: MavHeader, msg: MavMessage) {
         MavMessage::ATTITUDE(a) => st.attitude = Some([f64::from(a.roll), f64::from(a.pitch), f64::from(a.yaw)]),
         MavMessage::GPS_RAW_INT(g) => st.fix_type = g.fix_type as u8,
         MavMessage::SYS_STATUS(s) => st.battery_pct = u8::try_from(s.battery_remaining).ok(),
+        MavMessage::EXTENDED_SYS_STATE(e) => st.landed_state = Some(e.landed_state as u8),
         MavMessage::COMMAND_ACK(a) => st.acks.push((a.command as u32, a.result as u8)),
         MavMessage::CAMERA_IMAGE_CAPTURED(c) => st.captures.push(Capture {
             image_index: c.image_index,

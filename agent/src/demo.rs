@@ -198,6 +198,8 @@ pub fn run(
     vcfg.speed = cfg.speed;
     vcfg.seed = cfg.seed;
     vcfg.errors = s.scene.pose_errors.clone();
+    // Home's ground, where the flight ends: the start is 35 m above it.
+    vcfg.ground_m = s.start[2] - 35.0;
     let vehicle = SimVehicle::spawn(vcfg, "127.0.0.1:0")?;
     let ap = Autopilot::connect(AutopilotConfig::new(&format!("udpout:{}", vehicle.addr)))?;
     let mut camera = SimCamera::new(s.world.clone(), Arc::new(s.scene.clone()), vehicle.captures.clone());

@@ -60,6 +60,9 @@ pub struct FlightSetup {
     pub battery_reserve_pct: u8,
     /// Fly back to where the flight started when the search ends (not after a failsafe).
     pub return_home: bool,
+    /// And land there (the autopilot's own landing, MAV_CMD_NAV_LAND), as an RTL would; else
+    /// the vehicle is handed back hovering over home.
+    pub land_at_home: bool,
     /// Where the mission is recorded for the rerun viewer.
     pub recorder: Option<crate::record::Recorder>,
     /// The thermal signature check ([`crate::signature`]) of each window's detections, where
@@ -138,6 +141,7 @@ impl FlightSetup {
             out: None,
             battery_reserve_pct: 20,
             return_home: true,
+            land_at_home: true,
             recorder: None,
             signature: Some(crate::signature::SignatureModel::shipped()),
             signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
@@ -591,6 +595,7 @@ pub fn run(
         (true, false, Some(h)) => Some(h),
         _ => None,
     };
+    let mut landed = false;
     if let Some(h) = homeward {
         report(&mut d, search, FlightMode::ReturnHome, None, emit)?;
         let mut failed = None;
@@ -599,12 +604,18 @@ pub fn run(
         if let Some(e) = failed {
             return Err(e);
         }
-        if flown.is_err() {
-            tracing::warn!("could not fly home; the autopilot holds position");
+        match flown {
+            Ok(()) if setup.land_at_home => landed = land(&mut d, search, emit)?,
+            Ok(()) => {}
+            Err(_) => tracing::warn!("could not fly home; the autopilot holds position"),
         }
     }
     ap.release();
-    let last = if search.stop == Some(StopReason::PilotTookOver) { FlightMode::Manual } else { FlightMode::Idle };
+    let last = match search.stop {
+        Some(StopReason::PilotTookOver) => FlightMode::Manual,
+        _ if landed => FlightMode::Landed,
+        _ => FlightMode::Idle,
+    };
     // Without a position a status would put the drone at the mission's origin.
     if d.position().is_some() {
         report(&mut d, search, last, None, emit)?;
@@ -702,6 +713,37 @@ fn report(
     }
     d.last_status = Some((d.now_s(), mode, cell));
     Ok(())
+}
+
+/// Lands where the drone is (home) through the autopilot's own landing and waits until it is
+/// on the ground, the statuses going on meanwhile; whether it landed. A landing refused or not
+/// finished leaves the vehicle to the autopilot and the pilot, and says so.
+fn land(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Result<()>) -> Result<bool> {
+    let Some((p, _)) = d.position() else { return Ok(false) };
+    let agl = p[2] - d.setup.surface.height(p[0], p[1]).unwrap_or(0.0);
+    if let Err(e) = d.ap.land() {
+        tracing::warn!("could not land: {e}; the autopilot holds position");
+        return Ok(false);
+    }
+    // The slower autopilots come down at 0.5 m/s; a minute more to touch down and disarm.
+    let budget_s = agl.max(0.0) / 0.5 + 60.0;
+    let (t0, wall) = (d.now_s(), Instant::now());
+    while !d.ap.landed() {
+        if let Health::HeartbeatLost(_) = d.ap.health() {
+            tracing::warn!("the autopilot went silent while landing");
+            return Ok(false);
+        }
+        if d.now_s() - t0 > budget_s || wall.elapsed() > Duration::from_secs(1800) {
+            tracing::warn!("not on the ground {budget_s:.0} s after the landing began: left to the autopilot");
+            return Ok(false);
+        }
+        if let Some((p, _)) = d.position() {
+            d.track(p);
+        }
+        beacon(d, search, emit)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(true)
 }
 
 /// In flight between events: the last status again, at the drone's position now, once

@@ -643,6 +643,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
     setup.evidence_px = m.flight.evidence_px;
     setup.status_every_s = m.status_every_s();
+    setup.land_at_home = m.flight.land_at_home;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     (setup.signature, setup.signature_absolute) = match (

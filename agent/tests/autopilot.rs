@@ -70,6 +70,28 @@ fn fly_and_capture(flavour: Flavour) {
     assert!(d < 0.02, "with zero GPS error the known and true positions agree ({d} m apart)");
 }
 
+/// MAV_CMD_NAV_LAND: the vehicle goes down where it is, touches its ground, disarms, and says
+/// it has landed (EXTENDED_SYS_STATE), in the mode of either autopilot's own landing.
+#[test]
+fn lands_where_it_is() {
+    for flavour in [Flavour::ArduPilot, Flavour::Px4] {
+        let v = vehicle(flavour, 20.0);
+        let ap = connect(&v);
+        wait_for("the landed state", Duration::from_secs(5), || ap.state().landed_state.is_some());
+        assert!(!ap.landed(), "{flavour:?}: in the air");
+        let before = enu(&ap);
+        ap.land().unwrap();
+        wait_for("the landing", Duration::from_secs(10), || ap.landed());
+        let t = *v.truth.lock().unwrap();
+        assert!(t.position[2].abs() < 0.01, "{flavour:?}: on the ground: {:?}", t.position);
+        let moved = (t.position[0] - before.e).hypot(t.position[1] - before.n);
+        assert!(moved < 1.0, "{flavour:?}: where it was, {moved:.2} m off");
+        // Disarmed after touching down, in the autopilot's landing mode.
+        wait_for("disarmed", Duration::from_secs(5), || !ap.state().armed);
+        assert_eq!(ap.state().custom_mode, flavour.land_mode(), "{flavour:?}");
+    }
+}
+
 #[test]
 fn ardupilot_flies_to_targets_and_reports_captures() {
     fly_and_capture(Flavour::ArduPilot);

@@ -168,7 +168,8 @@ fn the_loop_scans_every_cell_and_reports() {
     // the 1 m arrival radius.
     assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.5, "returned to the start: {home:?}");
     assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
-    assert!((60.0..130.0).contains(&log.time_s), "{} s", log.time_s);
+    // And 35 s of landing at 1 m/s.
+    assert!((95.0..165.0).contains(&log.time_s), "{} s", log.time_s);
     assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");
     // Per aperture: the plan (in transit to the cell), the scan's start and its report; then
     // the flight home and its end.
@@ -216,8 +217,11 @@ fn statuses_follow_the_drone_between_events() {
         .collect();
     // 68 m home at 3 m/s: the flight home's start, then every 10 s on the way.
     assert!(home.len() >= 3, "{home:?}");
-    assert!(home.windows(2).all(|w| w[1] < w[0] - 10.0), "nearer home with each: {home:?}");
-    assert_eq!(statuses.last().unwrap().mode, FlightMode::Idle);
+    let (far, over): (Vec<f64>, Vec<f64>) = home.iter().partition(|d| **d > 5.0);
+    assert!(far.windows(2).all(|w| w[1] < w[0] - 10.0), "nearer home with each: {home:?}");
+    // Then the 35 s of the landing over home.
+    assert!(over.len() >= 3, "{home:?}");
+    assert_eq!(statuses.last().unwrap().mode, FlightMode::Landed);
 }
 
 /// The operator's orders are obeyed at once: the drone stops where it is, the flight's hook
@@ -475,27 +479,40 @@ fn the_time_limit_ends_the_search_and_flies_home() {
     assert!((home[0] + 5.0).hypot(home[1] + 5.0) < 4.0, "flew home: {home:?}");
 }
 
-/// After the search the drone says that it flies home, and where it ends: the team's map
-/// showed it at the last aperture, and the last contact growing old, while it was home.
+/// After the search the drone says that it flies home, and where it ends: landed there (the
+/// default), or hovering over it. The team's map showed it at the last aperture, and the last
+/// contact growing old, while it was home.
 #[test]
 fn the_last_statuses_follow_the_drone_home() {
-    let (_v, ap, setup, mut search) = flight(2, 40.0);
-    let statuses = statuses_of(&ap, &setup, &mut search);
-    let modes: Vec<FlightMode> = statuses.iter().map(|s| s.mode).collect();
-    let homeward = modes.iter().position(|m| *m == FlightMode::ReturnHome).expect("a status says it flies home");
-    assert!(modes[..homeward].iter().all(|m| *m != FlightMode::Idle), "{modes:?}");
-    // On the way home (every `status_every_s`, the next test's), then the search is over.
-    let after = &modes[homeward..];
-    let idle = after.iter().position(|m| *m == FlightMode::Idle).expect("a status at the end");
-    assert!(after[..idle].iter().all(|m| *m == FlightMode::ReturnHome), "{modes:?}");
-    assert!(after[idle..].iter().all(|m| *m == FlightMode::Idle), "the search is over: {modes:?}");
-    let last = statuses.last().unwrap();
-    assert_eq!(last.mode, FlightMode::Idle, "{modes:?}");
-    let (e, n) = (f64::from(last.east_dm) / 10.0, f64::from(last.north_dm) / 10.0);
-    // Home is at (-5, -5), as above.
-    assert!((e + 5.0).hypot(n + 5.0) < 4.0, "the last status is at home: ({e}, {n})");
-    let scans = statuses.iter().filter(|s| s.mode == FlightMode::Scanning).count();
-    assert!(scans >= 2, "{modes:?}");
+    for land in [true, false] {
+        let (v, ap, mut setup, mut search) = flight(2, 40.0);
+        setup.land_at_home = land;
+        let statuses = statuses_of(&ap, &setup, &mut search);
+        let end = if land { FlightMode::Landed } else { FlightMode::Idle };
+        let modes: Vec<FlightMode> = statuses.iter().map(|s| s.mode).collect();
+        let homeward = modes.iter().position(|m| *m == FlightMode::ReturnHome).expect("a status says it flies home");
+        assert!(modes[..homeward].iter().all(|m| *m != end), "{modes:?}");
+        // On the way home (every `status_every_s`, the next test's), then where it ended.
+        let after = &modes[homeward..];
+        let ended = after.iter().position(|m| *m == end).expect("a status at the end");
+        assert!(after[..ended].iter().all(|m| *m == FlightMode::ReturnHome), "{modes:?}");
+        assert!(after[ended..].iter().all(|m| *m == end), "the search is over: {modes:?}");
+        let last = statuses.last().unwrap();
+        let (e, n) = (f64::from(last.east_dm) / 10.0, f64::from(last.north_dm) / 10.0);
+        // Home is at (-5, -5), as above.
+        assert!((e + 5.0).hypot(n + 5.0) < 4.0, "the last status is at home: ({e}, {n})");
+        let scans = statuses.iter().filter(|s| s.mode == FlightMode::Scanning).count();
+        assert!(scans >= 2, "{modes:?}");
+        let z = v.truth.lock().unwrap().position[2];
+        if land {
+            assert!(z.abs() < 0.01, "on the ground: {z:.2} m");
+            // What the GPS says of its height above the ground: its height error apart, none.
+            assert!(last.agl_dm < 30, "landed at {:.1} m above the ground", f64::from(last.agl_dm) / 10.0);
+            assert!(!ap.state().armed, "disarmed");
+        } else {
+            assert!((z - 35.0).abs() < 2.0, "hovering over home: {z:.1} m");
+        }
+    }
 }
 
 #[test]

@@ -1,7 +1,8 @@
 //! A simulated multicopter that speaks MAVLink 2 over UDP like an autopilot does: heartbeats,
-//! GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS out; SET_MODE, position targets
-//! (SET_POSITION_TARGET_GLOBAL_INT or DO_REPOSITION), DO_CHANGE_SPEED and IMAGE_START_CAPTURE in,
-//! answered with COMMAND_ACK and CAMERA_IMAGE_CAPTURED. The agent cannot tell it from a real one.
+//! GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE out; SET_MODE,
+//! position targets (SET_POSITION_TARGET_GLOBAL_INT or DO_REPOSITION), DO_CHANGE_SPEED,
+//! IMAGE_START_CAPTURE and NAV_LAND (straight down at 1 m/s to [`VehicleConfig::ground_m`], then
+//! disarmed) in, answered with COMMAND_ACK and CAMERA_IMAGE_CAPTURED. The agent cannot tell it from a real one.
 //!
 //! Kinematics: a point mass whose position controller flies toward the target at the commanded
 //! speed with acceleration and climb limits; wind gusts (an Ornstein-Uhlenbeck process) push it
@@ -16,9 +17,9 @@ use crate::sim::flight::quantise_heading;
 use crate::sim::scene::PoseErrorConfig;
 use anyhow::Result;
 use mavlink::dialects::ardupilotmega::{
-    ATTITUDE_DATA, CAMERA_IMAGE_CAPTURED_DATA, COMMAND_ACK_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA,
-    GpsFixType, HEARTBEAT_DATA, MavBool, MavCmd, MavMessage, MavModeFlag, MavResult, MavState, MavType,
-    SYS_STATUS_DATA,
+    ATTITUDE_DATA, CAMERA_IMAGE_CAPTURED_DATA, COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
+    GPS_RAW_INT_DATA, GpsFixType, HEARTBEAT_DATA, MavBool, MavCmd, MavLandedState, MavMessage, MavModeFlag, MavResult,
+    MavState, MavType, SYS_STATUS_DATA,
 };
 use mavlink::{MavConnection, MavHeader};
 use nalgebra::Vector3;
@@ -55,6 +56,8 @@ pub struct VehicleConfig {
     pub endurance_s: f64,
     /// Start armed, hovering, in guided mode (as after a scripted take-off).
     pub start_guided: bool,
+    /// Height of the ground under the vehicle (mission ENU up), where a landing ends.
+    pub ground_m: f64,
     /// Append each capture's true and known pose here (JSON lines), for a simulated camera in
     /// another process (`aos-agent fly` with `camera.kind = "sim"`).
     pub truth_file: Option<std::path::PathBuf>,
@@ -98,6 +101,7 @@ impl VehicleConfig {
             seed: 1,
             endurance_s: 1800.0,
             start_guided: true,
+            ground_m: 0.0,
             truth_file: None,
         }
     }
@@ -215,7 +219,20 @@ struct Physics {
     distance: f64,
     capture_count: i32,
     truth_out: Option<std::io::BufWriter<std::fs::File>>,
+    phase: Phase,
 }
+
+/// Flying, landing (NAV_LAND), or on the ground and disarmed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Flying,
+    Landing,
+    Landed,
+}
+
+/// How fast the simulated autopilot lands, m/s (ArduCopter's LAND_SPEED is 0.5, its descent
+/// above 10 m faster; PX4's MPC_LAND_SPEED 0.7).
+const LAND_DESCENT_MPS: f64 = 1.0;
 
 impl Physics {
     fn new(
@@ -265,6 +282,7 @@ impl Physics {
             next_walk: 1.0,
             distance: 0.0,
             capture_count: 0,
+            phase: Phase::Flying,
         }
     }
 
@@ -306,16 +324,22 @@ impl Physics {
 
     fn step(&mut self, dt: f64) {
         let guided = self.cfg.flavour.is_guided(self.mode());
-        let desired = match (guided, self.target) {
-            (true, Some(t)) => {
-                let d = t - self.p;
-                let horiz = Vector3::new(d.x, d.y, 0.0);
-                let dist = horiz.norm();
-                let limit =
-                    self.speed_cmd.min(self.cfg.max_speed_mps).min((2.0 * self.cfg.max_accel_mps2 * dist).sqrt());
-                let vh = if dist > 1e-6 { horiz * (limit / dist) } else { Vector3::zeros() };
-                let vz = (d.z * 1.0).clamp(-self.cfg.max_climb_mps, self.cfg.max_climb_mps);
-                Vector3::new(vh.x, vh.y, vz)
+        // Horizontal velocity toward `t`, braking to stop there.
+        let toward = |t: Vector3<f64>| {
+            let d = t - self.p;
+            let horiz = Vector3::new(d.x, d.y, 0.0);
+            let dist = horiz.norm();
+            let limit = self.speed_cmd.min(self.cfg.max_speed_mps).min((2.0 * self.cfg.max_accel_mps2 * dist).sqrt());
+            if dist > 1e-6 { horiz * (limit / dist) } else { Vector3::zeros() }
+        };
+        let desired = match (self.phase, guided, self.target) {
+            // Straight down, holding the point where the landing began against the gusts.
+            (Phase::Landing, _, Some(t)) => toward(t) + Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
+            (Phase::Landing, _, None) => Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
+            (Phase::Landed, ..) => Vector3::zeros(),
+            (Phase::Flying, true, Some(t)) => {
+                let vz = ((t - self.p).z * 1.0).clamp(-self.cfg.max_climb_mps, self.cfg.max_climb_mps);
+                toward(t) + Vector3::new(0.0, 0.0, vz)
             }
             // Not guided or no target: the autopilot holds position.
             _ => Vector3::zeros(),
@@ -331,9 +355,13 @@ impl Physics {
         let s = self.cfg.gust_mps * (2.0 * dt / tau).sqrt();
         let n = Normal::new(0.0, s.max(0.0)).expect("sigma >= 0");
         self.gust += -self.gust * (dt / tau) + Vector3::new(n.sample(&mut self.rng), n.sample(&mut self.rng), 0.0);
-        let step = (self.v + self.gust) * dt;
+        // On the ground nothing moves it.
+        let step = if self.phase == Phase::Landed { Vector3::zeros() } else { (self.v + self.gust) * dt };
         self.distance += step.xy().norm();
         self.p += step;
+        if self.phase == Phase::Landing && self.p.z <= self.cfg.ground_m {
+            (self.p.z, self.v, self.phase) = (self.cfg.ground_m, Vector3::zeros(), Phase::Landed);
+        }
         self.t += dt;
         if self.t >= self.next_walk {
             let w = Normal::new(0.0, self.cfg.errors.gps_walk_m.max(0.0)).expect("sigma >= 0");
@@ -376,7 +404,10 @@ impl Physics {
     }
 
     fn send_heartbeat(&self) {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.phase != Phase::Landed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
         if self.cfg.flavour.is_guided(self.mode()) {
             base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
         }
@@ -385,8 +416,20 @@ impl Physics {
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: self.cfg.flavour.autopilot(),
             base_mode: base,
-            system_status: MavState::MAV_STATE_ACTIVE,
+            system_status: if self.phase == Phase::Landed {
+                MavState::MAV_STATE_STANDBY
+            } else {
+                MavState::MAV_STATE_ACTIVE
+            },
             mavlink_version: 3,
+        }));
+        self.send(&MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            landed_state: match self.phase {
+                Phase::Flying => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                Phase::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+                Phase::Landed => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+            },
+            ..Default::default()
         }));
         let remaining = (100.0 * (1.0 - self.t / self.cfg.endurance_s)).clamp(0.0, 100.0);
         self.send(&MavMessage::SYS_STATUS(SYS_STATUS_DATA {
@@ -491,6 +534,14 @@ impl Physics {
                             Flavour::ArduPilot => c.param2 as u32,
                             Flavour::Px4 => ((c.param2 as u32) << 16) | ((c.param3 as u32) << 24),
                         };
+                    }
+                    self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
+                }
+                MavCmd::MAV_CMD_NAV_LAND => {
+                    if self.phase == Phase::Flying && !self.pilot_has_it() {
+                        let here = Vector3::new(self.p.x, self.p.y, self.cfg.ground_m);
+                        (self.phase, self.target) = (Phase::Landing, Some(here));
+                        self.custom_mode = self.cfg.flavour.land_mode();
                     }
                     self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
                 }
