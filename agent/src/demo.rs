@@ -149,6 +149,9 @@ pub struct Setup {
     pub start: [f64; 3],
 }
 
+/// The drone starts this high over home, hovering (as after a scripted take-off).
+const START_AGL_M: f64 = 35.0;
+
 /// The scene and priors of a demo: persons drawn from the priors, the terrain covering the grid
 /// with a margin for the camera's footprint.
 pub fn setup(cfg: &DemoConfig) -> Result<Setup> {
@@ -179,7 +182,7 @@ pub fn setup(cfg: &DemoConfig) -> Result<Setup> {
     let world = World::generate(&scene).context("demo scene")?;
     let (e, n) = (grid.origin_e - 5.0, grid.origin_n - 5.0);
     let ground = world.dem.height(e, n).unwrap_or(0.0);
-    let start = [e, n, ground + 35.0];
+    let start = [e, n, ground + START_AGL_M];
     Ok(Setup { scene, world: Arc::new(world), priors, grid, start })
 }
 
@@ -198,8 +201,8 @@ pub fn run(
     vcfg.speed = cfg.speed;
     vcfg.seed = cfg.seed;
     vcfg.errors = s.scene.pose_errors.clone();
-    // Home's ground, where the flight ends: the start is 35 m above it.
-    vcfg.ground_m = s.start[2] - 35.0;
+    // Home's ground, where the flight ends.
+    vcfg.ground_m = s.start[2] - START_AGL_M;
     let vehicle = SimVehicle::spawn(vcfg, "127.0.0.1:0")?;
     let ap = Autopilot::connect(AutopilotConfig::new(&format!("udpout:{}", vehicle.addr)))?;
     let mut camera = SimCamera::new(s.world.clone(), Arc::new(s.scene.clone()), vehicle.captures.clone());

@@ -538,12 +538,17 @@ impl Physics {
                     self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
                 }
                 MavCmd::MAV_CMD_NAV_LAND => {
-                    if self.phase == Phase::Flying && !self.pilot_has_it() {
-                        let here = Vector3::new(self.p.x, self.p.y, self.cfg.ground_m);
-                        (self.phase, self.target) = (Phase::Landing, Some(here));
-                        self.custom_mode = self.cfg.flavour.land_mode();
-                    }
-                    self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
+                    let result = if self.pilot_has_it() {
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    } else {
+                        if self.phase == Phase::Flying {
+                            let here = Vector3::new(self.p.x, self.p.y, self.cfg.ground_m);
+                            (self.phase, self.target) = (Phase::Landing, Some(here));
+                            self.custom_mode = self.cfg.flavour.land_mode();
+                        }
+                        MavResult::MAV_RESULT_ACCEPTED
+                    };
+                    self.ack(c.command, result);
                 }
                 MavCmd::MAV_CMD_IMAGE_START_CAPTURE => {
                     self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
