@@ -22,7 +22,7 @@
 use anyhow::{Context, Result, bail};
 use mavlink::dialects::ardupilotmega::{
     COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavComponent, MavFrame, MavLandedState,
-    MavMessage, MavModeFlag, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+    MavMessage, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask, SET_POSITION_TARGET_GLOBAL_INT_DATA,
 };
 use mavlink::{MavConnection, MavHeader, MavlinkVersion};
 use proto::geo::Wgs84;
@@ -37,6 +37,9 @@ pub const ARDUPILOT_GUIDED: u32 = 4;
 pub const PX4_MAIN_AUTO: u32 = 4;
 pub const PX4_MAIN_OFFBOARD: u32 = 6;
 pub const PX4_SUB_AUTO_LOITER: u32 = 3;
+/// How long [`Autopilot::land`] waits for the autopilot's answer (wall time).
+pub const LAND_ACK_WAIT: Duration = Duration::from_secs(3);
+
 /// ArduCopter's LAND and PX4's AUTO.LAND sub mode: what MAV_CMD_NAV_LAND switches to.
 pub const ARDUPILOT_LAND: u32 = 9;
 pub const PX4_SUB_AUTO_LAND: u32 = 6;
@@ -391,7 +394,9 @@ impl Autopilot {
 
     /// Lands where the vehicle is: the setpoint stream stops and MAV_CMD_NAV_LAND goes out (the
     /// autopilot's own landing: ArduPilot's LAND mode, PX4's AUTO.LAND; NaN for "here" and the
-    /// heading held). Refuses without a heartbeat.
+    /// heading held). Refuses without a heartbeat; an error if the autopilot refuses it (its
+    /// COMMAND_ACK, waited for up to [`LAND_ACK_WAIT`]; without one the landing is watched all
+    /// the same, [`Autopilot::landed`]).
     pub fn land(&self) -> Result<()> {
         let st = self.state();
         if let h @ (Health::Waiting | Health::HeartbeatLost(_)) = health_of(&st, self.cfg.heartbeat_timeout) {
@@ -399,7 +404,24 @@ impl Autopilot {
         }
         self.release();
         let here = f32::NAN;
-        self.command_long(&st, MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, here, here, here, here])
+        let seen = st.acks.len();
+        self.command_long(&st, MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, here, here, here, here])?;
+        let t0 = Instant::now();
+        while t0.elapsed() < LAND_ACK_WAIT {
+            let answer =
+                self.state().acks.iter().skip(seen).rev().find(|a| a.0 == MavCmd::MAV_CMD_NAV_LAND as u32).copied();
+            match answer.map(|a| a.1) {
+                Some(r)
+                    if r == MavResult::MAV_RESULT_ACCEPTED as u8 || r == MavResult::MAV_RESULT_IN_PROGRESS as u8 =>
+                {
+                    return Ok(());
+                }
+                Some(r) => bail!("the autopilot refused to land (MAV_RESULT {r})"),
+                None => std::thread::sleep(Duration::from_millis(20)),
+            }
+        }
+        tracing::warn!("no answer to MAV_CMD_NAV_LAND within {LAND_ACK_WAIT:?}; watching for the landing all the same");
+        Ok(())
     }
 
     /// Whether the vehicle is on the ground: its landed state says so, or it disarmed (both

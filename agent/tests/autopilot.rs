@@ -79,6 +79,11 @@ fn lands_where_it_is() {
         let ap = connect(&v);
         wait_for("the landed state", Duration::from_secs(5), || ap.state().landed_state.is_some());
         assert!(!ap.landed(), "{flavour:?}: in the air");
+        // Refused while the pilot has the vehicle, and said so.
+        v.faults.lock().unwrap().pilot_mode = Some(5);
+        let refused = ap.land().unwrap_err().to_string();
+        assert!(refused.contains("refused to land"), "{flavour:?}: {refused}");
+        v.faults.lock().unwrap().pilot_mode = None;
         let before = enu(&ap);
         ap.land().unwrap();
         wait_for("the landing", Duration::from_secs(10), || ap.landed());
