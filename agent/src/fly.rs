@@ -373,27 +373,21 @@ pub fn run(
         let ap_ = *task.aperture();
         // The plan, for the map: in transit, a status names the cell flown to.
         let cell = Some(ap_.cell.map_or(proto::CellId::NONE, |c| c.0));
+        // What the drone does at the aperture, for its statuses there.
+        let looking = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
         report(&mut d, search, FlightMode::Transit, cell, emit)?;
         let centre = ap_.centre();
         let ground = setup.surface.height(centre[0], centre[1]).unwrap_or(0.0);
         let z = ground + setup.altitude_agl_m;
-        let mut failed = None;
-        let there = d.fly_to(
-            [ap_.start[0], ap_.start[1], z],
-            search.cfg.transit_speed_mps,
-            setup.arrive_m,
-            &mut on_the_way(search, emit, &mut failed, orders.map(|o| (o, Waiting::Orders))),
-        );
-        if let Some(e) = failed {
-            return Err(e);
-        }
+        let transit = orders.map(|o| (o, Waiting::Orders));
+        let there = fly_leg(&mut d, [ap_.start[0], ap_.start[1], z], search, emit, transit)?;
         // At the aperture's start, for the map: the scan (or re-sample) begins. Without it the
         // transit status stood until the scan's report, and the next transit's status
         // supersedes that one in the outbox before it goes out.
         if there.is_ok() {
-            let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
-            report(&mut d, search, mode, cell, emit)?;
+            report(&mut d, search, looking, cell, emit)?;
         }
+        let mut failed = None;
         let outcome = there.and_then(|()| {
             let speed = search.cfg.scan_speed_mps;
             let urgent = orders.map(|o| (o, Waiting::Urgent));
@@ -558,8 +552,7 @@ pub fn run(
                 }
             }
         }
-        let mode = if ap_.resample { FlightMode::Resampling } else { FlightMode::Scanning };
-        report(&mut d, search, mode, None, emit)?;
+        report(&mut d, search, looking, None, emit)?;
         if let Some(r) = &setup.recorder {
             let boxes: Vec<_> = window.detections.iter().map(|w| w.image_box).collect();
             let a = crate::record::Aperture {
@@ -598,13 +591,7 @@ pub fn run(
     let mut landed = false;
     if let Some(h) = homeward {
         report(&mut d, search, FlightMode::ReturnHome, None, emit)?;
-        let mut failed = None;
-        let flown =
-            d.fly_to(h, search.cfg.transit_speed_mps, setup.arrive_m, &mut on_the_way(search, emit, &mut failed, None));
-        if let Some(e) = failed {
-            return Err(e);
-        }
-        match flown {
+        match fly_leg(&mut d, h, search, emit, None)? {
             Ok(()) if setup.land_at_home => landed = land(&mut d, search, emit)?,
             Ok(()) => {}
             Err(_) => tracing::warn!("could not fly home; the autopilot holds position"),
@@ -754,6 +741,21 @@ fn beacon(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Resu
         report(d, search, mode, cell, emit)?;
     }
     Ok(())
+}
+
+/// Flies a transit to `target` at the search's transit speed with [`on_the_way`]'s beacons
+/// and breaks (`orders`); the outer error is a status that could not be sent.
+fn fly_leg(
+    d: &mut Driver,
+    target: [f64; 3],
+    search: &Search,
+    emit: &mut dyn FnMut(Message) -> Result<()>,
+    orders: Option<(&OrdersWaiting, Waiting)>,
+) -> Result<Result<(), Interrupt>> {
+    let mut failed = None;
+    let (speed, arrive) = (search.cfg.transit_speed_mps, d.setup.arrive_m);
+    let flown = d.fly_to(target, speed, arrive, &mut on_the_way(search, emit, &mut failed, orders));
+    failed.map_or(Ok(flown), Err)
 }
 
 /// `fly_to`'s callback with every fix: a [`beacon`], the first error kept in `failed` for the

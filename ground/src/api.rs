@@ -410,13 +410,12 @@ async fn detection(
         Ok(d) => d,
         Err(r) => return r,
     };
-    let samples = st.link.lock().expect("link").store.samples(drone, det);
-    let checks = match st.link.lock().expect("link").store.field_checks(drone, det) {
-        Ok(c) => c,
-        Err(e) => return internal(e),
+    let read = {
+        let link = st.link.lock().expect("link");
+        link.store.samples(drone, det).and_then(|s| Ok((s, link.store.field_checks(drone, det)?)))
     };
-    match samples {
-        Ok(samples) => {
+    match read {
+        Ok((samples, checks)) => {
             let mut v = detection_json(&m, &d);
             v["samples"] = json!(samples);
             v["checks"] = json!(checks);

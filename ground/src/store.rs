@@ -181,41 +181,7 @@ pub struct PriorsRow {
     pub superseded: bool,
 }
 
-/// What a field team found at a detection: the drone's verdict says what the camera saw, this
-/// what was there.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    /// A team is on its way.
-    Dispatched,
-    /// The team found the person.
-    Found,
-    /// The team found nobody there (a false alert, or the person moved on).
-    NotFound,
-}
-
-impl Outcome {
-    /// How maps and exports say it.
-    pub fn label(self) -> &'static str {
-        match self {
-            Outcome::Dispatched => "team sent",
-            Outcome::Found => "person found",
-            Outcome::NotFound => "nobody there",
-        }
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            Outcome::Dispatched => "dispatched",
-            Outcome::Found => "found",
-            Outcome::NotFound => "not_found",
-        }
-    }
-
-    fn parse(s: &str) -> Option<Outcome> {
-        [Outcome::Dispatched, Outcome::Found, Outcome::NotFound].into_iter().find(|o| o.name() == s)
-    }
-}
+pub use proto::Outcome;
 
 /// The longest note a field check keeps, in characters (a radio message, not a report).
 pub const MAX_CHECK_NOTE: usize = 500;

@@ -86,6 +86,45 @@ pub enum DetectionState {
     Rejected,
 }
 
+/// What a field team found at a detection, as the operator logs it on the ground: the drone's
+/// [`DetectionState`] says what the camera saw, this what was there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// A team is on its way.
+    Dispatched,
+    /// The team found the person.
+    Found,
+    /// The team found nobody there (a false alert, or the person moved on).
+    NotFound,
+}
+
+impl Outcome {
+    pub const ALL: [Outcome; 3] = [Outcome::Dispatched, Outcome::Found, Outcome::NotFound];
+
+    /// As JSON and the ground's database spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Dispatched => "dispatched",
+            Outcome::Found => "found",
+            Outcome::NotFound => "not_found",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Outcome> {
+        Outcome::ALL.into_iter().find(|o| o.name() == s)
+    }
+
+    /// How maps and exports say it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Outcome::Dispatched => "team sent",
+            Outcome::Found => "person found",
+            Outcome::NotFound => "nobody there",
+        }
+    }
+}
+
 /// One look at a detection: the first sighting is sample 0, each re-sample counts up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DetectionSample {
@@ -120,6 +159,15 @@ impl Detection {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn outcomes_are_spelt_as_serde_spells_them() {
+        for o in Outcome::ALL {
+            assert_eq!(serde_json::to_value(o).unwrap(), o.name());
+            assert_eq!(Outcome::parse(o.name()), Some(o));
+        }
+        assert_eq!(Outcome::parse("maybe"), None);
+    }
     use super::*;
 
     #[test]

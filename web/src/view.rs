@@ -151,14 +151,10 @@ pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, upli
     h
 }
 
-/// How a field check's outcome reads on the map (the server's `Outcome`).
+/// How a field check's outcome reads on the map ([`proto::Outcome::label`]); one this UI does
+/// not know, "checked".
 pub fn outcome(o: &str) -> &'static str {
-    match o {
-        "dispatched" => "team sent",
-        "found" => "person found",
-        "not_found" => "nobody there",
-        _ => "checked",
-    }
+    proto::Outcome::parse(o).map_or("checked", proto::Outcome::label)
 }
 
 /// Unix seconds as the wall-clock time of a zone `utc_offset_min` minutes east of UTC (the

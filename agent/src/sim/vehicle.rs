@@ -222,11 +222,11 @@ struct Physics {
     phase: Phase,
 }
 
-/// Flying, landing (NAV_LAND), or on the ground and disarmed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Flying, landing (NAV_LAND) onto a point of the ground, or on the ground and disarmed.
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Flying,
-    Landing,
+    Landing(Vector3<f64>),
     Landed,
 }
 
@@ -334,8 +334,7 @@ impl Physics {
         };
         let desired = match (self.phase, guided, self.target) {
             // Straight down, holding the point where the landing began against the gusts.
-            (Phase::Landing, _, Some(t)) => toward(t) + Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
-            (Phase::Landing, _, None) => Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
+            (Phase::Landing(at), ..) => toward(at) + Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
             (Phase::Landed, ..) => Vector3::zeros(),
             (Phase::Flying, true, Some(t)) => {
                 let vz = ((t - self.p).z * 1.0).clamp(-self.cfg.max_climb_mps, self.cfg.max_climb_mps);
@@ -359,7 +358,7 @@ impl Physics {
         let step = if self.phase == Phase::Landed { Vector3::zeros() } else { (self.v + self.gust) * dt };
         self.distance += step.xy().norm();
         self.p += step;
-        if self.phase == Phase::Landing && self.p.z <= self.cfg.ground_m {
+        if matches!(self.phase, Phase::Landing(_)) && self.p.z <= self.cfg.ground_m {
             (self.p.z, self.v, self.phase) = (self.cfg.ground_m, Vector3::zeros(), Phase::Landed);
         }
         self.t += dt;
@@ -426,7 +425,7 @@ impl Physics {
         self.send(&MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
             landed_state: match self.phase {
                 Phase::Flying => MavLandedState::MAV_LANDED_STATE_IN_AIR,
-                Phase::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+                Phase::Landing(_) => MavLandedState::MAV_LANDED_STATE_LANDING,
                 Phase::Landed => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
             },
             ..Default::default()
@@ -543,7 +542,7 @@ impl Physics {
                     } else {
                         if self.phase == Phase::Flying {
                             let here = Vector3::new(self.p.x, self.p.y, self.cfg.ground_m);
-                            (self.phase, self.target) = (Phase::Landing, Some(here));
+                            (self.phase, self.target) = (Phase::Landing(here), None);
                             self.custom_mode = self.cfg.flavour.land_mode();
                         }
                         MavResult::MAV_RESULT_ACCEPTED
