@@ -11,6 +11,7 @@
 //! | speed | MAV_CMD_DO_CHANGE_SPEED (param1 1 = ground speed) | param1 of DO_REPOSITION |
 //! | setpoint stream | resent at 4 Hz (harmless) | resent at 4 Hz (OFFBOARD drops out below 2 Hz) |
 //! | camera | MAV_CMD_IMAGE_START_CAPTURE, one image, param4 = sequence; CAMERA_IMAGE_CAPTURED back | same |
+//! | take-off | GUIDED, MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_NAV_TAKEOFF (param7 above home) | arm, NAV_TAKEOFF (param7 AMSL): AUTO.TAKEOFF, then AUTO.LOITER |
 //! | landing at home | MAV_CMD_NAV_LAND (COMMAND_LONG): LAND mode (`custom_mode` 9) | same: AUTO.LAND (main 4, sub 6) |
 //! | telemetry used | HEARTBEAT (mode, armed), GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE (landed state) | same |
 //!
@@ -37,12 +38,26 @@ pub const ARDUPILOT_GUIDED: u32 = 4;
 pub const PX4_MAIN_AUTO: u32 = 4;
 pub const PX4_MAIN_OFFBOARD: u32 = 6;
 pub const PX4_SUB_AUTO_LOITER: u32 = 3;
-/// How long [`Autopilot::land`] waits for the autopilot's answer (wall time).
-pub const LAND_ACK_WAIT: Duration = Duration::from_secs(3);
+/// How long a command that changes the flight (a landing, arming, a take-off) waits for the
+/// autopilot's answer, its COMMAND_ACK (wall time).
+pub const ACK_WAIT: Duration = Duration::from_secs(3);
+
+/// What the autopilot answered to a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Answer {
+    /// ACCEPTED or IN_PROGRESS.
+    Accepted,
+    /// Any other MAV_RESULT.
+    Refused(u8),
+    /// No COMMAND_ACK within [`ACK_WAIT`].
+    Silent,
+}
 
 /// ArduCopter's LAND and PX4's AUTO.LAND sub mode: what MAV_CMD_NAV_LAND switches to.
 pub const ARDUPILOT_LAND: u32 = 9;
 pub const PX4_SUB_AUTO_LAND: u32 = 6;
+/// PX4's AUTO.TAKEOFF sub mode: what MAV_CMD_NAV_TAKEOFF switches to (ArduCopter climbs in GUIDED).
+pub const PX4_SUB_AUTO_TAKEOFF: u32 = 2;
 
 /// The autopilot firmware family, from its heartbeat.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
@@ -81,6 +96,14 @@ impl Flavour {
         match self {
             Flavour::ArduPilot => ARDUPILOT_LAND,
             Flavour::Px4 => (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LAND << 24),
+        }
+    }
+
+    /// The `custom_mode` the vehicle climbs in after MAV_CMD_NAV_TAKEOFF.
+    pub fn take_off_mode(self) -> u32 {
+        match self {
+            Flavour::ArduPilot => ARDUPILOT_GUIDED,
+            Flavour::Px4 => (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_TAKEOFF << 24),
         }
     }
 
@@ -340,6 +363,12 @@ impl Autopilot {
         self.wait_health(timeout, |h| matches!(h, Health::Ok | Health::NoFix))
     }
 
+    /// Waits (wall time) for a heartbeat and a position, in any mode: a vehicle on the ground
+    /// may be in any mode before [`Autopilot::take_off`].
+    pub fn wait_heard(&self, timeout: Duration) -> Result<()> {
+        self.wait_health(timeout, |h| !matches!(h, Health::Waiting | Health::HeartbeatLost(_)))
+    }
+
     fn wait_health(&self, timeout: Duration, good: impl Fn(Health) -> bool) -> Result<()> {
         let t0 = Instant::now();
         loop {
@@ -395,33 +424,107 @@ impl Autopilot {
     /// Lands where the vehicle is: the setpoint stream stops and MAV_CMD_NAV_LAND goes out (the
     /// autopilot's own landing: ArduPilot's LAND mode, PX4's AUTO.LAND; NaN for "here" and the
     /// heading held). Refuses without a heartbeat; an error if the autopilot refuses it (its
-    /// COMMAND_ACK, waited for up to [`LAND_ACK_WAIT`]; without one the landing is watched all
+    /// COMMAND_ACK, waited for up to [`ACK_WAIT`]; without one the landing is watched all
     /// the same, [`Autopilot::landed`]).
     pub fn land(&self) -> Result<()> {
         let st = self.state();
-        if let h @ (Health::Waiting | Health::HeartbeatLost(_)) = health_of(&st, self.cfg.heartbeat_timeout) {
-            bail!("not commanding the vehicle: {h:?}");
-        }
+        self.heard(&st)?;
         self.release();
         let here = f32::NAN;
-        let seen = st.acks.len();
-        self.command_long(&st, MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, here, here, here, here])?;
+        match self.command_answered(&st, MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, here, here, here, here])? {
+            Answer::Accepted => {}
+            Answer::Refused(r) => bail!("the autopilot refused to land (MAV_RESULT {r})"),
+            Answer::Silent => {
+                tracing::warn!(
+                    "no answer to MAV_CMD_NAV_LAND within {ACK_WAIT:?}; watching for the landing all the same"
+                )
+            }
+        }
+        Ok(())
+    }
+
+    /// Arms the vehicle on the ground and starts its climb to `agl_m` above where it stands:
+    /// guided mode (ArduPilot takes off only in GUIDED), MAV_CMD_COMPONENT_ARM_DISARM, then
+    /// MAV_CMD_NAV_TAKEOFF, whose altitude ArduPilot reads above home and PX4 above mean sea
+    /// level (PX4 climbs in AUTO.TAKEOFF and then holds in AUTO.LOITER, where repositions are
+    /// taken). Each step waits for the autopilot's answer ([`ACK_WAIT`]): a refusal is an error
+    /// naming the step, as is the missing 3D fix that every autopilot's pre-arm check wants.
+    /// Returns once the climb is commanded; the caller watches it
+    /// ([`VehicleState::position`]'s `relative_alt_m`).
+    pub fn take_off(&self, agl_m: f64) -> Result<()> {
+        let st = self.state();
+        self.heard(&st)?;
+        let flavour = st.flavour.context("no autopilot heartbeat yet")?;
+        let p = st.position.context("no position from the autopilot: not taking off")?;
+        if st.fix_type < 3 {
+            bail!("no 3D GPS fix (fix type {}): not taking off", st.fix_type);
+        }
+        anyhow::ensure!(agl_m.is_finite() && agl_m > 0.0, "take-off height {agl_m} m must be > 0");
+        if flavour == Flavour::ArduPilot && !flavour.is_guided(st.custom_mode) {
+            self.request_guided()?;
+            let t0 = Instant::now();
+            while !flavour.is_guided(self.state().custom_mode) {
+                anyhow::ensure!(t0.elapsed() < ACK_WAIT, "the autopilot did not switch to GUIDED for the take-off");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        if !st.armed {
+            match self.command_answered(
+                &st,
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            )? {
+                Answer::Accepted => {}
+                Answer::Refused(r) => {
+                    bail!("the autopilot refused to arm (MAV_RESULT {r}): see its pre-arm checks")
+                }
+                // Some autopilots do not answer; the heartbeat says whether it armed.
+                Answer::Silent if self.state().armed => {}
+                Answer::Silent => bail!("no answer to the arming command within {ACK_WAIT:?}, and not armed"),
+            }
+        }
+        let alt = match flavour {
+            Flavour::ArduPilot => agl_m,
+            // Home's altitude is where it stands: AMSL less the height above home.
+            Flavour::Px4 => p.wgs84.alt_m - p.relative_alt_m + agl_m,
+        } as f32;
+        let nan = f32::NAN;
+        match self.command_answered(&st, MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, nan, nan, nan, alt])? {
+            Answer::Accepted => Ok(()),
+            Answer::Refused(r) => bail!("the autopilot refused to take off (MAV_RESULT {r})"),
+            Answer::Silent => {
+                tracing::warn!("no answer to MAV_CMD_NAV_TAKEOFF within {ACK_WAIT:?}; watching for the climb");
+                Ok(())
+            }
+        }
+    }
+
+    /// An error without a live heartbeat: nothing may be commanded then.
+    fn heard(&self, st: &VehicleState) -> Result<()> {
+        match health_of(st, self.cfg.heartbeat_timeout) {
+            h @ (Health::Waiting | Health::HeartbeatLost(_)) => bail!("not commanding the vehicle: {h:?}"),
+            _ => Ok(()),
+        }
+    }
+
+    /// Sends `command` and waits up to [`ACK_WAIT`] for its COMMAND_ACK.
+    fn command_answered(&self, st: &VehicleState, command: MavCmd, p: [f32; 7]) -> Result<Answer> {
+        let seen = self.state().acks.len();
+        self.command_long(st, command, p)?;
         let t0 = Instant::now();
-        while t0.elapsed() < LAND_ACK_WAIT {
-            let answer =
-                self.state().acks.iter().skip(seen).rev().find(|a| a.0 == MavCmd::MAV_CMD_NAV_LAND as u32).copied();
-            match answer.map(|a| a.1) {
+        while t0.elapsed() < ACK_WAIT {
+            let answer = self.state().acks.iter().skip(seen).rev().find(|a| a.0 == command as u32).map(|a| a.1);
+            match answer {
                 Some(r)
                     if r == MavResult::MAV_RESULT_ACCEPTED as u8 || r == MavResult::MAV_RESULT_IN_PROGRESS as u8 =>
                 {
-                    return Ok(());
+                    return Ok(Answer::Accepted);
                 }
-                Some(r) => bail!("the autopilot refused to land (MAV_RESULT {r})"),
+                Some(r) => return Ok(Answer::Refused(r)),
                 None => std::thread::sleep(Duration::from_millis(20)),
             }
         }
-        tracing::warn!("no answer to MAV_CMD_NAV_LAND within {LAND_ACK_WAIT:?}; watching for the landing all the same");
-        Ok(())
+        Ok(Answer::Silent)
     }
 
     /// Whether the vehicle is on the ground: its landed state says so, or it disarmed (both

@@ -44,6 +44,8 @@ battery_reserve_pct = 20               # the search ends here, mid-scan if need 
 evidence_px = 96                     # crops per confirmed finding: 96 about 330-390 packets (registers
                                      # best under dense canopy), 64 about 150-180 (the least at which the
                                      # ground finds the canopy's pixels), 32 about 45-55 (Iridium SBD)
+take_off = false                     # true: a vehicle on the ground is armed and climbs to altitude_agl_m
+                                     # (MAV_CMD_NAV_TAKEOFF); false: the pilot takes off, the agent starts in the air
 land_at_home = true                  # after the flight home, land there (MAV_CMD_NAV_LAND); false: hover
 # status_every_s = 10.0              # in flight between events, a status this often (0: at events only);
                                      # default 10, over SBD 60 (each SBD session is a credit)
@@ -127,6 +129,8 @@ pub struct FlightSection {
     pub status_every_s: Option<f64>,
     /// Land at home after the flight home (`fly::FlightSetup::land_at_home`).
     pub land_at_home: bool,
+    /// Arm and take off a vehicle on the ground (`fly::FlightSetup::take_off`).
+    pub take_off: bool,
 }
 
 impl Default for FlightSection {
@@ -139,6 +143,7 @@ impl Default for FlightSection {
             evidence_px: crate::fly::EVIDENCE_PX,
             status_every_s: None,
             land_at_home: true,
+            take_off: false,
         }
     }
 }
@@ -497,6 +502,8 @@ mod tests {
         assert_eq!(m_link(EXAMPLE).status_every_s(), Some(crate::fly::STATUS_EVERY_S));
         assert!(m_link(EXAMPLE).flight.land_at_home);
         assert!(!m_link(&EXAMPLE.replace("land_at_home = true", "land_at_home = false")).flight.land_at_home);
+        assert!(!m_link(EXAMPLE).flight.take_off);
+        assert!(m_link(&EXAMPLE.replace("take_off = false", "take_off = true")).flight.take_off);
         let sbd32 = sbd.replace("evidence_px = 96", "evidence_px = 32");
         assert_eq!(m_link(&sbd32).status_every_s(), Some(SBD_STATUS_EVERY_S));
         for (set, every) in [("30.0", Some(30.0)), ("0", None)] {

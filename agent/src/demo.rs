@@ -146,11 +146,9 @@ pub struct Setup {
     pub world: Arc<World>,
     pub priors: CellPriors,
     pub grid: GridSpec,
+    /// Home, where the drone stands on the ground at the start, mission ENU.
     pub start: [f64; 3],
 }
-
-/// The drone starts this high over home, hovering (as after a scripted take-off).
-const START_AGL_M: f64 = 35.0;
 
 /// The scene and priors of a demo: persons drawn from the priors, the terrain covering the grid
 /// with a margin for the camera's footprint.
@@ -182,7 +180,8 @@ pub fn setup(cfg: &DemoConfig) -> Result<Setup> {
     let world = World::generate(&scene).context("demo scene")?;
     let (e, n) = (grid.origin_e - 5.0, grid.origin_n - 5.0);
     let ground = world.dem.height(e, n).unwrap_or(0.0);
-    let start = [e, n, ground + START_AGL_M];
+    // On the ground at home: the flight takes off, searches, flies home and lands.
+    let start = [e, n, ground];
     Ok(Setup { scene, world: Arc::new(world), priors, grid, start })
 }
 
@@ -201,13 +200,15 @@ pub fn run(
     vcfg.speed = cfg.speed;
     vcfg.seed = cfg.seed;
     vcfg.errors = s.scene.pose_errors.clone();
-    // Home's ground, where the flight ends.
-    vcfg.ground_m = s.start[2] - START_AGL_M;
+    vcfg.on_ground = true;
+    // As a pilot leaves it on the ground: not in guided mode, which the take-off asks for.
+    vcfg.start_guided = false;
     let vehicle = SimVehicle::spawn(vcfg, "127.0.0.1:0")?;
     let ap = Autopilot::connect(AutopilotConfig::new(&format!("udpout:{}", vehicle.addr)))?;
     let mut camera = SimCamera::new(s.world.clone(), Arc::new(s.scene.clone()), vehicle.captures.clone());
     let mut setup = FlightSetup::new(mission, FocalSurface::Dem(Arc::new(s.world.dem.clone())));
     setup.time_limit_s = cfg.time_limit_s;
+    setup.take_off = true;
     setup.evidence_px = cfg.evidence_px;
     if cfg.sbd.is_some() {
         // As `aos-agent fly` over SBD: a credit per status.

@@ -63,6 +63,11 @@ pub struct FlightSetup {
     /// And land there (the autopilot's own landing, MAV_CMD_NAV_LAND), as an RTL would; else
     /// the vehicle is handed back hovering over home.
     pub land_at_home: bool,
+    /// A vehicle on the ground at the start is armed and climbs to `altitude_agl_m` above
+    /// where it stands ([`Autopilot::take_off`]), which is then home. Off, a flight needs the
+    /// vehicle in the air and refuses to start on the ground: arming is the pilot's decision
+    /// unless the mission file makes it the agent's.
+    pub take_off: bool,
     /// Where the mission is recorded for the rerun viewer.
     pub recorder: Option<crate::record::Recorder>,
     /// The thermal signature check ([`crate::signature`]) of each window's detections, where
@@ -142,6 +147,7 @@ impl FlightSetup {
             battery_reserve_pct: 20,
             return_home: true,
             land_at_home: true,
+            take_off: false,
             recorder: None,
             signature: Some(crate::signature::SignatureModel::shipped()),
             signature_absolute: Some(crate::signature::SignatureModel::shipped_absolute()),
@@ -347,15 +353,25 @@ pub fn run(
     emit: &mut dyn FnMut(Message) -> Result<()>,
     hook: &mut dyn FnMut(&mut Search, &FlightLog),
 ) -> Result<FlightLog> {
-    ap.wait_connected(Duration::from_secs(30))?;
-    if ap.health() == Health::NoFix {
-        tracing::warn!("no 3D GPS fix: frames are not used until there is one");
-    }
+    ap.wait_heard(Duration::from_secs(30))?;
     if let Some(dir) = &setup.out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
     let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, searching: true, last_status: None };
+    // Before, a vehicle on the ground was sent to its first aperture, which it did not fly,
+    // and the flight ended "stalled" minutes later.
+    if ap.landed() {
+        anyhow::ensure!(
+            setup.take_off,
+            "the vehicle is on the ground: take off first, or let the agent do it ([flight] take_off = true)"
+        );
+        take_off(&mut d, search, emit)?;
+    }
+    ap.wait_connected(Duration::from_secs(30))?;
+    if ap.health() == Health::NoFix {
+        tracing::warn!("no 3D GPS fix: frames are not used until there is one");
+    }
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
@@ -699,6 +715,56 @@ fn report(
         d.log.messages += 1;
     }
     d.last_status = Some((d.now_s(), mode, cell));
+    Ok(())
+}
+
+/// How long (wall time) a take-off waits for a 3D GPS fix before it gives up.
+pub const FIX_WAIT: Duration = Duration::from_secs(60);
+
+/// Arms the vehicle on the ground and climbs to the search height above where it stands,
+/// statuses going out from its start on; an error if the autopilot refuses a step, the
+/// battery is at the reserve already, or the climb does not come within its time.
+fn take_off(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Result<()>) -> Result<()> {
+    if let Some(b) = d.ap.state().battery_pct.filter(|b| *b <= d.setup.battery_reserve_pct) {
+        anyhow::bail!("battery at {b} %, at or below the reserve of {} %: not taking off", d.setup.battery_reserve_pct);
+    }
+    // GPS_RAW_INT may come after the first heartbeat and position, and a vehicle just
+    // powered up may still be finding its fix.
+    let (wall, mut said) = (Instant::now(), false);
+    while d.ap.state().fix_type < 3 && wall.elapsed() < FIX_WAIT {
+        if !said && wall.elapsed() > Duration::from_secs(2) {
+            tracing::info!("waiting up to {FIX_WAIT:?} for a 3D GPS fix before the take-off");
+            said = true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let agl = d.setup.altitude_agl_m;
+    report(d, search, FlightMode::TakingOff, None, emit)?;
+    d.ap.take_off(agl).context("take-off")?;
+    tracing::info!("taking off to {agl:.0} m");
+    // As the landing's budget: the slower autopilots climb at 0.5 m/s (PX4's default is
+    // faster), and a minute more.
+    let budget_s = agl / 0.5 + 60.0;
+    let (t0, wall) = (d.now_s(), Instant::now());
+    // Within a metre of the height, as `fly_to`'s arrival; PX4 holds in AUTO.LOITER then.
+    while d.ap.state().position.is_none_or(|p| p.relative_alt_m < agl - 1.0) || d.ap.landed() {
+        if let Health::HeartbeatLost(_) = d.ap.health() {
+            anyhow::bail!("the autopilot went silent during the take-off");
+        }
+        let climbing = d.ap.state().position.map_or(0.0, |p| p.relative_alt_m);
+        if d.now_s() - t0 > budget_s || wall.elapsed() > Duration::from_secs(600) {
+            anyhow::bail!("the take-off did not reach {agl:.0} m within {budget_s:.0} s (at {climbing:.1} m)");
+        }
+        // A disarm after the climb began: a failsafe or the pilot.
+        if climbing > 2.0 && !d.ap.state().armed {
+            anyhow::bail!("the vehicle disarmed during the take-off");
+        }
+        if let Some((p, _)) = d.position() {
+            d.track(p);
+        }
+        beacon(d, search, emit)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
     Ok(())
 }
 

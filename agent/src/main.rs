@@ -54,6 +54,10 @@ enum SimCommand {
         /// Stop after this many wall seconds (default: run until interrupted).
         #[arg(long)]
         duration: Option<f64>,
+        /// Start on the ground at --start (its up the ground's), disarmed and in the pilot's
+        /// mode, for `fly` with `[flight] take_off = true`; default: hovering there in guided mode.
+        #[arg(long)]
+        on_ground: bool,
     },
 }
 
@@ -644,6 +648,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.evidence_px = m.flight.evidence_px;
     setup.status_every_s = m.status_every_s();
     setup.land_at_home = m.flight.land_at_home;
+    setup.take_off = m.flight.take_off;
     setup.out = Some(out.join("windows"));
     setup.recorder = record.map(agent::record::Recorder::to_file).transpose()?;
     (setup.signature, setup.signature_absolute) = match (
@@ -914,7 +919,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Sim {
-            command: SimCommand::Vehicle { listen, origin, start, flavour, speed, seed, truth, duration },
+            command: SimCommand::Vehicle { listen, origin, start, flavour, speed, seed, truth, duration, on_ground },
         } => {
             anyhow::ensure!(speed > 0.0, "--speed must be > 0");
             anyhow::ensure!(origin.len() == 3, "--origin takes LAT,LON,ALT");
@@ -930,6 +935,7 @@ fn run(cli: Cli) -> Result<()> {
                 [start[0], start[1], start[2]],
             );
             (cfg.flavour, cfg.speed, cfg.seed, cfg.truth_file) = (flavour, speed, seed, truth);
+            (cfg.on_ground, cfg.start_guided) = (on_ground, !on_ground);
             let v = agent::sim::vehicle::SimVehicle::spawn(cfg, &listen)?;
             println!("simulated {flavour:?} vehicle on udp {} (connect with udpout:{})", v.addr, v.addr);
             let t0 = std::time::Instant::now();

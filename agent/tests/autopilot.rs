@@ -97,6 +97,54 @@ fn lands_where_it_is() {
     }
 }
 
+/// From the ground in the pilot's mode: a take-off refused is an error that says which step,
+/// and one accepted climbs straight up to the height above where it stood, in each autopilot's
+/// altitude convention (ArduPilot above home, PX4 above mean sea level; the ground here is 12 m
+/// above the mission's origin, so mixing them up climbs to 32 m or 8 m), then holds in a mode
+/// that takes position targets.
+#[test]
+fn takes_off_from_the_ground() {
+    for flavour in [Flavour::ArduPilot, Flavour::Px4] {
+        let mut cfg = VehicleConfig::new(ORIGIN, [3.0, -2.0, 12.0]);
+        (cfg.flavour, cfg.speed, cfg.on_ground, cfg.start_guided) = (flavour, 20.0, true, false);
+        cfg.errors.gps_bias_m = 0.0;
+        cfg.errors.gps_walk_m = 0.0;
+        cfg.errors.height_m = 0.0;
+        let v = SimVehicle::spawn(cfg, "127.0.0.1:0").unwrap();
+        let ap = Autopilot::connect(AutopilotConfig::new(&format!("udpout:{}", v.addr))).unwrap();
+        ap.wait_heard(Duration::from_secs(10)).unwrap();
+        wait_for("the landed state", Duration::from_secs(5), || ap.state().landed_state.is_some());
+        assert!(ap.landed() && !ap.state().armed, "{flavour:?}: on the ground, disarmed");
+        assert!(matches!(ap.health(), Health::NotGuided { .. }), "{flavour:?}: the pilot's mode");
+        v.faults.lock().unwrap().fix_type = Some(1);
+        wait_for("no fix", Duration::from_secs(5), || ap.state().fix_type < 3);
+        let e = ap.take_off(20.0).unwrap_err().to_string();
+        assert!(e.contains("no 3D GPS fix"), "{flavour:?}: {e}");
+        (v.faults.lock().unwrap().fix_type, v.faults.lock().unwrap().pilot_mode) = (None, Some(5));
+        wait_for("the fix", Duration::from_secs(5), || ap.state().fix_type >= 3);
+        let e = ap.take_off(20.0).unwrap_err().to_string();
+        let step = if flavour == Flavour::ArduPilot { "did not switch to GUIDED" } else { "refused to take off" };
+        assert!(e.contains(step), "{flavour:?}: {e}");
+        assert_eq!(v.truth.lock().unwrap().position, [3.0, -2.0, 12.0], "{flavour:?}: still on the ground");
+        v.faults.lock().unwrap().pilot_mode = None;
+        ap.take_off(20.0).unwrap();
+        wait_for("the climb", Duration::from_secs(10), || {
+            ap.state().position.is_some_and(|p| p.relative_alt_m > 19.5) && ap.health() == Health::Ok
+        });
+        std::thread::sleep(Duration::from_millis(500));
+        let t = *v.truth.lock().unwrap();
+        let h = t.position[2] - 12.0;
+        assert!((h - 20.0).abs() < 0.3, "{flavour:?}: {h:.2} m above the ground");
+        let drift = (t.position[0] - 3.0).hypot(t.position[1] + 2.0);
+        assert!(drift < 1.0, "{flavour:?}: straight up, {drift:.2} m off");
+        assert!(ap.state().armed && !ap.landed(), "{flavour:?}");
+        // And it takes targets from there.
+        let target = MissionFrame::new(ORIGIN).to_wgs84(&Enu::new(13.0, -2.0, 32.0));
+        ap.goto(target, 4.0).unwrap();
+        wait_for("the first leg", Duration::from_secs(10), || (enu(&ap).e - 13.0).abs() < 0.8);
+    }
+}
+
 #[test]
 fn ardupilot_flies_to_targets_and_reports_captures() {
     fly_and_capture(Flavour::ArduPilot);

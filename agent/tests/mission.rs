@@ -116,10 +116,15 @@ fn flight(cols: u16, speed: f64) -> (SimVehicle, Autopilot, FlightSetup, Search)
 }
 
 fn flight_with(cols: u16, speed: f64, endurance_s: f64) -> (SimVehicle, Autopilot, FlightSetup, Search) {
-    let grid = GridSpec::new(0.0, 0.0, 30.0, 1, cols).unwrap();
     let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
     v.speed = speed;
     v.endurance_s = endurance_s;
+    flight_of(v, cols)
+}
+
+/// A search of one row of `cols` cells from (0, 0) with the vehicle `v`.
+fn flight_of(v: VehicleConfig, cols: u16) -> (SimVehicle, Autopilot, FlightSetup, Search) {
+    let grid = GridSpec::new(0.0, 0.0, 30.0, 1, cols).unwrap();
     let v = SimVehicle::spawn(v, "127.0.0.1:0").unwrap();
     let mut cfg = AutopilotConfig::new(&format!("udpout:{}", v.addr));
     cfg.heartbeat_timeout = Duration::from_millis(1500);
@@ -687,4 +692,91 @@ fn fly_command_against_the_vehicle_command() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("cellsize") || err.contains("cell_size"), "{err}");
+}
+
+/// A flight on a vehicle that stands on the ground, in the pilot's mode.
+fn flight_from_the_ground(
+    flavour: agent::autopilot::Flavour,
+    endurance_s: f64,
+) -> (SimVehicle, Autopilot, FlightSetup, Search) {
+    let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 0.0]);
+    (v.flavour, v.speed, v.endurance_s, v.on_ground, v.start_guided) = (flavour, 40.0, endurance_s, true, false);
+    flight_of(v, 2)
+}
+
+/// The whole flight from the ground, with each autopilot: it takes off (the map is told, from
+/// where it stands), climbs to the search height over home before it goes anywhere, searches,
+/// flies home and lands there, disarmed.
+#[test]
+fn takes_off_searches_and_lands() {
+    for flavour in [agent::autopilot::Flavour::ArduPilot, agent::autopilot::Flavour::Px4] {
+        let (v, ap, mut setup, mut search) = flight_from_the_ground(flavour, 1800.0);
+        setup.take_off = true;
+        let mut statuses = Vec::new();
+        let mut emit = |m: Message| {
+            if let Message::Status(s) = m {
+                statuses.push(s);
+            }
+            Ok(())
+        };
+        let log =
+            run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut |_, _| {}).unwrap();
+        assert_eq!(log.stop, Some(StopReason::Covered), "{flavour:?}");
+        assert!(log.windows.iter().all(|w| w.frames == 30), "{flavour:?}: both cells scanned");
+        let modes: Vec<FlightMode> = statuses.iter().map(|s| s.mode).collect();
+        assert_eq!(modes[0], FlightMode::TakingOff, "{flavour:?}: {modes:?}");
+        assert!(statuses[0].agl_dm < 30, "{flavour:?}: from the ground, {} dm", statuses[0].agl_dm);
+        let transit = modes.iter().position(|m| *m == FlightMode::Transit).unwrap();
+        assert!(modes[..transit].iter().all(|m| *m == FlightMode::TakingOff), "{flavour:?}: {modes:?}");
+        // At the search height over home (within the GPS errors) when it sets out.
+        let s = &statuses[transit];
+        let (e, n) = (f64::from(s.east_dm) / 10.0, f64::from(s.north_dm) / 10.0);
+        assert!((e + 5.0).hypot(n + 5.0) < 4.0, "{flavour:?}: over home: ({e}, {n})");
+        assert!((f64::from(s.agl_dm) / 10.0 - 35.0).abs() < 3.0, "{flavour:?}: {} dm", s.agl_dm);
+        assert_eq!(*modes.last().unwrap(), FlightMode::Landed, "{flavour:?}: {modes:?}");
+        let t = v.truth.lock().unwrap().position;
+        assert!(t[2].abs() < 0.01 && (t[0] + 5.0).hypot(t[1] + 5.0) < 4.0, "{flavour:?}: landed at home: {t:?}");
+        assert!(!ap.state().armed, "{flavour:?}: disarmed");
+    }
+}
+
+/// On the ground the agent arms nothing unless the mission file lets it, nor with the battery
+/// at the reserve: each a clear error, and the vehicle stays where it stands, disarmed. Before,
+/// it was sent to its first aperture, which it did not fly, and the flight "stalled" minutes
+/// later.
+#[test]
+fn on_the_ground_it_takes_off_only_when_told_and_able() {
+    // 60 s of endurance: at the 20 % reserve after 48 s, which a few seconds at 40x pass.
+    for (take_off, endurance_s, why) in
+        [(false, 1800.0, "the vehicle is on the ground"), (true, 60.0, "at or below the reserve")]
+    {
+        let (v, ap, mut setup, mut search) = flight_from_the_ground(agent::autopilot::Flavour::ArduPilot, endurance_s);
+        setup.take_off = take_off;
+        if endurance_s < 100.0 {
+            ap.wait_heard(Duration::from_secs(10)).unwrap();
+            let t0 = std::time::Instant::now();
+            while ap.state().battery_pct.is_none_or(|b| b > 20) {
+                assert!(t0.elapsed() < Duration::from_secs(10), "the battery drains");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+        let mut sent = 0;
+        let e = run(
+            &ap,
+            &mut FlatCamera,
+            &mut FixedDetector(0.0),
+            &mut search,
+            &setup,
+            &mut |_| {
+                sent += 1;
+                Ok(())
+            },
+            &mut |_, _| {},
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains(why), "{e:#}");
+        assert_eq!(sent, 0, "no status of a flight that did not begin");
+        assert_eq!(v.truth.lock().unwrap().position, [-5.0, -5.0, 0.0]);
+        assert!(!ap.state().armed);
+    }
 }

@@ -92,6 +92,7 @@ fn mode() -> impl Strategy<Value = FlightMode> {
         FlightMode::ReturnHome,
         FlightMode::Landed,
         FlightMode::Manual,
+        FlightMode::TakingOff,
     ])
 }
 

@@ -99,6 +99,7 @@ fn flight_mode(mode: &str) -> (String, &'static str) {
         "paused" => "paused by the operator",
         "return_home" => "flying home",
         "landed" => "landed",
+        "taking_off" => "taking off",
         "manual" => "pilot in control",
         other => return (esc(other), ""),
     };

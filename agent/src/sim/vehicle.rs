@@ -1,8 +1,10 @@
 //! A simulated multicopter that speaks MAVLink 2 over UDP like an autopilot does: heartbeats,
 //! GLOBAL_POSITION_INT, ATTITUDE, GPS_RAW_INT, SYS_STATUS, EXTENDED_SYS_STATE out; SET_MODE,
 //! position targets (SET_POSITION_TARGET_GLOBAL_INT or DO_REPOSITION), DO_CHANGE_SPEED,
-//! IMAGE_START_CAPTURE and NAV_LAND (straight down at 1 m/s to [`VehicleConfig::ground_m`], then
-//! disarmed) in, answered with COMMAND_ACK and CAMERA_IMAGE_CAPTURED. The agent cannot tell it from a real one.
+//! IMAGE_START_CAPTURE, COMPONENT_ARM_DISARM, NAV_TAKEOFF (straight up at the climb limit,
+//! each autopilot's altitude convention and modes) and NAV_LAND (straight down at 1 m/s to
+//! [`VehicleConfig::ground_m`], then disarmed) in, answered with COMMAND_ACK and
+//! CAMERA_IMAGE_CAPTURED. The agent cannot tell it from a real one.
 //!
 //! Kinematics: a point mass whose position controller flies toward the target at the commanded
 //! speed with acceleration and climb limits; wind gusts (an Ornstein-Uhlenbeck process) push it
@@ -11,7 +13,7 @@
 //! of [`PoseErrorConfig`]; the *true* camera pose of each capture is kept for the simulated camera.
 //! Time runs `speed` times faster than the wall clock.
 
-use crate::autopilot::{Flavour, bind_udp, quaternion};
+use crate::autopilot::{Flavour, PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER, bind_udp, quaternion};
 use crate::pose::CameraPose;
 use crate::sim::flight::quantise_heading;
 use crate::sim::scene::PoseErrorConfig;
@@ -54,9 +56,13 @@ pub struct VehicleConfig {
     pub seed: u64,
     /// Flight time on a full battery, seconds.
     pub endurance_s: f64,
-    /// Start armed, hovering, in guided mode (as after a scripted take-off).
+    /// Start in guided mode (else ArduPilot's STABILIZE or PX4's mode 0: the pilot's).
     pub start_guided: bool,
-    /// Height of the ground under the vehicle (mission ENU up), where a landing ends.
+    /// Start on the ground at `start`, disarmed, home there (its up is the ground, `ground_m`
+    /// is not read); else in the air at `start`, armed and hovering (as after a take-off).
+    pub on_ground: bool,
+    /// Height of the ground under the vehicle (mission ENU up), where a landing ends, and home,
+    /// what GLOBAL_POSITION_INT's `relative_alt` is above.
     pub ground_m: f64,
     /// Append each capture's true and known pose here (JSON lines), for a simulated camera in
     /// another process (`aos-agent fly` with `camera.kind = "sim"`).
@@ -101,6 +107,7 @@ impl VehicleConfig {
             seed: 1,
             endurance_s: 1800.0,
             start_guided: true,
+            on_ground: false,
             ground_m: 0.0,
             truth_file: None,
         }
@@ -220,14 +227,17 @@ struct Physics {
     capture_count: i32,
     truth_out: Option<std::io::BufWriter<std::fs::File>>,
     phase: Phase,
+    armed: bool,
 }
 
-/// Flying, landing (NAV_LAND) onto a point of the ground, or on the ground and disarmed.
+/// On the ground (armed or not), climbing to a point (NAV_TAKEOFF), flying, or landing
+/// (NAV_LAND) onto a point of the ground.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
+    Landed,
+    TakingOff(Vector3<f64>),
     Flying,
     Landing(Vector3<f64>),
-    Landed,
 }
 
 /// How fast the simulated autopilot lands, m/s (ArduCopter's LAND_SPEED is 0.5, its descent
@@ -236,7 +246,7 @@ const LAND_DESCENT_MPS: f64 = 1.0;
 
 impl Physics {
     fn new(
-        cfg: VehicleConfig,
+        mut cfg: VehicleConfig,
         conn: Arc<mavlink::Connection<MavMessage>>,
         captures: Arc<Mutex<HashMap<i32, TrueCapture>>>,
         faults: Arc<Mutex<Faults>>,
@@ -252,6 +262,9 @@ impl Physics {
         );
         let compass_bias_deg = n(e.compass_bias_deg).sample(&mut rng);
         let custom_mode = if cfg.start_guided { cfg.flavour.guided_mode() } else { 0 };
+        if cfg.on_ground {
+            cfg.ground_m = cfg.start[2];
+        }
         let truth_out = cfg.truth_file.as_ref().and_then(|p| match std::fs::File::create(p) {
             Ok(f) => Some(std::io::BufWriter::new(f)),
             Err(e) => {
@@ -264,7 +277,6 @@ impl Physics {
             frame: MissionFrame::new(cfg.origin),
             p: Vector3::from(cfg.start),
             speed_cmd: 5.0,
-            cfg,
             conn,
             captures,
             faults,
@@ -282,7 +294,9 @@ impl Physics {
             next_walk: 1.0,
             distance: 0.0,
             capture_count: 0,
-            phase: Phase::Flying,
+            phase: if cfg.on_ground { Phase::Landed } else { Phase::Flying },
+            armed: !cfg.on_ground,
+            cfg,
         }
     }
 
@@ -336,6 +350,11 @@ impl Physics {
             // Straight down, holding the point where the landing began against the gusts.
             (Phase::Landing(at), ..) => toward(at) + Vector3::new(0.0, 0.0, -LAND_DESCENT_MPS),
             (Phase::Landed, ..) => Vector3::zeros(),
+            // Straight up at the climb limit, holding the point it left.
+            (Phase::TakingOff(to), ..) => {
+                let vz = ((to - self.p).z * 1.0).clamp(0.3, self.cfg.max_climb_mps);
+                toward(to) + Vector3::new(0.0, 0.0, vz)
+            }
             (Phase::Flying, true, Some(t)) => {
                 let vz = ((t - self.p).z * 1.0).clamp(-self.cfg.max_climb_mps, self.cfg.max_climb_mps);
                 toward(t) + Vector3::new(0.0, 0.0, vz)
@@ -358,8 +377,19 @@ impl Physics {
         let step = if self.phase == Phase::Landed { Vector3::zeros() } else { (self.v + self.gust) * dt };
         self.distance += step.xy().norm();
         self.p += step;
-        if matches!(self.phase, Phase::Landing(_)) && self.p.z <= self.cfg.ground_m {
-            (self.p.z, self.v, self.phase) = (self.cfg.ground_m, Vector3::zeros(), Phase::Landed);
+        match self.phase {
+            Phase::Landing(_) if self.p.z <= self.cfg.ground_m => {
+                (self.p.z, self.v, self.phase, self.armed) =
+                    (self.cfg.ground_m, Vector3::zeros(), Phase::Landed, false);
+            }
+            // At the height: it holds there, PX4 in AUTO.LOITER (ArduCopter stays in GUIDED).
+            Phase::TakingOff(to) if self.p.z >= to.z - 0.1 => {
+                (self.phase, self.target) = (Phase::Flying, Some(to));
+                if self.cfg.flavour == Flavour::Px4 && !self.pilot_has_it() {
+                    self.custom_mode = (PX4_MAIN_AUTO << 16) | (PX4_SUB_AUTO_LOITER << 24);
+                }
+            }
+            _ => {}
         }
         self.t += dt;
         if self.t >= self.next_walk {
@@ -390,6 +420,12 @@ impl Physics {
         self.frame.to_wgs84(&Enu::new(p.x, p.y, p.z))
     }
 
+    /// Home's altitude AMSL (the ground where it started or was told it would land), what
+    /// `relative_alt` is measured from, as an autopilot measures it from where it armed.
+    fn home_alt_m(&self) -> f64 {
+        self.cfg.origin.alt_m + self.cfg.ground_m
+    }
+
     fn send(&self, msg: &MavMessage) {
         if self.faults.lock().expect("faults").silent {
             return;
@@ -404,7 +440,7 @@ impl Physics {
 
     fn send_heartbeat(&self) {
         let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        if self.phase != Phase::Landed {
+        if self.armed {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
         if self.cfg.flavour.is_guided(self.mode()) {
@@ -415,7 +451,7 @@ impl Physics {
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: self.cfg.flavour.autopilot(),
             base_mode: base,
-            system_status: if self.phase == Phase::Landed {
+            system_status: if self.phase == Phase::Landed && !self.armed {
                 MavState::MAV_STATE_STANDBY
             } else {
                 MavState::MAV_STATE_ACTIVE
@@ -424,6 +460,7 @@ impl Physics {
         }));
         self.send(&MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
             landed_state: match self.phase {
+                Phase::TakingOff(_) => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
                 Phase::Flying => MavLandedState::MAV_LANDED_STATE_IN_AIR,
                 Phase::Landing(_) => MavLandedState::MAV_LANDED_STATE_LANDING,
                 Phase::Landed => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
@@ -442,13 +479,12 @@ impl Physics {
     fn send_position(&self) {
         let r = self.reported();
         let w = self.wgs(&r);
-        let ground_alt = self.cfg.origin.alt_m;
         self.send(&MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
             time_boot_ms: self.time_ms(),
             lat: (w.lat_deg * 1e7).round() as i32,
             lon: (w.lon_deg * 1e7).round() as i32,
             alt: (w.alt_m * 1e3).round() as i32,
-            relative_alt: ((w.alt_m - ground_alt) * 1e3).round() as i32,
+            relative_alt: ((w.alt_m - self.home_alt_m()) * 1e3).round() as i32,
             vx: (self.v.y * 100.0) as i16,
             vy: (self.v.x * 100.0) as i16,
             vz: (-self.v.z * 100.0) as i16,
@@ -540,11 +576,53 @@ impl Physics {
                     let result = if self.pilot_has_it() {
                         MavResult::MAV_RESULT_TEMPORARILY_REJECTED
                     } else {
-                        if self.phase == Phase::Flying {
+                        if matches!(self.phase, Phase::Flying | Phase::TakingOff(_)) {
                             let here = Vector3::new(self.p.x, self.p.y, self.cfg.ground_m);
                             (self.phase, self.target) = (Phase::Landing(here), None);
                             self.custom_mode = self.cfg.flavour.land_mode();
                         }
+                        MavResult::MAV_RESULT_ACCEPTED
+                    };
+                    self.ack(c.command, result);
+                }
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                    let fix = self.faults.lock().expect("faults").fix_type.unwrap_or(3);
+                    let result = match (c.param1 >= 0.5, self.phase) {
+                        // The pre-arm check that fails in the field: no 3D fix.
+                        (true, _) if fix < 3 => MavResult::MAV_RESULT_FAILED,
+                        (true, _) => {
+                            self.armed = true;
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        (false, Phase::Landed) => {
+                            self.armed = false;
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        // Disarming in the air drops it: refused (without the force code).
+                        (false, _) => MavResult::MAV_RESULT_FAILED,
+                    };
+                    self.ack(c.command, result);
+                }
+                MavCmd::MAV_CMD_NAV_TAKEOFF => {
+                    // ArduCopter takes off only in GUIDED; PX4 from any mode but the pilot's.
+                    let may = match self.cfg.flavour {
+                        Flavour::ArduPilot => guided,
+                        Flavour::Px4 => !self.pilot_has_it(),
+                    };
+                    let result = if !may {
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    } else if !(self.armed && self.phase == Phase::Landed && c.param7.is_finite()) {
+                        MavResult::MAV_RESULT_FAILED
+                    } else {
+                        // ArduPilot's param7 is above home, PX4's above mean sea level; each
+                        // climbs until its own height estimate (the reported one) says so.
+                        let up = match self.cfg.flavour {
+                            Flavour::ArduPilot => self.cfg.ground_m + f64::from(c.param7),
+                            Flavour::Px4 => f64::from(c.param7) - self.cfg.origin.alt_m,
+                        } - self.gps_bias.z;
+                        self.phase = Phase::TakingOff(Vector3::new(self.p.x, self.p.y, up));
+                        self.target = None;
+                        self.custom_mode = self.cfg.flavour.take_off_mode();
                         MavResult::MAV_RESULT_ACCEPTED
                     };
                     self.ack(c.command, result);
@@ -595,7 +673,7 @@ impl Physics {
             lat: (w.lat_deg * 1e7).round() as i32,
             lon: (w.lon_deg * 1e7).round() as i32,
             alt: (w.alt_m * 1e3).round() as i32,
-            relative_alt: ((w.alt_m - self.cfg.origin.alt_m) * 1e3).round() as i32,
+            relative_alt: ((w.alt_m - self.home_alt_m()) * 1e3).round() as i32,
             q: quaternion(kr, kp, kh),
             image_index: index,
             camera_id: 1,

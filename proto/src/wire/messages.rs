@@ -213,6 +213,9 @@ pub enum FlightMode {
     Landed,
     /// The pilot took over (vehicle left guided mode); the agent only watches.
     Manual,
+    /// Climbing from the ground to the search height (last, so that the wire's numbers of
+    /// the modes before it stay what they were).
+    TakingOff,
 }
 
 /// A slice of the scanned-cells bitmap: bit i (LSB first) of `bits` is cell `first_cell + i`.
