@@ -185,10 +185,17 @@ pub struct VehicleState {
     /// EXTENDED_SYS_STATE's MAV_LANDED_STATE (1 on the ground, 2 in the air, 4 landing).
     pub landed_state: Option<u8>,
     pub captures: Vec<Capture>,
-    /// (command id, MAV_RESULT) of each COMMAND_ACK.
-    pub acks: Vec<(u32, u8)>,
+    /// (number, command id, MAV_RESULT) of the last [`ACKS_KEPT`] COMMAND_ACKs, numbered from
+    /// 1 in the order they came. Bounded: PX4 answers every DO_REPOSITION of the 4 Hz stream,
+    /// and the state is copied at every look.
+    pub acks: Vec<(u64, u32, u8)>,
+    /// How many COMMAND_ACKs came in all (the last one's number).
+    pub acks_total: u64,
     pub messages: u64,
 }
+
+/// How many of the last COMMAND_ACKs [`VehicleState::acks`] keeps.
+pub const ACKS_KEPT: usize = 32;
 
 /// Whether the agent may command the vehicle now.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -509,11 +516,12 @@ impl Autopilot {
 
     /// Sends `command` and waits up to [`ACK_WAIT`] for its COMMAND_ACK.
     fn command_answered(&self, st: &VehicleState, command: MavCmd, p: [f32; 7]) -> Result<Answer> {
-        let seen = self.state().acks.len();
+        let seen = self.state().acks_total;
         self.command_long(st, command, p)?;
         let t0 = Instant::now();
         while t0.elapsed() < ACK_WAIT {
-            let answer = self.state().acks.iter().skip(seen).rev().find(|a| a.0 == command as u32).map(|a| a.1);
+            let st = self.state();
+            let answer = st.acks.iter().rev().take_while(|a| a.0 > seen).find(|a| a.1 == command as u32).map(|a| a.2);
             match answer {
                 Some(r)
                     if r == MavResult::MAV_RESULT_ACCEPTED as u8 || r == MavResult::MAV_RESULT_IN_PROGRESS as u8 =>
@@ -671,7 +679,13 @@ fn absorb(st: &mut VehicleState, h: MavHeader, msg: MavMessage) {
         MavMessage::GPS_RAW_INT(g) => st.fix_type = g.fix_type as u8,
         MavMessage::SYS_STATUS(s) => st.battery_pct = u8::try_from(s.battery_remaining).ok(),
         MavMessage::EXTENDED_SYS_STATE(e) => st.landed_state = Some(e.landed_state as u8),
-        MavMessage::COMMAND_ACK(a) => st.acks.push((a.command as u32, a.result as u8)),
+        MavMessage::COMMAND_ACK(a) => {
+            st.acks_total += 1;
+            st.acks.push((st.acks_total, a.command as u32, a.result as u8));
+            if st.acks.len() > ACKS_KEPT {
+                st.acks.remove(0);
+            }
+        }
         MavMessage::CAMERA_IMAGE_CAPTURED(c) => st.captures.push(Capture {
             image_index: c.image_index,
             time_boot_ms: c.time_boot_ms,
@@ -704,6 +718,24 @@ mod tests {
             Capture { image_index: 1, time_boot_ms: 0, wgs84: Wgs84::new(0.0, 0.0, 0.0), q, fix_ok: true, ok: true };
         let (r, p, y) = c.euler();
         assert!((r - 0.01).abs() < 1e-5 && (p + 0.02).abs() < 1e-5 && (y - 2.5).abs() < 1e-5, "{r} {p} {y}");
+    }
+
+    #[test]
+    fn the_acks_kept_are_bounded_and_numbered() {
+        use mavlink::dialects::ardupilotmega::COMMAND_ACK_DATA;
+        let mut st = VehicleState::default();
+        let h = MavHeader { system_id: 1, component_id: 1, sequence: 0 };
+        for k in 0..100u32 {
+            let command = if k == 99 { MavCmd::MAV_CMD_NAV_LAND } else { MavCmd::MAV_CMD_DO_REPOSITION };
+            let result = MavResult::MAV_RESULT_ACCEPTED;
+            absorb(&mut st, h, MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result }));
+        }
+        assert_eq!((st.acks.len(), st.acks_total), (ACKS_KEPT, 100));
+        assert_eq!(st.acks.first().unwrap().0, 100 - ACKS_KEPT as u64 + 1);
+        assert_eq!(
+            *st.acks.last().unwrap(),
+            (100, MavCmd::MAV_CMD_NAV_LAND as u32, MavResult::MAV_RESULT_ACCEPTED as u8)
+        );
     }
 
     #[test]

@@ -39,7 +39,9 @@ transit_speed_mps = 3.0
 [flight]
 altitude_agl_m = 35.0
 frame_spacing_m = 1.0
-battery_reserve_pct = 20               # the search ends here, mid-scan if need be, and flies home
+battery_reserve_pct = 20               # left after the flight home: the search ends (mid-scan if need be) at
+                                     # this plus what the way home costs at the drain measured in flight
+max_range_m = 3000.0                 # a search area reaching farther from the drone is refused at the start
 # time_limit_s = 1200.0             # mission time at which the search ends and the drone flies home
 evidence_px = 96                     # crops per confirmed finding: 96 about 330-390 packets (registers
                                      # best under dense canopy), 64 about 150-180 (the least at which the
@@ -119,8 +121,10 @@ pub const SBD_STATUS_EVERY_S: f64 = 60.0;
 pub struct FlightSection {
     pub altitude_agl_m: f64,
     pub frame_spacing_m: f64,
-    /// Battery percentage at which the search ends and the vehicle flies home.
+    /// Battery percentage left after the flight home (`fly::FlightSetup::battery_reserve_pct`).
     pub battery_reserve_pct: u8,
+    /// The farthest the search area may reach from the drone (`fly::FlightSetup::max_range_m`).
+    pub max_range_m: f64,
     pub time_limit_s: Option<f64>,
     /// Side of the evidence crops of a confirmed finding, pixels ([`crate::fly::EVIDENCE_PX`]).
     pub evidence_px: u8,
@@ -139,6 +143,7 @@ impl Default for FlightSection {
             altitude_agl_m: 35.0,
             frame_spacing_m: 1.0,
             battery_reserve_pct: 20,
+            max_range_m: crate::fly::MAX_RANGE_M,
             time_limit_s: None,
             evidence_px: crate::fly::EVIDENCE_PX,
             status_every_s: None,
@@ -366,6 +371,9 @@ impl MissionFile {
         if f.battery_reserve_pct > 90 {
             bail!("[flight] battery_reserve_pct {} must be 0..90", f.battery_reserve_pct);
         }
+        if !positive(f.max_range_m) {
+            bail!("[flight] max_range_m {} must be finite and > 0", f.max_range_m);
+        }
         if let Some(why) = crate::fly::evidence_px_problem(f.evidence_px) {
             bail!("[flight] evidence_px {why}");
         }
@@ -493,6 +501,7 @@ mod tests {
             ("budget_m = 5000.0", "[search]"),
             ("scan_speed_mps = 1.0", "[search]"),
             ("frame_spacing_m = 1.0", "[flight]"),
+            ("max_range_m = 3000.0", "[flight]"),
             ("heartbeat_timeout_s = 3.0", "[autopilot]"),
         ] {
             let key = line.split(' ').next().unwrap();

@@ -277,7 +277,8 @@ pub fn run(
     let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
     let mut hook = |sr: &mut Search, l: &FlightLog| {
         if let Some(p) = &link {
-            p.serve(sr, &ap, reserve, every);
+            // A pause holds until the battery the way home needs from where it holds.
+            p.serve(sr, &ap, l.reserve_pct.max(reserve), every);
         }
         progress(sr, l);
     };

@@ -56,8 +56,14 @@ pub struct FlightSetup {
     pub time_limit_s: Option<f64>,
     /// Where to write each window's integral (PNG with boxes) and `windows.json`.
     pub out: Option<PathBuf>,
-    /// Battery percentage at which the search ends and the vehicle flies home.
+    /// Battery percentage kept for after the flight home: the search ends, and the vehicle
+    /// flies home, at this much plus what the way home from where it is costs at the drain
+    /// measured in flight ([`home_cost_pct`]).
     pub battery_reserve_pct: u8,
+    /// The farthest the search area may reach from where the drone starts, metres: a flight
+    /// to an area beyond it is refused before it begins (an origin mistyped in the mission
+    /// file would send the drone kilometres off).
+    pub max_range_m: f64,
     /// Fly back to where the flight started when the search ends (not after a failsafe).
     pub return_home: bool,
     /// And land there (the autopilot's own landing, MAV_CMD_NAV_LAND), as an RTL would; else
@@ -145,6 +151,7 @@ impl FlightSetup {
             time_limit_s: None,
             out: None,
             battery_reserve_pct: 20,
+            max_range_m: MAX_RANGE_M,
             return_home: true,
             land_at_home: true,
             take_off: false,
@@ -182,6 +189,10 @@ pub struct WindowLog {
     pub image: Option<String>,
 }
 
+/// [`FlightSetup::max_range_m`] by default: about as far as a multicopter of half an hour's
+/// endurance can search and come back from at the transit's 3 m/s.
+pub const MAX_RANGE_M: f64 = 3000.0;
+
 /// What a flight did.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct FlightLog {
@@ -196,6 +207,33 @@ pub struct FlightLog {
     pub frames_rejected: usize,
     pub messages: usize,
     pub battery_pct: Option<u8>,
+    /// The battery at which the search ends as of now: the reserve plus the way home
+    /// ([`home_cost_pct`]); what a pause in the hook holds until.
+    pub reserve_pct: u8,
+}
+
+/// The battery the way home costs, percent: the flight home at the transit's speed with a
+/// quarter more for wind and braking, and the landing from `height_m` at 1 m/s (ArduCopter
+/// comes down at 1.5 m/s to 10 m and 0.5 m/s below, 37 s from 35 m; PX4 faster), at `drain`
+/// percent per second of mission time. The reserve is kept on top of it.
+pub fn home_cost_pct(distance_m: f64, height_m: f64, transit_mps: f64, drain: f64) -> f64 {
+    (distance_m * 1.25 / transit_mps.max(0.1) + height_m.max(0.0) / 1.0) * drain.max(0.0)
+}
+
+/// The battery's drain, measured from the flight's first reading: percent per second of
+/// mission time, once a minute and two percent have passed (the autopilot reports whole
+/// percents).
+#[derive(Debug, Clone, Copy, Default)]
+struct Drain {
+    first: Option<(f64, u8)>,
+}
+
+impl Drain {
+    fn rate(&mut self, now_s: f64, pct: u8) -> Option<f64> {
+        let (t0, p0) = *self.first.get_or_insert((now_s, pct));
+        let (dt, used) = (now_s - t0, f64::from(p0) - f64::from(pct));
+        (dt >= 60.0 && used >= 2.0).then(|| used / dt)
+    }
 }
 
 enum Interrupt {
@@ -222,6 +260,10 @@ struct Driver<'a> {
     /// The last status sent: its mission time, mode and the cell it named, if it named one
     /// (what [`beacon`] sends again).
     last_status: Option<(f64, FlightMode, Option<u16>)>,
+    transit_mps: f64,
+    /// Where the flight home goes (where the search began, after any take-off).
+    home: Option<[f64; 3]>,
+    drain: Drain,
 }
 
 impl Driver<'_> {
@@ -232,9 +274,23 @@ impl Driver<'_> {
         Some(([e.e, e.n, e.u], p.time_boot_ms))
     }
 
-    /// Whether the battery is at the reserve kept for the flight home.
-    fn at_reserve(&self) -> bool {
-        self.ap.state().battery_pct.is_some_and(|b| b <= self.setup.battery_reserve_pct)
+    /// Whether the battery is down to the reserve and what the way home from here costs.
+    fn at_reserve(&mut self) -> bool {
+        let Some(b) = self.ap.state().battery_pct else { return false };
+        b <= self.reserve_pct()
+    }
+
+    /// The battery at which the search ends from where the drone is now.
+    fn reserve_pct(&mut self) -> u8 {
+        let base = self.setup.battery_reserve_pct;
+        let (Some(b), Some(home), Some((p, _))) = (self.ap.state().battery_pct, self.home, self.position()) else {
+            return base;
+        };
+        let Some(drain) = self.drain.rate(self.now_s(), b) else { return base };
+        let ground = self.setup.surface.height(home[0], home[1]).unwrap_or(0.0);
+        let height = if self.setup.land_at_home { home[2] - ground } else { 0.0 };
+        let cost = home_cost_pct((p[0] - home[0]).hypot(p[1] - home[1]), height, self.transit_mps, drain);
+        (f64::from(base) + cost.ceil()).min(100.0) as u8
     }
 
     fn now_s(&self) -> f64 {
@@ -358,7 +414,27 @@ pub fn run(
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let t0_ms = ap.state().position.map_or(0, |p| p.time_boot_ms);
-    let mut d = Driver { ap, setup, t0_ms, log: FlightLog::default(), last: None, searching: true, last_status: None };
+    let mut d = Driver {
+        ap,
+        setup,
+        t0_ms,
+        log: FlightLog::default(),
+        last: None,
+        searching: true,
+        last_status: None,
+        home: None,
+        drain: Drain::default(),
+        transit_mps: search.cfg.transit_speed_mps,
+    };
+    let Some((start, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
+    let reach = farthest_m(&search.planner.grid, start);
+    anyhow::ensure!(
+        reach <= setup.max_range_m,
+        "the search area reaches {:.1} km from the drone, beyond [flight] max_range_m = {:.0} m: check the \
+         mission's and the grid's origins, or raise the limit",
+        reach / 1e3,
+        setup.max_range_m
+    );
     // Before, a vehicle on the ground was sent to its first aperture, which it did not fly,
     // and the flight ended "stalled" minutes later.
     if ap.landed() {
@@ -374,6 +450,7 @@ pub fn run(
     }
     let pin = camera.pinhole();
     let home = d.position().map(|p| p.0);
+    d.home = home;
     // One view, re-aimed for every window: no allocation per integral.
     let mut view: Option<VirtualView> = None;
     let mut orders = setup.orders_waiting.as_ref();
@@ -421,6 +498,7 @@ pub fn run(
                 report(&mut d, search, mode, cell, emit)?;
             }
             search.put_back(task);
+            d.log.reserve_pct = d.reserve_pct();
             hook(search, &d.log);
             // A hook that leaves them waiting would break off every leg at its first fix.
             if orders.is_some_and(|o| (o.0)() != Waiting::Nothing) {
@@ -594,6 +672,7 @@ pub fn run(
         d.log.windows.push(window);
         d.log.time_s = time_s;
         d.log.stop = search.stop;
+        d.log.reserve_pct = d.reserve_pct();
         hook(search, &d.log);
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
@@ -716,6 +795,15 @@ fn report(
     }
     d.last_status = Some((d.now_s(), mode, cell));
     Ok(())
+}
+
+/// How far the grid's farthest corner lies from `from` (mission ENU), metres.
+fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
+    let (w, h) = (f64::from(grid.cols) * grid.cell_size, f64::from(grid.rows) * grid.cell_size);
+    [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+        .iter()
+        .map(|(de, dn)| (grid.origin_e + de - from[0]).hypot(grid.origin_n + dn - from[1]))
+        .fold(0.0, f64::max)
 }
 
 /// How long (wall time) a take-off waits for a 3D GPS fix before it gives up.

@@ -645,6 +645,7 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     setup.frame_spacing_m = m.flight.frame_spacing_m;
     setup.time_limit_s = m.flight.time_limit_s;
     setup.battery_reserve_pct = m.flight.battery_reserve_pct;
+    setup.max_range_m = m.flight.max_range_m;
     setup.evidence_px = m.flight.evidence_px;
     setup.status_every_s = m.status_every_s();
     setup.land_at_home = m.flight.land_at_home;
@@ -702,7 +703,8 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
     let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
         if let Some(p) = &link {
-            p.serve(s, &ap, reserve, every);
+            // A pause holds until the battery the way home needs from where it holds.
+            p.serve(s, &ap, l.reserve_pct.max(reserve), every);
         }
         mission_progress(&bar, s, l)
     })?;

@@ -780,3 +780,57 @@ fn on_the_ground_it_takes_off_only_when_told_and_able() {
         assert!(!ap.state().armed);
     }
 }
+
+/// A search area farther off than `max_range_m` (a mistyped origin) is refused before the
+/// flight begins: nothing armed, nothing sent.
+#[test]
+fn a_search_area_out_of_range_is_refused() {
+    let (v, ap, mut setup, _) = flight_from_the_ground(agent::autopilot::Flavour::ArduPilot, 1800.0);
+    setup.take_off = true;
+    let grid = GridSpec::new(4000.0, 0.0, 30.0, 1, 2).unwrap();
+    let mut search = Search::new(&CellPriors::uniform(grid), SearchConfig::default());
+    let mut sent = 0;
+    let e = run(
+        &ap,
+        &mut FlatCamera,
+        &mut FixedDetector(0.0),
+        &mut search,
+        &setup,
+        &mut |_| {
+            sent += 1;
+            Ok(())
+        },
+        &mut |_, _| {},
+    )
+    .unwrap_err();
+    assert!(format!("{e}").contains("reaches 4.1 km from the drone"), "{e}");
+    assert_eq!(sent, 0);
+    assert!(!ap.state().armed && v.truth.lock().unwrap().position == [-5.0, -5.0, 0.0]);
+}
+
+/// The search ends with battery enough for the way home, not at the bare reserve: from a
+/// search area 300 m off, on a 10-minute battery, the flight home and the landing take about a
+/// fifth of it. Before, the drone left at the 20 % reserve and landed on an empty battery.
+#[test]
+fn the_reserve_counts_the_way_home() {
+    let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
+    (v.speed, v.endurance_s) = (40.0, 600.0);
+    let (v, ap, setup, _) = flight_of(v, 1);
+    // More cells than the battery searches either way.
+    let grid = GridSpec::new(300.0, 0.0, 30.0, 2, 6).unwrap();
+    let mut search =
+        Search::new(&CellPriors::uniform(grid), SearchConfig { stop_after_confirmed: 0, ..Default::default() });
+    let mut reserves = Vec::new();
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, l| {
+        reserves.push(l.reserve_pct)
+    })
+    .unwrap();
+    assert_eq!(log.stop, Some(StopReason::LowBattery), "{:?}", log.stop);
+    let left = log.battery_pct.unwrap();
+    assert!(left >= setup.battery_reserve_pct - 2, "landed with {left} % against a reserve of 20 %");
+    let t = v.truth.lock().unwrap().position;
+    // The GPS's walk over a longer flight than the others' adds to their 4 m.
+    assert!(t[2].abs() < 0.01 && (t[0] + 5.0).hypot(t[1] + 5.0) < 6.0, "landed at home: {t:?}");
+    // What the hook's pauses hold to: the reserve and the way home from the area.
+    assert!(reserves.iter().any(|r| *r > 30), "{reserves:?}");
+}
