@@ -360,6 +360,14 @@ async fn demo(web: PathBuf, driver: PathBuf) {
     })
     .await;
     let s = b.state().await;
+    // Home, where the drone took off and lands, at the path's start.
+    assert_eq!(s["home_labels"], serde_json::json!(["home"]), "{s}");
+    let home = s["home"][0].as_array().map(|p| p.iter().filter_map(serde_json::Value::as_i64).collect::<Vec<_>>());
+    let start = common::browser::path_start(&s).expect("the path's start");
+    assert!(
+        home.as_ref().is_some_and(|h| h.len() == 2 && (h[0] - start[0]).abs() <= 1 && (h[1] - start[1]).abs() <= 1),
+        "the home marker {home:?} at the path's start {start:?}"
+    );
     println!(
         "team link: path, {} scanned cells and {} detections on the map {:.0} s after opening ({})",
         s["scanned"],
@@ -492,6 +500,9 @@ async fn sigkill(web: PathBuf, driver: PathBuf) {
     .await;
     let before = b.state().await;
     assert!(before["live"].as_bool().unwrap() && before["scanned"].as_u64() >= Some(1), "{before}");
+    // The home marker, placed by the first live status; the fresh page below reads it from the
+    // path (of one point here, which Leaflet draws as "M0 0": its start is not compared).
+    assert_eq!(before["home"].as_array().map(Vec::len), Some(1), "{before}");
     assert!(committed < usize::from(N), "the kill comes mid-stream ({committed} of {N} committed)");
     b.shot("kill-1-before").await;
     ground.kill().unwrap();

@@ -52,6 +52,9 @@ struct App {
     /// (reports arrive out of order over the link) re-reads the path in time order.
     path_end_s: f64,
     drone_marker: leaflet::CircleMarker,
+    /// Where the flight began, the path's first point, which the drone flies back to and (with
+    /// a take-off) lands at: the team's rendezvous with it. Shown once the path has a point.
+    home: leaflet::CircleMarker,
     heading: Polyline,
     detections: HashMap<(u64, u64), (leaflet::CircleMarker, Value)>,
     brush: f32,
@@ -269,6 +272,12 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
         &LatLng::new(origin.lat_deg, origin.lon_deg),
         &js(&json!({"radius": 9, "color": "#ffffff", "weight": 3, "fillColor": "#0050d0", "fillOpacity": 1.0})),
     );
+    let home = leaflet::CircleMarker::new_with_options(
+        &LatLng::new(origin.lat_deg, origin.lon_deg),
+        &js(&json!({"radius": 7, "color": style::HOME, "weight": 3, "fillColor": "#ffffff", "fillOpacity": 1.0})),
+    );
+    let label = js(&json!({"permanent": true, "direction": "right", "offset": [8, 0], "className": "home-label"}));
+    bind_tooltip(home.unchecked_ref(), "home", &label);
     let n_cells = grid.cell_count();
     // The app keeps the map; the same Leaflet object is fitted once the tools are drawn.
     let shown = map.clone();
@@ -289,6 +298,7 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
         cells,
         path,
         drone_marker,
+        home,
         heading,
         detections: HashMap::new(),
         brush: 1.0,
@@ -336,6 +346,26 @@ fn follow_size(map: &Map) {
         o.observe(&el);
     }
     resized.forget();
+}
+
+/// Leaflet's `layer.bindTooltip(content, options)`. Called by name: leaflet-rs 0.5 binds the
+/// two-argument form as `bindTooltipWithContent`, which Leaflet does not have (the call threw
+/// and the app never started).
+fn bind_tooltip(layer: &JsValue, content: &str, options: &JsValue) {
+    let f = js_sys::Reflect::get(layer, &"bindTooltip".into()).ok().and_then(|f| f.dyn_into::<js_sys::Function>().ok());
+    if let Some(f) = f {
+        let _ = f.call2(layer, &content.into(), options);
+    }
+}
+
+impl App {
+    /// The home marker at (lat, lon), on the map from the first point of the path on.
+    fn place_home(&mut self, lat: f64, lon: f64) {
+        self.home.set_lat_lng(&LatLng::new(lat, lon));
+        if !self.map.has_layer(self.home.unchecked_ref()) {
+            self.home.add_to(&self.map);
+        }
+    }
 }
 
 fn line_options(colour: &str, weight: f64) -> PolylineOptions {
@@ -393,6 +423,9 @@ fn apply_track(track: &Value) {
             let arr: js_sys::Array = pts.iter().map(|(la, lo)| JsValue::from(LatLng::new(*la, *lo))).collect();
             a.path.set_lat_lngs(&arr);
             a.path_end_s = end;
+            if let Some((la, lo)) = pts.first() {
+                a.place_home(*la, *lo);
+            }
         });
         if let Some(last) = path.last() {
             apply_status(last);
@@ -587,6 +620,9 @@ fn listen(id: i64) {
                     let in_order =
                         with_app(|a| match (st["time_s"].as_f64(), st["lat"].as_f64(), st["lon"].as_f64()) {
                             (Some(t), Some(la), Some(lo)) if t > a.path_end_s => {
+                                if a.path_end_s == f64::NEG_INFINITY {
+                                    a.place_home(la, lo);
+                                }
                                 a.path.add_lat_lng(&LatLng::new(la, lo));
                                 a.path_end_s = t;
                                 true

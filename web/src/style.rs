@@ -23,6 +23,10 @@ pub fn cell_outline(scanned: bool, current: bool) -> (&'static str, f64, &'stati
     }
 }
 
+/// The home marker's ring (white inside): darker than the scanned cells' frames, which the
+/// tests tell apart by colour.
+pub const HOME: &str = "#101010";
+
 /// Fill colour and radius (px) of a detection marker: red confirmed, amber candidate, grey
 /// rejected; bigger with confidence, never smaller than a fingertip's target.
 pub fn detection_marker(state: &str, confidence: f64) -> (&'static str, f64) {

@@ -139,7 +139,8 @@ impl Browser {
     }
 
     /// What the map shows, in a form two moments can be compared by: the detection markers by
-    /// state with their drawn shapes, the scanned cells, the path's shape, and the bar's counts.
+    /// state with their drawn shapes, the scanned cells, the path's shape, the home marker's
+    /// centre and label, and the bar's counts.
     pub async fn state(&self) -> Value {
         self.js("const ps = [...document.querySelectorAll('.leaflet-overlay-pane path')];
              const markers = (f) => ps.filter(p => p.getAttribute('fill') === f).map(p => p.getAttribute('d')).sort();
@@ -148,10 +149,22 @@ impl Browser {
                       scanned: ps.filter(p => p.getAttribute('stroke') === '#202020').length,
                       path: ps.filter(p => p.getAttribute('stroke') === '#0050d0' && p.getAttribute('fill') === 'none')
                               .map(p => p.getAttribute('d')),
+                      home: ps.filter(p => p.getAttribute('stroke') === '#101010').map(p => {
+                          const m = p.getAttribute('d').match(/^M([-\\d.]+),([-\\d.]+)a([-\\d.]+)/);
+                          return m ? [Math.round(+m[1] + +m[3]), Math.round(+m[2])] : null; }),
+                      home_labels: [...document.querySelectorAll('.home-label')].map(e => e.innerText),
                       counts: (counts.match(/\\d+ detections, \\d+ confirmed/) || [''])[0],
                       live: counts.includes('live') };")
             .await
     }
+}
+
+/// Where the path on the map begins, pixels (rounded), if there is one.
+pub fn path_start(state: &Value) -> Option<[i64; 2]> {
+    let d = state["path"][0].as_str()?.strip_prefix('M')?;
+    let end = d.find('L').unwrap_or(d.len());
+    let (x, y) = d[..end].trim().split_once(' ')?;
+    Some([x.parse::<f64>().ok()?.round() as i64, y.trim().parse::<f64>().ok()?.round() as i64])
 }
 
 /// Polls `f` every 25 ms until it holds, or fails the test after `limit`.
