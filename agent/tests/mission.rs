@@ -760,25 +760,24 @@ fn on_the_ground_it_takes_off_only_when_told_and_able() {
                 std::thread::sleep(Duration::from_millis(20));
             }
         }
-        let mut sent = 0;
-        let e = run(
-            &ap,
-            &mut FlatCamera,
-            &mut FixedDetector(0.0),
-            &mut search,
-            &setup,
-            &mut |_| {
-                sent += 1;
-                Ok(())
-            },
-            &mut |_, _| {},
-        )
-        .unwrap_err();
-        assert!(format!("{e:#}").contains(why), "{e:#}");
-        assert_eq!(sent, 0, "no status of a flight that did not begin");
-        assert_eq!(v.truth.lock().unwrap().position, [-5.0, -5.0, 0.0]);
-        assert!(!ap.state().armed);
+        let e = refused(&v, &ap, &setup, &mut search);
+        assert!(e.contains(why), "{e}");
     }
+}
+
+/// The error of a flight from the ground that must not begin: no status sent, nothing armed,
+/// the vehicle where it stood.
+fn refused(v: &SimVehicle, ap: &Autopilot, setup: &FlightSetup, search: &mut Search) -> String {
+    let mut sent = 0;
+    let mut emit = |_| {
+        sent += 1;
+        Ok(())
+    };
+    let e = run(ap, &mut FlatCamera, &mut FixedDetector(0.0), search, setup, &mut emit, &mut |_, _| {}).unwrap_err();
+    assert_eq!(sent, 0, "no status of a flight that did not begin");
+    assert_eq!(v.truth.lock().unwrap().position, [-5.0, -5.0, 0.0]);
+    assert!(!ap.state().armed);
+    format!("{e:#}")
 }
 
 /// A search area farther off than `max_range_m` (a mistyped origin) is refused before the
@@ -789,23 +788,8 @@ fn a_search_area_out_of_range_is_refused() {
     setup.take_off = true;
     let grid = GridSpec::new(4000.0, 0.0, 30.0, 1, 2).unwrap();
     let mut search = Search::new(&CellPriors::uniform(grid), SearchConfig::default());
-    let mut sent = 0;
-    let e = run(
-        &ap,
-        &mut FlatCamera,
-        &mut FixedDetector(0.0),
-        &mut search,
-        &setup,
-        &mut |_| {
-            sent += 1;
-            Ok(())
-        },
-        &mut |_, _| {},
-    )
-    .unwrap_err();
-    assert!(format!("{e}").contains("reaches 4.1 km from the drone"), "{e}");
-    assert_eq!(sent, 0);
-    assert!(!ap.state().armed && v.truth.lock().unwrap().position == [-5.0, -5.0, 0.0]);
+    let e = refused(&v, &ap, &setup, &mut search);
+    assert!(e.contains("reaches 4.1 km from the drone"), "{e}");
 }
 
 /// The search ends with battery enough for the way home, not at the bare reserve: from a
