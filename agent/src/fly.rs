@@ -836,8 +836,17 @@ fn take_off(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Re
     let (t0, wall) = (d.now_s(), Instant::now());
     // Within a metre of the height, as `fly_to`'s arrival; PX4 holds in AUTO.LOITER then.
     while d.ap.state().position.is_none_or(|p| p.relative_alt_m < agl - 1.0) || d.ap.landed() {
-        if let Health::HeartbeatLost(_) = d.ap.health() {
-            anyhow::bail!("the autopilot went silent during the take-off");
+        match d.ap.health() {
+            Health::HeartbeatLost(_) => anyhow::bail!("the autopilot went silent during the take-off"),
+            // PX4 climbs in AUTO.TAKEOFF, which takes no repositions; any other mode is the
+            // pilot's (or a failsafe's): the agent commands nothing more and says so.
+            Health::NotGuided { custom_mode }
+                if d.ap.state().flavour.is_none_or(|f| custom_mode != f.take_off_mode()) =>
+            {
+                report(d, search, FlightMode::Manual, None, emit)?;
+                anyhow::bail!("the pilot took over during the take-off (custom_mode {custom_mode}): the flight ends");
+            }
+            _ => {}
         }
         let climbing = d.ap.state().position.map_or(0.0, |p| p.relative_alt_m);
         if d.now_s() - t0 > budget_s || wall.elapsed() > Duration::from_secs(600) {

@@ -740,6 +740,42 @@ fn takes_off_searches_and_lands() {
     }
 }
 
+/// The pilot takes the vehicle over mid-climb (a mode switch on the remote): the agent
+/// commands nothing more, tells the map the pilot has it, and the flight ends with an error
+/// that says so. Before, it waited out its 30 s for guided mode and said "not ready".
+#[test]
+fn the_pilot_can_take_over_a_take_off() {
+    for flavour in [agent::autopilot::Flavour::ArduPilot, agent::autopilot::Flavour::Px4] {
+        let (v, ap, mut setup, mut search) = flight_from_the_ground(flavour, 1800.0);
+        setup.take_off = true;
+        let (truth, faults) = (v.truth.clone(), v.faults.clone());
+        let pilot = std::thread::spawn(move || {
+            let t0 = std::time::Instant::now();
+            while truth.lock().unwrap().position[2] < 10.0 && t0.elapsed() < Duration::from_secs(20) {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            faults.lock().unwrap().pilot_mode = Some(5);
+        });
+        let mut modes = Vec::new();
+        let mut emit = |m: Message| {
+            if let Message::Status(s) = m {
+                modes.push(s.mode);
+            }
+            Ok(())
+        };
+        let t0 = std::time::Instant::now();
+        let e = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut |_, _| {})
+            .unwrap_err();
+        pilot.join().unwrap();
+        assert!(format!("{e:#}").contains("the pilot took over during the take-off"), "{flavour:?}: {e:#}");
+        assert!(t0.elapsed() < Duration::from_secs(10), "{flavour:?}: at once, not after a timeout");
+        assert_eq!(modes.first(), Some(&FlightMode::TakingOff), "{flavour:?}: {modes:?}");
+        assert_eq!(modes.last(), Some(&FlightMode::Manual), "{flavour:?}: {modes:?}");
+        let z = v.truth.lock().unwrap().position[2];
+        assert!((10.0..20.0).contains(&z), "{flavour:?}: it stopped climbing where the pilot took it, at {z:.1} m");
+    }
+}
+
 /// On the ground the agent arms nothing unless the mission file lets it, nor with the battery
 /// at the reserve: each a clear error, and the vehicle stays where it stands, disarmed. Before,
 /// it was sent to its first aperture, which it did not fly, and the flight "stalled" minutes

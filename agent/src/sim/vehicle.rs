@@ -337,6 +337,10 @@ impl Physics {
     }
 
     fn step(&mut self, dt: f64) {
+        // The pilot's mode ends a take-off where it is (the vehicle holds there).
+        if matches!(self.phase, Phase::TakingOff(_)) && self.pilot_has_it() {
+            (self.phase, self.target) = (Phase::Flying, None);
+        }
         let guided = self.cfg.flavour.is_guided(self.mode());
         // Horizontal velocity toward `t`, braking to stop there.
         let toward = |t: Vector3<f64>| {
