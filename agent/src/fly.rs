@@ -454,6 +454,8 @@ pub fn run(
     // One view, re-aimed for every window: no allocation per integral.
     let mut view: Option<VirtualView> = None;
     let mut orders = setup.orders_waiting.as_ref();
+    // Apertures in a row without enough usable frames.
+    let mut unusable = 0;
     loop {
         let Some((here, _)) = d.position() else { anyhow::bail!("no position from the autopilot") };
         if d.at_reserve() {
@@ -507,7 +509,7 @@ pub fn run(
             }
             continue;
         }
-        let (captures, cut_short) = match outcome {
+        let (captures, asked, cut_short) = match outcome {
             Ok(c) => c,
             Err(i) => {
                 search.halt(match i {
@@ -530,9 +532,13 @@ pub fn run(
         // Frames with their known poses; a capture without a 3D fix is not used.
         let mut frames: Vec<(Frame, CameraPose)> = Vec::new();
         let mut levels: Vec<Option<f32>> = Vec::new();
+        // Frames the camera failed to give: asked for and not reported, or not read.
+        let mut lost = asked.saturating_sub(captures.len());
+        let mut no_fix = 0;
         for c in &captures {
             if !(c.ok && c.fix_ok) {
                 d.log.frames_rejected += 1;
+                no_fix += 1;
                 continue;
             }
             match camera.frame(c) {
@@ -543,6 +549,7 @@ pub fn run(
                 Err(e) => {
                     tracing::warn!("capture {}: {e:#}", c.image_index);
                     d.log.frames_rejected += 1;
+                    lost += 1;
                 }
             }
         }
@@ -562,9 +569,35 @@ pub fn run(
             detections: Vec::new(),
             image: None,
         };
+        if frames.len() < setup.min_frames {
+            // Not a look: its cell is not searched by it, nor its candidate judged (before, a
+            // re-sample without frames read as "nothing there" and rejected its candidate, and
+            // a scan's cell showed searched on the map). Flown again, unless it keeps failing.
+            unusable += 1;
+            tracing::warn!(
+                "aperture {index}: only {} usable frames ({lost} of {asked} lost by the camera, {no_fix} without a 3D \
+                 GPS fix): to be flown again",
+                frames.len()
+            );
+            search.put_back(task);
+            if unusable >= UNUSABLE_APERTURES {
+                tracing::error!("no usable frames for {unusable} apertures in a row: ending the search");
+                search.halt(StopReason::NoFrames);
+            }
+            if cut_short {
+                search.halt(StopReason::LowBattery);
+            }
+            report(&mut d, search, looking, None, emit)?;
+            d.log.windows.push(window);
+            (d.log.time_s, d.log.stop) = (time_s, search.stop);
+            d.log.reserve_pct = d.reserve_pct();
+            hook(search, &d.log);
+            continue;
+        }
+        unusable = 0;
         let mut geo = Vec::new();
-        let mut integral = None;
-        if frames.len() >= setup.min_frames {
+        // The look: the integral, the peak image where the camera knows its scale, detections.
+        let (img, vpose) = {
             let vpose = frames[(frames.len() - 1) / 2].1;
             // From the f32 frames: each is in this one aperture, and packing it to 16 bits
             // (PackedFrame, 0.2-0.3 ms) would cost more than the integral saves (about 0.05 ms
@@ -606,16 +639,14 @@ pub fn run(
                 }
                 window.detections.push(WindowDetection { image_box: det, world: w });
             }
-            integral = Some((img, vpose));
-        } else {
-            tracing::warn!("aperture {index}: only {} usable frames; no detections from it", frames.len());
-        }
+            (img, vpose)
+        };
         let n_frames = frames.len().min(255) as u8;
-        let pod = (frames.len() >= setup.min_frames).then_some(search.cfg.pod).or(Some(0.0));
+        let pod = Some(search.cfg.pod);
         let updates = search.complete(&task, &geo.iter().map(|g| g.1).collect::<Vec<_>>(), time_s, n_frames, pod);
-        if let (Some(dir), Some((img, _))) = (&setup.out, &integral) {
+        if let Some(dir) = &setup.out {
             let name = format!("window-{index:03}.png");
-            write_window_png(&dir.join(&name), img, &window.detections)?;
+            write_window_png(&dir.join(&name), &img, &window.detections)?;
             window.image = Some(name);
         }
         for u in &updates {
@@ -623,26 +654,24 @@ pub fn run(
             emit(Message::Alert(Alert::new(&info)?))?;
             d.log.messages += 1;
             let cand = &search.candidates[u.candidate];
-            if let Some((img, vpose)) = &integral {
-                if u.sample == 0
-                    && let Some(t) = thumbnail(img, vpose, &pin, &setup.surface, cand.position, cand.id, 0)
-                {
-                    emit(Message::AlertThumb(t))?;
-                    d.log.messages += 1;
-                }
-                if cand.state == Verdict::Confirmed {
-                    let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s, setup.evidence_px);
-                    // The alert is out already; a bundle that does not encode costs the ground its
-                    // enhancement of this finding, not the search.
-                    match bundle.fragments() {
-                        Ok(fs) => {
-                            for f in fs {
-                                emit(Message::Evidence(f))?;
-                                d.log.messages += 1;
-                            }
+            if u.sample == 0
+                && let Some(t) = thumbnail(&img, &vpose, &pin, &setup.surface, cand.position, cand.id, 0)
+            {
+                emit(Message::AlertThumb(t))?;
+                d.log.messages += 1;
+            }
+            if cand.state == Verdict::Confirmed {
+                let bundle = evidence(&frames, &pin, cand.position, cand.id.0, u.sample, time_s, setup.evidence_px);
+                // The alert is out already; a bundle that does not encode costs the ground its
+                // enhancement of this finding, not the search.
+                match bundle.fragments() {
+                    Ok(fs) => {
+                        for f in fs {
+                            emit(Message::Evidence(f))?;
+                            d.log.messages += 1;
                         }
-                        Err(e) => tracing::warn!("evidence of candidate {}: {e}", cand.id.0),
                     }
+                    Err(e) => tracing::warn!("evidence of candidate {}: {e}", cand.id.0),
                 }
             }
         }
@@ -653,7 +682,7 @@ pub fn run(
                 index,
                 time_s,
                 centre_frame: frames.get(frames.len().saturating_sub(1) / 2).map(|f| &f.0),
-                integral: integral.as_ref().map(|(img, _)| img),
+                integral: Some(&img),
                 boxes: &boxes,
                 path: &d.log.path,
             };
@@ -715,9 +744,9 @@ pub fn run(
     Ok(d.log)
 }
 
-/// Flies one aperture, triggering a frame every `frame_spacing_m`; returns its captures, and
-/// whether the battery reserve cut the aperture short (its frames so far are still returned:
-/// they were paid for).
+/// Flies one aperture, triggering a frame every `frame_spacing_m`; returns its captures, how
+/// many frames it asked for, and whether the battery reserve cut the aperture short (its frames
+/// so far are still returned: they were paid for).
 fn scan(
     d: &mut Driver,
     camera: &mut dyn Camera,
@@ -725,7 +754,7 @@ fn scan(
     z: f64,
     speed: f64,
     on_fix: &mut dyn FnMut(&mut Driver, [f64; 3]) -> ControlFlow<()>,
-) -> Result<(Vec<Capture>, bool), Interrupt> {
+) -> Result<(Vec<Capture>, usize, bool), Interrupt> {
     let len = ap_.length();
     let dir = [(ap_.end[0] - ap_.start[0]) / len, (ap_.end[1] - ap_.start[1]) / len];
     let spacing = d.setup.frame_spacing_m;
@@ -774,7 +803,7 @@ fn scan(
     if captures.len() < triggered.len() {
         tracing::warn!("{} of {} captures were not reported", triggered.len() - captures.len(), triggered.len());
     }
-    Ok((captures, cut_short))
+    Ok((captures, next, cut_short))
 }
 
 /// Sends the drone's status in `mode`: naming `cell` where given (an aperture's, the cell flown
@@ -805,6 +834,11 @@ fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
         .map(|(de, dn)| (grid.origin_e + de - from[0]).hypot(grid.origin_n + dn - from[1]))
         .fold(0.0, f64::max)
 }
+
+/// After this many apertures in a row without enough usable frames (a camera gone silent, a
+/// GPS without its fix), the search ends ([`StopReason::NoFrames`]) and the drone flies home:
+/// one may be a hiccup, each one more costs half a minute of battery for nothing.
+pub const UNUSABLE_APERTURES: u32 = 2;
 
 /// How long (wall time) a take-off waits for a 3D GPS fix before it gives up.
 pub const FIX_WAIT: Duration = Duration::from_secs(60);

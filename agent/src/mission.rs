@@ -177,6 +177,10 @@ pub enum StopReason {
     Operator,
     /// The battery reached the reserve needed to fly home.
     LowBattery,
+    /// Too few usable frames for [`crate::fly::UNUSABLE_APERTURES`] apertures in a row
+    /// (captures not reported or not read, or taken without a GPS fix): the drone flies home
+    /// rather than search blind.
+    NoFrames,
 }
 
 /// What an operator's command means for the flight loop.

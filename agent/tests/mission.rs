@@ -520,17 +520,58 @@ fn the_last_statuses_follow_the_drone_home() {
     }
 }
 
+/// The camera goes silent after the first scan: the next scan is not a look (its cell stays
+/// unsearched, to be flown again), and after the second such the search ends and the drone
+/// flies home and lands, rather than fly the rest of the grid blind. Before, every cell was
+/// "scanned" without a frame and showed searched on the map.
+#[test]
+fn a_lost_camera_ends_the_search() {
+    let (v, ap, setup, mut search) = flight(5, 40.0);
+    let faults = v.faults.clone();
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {
+        faults.lock().unwrap().camera_silent = true;
+    })
+    .unwrap();
+    assert_eq!(log.stop, Some(StopReason::NoFrames));
+    let frames: Vec<usize> = log.windows.iter().map(|w| w.frames).collect();
+    assert_eq!(frames, [30, 0, 0], "scanned until the second aperture without frames");
+    let searched: Vec<u32> = search.planner.scanned.iter().map(|n| u32::from(*n > 0)).collect();
+    assert_eq!(searched.iter().sum::<u32>(), 1, "only the first cell searched: {searched:?}");
+    let t = v.truth.lock().unwrap().position;
+    assert!(t[2].abs() < 0.01 && (t[0] + 5.0).hypot(t[1] + 5.0) < 4.0, "landed at home: {t:?}");
+}
+
+/// A re-sample without frames is no look at its candidate: the candidate waits, neither judged
+/// absent nor rejected. Before, the empty re-sample read as confidence 0 and rejected it.
+#[test]
+fn a_resample_without_frames_judges_nothing() {
+    let (v, ap, setup, mut search) = flight(3, 40.0);
+    search.cfg.resampling = agent::mission::Resampling::Immediate;
+    let faults = v.faults.clone();
+    let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.3), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {
+        faults.lock().unwrap().camera_silent = true;
+    })
+    .unwrap();
+    assert!(log.windows[1].resample && log.windows[1].frames == 0, "{:?}", log.windows[1]);
+    let c = &search.candidates[0];
+    assert_eq!((c.looks.len(), c.state), (1, proto::wire::Verdict::Candidate), "{c:?}");
+}
+
 #[test]
 fn frames_without_a_fix_are_not_used() {
-    let (v, ap, setup, mut search) = flight(1, 40.0);
+    let (v, ap, setup, mut search) = flight(2, 40.0);
     ap.wait_connected(Duration::from_secs(10)).unwrap();
     v.faults.lock().unwrap().fix_type = Some(2);
     let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.3), &mut search, &setup, &mut |_| Ok(()), &mut |_, _| {})
         .unwrap();
     assert_eq!(log.frames, 0);
-    assert_eq!(log.frames_rejected, 30);
+    assert_eq!(log.frames_rejected, 60);
     assert!(search.candidates.is_empty(), "no frames, no detections");
-    assert_eq!(log.windows[0].frames, 0);
+    // The first cell twice, searched neither time; then home.
+    assert!(log.windows.iter().all(|w| w.frames == 0) && log.windows.len() == 2);
+    assert_eq!(log.windows[0].cell, log.windows[1].cell);
+    assert!(search.planner.scanned.iter().all(|n| *n == 0), "{:?}", search.planner.scanned);
+    assert_eq!(log.stop, Some(StopReason::NoFrames));
 }
 
 fn require_ort() -> bool {

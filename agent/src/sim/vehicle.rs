@@ -132,6 +132,8 @@ pub struct Faults {
     pub pilot_mode: Option<u32>,
     /// GPS_RAW_INT fix type override (e.g. 1 = no fix).
     pub fix_type: Option<u8>,
+    /// The camera is gone: capture commands get no answer and no CAMERA_IMAGE_CAPTURED.
+    pub camera_silent: bool,
 }
 
 /// What the simulation knows of itself (truth, for tests and the demo report).
@@ -631,6 +633,7 @@ impl Physics {
                     };
                     self.ack(c.command, result);
                 }
+                MavCmd::MAV_CMD_IMAGE_START_CAPTURE if self.faults.lock().expect("faults").camera_silent => {}
                 MavCmd::MAV_CMD_IMAGE_START_CAPTURE => {
                     self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
                     self.capture(if c.param4 >= 1.0 { c.param4 as i32 } else { self.capture_count + 1 });
