@@ -435,6 +435,12 @@ pub fn run(
         reach / 1e3,
         setup.max_range_m
     );
+    // An armed vehicle may stand on the ground too (the pilot armed it): its landed state says
+    // so, in a message of its own that comes a moment after the heartbeat.
+    let wall = Instant::now();
+    while ap.state().armed && ap.state().landed_state.is_none() && wall.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // Before, a vehicle on the ground was sent to its first aperture, which it did not fly,
     // and the flight ended "stalled" minutes later.
     if ap.landed() {
@@ -840,6 +846,10 @@ fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
 /// one may be a hiccup, each one more costs half a minute of battery for nothing.
 pub const UNUSABLE_APERTURES: u32 = 2;
 
+/// A heartbeat read after a command's answer was sent after it over an ordered link (a
+/// serial radio); this margin is for a link that reorders (UDP).
+const HEARTBEAT_LAG: Duration = Duration::from_millis(100);
+
 /// How long (wall time) a take-off waits for a 3D GPS fix before it gives up.
 pub const FIX_WAIT: Duration = Duration::from_secs(60);
 
@@ -863,6 +873,9 @@ fn take_off(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Re
     let agl = d.setup.altitude_agl_m;
     report(d, search, FlightMode::TakingOff, None, emit)?;
     d.ap.take_off(agl).context("take-off")?;
+    // The mode is read from heartbeats sent after the command's answer: until one comes, the
+    // state holds the mode before it (PX4 is in AUTO.TAKEOFF from the next heartbeat on).
+    let commanded = Instant::now();
     tracing::info!("taking off to {agl:.0} m");
     // As the landing's budget: the slower autopilots climb at 0.5 m/s (PX4's default is
     // faster), and a minute more.
@@ -875,7 +888,8 @@ fn take_off(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Re
             // PX4 climbs in AUTO.TAKEOFF, which takes no repositions; any other mode is the
             // pilot's (or a failsafe's): the agent commands nothing more and says so.
             Health::NotGuided { custom_mode }
-                if d.ap.state().flavour.is_none_or(|f| custom_mode != f.take_off_mode()) =>
+                if d.ap.state().last_heartbeat.is_some_and(|h| h > commanded + HEARTBEAT_LAG)
+                    && d.ap.state().flavour.is_none_or(|f| custom_mode != f.take_off_mode()) =>
             {
                 report(d, search, FlightMode::Manual, None, emit)?;
                 anyhow::bail!("the pilot took over during the take-off (custom_mode {custom_mode}): the flight ends");

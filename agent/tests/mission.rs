@@ -708,7 +708,14 @@ fn fly_command_against_the_vehicle_command() {
         proto::wire::Opener::new(&proto::wire::MissionKey::from_hex(&key).unwrap(), proto::Direction::Downlink);
     let (mut buf, mut live) = ([0u8; 2048], std::collections::BTreeSet::new());
     while let Ok(n) = ground.recv(&mut buf) {
-        live.insert(opener.open(&buf[..n]).expect("a sealed packet").header.seq);
+        match opener.open(&buf[..n]) {
+            Ok(o) => {
+                live.insert(o.header.seq);
+            }
+            // Unacknowledged, a packet goes again once its timeout passes: a replay here.
+            Err(proto::wire::OpenError::Replay { seq, .. }) => assert!(live.contains(&seq), "a replay of {seq}"),
+            Err(e) => panic!("not a sealed packet of the mission: {e:?}"),
+        }
     }
     assert!(live.len() >= 3, "{live:?}");
     assert!(text.contains("unacknowledged; they stay in"), "{text}");
@@ -778,6 +785,30 @@ fn takes_off_searches_and_lands() {
         let t = v.truth.lock().unwrap().position;
         assert!(t[2].abs() < 0.01 && (t[0] + 5.0).hypot(t[1] + 5.0) < 4.0, "{flavour:?}: landed at home: {t:?}");
         assert!(!ap.state().armed, "{flavour:?}: disarmed");
+    }
+}
+
+/// A take-off at a pace nearer the autopilot's (4x, a heartbeat every quarter second), low
+/// and short: the first heartbeat after the command still says the mode before it (PX4 is in
+/// AUTO.TAKEOFF only from the next), which is no pilot's take-over.
+#[test]
+fn a_take_off_at_the_autopilots_pace() {
+    for flavour in [agent::autopilot::Flavour::ArduPilot, agent::autopilot::Flavour::Px4] {
+        let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 0.0]);
+        (v.flavour, v.speed, v.on_ground, v.start_guided) = (flavour, 4.0, true, false);
+        let (_v, ap, mut setup, mut search) = flight_of(v, 1);
+        (setup.take_off, setup.altitude_agl_m, setup.time_limit_s) = (true, 8.0, Some(0.0));
+        let mut modes = Vec::new();
+        let mut emit = |m: Message| {
+            if let Message::Status(s) = m {
+                modes.push(s.mode);
+            }
+            Ok(())
+        };
+        let log = run(&ap, &mut FlatCamera, &mut FixedDetector(0.0), &mut search, &setup, &mut emit, &mut |_, _| {});
+        assert!(log.is_ok(), "{flavour:?}: {:#}", log.unwrap_err());
+        assert_eq!(modes.first(), Some(&FlightMode::TakingOff), "{flavour:?}: {modes:?}");
+        assert_eq!(modes.last(), Some(&FlightMode::Landed), "{flavour:?}: {modes:?}");
     }
 }
 
