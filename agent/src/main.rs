@@ -639,7 +639,12 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     let mut ap_cfg = agent::autopilot::AutopilotConfig::new(&m.autopilot.address);
     ap_cfg.heartbeat_timeout = std::time::Duration::from_secs_f64(m.autopilot.heartbeat_timeout_s);
     let ap = agent::autopilot::Autopilot::connect(ap_cfg)?;
-    println!("waiting for the autopilot on {} (heartbeat, position, guided mode)", m.autopilot.address);
+    let then = if m.flight.take_off {
+        "on the ground: arming and taking off; in the air: guided mode"
+    } else {
+        "then guided mode, in the air"
+    };
+    println!("waiting for the autopilot on {} (heartbeat, position; {then})", m.autopilot.address);
     let mut setup = agent::fly::FlightSetup::new(proto::geo::MissionFrame::new(origin), surface);
     setup.altitude_agl_m = m.flight.altitude_agl_m;
     setup.frame_spacing_m = m.flight.frame_spacing_m;
