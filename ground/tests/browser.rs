@@ -362,6 +362,8 @@ async fn demo(web: PathBuf, driver: PathBuf) {
     let s = b.state().await;
     // Home, where the drone took off and lands, at the path's start.
     assert_eq!(s["home_labels"], serde_json::json!(["home"]), "{s}");
+    // A tap there goes to the cell under it, not to the marker.
+    assert_eq!(s["home_taps"], false, "{s}");
     let home = s["home"][0].as_array().map(|p| p.iter().filter_map(serde_json::Value::as_i64).collect::<Vec<_>>());
     let start = common::browser::path_start(&s).expect("the path's start");
     assert!(

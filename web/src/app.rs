@@ -274,7 +274,9 @@ fn mount(full: &Value, role: &str) -> Result<(), String> {
     );
     let home = leaflet::CircleMarker::new_with_options(
         &LatLng::new(origin.lat_deg, origin.lon_deg),
-        &js(&json!({"radius": 7, "color": style::HOME, "weight": 3, "fillColor": "#ffffff", "fillOpacity": 1.0})),
+        // Not interactive: a tap there is meant for the cell under it (an operator's brush).
+        &js(&json!({"radius": 7, "color": style::HOME, "weight": 3, "fillColor": "#ffffff", "fillOpacity": 1.0,
+                    "interactive": false})),
     );
     let label = js(&json!({"permanent": true, "direction": "right", "offset": [8, 0], "className": "home-label"}));
     bind_tooltip(home.unchecked_ref(), "home", &label);

@@ -153,6 +153,8 @@ impl Browser {
                           const m = p.getAttribute('d').match(/^M([-\\d.]+),([-\\d.]+)a([-\\d.]+)/);
                           return m ? [Math.round(+m[1] + +m[3]), Math.round(+m[2])] : null; }),
                       home_labels: [...document.querySelectorAll('.home-label')].map(e => e.innerText),
+                      home_taps: ps.some(p => p.getAttribute('stroke') === '#101010'
+                                              && p.classList.contains('leaflet-interactive')),
                       counts: (counts.match(/\\d+ detections, \\d+ confirmed/) || [''])[0],
                       live: counts.includes('live') };")
             .await
