@@ -470,6 +470,8 @@ pub fn run(
         }
         d.track(here);
         search.distance_m = d.log.distance_m;
+        // The operator may have changed it (set_param); the way home is flown at it.
+        d.transit_mps = search.cfg.transit_speed_mps;
         let Some(task) = search.next_task([here[0], here[1]]) else { break };
         let ap_ = *task.aperture();
         // The plan, for the map: in transit, a status names the cell flown to.
@@ -1137,6 +1139,21 @@ pub fn write_window_png(path: &std::path::Path, img: &Integral, dets: &[WindowDe
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    #[test]
+    fn the_way_home_costs_its_time_at_the_drain() {
+        // 300 m at 3 m/s with a quarter more (125 s) and 35 m of landing at 1 m/s, at 0.1 %/s.
+        assert!((home_cost_pct(300.0, 35.0, 3.0, 0.1) - 16.0).abs() < 1e-9);
+        // Half the transit speed (an operator's set_param) doubles the flight's part.
+        assert!((home_cost_pct(300.0, 35.0, 1.5, 0.1) - 28.5).abs() < 1e-9);
+        // No drain measured yet, or a battery that reads higher: nothing.
+        assert_eq!(home_cost_pct(300.0, 35.0, 3.0, -0.1), 0.0);
+        let mut d = Drain::default();
+        assert_eq!(d.rate(10.0, 90), None);
+        assert_eq!(d.rate(50.0, 85), None, "under a minute");
+        assert_eq!(d.rate(100.0, 89), None, "under two percent");
+        assert_eq!(d.rate(110.0, 80), Some(0.1));
+    }
 
     /// `n` frames evenly over a 30 m aperture at 35 m, each showing its index as value.
     fn aperture(n: usize) -> (Vec<(Frame, CameraPose)>, Pinhole) {
