@@ -99,9 +99,9 @@ fn lands_where_it_is() {
 
 /// From the ground in the pilot's mode: a take-off refused is an error that says which step,
 /// and one accepted climbs straight up to the height above where it stood, in each autopilot's
-/// altitude convention (ArduPilot above home, PX4 above mean sea level; the ground here is 12 m
-/// above the mission's origin, so mixing them up climbs to 32 m or 8 m), then holds in a mode
-/// that takes position targets.
+/// altitude convention (ArduPilot above home, PX4 above mean sea level: mixed up, ArduPilot
+/// would be sent 332 m up and PX4 to 20 m above the sea, under the ground at 312 m), then holds
+/// in a mode that takes position targets.
 #[test]
 fn takes_off_from_the_ground() {
     for flavour in [Flavour::ArduPilot, Flavour::Px4] {
@@ -120,7 +120,10 @@ fn takes_off_from_the_ground() {
         wait_for("no fix", Duration::from_secs(5), || ap.state().fix_type < 3);
         let e = ap.take_off(20.0).unwrap_err().to_string();
         assert!(e.contains("no 3D GPS fix"), "{flavour:?}: {e}");
-        (v.faults.lock().unwrap().fix_type, v.faults.lock().unwrap().pilot_mode) = (None, Some(5));
+        {
+            let mut f = v.faults.lock().unwrap();
+            (f.fix_type, f.pilot_mode) = (None, Some(5));
+        }
         wait_for("the fix", Duration::from_secs(5), || ap.state().fix_type >= 3);
         let e = ap.take_off(20.0).unwrap_err().to_string();
         let step = if flavour == Flavour::ArduPilot { "did not switch to GUIDED" } else { "refused to take off" };
