@@ -274,11 +274,11 @@ pub fn run(
         Ok(())
     };
     setup.orders_waiting = link.as_ref().map(crate::transport::Pumped::waiter);
-    let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
+    let every = setup.status_every_s;
     let mut hook = |sr: &mut Search, l: &FlightLog| {
         if let Some(p) = &link {
             // A pause holds until the battery the way home needs from where it holds.
-            p.serve(sr, &ap, l.reserve_pct.max(reserve), every);
+            p.serve(sr, &ap, l.reserve_pct, every);
         }
         progress(sr, l);
     };

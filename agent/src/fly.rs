@@ -208,7 +208,8 @@ pub struct FlightLog {
     pub messages: usize,
     pub battery_pct: Option<u8>,
     /// The battery at which the search ends as of now: the reserve plus the way home
-    /// ([`home_cost_pct`]); what a pause in the hook holds until.
+    /// ([`home_cost_pct`]), never below the reserve; what a pause in the hook holds until
+    /// (set before every call of the hook).
     pub reserve_pct: u8,
 }
 
@@ -276,21 +277,43 @@ impl Driver<'_> {
 
     /// Whether the battery is down to the reserve and what the way home from here costs.
     fn at_reserve(&mut self) -> bool {
-        let Some(b) = self.ap.state().battery_pct else { return false };
-        b <= self.reserve_pct()
+        let (battery, reserve) = self.battery_and_reserve();
+        battery.is_some_and(|b| b <= reserve)
     }
 
-    /// The battery at which the search ends from where the drone is now.
-    fn reserve_pct(&mut self) -> u8 {
+    /// The battery now, and the battery at which the search ends from where the drone is now
+    /// (both from one look at the vehicle: this runs with every fix).
+    fn battery_and_reserve(&mut self) -> (Option<u8>, u8) {
         let base = self.setup.battery_reserve_pct;
-        let (Some(b), Some(home), Some((p, _))) = (self.ap.state().battery_pct, self.home, self.position()) else {
-            return base;
+        let st = self.ap.state();
+        let (Some(b), Some(home), Some(pos)) = (st.battery_pct, self.home, st.position) else {
+            return (st.battery_pct, base);
         };
-        let Some(drain) = self.drain.rate(self.now_s(), b) else { return base };
+        let now_s = f64::from(pos.time_boot_ms.saturating_sub(self.t0_ms)) / 1e3;
+        let Some(drain) = self.drain.rate(now_s, b) else { return (Some(b), base) };
+        let p = self.setup.mission.to_enu(&pos.wgs84);
         let ground = self.setup.surface.height(home[0], home[1]).unwrap_or(0.0);
         let height = if self.setup.land_at_home { home[2] - ground } else { 0.0 };
-        let cost = home_cost_pct((p[0] - home[0]).hypot(p[1] - home[1]), height, self.transit_mps, drain);
-        (f64::from(base) + cost.ceil()).min(100.0) as u8
+        let cost = home_cost_pct((p.e - home[0]).hypot(p.n - home[1]), height, self.transit_mps, drain);
+        (Some(b), (f64::from(base) + cost.ceil()).min(100.0) as u8)
+    }
+
+    /// The flight loop's turn for `hook` (the operator's orders, progress), with `window`
+    /// (an aperture flown, at its time) added to the log, the stop so far, and the battery the
+    /// search ends at from here, for a pause to hold until.
+    fn hand_over(
+        &mut self,
+        window: Option<(WindowLog, f64)>,
+        search: &mut Search,
+        hook: &mut dyn FnMut(&mut Search, &FlightLog),
+    ) {
+        if let Some((w, time_s)) = window {
+            self.log.windows.push(w);
+            self.log.time_s = time_s;
+        }
+        self.log.stop = search.stop;
+        self.log.reserve_pct = self.battery_and_reserve().1;
+        hook(search, &self.log);
     }
 
     fn now_s(&self) -> f64 {
@@ -455,8 +478,7 @@ pub fn run(
         tracing::warn!("no 3D GPS fix: frames are not used until there is one");
     }
     let pin = camera.pinhole();
-    let home = d.position().map(|p| p.0);
-    d.home = home;
+    d.home = d.position().map(|p| p.0);
     // One view, re-aimed for every window: no allocation per integral.
     let mut view: Option<VirtualView> = None;
     let mut orders = setup.orders_waiting.as_ref();
@@ -508,8 +530,7 @@ pub fn run(
                 report(&mut d, search, mode, cell, emit)?;
             }
             search.put_back(task);
-            d.log.reserve_pct = d.reserve_pct();
-            hook(search, &d.log);
+            d.hand_over(None, search, hook);
             // A hook that leaves them waiting would break off every leg at its first fix.
             if orders.is_some_and(|o| (o.0)() != Waiting::Nothing) {
                 tracing::warn!("the operator's orders still wait after the hook: obeyed between apertures from now on");
@@ -596,10 +617,7 @@ pub fn run(
                 search.halt(StopReason::LowBattery);
             }
             report(&mut d, search, looking, None, emit)?;
-            d.log.windows.push(window);
-            (d.log.time_s, d.log.stop) = (time_s, search.stop);
-            d.log.reserve_pct = d.reserve_pct();
-            hook(search, &d.log);
+            d.hand_over(Some((window, time_s)), search, hook);
             continue;
         }
         unusable = 0;
@@ -706,17 +724,13 @@ pub fn run(
             );
             search.halt(StopReason::LowBattery);
         }
-        d.log.windows.push(window);
-        d.log.time_s = time_s;
-        d.log.stop = search.stop;
-        d.log.reserve_pct = d.reserve_pct();
-        hook(search, &d.log);
+        d.hand_over(Some((window, time_s)), search, hook);
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
     d.searching = false;
     // The team's map follows the drone after the search too: that it flies home, then where
     // it ended. Before, its last status was the last aperture's, far from where it was.
-    let homeward = match (setup.return_home, failsafe, home) {
+    let homeward = match (setup.return_home, failsafe, d.home) {
         (true, false, Some(h)) => Some(h),
         _ => None,
     };
@@ -884,26 +898,31 @@ fn take_off(d: &mut Driver, search: &Search, emit: &mut dyn FnMut(Message) -> Re
     let budget_s = agl / 0.5 + 60.0;
     let (t0, wall) = (d.now_s(), Instant::now());
     // Within a metre of the height, as `fly_to`'s arrival; PX4 holds in AUTO.LOITER then.
-    while d.ap.state().position.is_none_or(|p| p.relative_alt_m < agl - 1.0) || d.ap.landed() {
+    loop {
+        // One look at the vehicle per turn.
+        let st = d.ap.state();
+        let climbed = st.position.map_or(0.0, |p| p.relative_alt_m);
+        if climbed >= agl - 1.0 && !d.ap.landed() {
+            break;
+        }
         match d.ap.health() {
             Health::HeartbeatLost(_) => anyhow::bail!("the autopilot went silent during the take-off"),
             // PX4 climbs in AUTO.TAKEOFF, which takes no repositions; any other mode is the
             // pilot's (or a failsafe's): the agent commands nothing more and says so.
             Health::NotGuided { custom_mode }
-                if d.ap.state().last_heartbeat.is_some_and(|h| h > commanded + HEARTBEAT_LAG)
-                    && d.ap.state().flavour.is_none_or(|f| custom_mode != f.take_off_mode()) =>
+                if st.last_heartbeat.is_some_and(|h| h > commanded + HEARTBEAT_LAG)
+                    && st.flavour.is_none_or(|f| custom_mode != f.take_off_mode()) =>
             {
                 report(d, search, FlightMode::Manual, None, emit)?;
                 anyhow::bail!("the pilot took over during the take-off (custom_mode {custom_mode}): the flight ends");
             }
             _ => {}
         }
-        let climbing = d.ap.state().position.map_or(0.0, |p| p.relative_alt_m);
         if d.now_s() - t0 > budget_s || wall.elapsed() > Duration::from_secs(600) {
-            anyhow::bail!("the take-off did not reach {agl:.0} m within {budget_s:.0} s (at {climbing:.1} m)");
+            anyhow::bail!("the take-off did not reach {agl:.0} m within {budget_s:.0} s (at {climbed:.1} m)");
         }
         // A disarm after the climb began: a failsafe or the pilot.
-        if climbing > 2.0 && !d.ap.state().armed {
+        if climbed > 2.0 && !st.armed {
             anyhow::bail!("the vehicle disarmed during the take-off");
         }
         if let Some((p, _)) = d.position() {

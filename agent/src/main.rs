@@ -705,11 +705,11 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     };
     let bar = mission_bar(m.grid()?.cell_count() as u64);
     setup.orders_waiting = link.as_ref().map(agent::transport::Pumped::waiter);
-    let (reserve, every) = (setup.battery_reserve_pct, setup.status_every_s);
+    let every = setup.status_every_s;
     let log = agent::fly::run(&ap, camera.as_mut(), &mut detector, &mut search, &setup, &mut emit, &mut |s, l| {
         if let Some(p) = &link {
             // A pause holds until the battery the way home needs from where it holds.
-            p.serve(s, &ap, l.reserve_pct.max(reserve), every);
+            p.serve(s, &ap, l.reserve_pct, every);
         }
         mission_progress(&bar, s, l)
     })?;

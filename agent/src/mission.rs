@@ -322,8 +322,9 @@ impl Search {
         }
     }
 
-    /// Gives back a task the drone set out on but did not fly (the operator's orders broke off
-    /// its transit): a re-sample waits again in the queue, a scan's cell is planned afresh.
+    /// Gives back a task the drone set out on but did not fly, or flew without usable frames
+    /// (the operator's orders broke it off; the camera or the GPS failed): a re-sample waits
+    /// again in the queue, a scan's cell is planned afresh.
     pub fn put_back(&mut self, task: Task) {
         match task {
             Task::Scan(_) => self.planner.take_back_cell(),

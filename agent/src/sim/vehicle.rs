@@ -334,6 +334,11 @@ impl Physics {
         self.faults.lock().expect("faults").pilot_mode.is_some()
     }
 
+    /// The GPS fix type (3 = 3D), unless a fault overrides it.
+    fn fix_type(&self) -> u8 {
+        self.faults.lock().expect("faults").fix_type.unwrap_or(3)
+    }
+
     fn mode(&self) -> u32 {
         self.faults.lock().expect("faults").pilot_mode.unwrap_or(self.custom_mode)
     }
@@ -507,7 +512,7 @@ impl Physics {
 
     fn send_gps(&self) {
         let w = self.wgs(&self.reported());
-        let fix = self.faults.lock().expect("faults").fix_type.unwrap_or(3);
+        let fix = self.fix_type();
         let fix_type = match fix {
             0 => GpsFixType::GPS_FIX_TYPE_NO_GPS,
             1 => GpsFixType::GPS_FIX_TYPE_NO_FIX,
@@ -592,7 +597,7 @@ impl Physics {
                     self.ack(c.command, result);
                 }
                 MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                    let fix = self.faults.lock().expect("faults").fix_type.unwrap_or(3);
+                    let fix = self.fix_type();
                     let result = match (c.param1 >= 0.5, self.phase) {
                         // The pre-arm check that fails in the field: no 3D fix.
                         (true, _) if fix < 3 => MavResult::MAV_RESULT_FAILED,
@@ -673,7 +678,7 @@ impl Physics {
             }
         }
         let w = self.wgs(&known);
-        let fix_ok = self.faults.lock().expect("faults").fix_type.unwrap_or(3) >= 3;
+        let fix_ok = self.fix_type() >= 3;
         self.send(&MavMessage::CAMERA_IMAGE_CAPTURED(CAMERA_IMAGE_CAPTURED_DATA {
             time_utc: 0,
             time_boot_ms: self.time_ms(),
