@@ -567,9 +567,9 @@ fn frames_without_a_fix_are_not_used() {
     assert_eq!(log.frames, 0);
     assert_eq!(log.frames_rejected, 60);
     assert!(search.candidates.is_empty(), "no frames, no detections");
-    // The first cell twice, searched neither time; then home.
+    // Two scans without frames (the planner, from where the first ended, may take either
+    // cell next), neither cell searched; then home.
     assert!(log.windows.iter().all(|w| w.frames == 0) && log.windows.len() == 2);
-    assert_eq!(log.windows[0].cell, log.windows[1].cell);
     assert!(search.planner.scanned.iter().all(|n| *n == 0), "{:?}", search.planner.scanned);
     assert_eq!(log.stop, Some(StopReason::NoFrames));
 }
