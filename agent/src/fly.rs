@@ -728,6 +728,13 @@ pub fn run(
     }
     let failsafe = matches!(search.stop, Some(StopReason::AutopilotLost | StopReason::PilotTookOver));
     d.searching = false;
+    // Why, once, before the flight home: the map says "flying home" either way, and a camera
+    // gone silent needs the team's eyes where a covered area does not.
+    if let Some(reason) = search.stop {
+        tracing::info!("search ended: {}", reason.label());
+        emit(Message::Ended(proto::wire::Ended { time_ds: quant::deciseconds(d.now_s()), reason }))?;
+        d.log.messages += 1;
+    }
     // The team's map follows the drone after the search too: that it flies home, then where
     // it ended. Before, its last status was the last aperture's, far from where it was.
     let homeward = match (setup.return_home, failsafe, d.home) {

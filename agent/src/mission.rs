@@ -162,26 +162,8 @@ impl Task {
     }
 }
 
-/// Why a search ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StopReason {
-    Confirmed,
-    Budget,
-    Covered,
-    /// The autopilot link was lost (heartbeats stopped).
-    AutopilotLost,
-    /// The pilot took the vehicle out of guided mode and kept it.
-    PilotTookOver,
-    /// The operator ended it (command or time limit).
-    Operator,
-    /// The battery reached the reserve needed to fly home.
-    LowBattery,
-    /// Too few usable frames for [`crate::fly::UNUSABLE_APERTURES`] apertures in a row
-    /// (captures not reported or not read, or taken without a GPS fix): the drone flies home
-    /// rather than search blind.
-    NoFrames,
-}
+/// Why a search ended: the wire's, since the ground is told ([`proto::wire::Ended`]).
+pub use proto::StopReason;
 
 /// What an operator's command means for the flight loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -175,10 +175,20 @@ fn the_loop_scans_every_cell_and_reports() {
     assert!((log.distance_m - truth).abs() < 0.25 * truth, "{} m (truth {truth} m)", log.distance_m);
     // And 35 s of landing at 1 m/s.
     assert!((95.0..165.0).contains(&log.time_s), "{} s", log.time_s);
-    assert!(messages.iter().all(|m| matches!(m, proto::wire::Message::Status(_))), "no detections, only status");
     // Per aperture: the plan (in transit to the cell), the scan's start and its report; then
-    // the flight home and its end.
-    assert_eq!(messages.len(), 8);
+    // why the search ended, the flight home and its end. No detections.
+    assert_eq!(messages.len(), 9);
+    let ended = messages.iter().position(|m| matches!(m, proto::wire::Message::Ended(_)));
+    assert_eq!(ended, Some(6), "the end's reason, once, before the flight home");
+    let proto::wire::Message::Ended(e) = &messages[6] else { unreachable!() };
+    assert_eq!(e.reason, StopReason::Covered);
+    assert!(
+        matches!(&messages[7], proto::wire::Message::Status(s) if s.mode == proto::wire::FlightMode::ReturnHome && s.time_ds >= e.time_ds)
+    );
+    assert!(
+        messages.iter().enumerate().all(|(i, m)| i == 6 || matches!(m, proto::wire::Message::Status(_))),
+        "no detections, only status"
+    );
     let cells: Vec<(proto::wire::FlightMode, u16)> = messages
         .iter()
         .filter_map(|m| if let proto::wire::Message::Status(s) = m { Some((s.mode, s.cell)) } else { None })

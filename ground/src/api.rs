@@ -147,6 +147,11 @@ pub(crate) fn events_for(
                 });
             }
         }
+        Message::Ended(_) => {
+            if let Some(e) = link.store.latest_end(drone.0)? {
+                out.push(Event { mission: Some(id), kind: "ended", data: end_json(&e) });
+            }
+        }
         Message::Ack(_) if settled > 0 => {
             let current = link.store.priors_history(id)?.pop();
             if let Some(p) = current {
@@ -178,6 +183,12 @@ pub(crate) fn enhanced_events(link: &LinkState, drone: DroneId, det: u16) -> Vec
             Vec::new()
         }
     }
+}
+
+/// A search's end for the map: the reason as the wire names it, in words, and whether it was a
+/// fault (the drone comes home for want of frames or of its autopilot, not for its task).
+fn end_json(e: &crate::store::EndRow) -> Value {
+    json!({ "time_s": e.time_s, "reason": e.reason, "label": e.reason.label(), "fault": e.reason.is_fault() })
 }
 
 fn status_json(m: &Mission, s: &crate::store::StatusRow) -> Value {
@@ -262,6 +273,7 @@ async fn mission(State(st): State<Arc<AppState>>, headers: HeaderMap, Path(id): 
             "priors": priors.map(|p| priors_json(&link, &m, &p)),
             "scanned": scanned,
             "status": path.last().map(|s| status_json(&m, s)),
+            "ended": link.store.latest_end(m.drone)?.map(|e| end_json(&e)),
             "detections": detections,
             "link": {
                 "last_contact_s": stats.last_contact_s.get(&m.drone),

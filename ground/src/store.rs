@@ -155,6 +155,16 @@ CREATE TABLE field_checks (
 );
 CREATE INDEX field_checks_by_detection ON field_checks (drone, detection, id);
 "#,
+    // Why each search of a drone ended, as it said so (`Ended` messages).
+    r#"
+CREATE TABLE search_ends (
+    id INTEGER PRIMARY KEY,
+    drone INTEGER NOT NULL,
+    time_s REAL NOT NULL,
+    reason TEXT NOT NULL
+);
+CREATE INDEX search_ends_by_time ON search_ends (drone, time_s, id);
+"#,
 ];
 
 /// A search mission: its area (grid over the mission frame at `origin`) and its drone.
@@ -245,6 +255,14 @@ pub struct StatusRow {
     pub heading_deg: f64,
     pub cell: Option<u16>,
     pub distance_m: f64,
+}
+
+/// A search's end as the drone reported it.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct EndRow {
+    /// Mission time, as [`StatusRow::time_s`].
+    pub time_s: f64,
+    pub reason: proto::StopReason,
 }
 
 /// Who may do what: operators edit priors, send commands and manage users; team members read.
@@ -1111,6 +1129,20 @@ impl Store {
         Ok(Some((latest, scanned)))
     }
 
+    /// How the drone's newest search ended (in mission time), if it said so.
+    pub fn latest_end(&self, drone: u16) -> Result<Option<EndRow>, StoreError> {
+        let row: Option<(f64, String)> = self
+            .conn
+            .prepare_cached(
+                "SELECT time_s, reason FROM search_ends WHERE drone = ?1 ORDER BY time_s DESC, id DESC LIMIT 1",
+            )?
+            .query_row([drone], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?;
+        let Some((time_s, reason)) = row else { return Ok(None) };
+        let reason = serde_json::from_value(serde_json::Value::String(reason))?;
+        Ok(Some(EndRow { time_s, reason }))
+    }
+
     /// When each packet of `kind` from `drone` was committed: (seq, Unix seconds).
     pub fn received_at(&self, drone: DroneId, kind: &str) -> Result<Vec<(u32, f64)>, StoreError> {
         let mut st =
@@ -1281,6 +1313,16 @@ fn apply(
                 ],
             )?;
         }
+        Message::Ended(e) => {
+            tx.execute(
+                "INSERT INTO search_ends (drone, time_s, reason) VALUES (?1, ?2, ?3)",
+                params![
+                    drone.0,
+                    proto::wire::quant::from_deciseconds(e.time_ds),
+                    serde_json::to_value(e.reason)?.as_str().unwrap_or("?"),
+                ],
+            )?;
+        }
         Message::Priors(_) | Message::Command(_) | Message::Ack(_) => {}
     }
     Ok(Committed::New)
@@ -1354,6 +1396,29 @@ mod tests {
             confirmed: 0,
             coverage: proto::wire::CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
         }
+    }
+
+    /// A drone's searches end in any order on the wire: the newest in mission time is the one
+    /// the map shows, a retransmission is not stored twice, another drone's is its own.
+    #[test]
+    fn the_newest_search_end_is_the_drones() {
+        use proto::StopReason;
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Store::open(&dir.path().join("g.db")).unwrap();
+        assert_eq!(s.latest_end(1).unwrap(), None);
+        let end = |t: u32, reason| Message::Ended(proto::wire::Ended { time_ds: t, reason });
+        let d = DroneId(1);
+        s.commit(d, 7, b"b", &end(5000, StopReason::LowBattery), "test", 0.0).unwrap();
+        s.commit(d, 3, b"a", &end(1200, StopReason::NoFrames), "test", 0.0).unwrap();
+        assert_eq!(
+            s.commit(d, 7, b"b", &end(5000, StopReason::LowBattery), "test", 0.0).unwrap(),
+            Committed::Duplicate
+        );
+        s.commit(DroneId(2), 1, b"c", &end(9000, StopReason::Covered), "test", 0.0).unwrap();
+        assert_eq!(s.latest_end(1).unwrap(), Some(EndRow { time_s: 500.0, reason: StopReason::LowBattery }));
+        assert_eq!(s.latest_end(2).unwrap().map(|e| e.reason), Some(StopReason::Covered));
+        let rows: i64 = s.conn.query_row("SELECT COUNT(*) FROM search_ends WHERE drone = 1", [], |r| r.get(0)).unwrap();
+        assert_eq!(rows, 2);
     }
 
     #[test]

@@ -545,6 +545,28 @@ async fn sigkill(web: PathBuf, driver: PathBuf) {
     })
     .await;
     b.shot("kill-3-after").await;
+
+    // The search ends at the battery's reserve: the bar says why the drone flies home, live and
+    // on a fresh page.
+    let homeward = proto::wire::Status { mode: proto::wire::FlightMode::ReturnHome, ..status(N) };
+    sender.push(&proto::wire::Message::Status(homeward), &mut outbox).unwrap();
+    let end = proto::wire::Ended { time_ds: u32::from(N) * 10, reason: proto::StopReason::LowBattery };
+    sender.push(&proto::wire::Message::Ended(end), &mut outbox).unwrap();
+    while sender.pending() > 0 {
+        assert!(t0.elapsed() < Duration::from_secs(120), "the search's end was never acknowledged");
+        t.pump(DroneId(6), &mut sender, &mut outbox, t0.elapsed().as_secs_f64()).unwrap();
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let why = "flying home: battery at its reserve";
+    let bar = || async { b.c.find(Locator::Id("bar")).await.unwrap().text().await.unwrap() };
+    wait_until("the bar saying why the drone flies home", Duration::from_secs(10), || async {
+        bar().await.contains(why)
+    })
+    .await;
+    b.c.refresh().await.unwrap();
+    b.wait_map().await;
+    wait_until("a fresh page saying it too", Duration::from_secs(10), || async { bar().await.contains(why) }).await;
+    b.shot("kill-4-ended").await;
     b.c.clone().close().await.unwrap();
     let _ = ground.kill();
     let _ = ground.wait();

@@ -21,4 +21,6 @@ pub mod wire;
 pub use geo::{Enu, MissionFrame, Wgs84};
 pub use grid::{CellPriors, GridError, GridSpec};
 pub use ids::{CellId, DetectionId, Direction, DroneId, MissionId};
-pub use mission::{BBox, Detection, DetectionSample, DetectionState, MissionCommand, Outcome, Param, SearchMode};
+pub use mission::{
+    BBox, Detection, DetectionSample, DetectionState, MissionCommand, Outcome, Param, SearchMode, StopReason,
+};

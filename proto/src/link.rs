@@ -25,7 +25,8 @@ use std::collections::{BTreeMap, BTreeSet, HashMap};
 /// Transmission order: lower first.
 pub fn priority(kind: Kind) -> u8 {
     match kind {
-        Kind::Alert | Kind::Command | Kind::Ack => 0,
+        // The search's end is as urgent as an alert: it says why the drone comes home.
+        Kind::Alert | Kind::Command | Kind::Ack | Kind::Ended => 0,
         Kind::AlertThumb | Kind::Priors => 1,
         Kind::Status => 2,
         Kind::Evidence => 3,
@@ -122,8 +123,9 @@ pub struct SenderStats {
     pub acknowledged: u64,
     /// Older status messages replaced before they were sent.
     pub superseded: u64,
-    /// Bytes sent per kind (retransmissions included).
-    pub bytes_by_kind: [u64; 8],
+    /// Bytes sent per kind (retransmissions included), indexed by the kind's code (codes
+    /// start at 1, and a kind added takes the next one).
+    pub bytes_by_kind: [u64; Kind::ALL.len() + 1],
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -599,6 +601,32 @@ mod tests {
             st.coverage.apply(&mut bitmap);
         }
         assert_eq!(bitmap, scanned, "the ground gets the whole coverage");
+    }
+
+    /// Every kind the drone sends is sent and counted under its own code, the newest kind too
+    /// (its code was once past the end of the counters).
+    #[test]
+    fn every_downlink_kind_is_sent_and_counted() {
+        let mut s = Sender::new(Sealer::new(&key(), DroneId(1), Direction::Downlink, 1), LinkConfig::lte());
+        let mut want = [0u64; Kind::ALL.len() + 1];
+        for (dir, m) in crate::wire::samples::worst_cases() {
+            if dir == Direction::Downlink {
+                s.push(&m, &mut MemoryStore).unwrap();
+                want[m.kind() as usize] += m.sealed_len().unwrap() as u64;
+            }
+        }
+        let mut t = 0.0;
+        while s.stats.transmissions < s.stats.queued {
+            assert!(
+                s.poll_transmit(t).is_some() || t < 60.0,
+                "stuck with {} of {} sent",
+                s.stats.transmissions,
+                s.stats.queued
+            );
+            t += 0.1;
+        }
+        assert_eq!(s.stats.bytes_by_kind, want);
+        assert!(Kind::ALL.iter().filter(|k| k.allowed(Direction::Downlink)).all(|k| want[*k as usize] > 0));
     }
 
     #[test]

@@ -125,6 +125,52 @@ impl Outcome {
     }
 }
 
+/// Why a search ended; the drone says so once on the downlink ([`crate::wire::Ended`]) so that
+/// the command post knows why it comes home (a camera fault reads differently from a covered
+/// area). New reasons go last: the wire numbers them in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// As many persons confirmed as the mission asked for.
+    Confirmed,
+    /// The flight budget (distance or apertures) is spent.
+    Budget,
+    /// Every cell worth a look was scanned.
+    Covered,
+    /// The autopilot link was lost (heartbeats stopped).
+    AutopilotLost,
+    /// The pilot took the vehicle out of guided mode and kept it.
+    PilotTookOver,
+    /// The operator ended it (command or time limit).
+    Operator,
+    /// The battery reached the reserve needed to fly home.
+    LowBattery,
+    /// Too few usable frames for several apertures in a row (captures not reported or not
+    /// read, or taken without a GPS fix): the drone flies home rather than search blind.
+    NoFrames,
+}
+
+impl StopReason {
+    /// How maps and logs say it, after "search ended: ".
+    pub fn label(self) -> &'static str {
+        match self {
+            StopReason::Confirmed => "persons confirmed",
+            StopReason::Budget => "flight budget spent",
+            StopReason::Covered => "area covered",
+            StopReason::AutopilotLost => "autopilot link lost",
+            StopReason::PilotTookOver => "pilot took over",
+            StopReason::Operator => "called off by the operator",
+            StopReason::LowBattery => "battery at its reserve",
+            StopReason::NoFrames => "no usable camera frames",
+        }
+    }
+
+    /// Whether the team should look at the drone now: it ended for a fault, not its task.
+    pub fn is_fault(self) -> bool {
+        matches!(self, StopReason::AutopilotLost | StopReason::NoFrames)
+    }
+}
+
 /// One look at a detection: the first sighting is sample 0, each re-sample counts up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DetectionSample {

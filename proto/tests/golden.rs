@@ -7,7 +7,7 @@ use proto::grid::{CellPriors, GridSpec};
 use proto::mission::{MissionCommand, Param};
 use proto::wire::messages::AlertInfo;
 use proto::wire::*;
-use proto::{CellId, DetectionId, Direction, DroneId, Enu};
+use proto::{CellId, DetectionId, Direction, DroneId, Enu, StopReason};
 use std::path::PathBuf;
 
 fn evidence_bundle() -> EvidenceBundle {
@@ -86,6 +86,8 @@ fn vectors() -> Vec<(&'static str, Direction, Message)> {
         ),
         ("command_rth", Direction::Uplink, Message::Command(MissionCommand::ReturnHome)),
         ("ack_up", Direction::Uplink, Message::Ack(Ack::from_received([1, 2, 5]))),
+        // Added later, and last, so that the vectors before keep their sequence numbers.
+        ("ended", Direction::Downlink, Message::Ended(Ended { time_ds: 12_400, reason: StopReason::LowBattery })),
     ]
 }
 

@@ -109,6 +109,10 @@ fn mission(paint: Option<(usize, usize)>) -> Vec<u16> {
     }
     let log: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("agent/flight.json")).unwrap()).unwrap();
+    // Every cell scanned: the ground heard why the search ended.
+    assert_eq!(log["stop"], "covered");
+    let m = get(&base, &login(&base), &format!("/api/missions/{id}"));
+    assert_eq!((m["ended"]["reason"].as_str(), m["ended"]["fault"].as_bool()), (Some("covered"), Some(false)), "{m}");
     g.rt.block_on(g.server.stop());
     log["windows"]
         .as_array()
@@ -190,6 +194,8 @@ fn a_whole_mission_over_a_lossy_link() {
     let dets = get(&base, &cookie, &format!("/api/missions/{id}/detections"));
     let dets = dets.as_array().unwrap();
     assert_eq!(dets.len(), s.candidates, "every candidate once");
+    let m = get(&base, &cookie, &format!("/api/missions/{id}"));
+    assert_eq!(m["ended"]["reason"], serde_json::to_value(s.stop).unwrap(), "the search's end came through: {m}");
     let cands: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("agent/candidates.json")).unwrap()).unwrap();
     let confirmed: Vec<u64> = cands

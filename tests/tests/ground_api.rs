@@ -7,7 +7,7 @@ use agent::transport::UdpTransport;
 use agent::uplink::Order;
 use ground::server::{ROUTES, ServerConfig, start};
 use proto::link::{LinkConfig, MemoryStore, Sender};
-use proto::wire::{MissionKey, Sealer};
+use proto::wire::{Message, MissionKey, Sealer};
 use proto::{Direction, DroneId, MissionCommand};
 use serde_json::{Value, json};
 use std::io::BufRead;
@@ -290,6 +290,9 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     for m in agent::report::scripted_detection().unwrap() {
         sender.push(&m, &mut store).unwrap();
     }
+    // Then its search ends for want of frames (its camera went silent).
+    let ended = proto::wire::Ended { time_ds: 7_000, reason: proto::StopReason::NoFrames };
+    sender.push(&Message::Ended(ended), &mut store).unwrap();
     let mut t = UdpTransport::connect(udp, &key).unwrap().with_loss(0.2, 0.2, 4);
     let t0 = Instant::now();
     let mut orders = Vec::new();
@@ -382,6 +385,13 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
         let img = image::load_from_memory(&r.body_mut().read_to_vec().unwrap()).unwrap();
         assert_eq!(img.width(), img.height());
     }
+    // Why the drone comes home, for the map: a fault, flagged as one.
+    let m = team.json("GET", &format!("/api/missions/{id}"), None, 200);
+    assert_eq!(
+        m["ended"],
+        json!({"time_s": 700.0, "reason": "no_frames", "label": "no usable camera frames", "fault": true}),
+        "{m}"
+    );
     let track = team.json("GET", &format!("/api/missions/{id}/track"), None, 200);
     assert_eq!(track["path"].as_array().unwrap().len(), 1);
     assert_eq!(track["scanned"].as_array().unwrap().iter().filter(|s| **s == true).count(), 21);
@@ -440,15 +450,22 @@ fn priors_and_commands_reach_the_drone_in_order_and_findings_come_back_live() {
     assert!(roxmltree::Document::parse(&wpt).unwrap().descendants().any(|n| n.has_tag_name("wpt")));
     assert_eq!(team.call("GET", &format!("/api/missions/{id}/export.shp"), None).0, 404);
 
-    // Live: the detection, the status and the acknowledged priors came as events.
+    // Live: the detection, the status, the search's end and the acknowledged priors came as events.
     let mut seen = std::collections::HashSet::new();
     let t2 = Instant::now();
-    while !(seen.contains("checked") && seen.contains("status") && seen.contains("priors-acknowledged")) {
+    while !(seen.contains("checked")
+        && seen.contains("status")
+        && seen.contains("priors-acknowledged")
+        && seen.contains("ended"))
+    {
         let left = Duration::from_secs(5).saturating_sub(t2.elapsed());
         let Ok((kind, v)) = events.recv_timeout(left) else { panic!("events seen: {seen:?}") };
         assert!(v["mission"].is_null() || v["mission"] == id, "{v}");
         if kind == "priors" && v["data"]["uplink"] == "acknowledged" {
             seen.insert("priors-acknowledged".to_string());
+        }
+        if kind == "ended" {
+            assert_eq!(v["data"]["reason"], "no_frames", "{v}");
         }
         if kind == "detection" && v["data"]["check"] == "found" {
             seen.insert("checked".to_string());

@@ -27,6 +27,9 @@ struct LinkView {
     battery: Option<u64>,
     /// The flight mode of the drone's last status (`FlightMode` as the API writes it).
     mode: Option<String>,
+    /// How the drone's last search ended, in words, and whether for a fault (`ended` of the
+    /// mission snapshot and its live event).
+    ended: Option<(String, bool)>,
     online: bool,
     /// Drones the ground hears that are in no mission (their packets are refused).
     unknown: Vec<u16>,
@@ -392,9 +395,15 @@ fn apply_snapshot(full: &Value, dets: &Value, track: &Value) {
         if let Some(b) = full["status"]["battery_pct"].as_u64() {
             a.link.battery = Some(b);
         }
+        a.link.ended = ended(&full["ended"]);
     });
     redraw_cells();
     render_bar();
+}
+
+/// A search's end as the API writes it (null: none yet).
+fn ended(e: &Value) -> Option<(String, bool)> {
+    Some((e["label"].as_str()?.to_string(), e["fault"].as_bool().unwrap_or(false)))
 }
 
 fn apply_priors(p: &Value, force: bool) {
@@ -584,7 +593,10 @@ fn render_bar() {
         view::bar(
             a.link.online,
             contact,
-            a.link.mode.as_deref(),
+            view::Doing {
+                mode: a.link.mode.as_deref(),
+                ended: a.link.ended.as_ref().map(|(label, fault)| (label.as_str(), *fault)),
+            },
             a.link.battery,
             a.link.uplink_pending,
             tally,
@@ -649,6 +661,10 @@ fn listen(id: i64) {
                     redraw_cells();
                     render_bar();
                 }
+                "ended" => {
+                    with_app(|a| a.link.ended = ended(data));
+                    render_bar();
+                }
                 "priors" => apply_priors(data, false),
                 "uplink" => {
                     with_app(|a| a.link.uplink_pending = data["pending"].as_u64().unwrap_or(0));
@@ -673,7 +689,7 @@ fn listen(id: i64) {
             }
         })
     };
-    for kind in ["detection", "status", "priors", "uplink", "link", "lagged"] {
+    for kind in ["detection", "status", "ended", "priors", "uplink", "link", "lagged"] {
         let h = handler(kind);
         let _ = es.add_event_listener_with_callback(kind, h.as_ref().unchecked_ref());
         h.forget();

@@ -54,11 +54,24 @@ pub struct Tally {
     pub found: usize,
 }
 
+/// What the drone last said it was doing, and how its last search ended, if it said so.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Doing<'a> {
+    /// The flight mode of its last status (`proto::wire::FlightMode` as the API writes it).
+    pub mode: Option<&'a str>,
+    /// The end's reason in words, and whether it was a fault.
+    pub ended: Option<(&'a str, bool)>,
+}
+
+/// Modes after a search: the bar says why it ended beside them. In the others a new search is
+/// under way, and the end is an older flight's.
+const AFTER_SEARCH: [&str; 3] = ["idle", "return_home", "landed"];
+
 /// The status bar: link, battery, uplink queue, detections.
 pub fn bar(
     online: bool,
     contact_s: Option<f64>,
-    mode: Option<&str>,
+    doing: Doing,
     battery: Option<u64>,
     uplink: u64,
     tally: Tally,
@@ -72,9 +85,15 @@ pub fn bar(
     };
     let stale = contact_s.is_none_or(|s| s > 120.0);
     // What the drone last said it was doing; a pilot in control is flagged like a stale contact.
-    let doing = mode.map_or(String::new(), |m| {
+    let doing = doing.mode.map_or(String::new(), |m| {
         let (text, class) = flight_mode(m);
-        format!(r#"<span class="{class}">{text}</span>"#)
+        match doing.ended {
+            // A fault is flagged: a silent camera or a lost autopilot needs the team's eyes.
+            Some((why, fault)) if AFTER_SEARCH.contains(&m) => {
+                format!(r#"<span class="{}">{text}: {}</span>"#, if fault { "bad" } else { class }, esc(why))
+            }
+            _ => format!(r#"<span class="{class}">{text}</span>"#),
+        }
     });
     format!(
         r#"<span class="{}">{}</span><span class="{}">{contact}</span>{doing}<span>battery {}</span><span>uplink {uplink} queued</span><span>{dets} detections, {confirmed} confirmed{found}</span>"#,
@@ -359,6 +378,10 @@ mod tests {
         assert!(tools("operator", 1.0, 1, false, 2, "").contains("disabled"), "nothing to send");
     }
 
+    fn mode(m: &str) -> Doing<'_> {
+        Doing { mode: Some(m), ended: None }
+    }
+
     #[test]
     fn bar_and_ago() {
         assert_eq!(ago(12.0), "12 s");
@@ -367,7 +390,7 @@ mod tests {
         let b = bar(
             true,
             Some(300.0),
-            Some("return_home"),
+            mode("return_home"),
             Some(71),
             2,
             Tally { detections: 3, confirmed: 1, found: 0 },
@@ -377,18 +400,37 @@ mod tests {
         assert!(b.contains(r#"<span class="bad">drone"#), "a stale contact is flagged");
         assert!(b.contains(r#"<span class="">flying home</span>"#), "{b}");
         assert!(b.contains("3 detections, 1 confirmed</span>"), "nothing found yet: {b}");
-        let found = bar(true, Some(1.0), None, None, 0, Tally { detections: 3, confirmed: 1, found: 1 }, &[]);
+        let found =
+            bar(true, Some(1.0), Doing::default(), None, 0, Tally { detections: 3, confirmed: 1, found: 1 }, &[]);
         assert!(found.contains(r#"1 confirmed, <b class="ok">1 found</b>"#), "{found}");
-        assert!(bar(true, Some(1.0), Some("idle"), None, 0, Tally::default(), &[]).contains("search over"));
+        assert!(bar(true, Some(1.0), mode("idle"), None, 0, Tally::default(), &[]).contains("search over"));
         assert!(
-            bar(true, Some(1.0), Some("manual"), None, 0, Tally::default(), &[])
+            bar(true, Some(1.0), mode("manual"), None, 0, Tally::default(), &[])
                 .contains(r#"<span class="bad">pilot in control"#)
         );
         // A mode this UI does not know yet is shown as sent, escaped.
-        assert!(bar(true, Some(1.0), Some("<new>"), None, 0, Tally::default(), &[]).contains("&lt;new&gt;"));
-        let none = bar(false, None, None, None, 0, Tally::default(), &[]);
+        assert!(bar(true, Some(1.0), mode("<new>"), None, 0, Tally::default(), &[]).contains("&lt;new&gt;"));
+        let none = bar(false, None, Doing::default(), None, 0, Tally::default(), &[]);
         assert!(none.contains("offline") && none.contains("no contact yet"), "{none}");
-        let warned = bar(true, None, None, None, 0, Tally::default(), &[9, 12]);
+        let warned = bar(true, None, Doing::default(), None, 0, Tally::default(), &[9, 12]);
         assert!(warned.contains("drone 9 sends but is in no mission") && warned.contains("drone 12 sends"), "{warned}");
+    }
+
+    #[test]
+    fn the_bar_says_why_a_search_ended() {
+        let bar_of =
+            |m: &str, ended| bar(true, Some(1.0), Doing { mode: Some(m), ended }, None, 0, Tally::default(), &[]);
+        let home = bar_of("return_home", Some(("battery at its reserve", false)));
+        assert!(home.contains(r#"<span class="">flying home: battery at its reserve</span>"#), "{home}");
+        let blind = bar_of("landed", Some(("no usable camera frames", true)));
+        assert!(
+            blind.contains(r#"<span class="bad">landed: no usable camera frames</span>"#),
+            "a fault is flagged: {blind}"
+        );
+        assert!(bar_of("idle", Some(("<b>", false))).contains("search over: &lt;b&gt;"), "escaped");
+        // A new search under way: the end is an older flight's.
+        let again = bar_of("scanning", Some(("area covered", false)));
+        assert!(again.contains(r#"<span class="">scanning</span>"#) && !again.contains("area covered"), "{again}");
+        assert!(!bar_of("manual", Some(("pilot took over", false))).contains("pilot in control:"), "said once");
     }
 }

@@ -5,7 +5,7 @@ use super::fix;
 use super::{EncodeError, quant};
 use crate::geo::Enu;
 use crate::ids::{CellId, DetectionId};
-use crate::mission::DetectionState;
+use crate::mission::{DetectionState, StopReason};
 use serde::{Deserialize, Serialize};
 
 /// The agent's verdict on a detection at the time of the alert.
@@ -259,6 +259,17 @@ pub struct Status {
     pub detections: u16,
     pub confirmed: u16,
     pub coverage: CoverageChunk,
+}
+
+/// The search is over, and why: sent once when the agent stops searching, before it flies
+/// home, so that the command post learns why the drone comes back (a message of its own, not
+/// a field of [`Status`], so that status bytes stay what they were).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ended {
+    /// Mission time, as [`Status::time_ds`].
+    #[serde(with = "fix")]
+    pub time_ds: u32,
+    pub reason: StopReason,
 }
 
 impl Status {

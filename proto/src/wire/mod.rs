@@ -28,7 +28,7 @@ use crate::ids::{Direction, DroneId};
 use crate::mission::MissionCommand;
 pub use ack::{Ack, AckRange, MAX_ACK_RANGES};
 pub use evidence::{EvidenceBundle, EvidenceFragment, EvidenceFrame, Reassembler};
-pub use messages::{Alert, AlertThumb, CoverageChunk, FlightMode, Status, ThumbDepth, Verdict};
+pub use messages::{Alert, AlertThumb, CoverageChunk, Ended, FlightMode, Status, ThumbDepth, Verdict};
 pub use priors::{PriorsAssembler, PriorsChunk, WireGrid};
 pub use seal::{MissionKey, OpenError, Opened, Opener, RejectCounts, ReplayWindow, Sealed, Sealer};
 
@@ -71,11 +71,21 @@ pub enum Kind {
     Priors = 5,
     Command = 6,
     Ack = 7,
+    /// Added after the first release: peers that predate it refuse it as an unknown kind.
+    Ended = 8,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 7] =
-        [Kind::Alert, Kind::AlertThumb, Kind::Evidence, Kind::Status, Kind::Priors, Kind::Command, Kind::Ack];
+    pub const ALL: [Kind; 8] = [
+        Kind::Alert,
+        Kind::AlertThumb,
+        Kind::Evidence,
+        Kind::Status,
+        Kind::Priors,
+        Kind::Command,
+        Kind::Ack,
+        Kind::Ended,
+    ];
 
     pub fn from_code(code: u8) -> Option<Kind> {
         Kind::ALL.into_iter().find(|k| *k as u8 == code)
@@ -84,7 +94,9 @@ impl Kind {
     /// Whether this kind may travel in `direction` (acks go both ways).
     pub fn allowed(self, direction: Direction) -> bool {
         match self {
-            Kind::Alert | Kind::AlertThumb | Kind::Evidence | Kind::Status => direction == Direction::Downlink,
+            Kind::Alert | Kind::AlertThumb | Kind::Evidence | Kind::Status | Kind::Ended => {
+                direction == Direction::Downlink
+            }
             Kind::Priors | Kind::Command => direction == Direction::Uplink,
             Kind::Ack => true,
         }
@@ -107,6 +119,7 @@ impl Kind {
             Kind::Priors => "Priors",
             Kind::Command => "Command",
             Kind::Ack => "Ack",
+            Kind::Ended => "Ended",
         }
     }
 }
@@ -163,6 +176,7 @@ pub enum Message {
     Priors(PriorsChunk),
     Command(MissionCommand),
     Ack(Ack),
+    Ended(Ended),
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -189,6 +203,7 @@ impl Message {
             Message::Priors(_) => Kind::Priors,
             Message::Command(_) => Kind::Command,
             Message::Ack(_) => Kind::Ack,
+            Message::Ended(_) => Kind::Ended,
         }
     }
 
@@ -202,6 +217,7 @@ impl Message {
             Message::Priors(m) => postcard::to_allocvec(m),
             Message::Command(m) => postcard::to_allocvec(m),
             Message::Ack(m) => postcard::to_allocvec(m),
+            Message::Ended(m) => postcard::to_allocvec(m),
         };
         r.map_err(EncodeError::Body)
     }
@@ -220,6 +236,7 @@ impl Message {
             Kind::Priors => Message::Priors(whole(body)?),
             Kind::Command => Message::Command(whole(body)?),
             Kind::Ack => Message::Ack(whole(body)?),
+            Kind::Ended => Message::Ended(whole(body)?),
         })
     }
 

@@ -68,6 +68,7 @@ pub fn worst_cases() -> Vec<(Direction, Message)> {
         (Direction::Downlink, Message::Evidence(fragment)),
         (Direction::Downlink, Message::Status(status)),
         (Direction::Downlink, Message::Ack(ack.clone())),
+        (Direction::Downlink, Message::Ended(Ended { time_ds: u32::MAX, reason: crate::StopReason::NoFrames })),
         (Direction::Uplink, Message::Priors(chunk)),
         (Direction::Uplink, Message::Command(command)),
         (Direction::Uplink, Message::Command(MissionCommand::SetMode { mode: SearchMode::Bayesian })),
