@@ -197,6 +197,36 @@ async fn run(web: PathBuf, driver: PathBuf) {
     let d = blocking(move || common::get(http, &cookie, &format!("/api/missions/{id}/detections/5/1"))).await;
     assert_eq!((d["check"].as_str(), d["checks"][1]["note"].as_str()), (Some("found"), Some("walking, cold")), "{d}");
     b.shot("6-operator-found").await;
+
+    // 5. The drone's re-sample confirms the person: the open page says so at once and buzzes
+    // (the vibration is recorded: headless Chromium has no motor).
+    b.js("window.buzzes = []; navigator.vibrate = p => { window.buzzes.push(p); return true; }; return null").await;
+    let resample = msgs
+        .iter()
+        .find_map(|m| match m {
+            proto::wire::Message::Alert(a) if a.info().verdict == proto::wire::Verdict::Confirmed => {
+                let mut i = a.info();
+                i.position = proto::Enu::new(10.0, -5.0, 1.0);
+                i.cell = None;
+                Some(proto::wire::Message::Alert(proto::wire::Alert::new(&i).unwrap()))
+            }
+            _ => None,
+        })
+        .expect("the script confirms its finding");
+    sender.push(&resample, &mut ms).unwrap();
+    let t = Instant::now();
+    while sender.pending() > 0 {
+        assert!(t.elapsed() < Duration::from_secs(10), "the confirmation was never acknowledged");
+        udp.pump(DroneId(5), &mut sender, &mut ms, t.elapsed().as_secs_f64() + 1.0).unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    wait_until("the confirmation's toast and buzz", Duration::from_secs(5), || async {
+        let toast = c.find(Locator::Id("toast")).await.unwrap().text().await.unwrap_or_default();
+        toast.contains("person confirmed: detection 5-1") && b.js("return window.buzzes.length").await == 1
+    })
+    .await;
+    assert_eq!(b.js("return window.buzzes[0]").await, serde_json::json!([300, 150, 300]));
+    b.shot("7-confirmed-toast").await;
     b.c.clone().close().await.unwrap();
     server.stop().await;
 }

@@ -139,6 +139,16 @@ fn toast(msg: &str) {
     }
 }
 
+/// A toast and a buzz: a phone in a pocket in the forest is felt before it is looked at.
+fn alert(msg: &str) {
+    toast(msg);
+    if let Some(w) = web_sys::window() {
+        let pattern: js_sys::Array = [300, 150, 300].into_iter().map(JsValue::from).collect();
+        // Browsers without vibration (desktop, iOS) say false; the toast is still there.
+        let _ = w.navigator().vibrate_with_pattern(&pattern);
+    }
+}
+
 /// Entry point: log in if needed, then load the mission and listen for changes.
 #[wasm_bindgen]
 pub fn start() {
@@ -628,7 +638,15 @@ fn listen(id: i64) {
                 with_app(|a| a.link.contact = Some((0.0, now_ms())));
             }
             match kind {
-                "detection" => upsert_detection(data),
+                "detection" => {
+                    let key = (data["drone"].as_u64().unwrap_or(0), data["detection"].as_u64().unwrap_or(0));
+                    let before =
+                        with_app(|a| a.detections.get(&key).and_then(|(_, v)| v["state"].as_str().map(String::from)));
+                    if let Some(news) = view::confirmed_news(before.flatten().as_deref(), data) {
+                        alert(&news);
+                    }
+                    upsert_detection(data)
+                }
                 "status" => {
                     let st = &data["status"];
                     let in_order =

@@ -54,6 +54,21 @@ pub struct Tally {
     pub found: usize,
 }
 
+/// What a live detection event should tell a phone at once, in words for a toast: a person
+/// newly confirmed by the drone's double check. Nothing for a candidate, a rejection, or news
+/// about one already confirmed (a field check, a re-sent state).
+pub fn confirmed_news(before: Option<&str>, d: &Value) -> Option<String> {
+    if d["state"] != "confirmed" || before == Some("confirmed") {
+        return None;
+    }
+    Some(format!(
+        "person confirmed: detection {}-{} ({:.0} %), the red marker",
+        d["drone"].as_u64()?,
+        d["detection"].as_u64()?,
+        d["confidence"].as_f64().unwrap_or(0.0) * 100.0
+    ))
+}
+
 /// What the drone last said it was doing, and how its last search ended, if it said so.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Doing<'a> {
@@ -414,6 +429,20 @@ mod tests {
         assert!(none.contains("offline") && none.contains("no contact yet"), "{none}");
         let warned = bar(true, None, Doing::default(), None, 0, Tally::default(), &[9, 12]);
         assert!(warned.contains("drone 9 sends but is in no mission") && warned.contains("drone 12 sends"), "{warned}");
+    }
+
+    #[test]
+    fn only_a_new_confirmation_is_news() {
+        let d = |state: &str| json!({"drone": 5, "detection": 1, "state": state, "confidence": 0.514});
+        assert_eq!(
+            confirmed_news(Some("candidate"), &d("confirmed")).as_deref(),
+            Some("person confirmed: detection 5-1 (51 %), the red marker")
+        );
+        assert!(confirmed_news(None, &d("confirmed")).is_some(), "confirmed at its first report");
+        assert_eq!(confirmed_news(Some("confirmed"), &d("confirmed")), None, "a check on it, or a resend");
+        assert_eq!(confirmed_news(None, &d("candidate")), None);
+        assert_eq!(confirmed_news(Some("candidate"), &d("rejected")), None);
+        assert_eq!(confirmed_news(None, &json!({"state": "confirmed"})), None, "no id: nothing to say");
     }
 
     #[test]
