@@ -543,6 +543,22 @@ impl Autopilot {
             || (st.last_heartbeat.is_some() && !st.armed)
     }
 
+    /// How many COMMAND_ACKs came so far: a mark for [`Autopilot::refusals`].
+    pub fn acks_seen(&self) -> u64 {
+        self.state().acks_total
+    }
+
+    /// The autopilot's answers to `command` since the mark `since` ([`Autopilot::acks_seen`]),
+    /// if the newest is a refusal: how many refusals in a row end them, and the newest's
+    /// MAV_RESULT. `None` without an answer, or when the newest is ACCEPTED or IN_PROGRESS.
+    pub fn refusals(&self, since: u64, command: MavCmd) -> Option<(usize, u8)> {
+        let st = self.state.lock().expect("state lock");
+        let refused = |r: u8| r != MavResult::MAV_RESULT_ACCEPTED as u8 && r != MavResult::MAV_RESULT_IN_PROGRESS as u8;
+        let mut answers = st.acks.iter().rev().take_while(|a| a.0 > since).filter(|a| a.1 == command as u32);
+        let newest = answers.next()?.2;
+        refused(newest).then(|| (1 + answers.take_while(|a| refused(a.2)).count(), newest))
+    }
+
     /// Triggers one image; returns the sequence number CAMERA_IMAGE_CAPTURED will carry.
     pub fn trigger(&self) -> Result<i32> {
         let st = self.state();

@@ -26,6 +26,7 @@ use crate::pose::{CameraPose, Pinhole};
 use crate::preprocess::Frame;
 use crate::uplink::Waiting;
 use anyhow::{Context, Result};
+use mavlink::dialects::ardupilotmega::MavCmd;
 use nalgebra::{Point3, Vector3};
 use proto::geo::{Enu, MissionFrame};
 use proto::wire::{
@@ -354,6 +355,9 @@ impl Driver<'_> {
         each: &mut dyn FnMut(&mut Driver, [f64; 3]) -> ControlFlow<()>,
     ) -> Result<(), Interrupt> {
         let wgs = self.setup.mission.to_wgs84(&Enu::new(target[0], target[1], target[2]));
+        // PX4 answers every reposition of the stream; ArduPilot's setpoint has no answer.
+        let mut mark = self.ap.acks_seen();
+        let mut refused_at: Option<f64> = None;
         self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
         let start = self.position().map_or(target, |p| p.0);
         let dist = (start[0] - target[0]).hypot(start[1] - target[1]) + (start[2] - target[2]).abs();
@@ -383,6 +387,8 @@ impl Driver<'_> {
                         }
                     }
                     tracing::info!("guided mode is back: resuming");
+                    // Refusals while the pilot had it were the pilot's mode's.
+                    (mark, refused_at) = (self.ap.acks_seen(), None);
                     self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
                 }
             }
@@ -404,6 +410,20 @@ impl Driver<'_> {
                 return Err(Interrupt::LowBattery);
             }
             let now = self.now_s();
+            // A vehicle that refuses the setpoint holds where it is: better said now than after
+            // the leg's time budget of hovering. A refusal or two while a mode changes is not it.
+            match self.ap.refusals(mark, MavCmd::MAV_CMD_DO_REPOSITION) {
+                Some((n, r)) => {
+                    let since = *refused_at.get_or_insert(now);
+                    if n >= REFUSALS_IN_A_ROW && now - since >= REFUSED_FOR_S {
+                        return Err(Interrupt::Stalled(format!(
+                            "the autopilot refuses to fly to {target:?}: MAV_CMD_DO_REPOSITION answered MAV_RESULT {r} \
+                             {n} times in a row (a geofence, or a mode that takes no repositions?)"
+                        )));
+                    }
+                }
+                None => refused_at = None,
+            }
             if self.searching && self.setup.time_limit_s.is_some_and(|l| now >= l) {
                 return Err(Interrupt::TimeLimit);
             }
@@ -552,7 +572,7 @@ pub fn run(
                     }
                     Interrupt::Stalled(why) => {
                         tracing::error!("{why}");
-                        StopReason::AutopilotLost
+                        StopReason::Stalled
                     }
                 });
                 break;
@@ -793,6 +813,7 @@ fn scan(
     let mut triggered: Vec<i32> = Vec::new();
     let mut captures: Vec<Capture> = Vec::new();
     let mut failed = None;
+    let mark = d.ap.acks_seen();
     // Fly the end exactly (the controller settles on it), so the last frame is taken.
     let flown = d.fly_to([ap_.end[0], ap_.end[1], z], speed, 0.25, &mut |drv, p| {
         let s = (p[0] - ap_.start[0]) * dir[0] + (p[1] - ap_.start[1]) * dir[1];
@@ -817,9 +838,16 @@ fn scan(
     if let Some(e) = failed {
         tracing::warn!("camera trigger failed: {e}");
     }
+    // A camera that said no sends no image: waiting for one would hover for nothing.
+    let refused = d.ap.refusals(mark, MavCmd::MAV_CMD_IMAGE_START_CAPTURE);
+    if let Some((n, r)) = refused {
+        tracing::warn!(
+            "the camera refuses to capture: MAV_CMD_IMAGE_START_CAPTURE answered MAV_RESULT {r}, the last {n} in a row"
+        );
+    }
     // The last CAMERA_IMAGE_CAPTURED may still be on its way.
     let t = Instant::now();
-    while captures.len() < triggered.len() && t.elapsed() < Duration::from_secs(3) {
+    while refused.is_none() && captures.len() < triggered.len() && t.elapsed() < Duration::from_secs(3) {
         for c in d.ap.take_captures() {
             camera.captured(&c);
             captures.push(c);
@@ -872,6 +900,11 @@ pub const UNUSABLE_APERTURES: u32 = 2;
 /// A heartbeat read after a command's answer was sent after it over an ordered link (a
 /// serial radio); this margin is for a link that reorders (UDP).
 const HEARTBEAT_LAG: Duration = Duration::from_millis(100);
+
+/// Refusals of the setpoint in a row, over at least [`REFUSED_FOR_S`] of mission time, that
+/// end a leg: PX4 answers the 4 Hz stream, so three take under a second.
+const REFUSALS_IN_A_ROW: usize = 3;
+const REFUSED_FOR_S: f64 = 3.0;
 
 /// How long (wall time) a take-off waits for a 3D GPS fix before it gives up.
 pub const FIX_WAIT: Duration = Duration::from_secs(60);

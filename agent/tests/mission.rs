@@ -936,3 +936,64 @@ fn the_reserve_counts_the_way_home() {
     // What the hook's pauses hold to: the reserve and the way home from the area.
     assert!(reserves.iter().any(|r| *r > 30), "{reserves:?}");
 }
+
+/// Flies `(sim, ap, setup, search)` with `fault` set on the vehicle from the first aperture's
+/// end on; returns the log, the search's end as reported, and how long after the fault it came
+/// (mission time, s).
+fn ended_after_fault(
+    (sim, ap, setup, mut search): (SimVehicle, Autopilot, FlightSetup, Search),
+    fault: fn(&mut agent::sim::vehicle::Faults),
+) -> (agent::fly::FlightLog, proto::wire::Ended, f64) {
+    let faults = sim.faults.clone();
+    let (mut from, mut ended) = (None, None);
+    let log = run(
+        &ap,
+        &mut FlatCamera,
+        &mut FixedDetector(0.0),
+        &mut search,
+        &setup,
+        &mut |m| {
+            if let Message::Ended(e) = m {
+                ended = Some(e);
+            }
+            Ok(())
+        },
+        &mut |_, log| {
+            from.get_or_insert(log.time_s);
+            fault(&mut faults.lock().unwrap());
+        },
+    )
+    .unwrap();
+    let e = ended.expect("the search's end is reported");
+    let after = proto::wire::quant::from_deciseconds(e.time_ds) - from.expect("an aperture was flown");
+    (log, e, after)
+}
+
+/// A vehicle that refuses its setpoints (PX4 beyond a geofence: every DO_REPOSITION answered
+/// DENIED) ends the search soon after, not after the leg's time budget of hovering (60 s at
+/// the least), and says why: the vehicle would not fly its leg, a fault, not a lost link.
+#[test]
+fn refused_setpoints_end_the_search_soon() {
+    let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
+    (v.flavour, v.speed) = (agent::autopilot::Flavour::Px4, 40.0);
+    let (log, e, after) = ended_after_fault(flight_of(v, 3), |f| f.refuse_setpoints = true);
+    assert_eq!(log.stop, Some(StopReason::Stalled));
+    assert_eq!(log.windows.len(), 1, "the first cell scanned, the leg to the next refused");
+    assert_eq!(e.reason, StopReason::Stalled);
+    assert!(e.reason.is_fault());
+    eprintln!("refused setpoints: the search ended {after:.1} s of mission time after the refusals began");
+    assert!(after < 50.0, "ended {after:.0} s of mission time after the refusals began");
+}
+
+/// A camera that answers its capture commands with a refusal: the search ends as for a silent
+/// one (two apertures without frames), but without hovering for images that will not come
+/// after each (3 s of wall time, 120 s of mission time at this speed-up).
+#[test]
+fn a_refusing_camera_is_not_waited_for() {
+    let (log, e, after) = ended_after_fault(flight(5, 40.0), |f| f.camera_refuses = true);
+    assert_eq!((log.stop, e.reason), (Some(StopReason::NoFrames), StopReason::NoFrames));
+    let frames: Vec<usize> = log.windows.iter().map(|w| w.frames).collect();
+    assert_eq!(frames, [30, 0, 0]);
+    eprintln!("refusing camera: the search ended {after:.1} s of mission time after the refusals began");
+    assert!(after < 120.0, "ended {after:.0} s of mission time after the refusals began");
+}

@@ -148,6 +148,8 @@ pub enum StopReason {
     /// Too few usable frames for several apertures in a row (captures not reported or not
     /// read, or taken without a GPS fix): the drone flies home rather than search blind.
     NoFrames,
+    /// The vehicle did not fly a leg: it refused the setpoints, or did not arrive in time.
+    Stalled,
 }
 
 impl StopReason {
@@ -162,12 +164,13 @@ impl StopReason {
             StopReason::Operator => "called off by the operator",
             StopReason::LowBattery => "battery at its reserve",
             StopReason::NoFrames => "no usable camera frames",
+            StopReason::Stalled => "vehicle would not fly its leg",
         }
     }
 
     /// Whether the team should look at the drone now: it ended for a fault, not its task.
     pub fn is_fault(self) -> bool {
-        matches!(self, StopReason::AutopilotLost | StopReason::NoFrames)
+        matches!(self, StopReason::AutopilotLost | StopReason::NoFrames | StopReason::Stalled)
     }
 }
 

@@ -134,6 +134,12 @@ pub struct Faults {
     pub fix_type: Option<u8>,
     /// The camera is gone: capture commands get no answer and no CAMERA_IMAGE_CAPTURED.
     pub camera_silent: bool,
+    /// The camera says no: capture commands are answered DENIED, and no image is taken.
+    pub camera_refuses: bool,
+    /// Repositions are refused (PX4: MAV_CMD_DO_REPOSITION answered DENIED; ArduPilot's
+    /// position targets, which have no answer, ignored) and the vehicle holds its last target,
+    /// as beyond a geofence.
+    pub refuse_setpoints: bool,
 }
 
 /// What the simulation knows of itself (truth, for tests and the demo report).
@@ -549,6 +555,13 @@ impl Physics {
             // Deprecated but still what many ground stations (and pymavlink's set_mode) send.
             #[allow(deprecated)]
             MavMessage::SET_MODE(m) if !self.pilot_has_it() => self.custom_mode = m.custom_mode,
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(_) if self.faults.lock().expect("faults").refuse_setpoints => {}
+            MavMessage::COMMAND_INT(c)
+                if c.command == MavCmd::MAV_CMD_DO_REPOSITION
+                    && self.faults.lock().expect("faults").refuse_setpoints =>
+            {
+                self.ack(c.command, MavResult::MAV_RESULT_DENIED);
+            }
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(sp) if guided => {
                 self.target = Some(self.target_from(sp.lat_int, sp.lon_int, sp.alt));
                 self.yaw = f64::from(sp.yaw);
@@ -639,6 +652,9 @@ impl Physics {
                     self.ack(c.command, result);
                 }
                 MavCmd::MAV_CMD_IMAGE_START_CAPTURE if self.faults.lock().expect("faults").camera_silent => {}
+                MavCmd::MAV_CMD_IMAGE_START_CAPTURE if self.faults.lock().expect("faults").camera_refuses => {
+                    self.ack(c.command, MavResult::MAV_RESULT_DENIED);
+                }
                 MavCmd::MAV_CMD_IMAGE_START_CAPTURE => {
                     self.ack(c.command, MavResult::MAV_RESULT_ACCEPTED);
                     self.capture(if c.param4 >= 1.0 { c.param4 as i32 } else { self.capture_count + 1 });
