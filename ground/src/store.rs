@@ -165,6 +165,9 @@ CREATE TABLE search_ends (
 );
 CREATE INDEX search_ends_by_time ON search_ends (drone, time_s, id);
 "#,
+    // Ends in the order the drone sent them: mission time starts again with every flight.
+    "ALTER TABLE search_ends ADD COLUMN seq INTEGER NOT NULL DEFAULT 0;
+     CREATE INDEX search_ends_by_seq ON search_ends (drone, seq);",
 ];
 
 /// A search mission: its area (grid over the mission frame at `origin`) and its drone.
@@ -1129,12 +1132,13 @@ impl Store {
         Ok(Some((latest, scanned)))
     }
 
-    /// How the drone's newest search ended (in mission time), if it said so.
+    /// How the drone's newest search ended, if it said so: the last it sent (sequence numbers
+    /// go on across flights, mission time does not).
     pub fn latest_end(&self, drone: u16) -> Result<Option<EndRow>, StoreError> {
         let row: Option<(f64, String)> = self
             .conn
             .prepare_cached(
-                "SELECT time_s, reason FROM search_ends WHERE drone = ?1 ORDER BY time_s DESC, id DESC LIMIT 1",
+                "SELECT time_s, reason FROM search_ends WHERE drone = ?1 ORDER BY seq DESC, id DESC LIMIT 1",
             )?
             .query_row([drone], |r| Ok((r.get(0)?, r.get(1)?)))
             .optional()?;
@@ -1315,11 +1319,12 @@ fn apply(
         }
         Message::Ended(e) => {
             tx.execute(
-                "INSERT INTO search_ends (drone, time_s, reason) VALUES (?1, ?2, ?3)",
+                "INSERT INTO search_ends (drone, time_s, reason, seq) VALUES (?1, ?2, ?3, ?4)",
                 params![
                     drone.0,
                     proto::wire::quant::from_deciseconds(e.time_ds),
                     serde_json::to_value(e.reason)?.as_str().unwrap_or("?"),
+                    seq,
                 ],
             )?;
         }
@@ -1398,8 +1403,9 @@ mod tests {
         }
     }
 
-    /// A drone's searches end in any order on the wire: the newest in mission time is the one
-    /// the map shows, a retransmission is not stored twice, another drone's is its own.
+    /// A drone's searches end in any order on the wire: the last it sent is the one the map
+    /// shows (a later flight's, though its mission time starts again), a retransmission is not
+    /// stored twice, another drone's is its own.
     #[test]
     fn the_newest_search_end_is_the_drones() {
         use proto::StopReason;
@@ -1417,8 +1423,11 @@ mod tests {
         s.commit(DroneId(2), 1, b"c", &end(9000, StopReason::Covered), "test", 0.0).unwrap();
         assert_eq!(s.latest_end(1).unwrap(), Some(EndRow { time_s: 500.0, reason: StopReason::LowBattery }));
         assert_eq!(s.latest_end(2).unwrap().map(|e| e.reason), Some(StopReason::Covered));
+        // The next flight's end, early in its own mission time.
+        s.commit(d, 9, b"d", &end(300, StopReason::Covered), "test", 0.0).unwrap();
+        assert_eq!(s.latest_end(1).unwrap(), Some(EndRow { time_s: 30.0, reason: StopReason::Covered }));
         let rows: i64 = s.conn.query_row("SELECT COUNT(*) FROM search_ends WHERE drone = 1", [], |r| r.get(0)).unwrap();
-        assert_eq!(rows, 2);
+        assert_eq!(rows, 3);
     }
 
     #[test]
