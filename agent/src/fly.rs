@@ -884,7 +884,7 @@ fn report(
 }
 
 /// How far the grid's farthest corner lies from `from` (mission ENU), metres.
-fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
+pub fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
     let (w, h) = (f64::from(grid.cols) * grid.cell_size, f64::from(grid.rows) * grid.cell_size);
     [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
         .iter()

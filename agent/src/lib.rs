@@ -35,6 +35,7 @@ pub mod mission;
 pub mod outbox;
 pub mod plan;
 pub mod pose;
+pub mod preflight;
 pub mod preprocess;
 pub mod record;
 pub mod replay;

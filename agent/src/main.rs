@@ -305,6 +305,13 @@ enum Command {
         /// Record the mission into this `.rrd` file for the rerun viewer (feature `rerun`).
         #[arg(long)]
         record: Option<std::path::PathBuf>,
+        /// Check the flight on the ground and exit, moving nothing: the autopilot (heartbeat,
+        /// GPS, position, battery, on the ground or in the air), the search area's reach, the
+        /// terrain under every cell, the detector (one inference), and the link (the drone's
+        /// status as it stands, acknowledged by the ground over UDP). Prints a checklist and
+        /// writes it to OUT/preflight.json; exit status 2 if an item fails.
+        #[arg(long, conflicts_with = "record")]
+        check: bool,
     },
     /// A whole simulated mission: forest with hidden persons, simulated MAVLink vehicle and
     /// thermal camera, the real agent searching; writes a report (map, integrals, packets,
@@ -579,7 +586,7 @@ fn mission_progress(bar: &indicatif::ProgressBar, s: &agent::mission::Search, l:
     ));
 }
 
-fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
+fn fly(path: &std::path::Path, record: Option<&std::path::Path>, check: bool) -> Result<()> {
     use agent::config::{CameraSection, MissionFile};
     let m = MissionFile::load(path)?;
     let origin = m.origin();
@@ -644,7 +651,9 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     } else {
         "then guided mode, in the air"
     };
-    println!("waiting for the autopilot on {} (heartbeat, position; {then})", m.autopilot.address);
+    if !check {
+        println!("waiting for the autopilot on {} (heartbeat, position; {then})", m.autopilot.address);
+    }
     let mut setup = agent::fly::FlightSetup::new(proto::geo::MissionFrame::new(origin), surface);
     setup.altitude_agl_m = m.flight.altitude_agl_m;
     setup.frame_spacing_m = m.flight.frame_spacing_m;
@@ -689,6 +698,9 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
             (None, None)
         }
     };
+    if check {
+        return check_flight(&m, &out, &ap, &setup, &mut detector, link);
+    }
     let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     let mut sealer = Sealer::new(&key, drone, Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(out.join("packets.hex"))?);
@@ -732,8 +744,8 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
     std::fs::write(out.join("flight.json"), serde_json::to_string_pretty(&log)?)?;
     std::fs::write(out.join("candidates.json"), serde_json::to_string_pretty(&search.candidates)?)?;
     println!(
-        "stop: {:?}; {} candidates, {} confirmed; {:.0} m in {:.0} s; {} frames ({} rejected); report -> {}",
-        log.stop,
+        "search ended: {}; {} candidates, {} confirmed; {:.0} m in {:.0} s; {} frames ({} rejected); report -> {}",
+        log.stop.map_or("not begun", |r| r.label()),
         search.candidates.len(),
         search.confirmed(),
         log.distance_m,
@@ -742,6 +754,90 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>) -> Result<()> {
         log.frames_rejected,
         out.display()
     );
+    Ok(())
+}
+
+/// `aos-agent fly --check`: the checklist of [`agent::preflight`], plus the detector's and
+/// the link's items, printed and written to `out/preflight.json`; an error if an item fails.
+fn check_flight(
+    m: &agent::config::MissionFile,
+    out: &std::path::Path,
+    ap: &agent::autopilot::Autopilot,
+    setup: &agent::fly::FlightSetup,
+    detector: &mut agent::detect::OrtDetector,
+    link: Option<agent::transport::Pumped>,
+) -> Result<()> {
+    use agent::detect::Detector;
+    use agent::preflight::{Check, Verdict};
+    let grid = m.grid()?;
+    println!("pre-flight check of {} (nothing is commanded)", m.autopilot.address);
+    let mut checks = agent::preflight::vehicle(ap, setup, &grid, std::time::Duration::from_secs(10));
+    checks.push(agent::preflight::terrain(setup, &grid));
+    let t = std::time::Instant::now();
+    checks.push(match detector.detect(&vec![0.0; 512 * 512], 512, 0.05) {
+        Ok(_) => Check::new(
+            "detector",
+            Verdict::Pass,
+            format!(
+                "one 512 x 512 inference in {:.0} ms; thermal signature check {}",
+                t.elapsed().as_secs_f64() * 1e3,
+                if setup.signature.is_some() || setup.signature_absolute.is_some() { "on" } else { "off" }
+            ),
+        ),
+        Err(e) => Check::new("detector", Verdict::Fail, format!("{e:#}")),
+    });
+    checks.push(match (&m.link, link, agent::preflight::standing(ap, setup, &grid)) {
+        (agent::config::LinkSection::None, ..) => {
+            Check::new("link", Verdict::Warn, "no [link]: nothing reaches the ground in flight (packets.hex only)")
+        }
+        (agent::config::LinkSection::Udp { ground, .. }, Some(p), Some(statuses)) => {
+            let t = std::time::Instant::now();
+            let pushed = p.with(|l| {
+                statuses.iter().try_for_each(|s| l.push(&proto::wire::Message::Status(s.clone())).map(|_| ()))
+            });
+            let wait = std::time::Duration::from_secs(10);
+            while pushed.is_ok() && p.with(|l| l.sender.pending()) > 0 && t.elapsed() < wait {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            let left = p.with(|l| l.sender.pending());
+            let _ = p.stop();
+            match pushed {
+                Err(e) => Check::new("link", Verdict::Fail, format!("cannot queue the drone's status: {e:#}")),
+                Ok(()) if left == 0 => Check::new(
+                    "link",
+                    Verdict::Pass,
+                    format!(
+                        "the ground at {ground} acknowledged the drone's status in {:.0} ms (its map shows the drone)",
+                        t.elapsed().as_secs_f64() * 1e3
+                    ),
+                ),
+                Ok(()) => Check::new(
+                    "link",
+                    Verdict::Warn,
+                    format!(
+                        "no acknowledgement from the ground at {ground} within {wait:?} (key, drone id, mission?): \
+                         messages would wait in the outbox"
+                    ),
+                ),
+            }
+        }
+        (agent::config::LinkSection::Udp { .. }, _, _) => {
+            Check::new("link", Verdict::Warn, "no position to report: the link was not tried")
+        }
+        (agent::config::LinkSection::Sbd { port, .. }, ..) => Check::new(
+            "link",
+            Verdict::Pass,
+            format!("the SBD modem on {port} answered (`aos-agent modem` shows its signal; no credit spent here)"),
+        ),
+    });
+    for c in &checks {
+        println!("{}", c.line());
+    }
+    std::fs::write(out.join("preflight.json"), serde_json::to_string_pretty(&checks)?)?;
+    let failed: Vec<&str> = checks.iter().filter(|c| c.verdict == Verdict::Fail).map(|c| c.item).collect();
+    let warned = checks.iter().filter(|c| c.verdict == Verdict::Warn).count();
+    anyhow::ensure!(failed.is_empty(), "pre-flight check failed: {}", failed.join(", "));
+    println!("pre-flight check passed: {} items, {warned} warnings", checks.len());
     Ok(())
 }
 
@@ -951,7 +1047,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Fly { example: true, .. } => print!("{}", agent::config::EXAMPLE),
-        Command::Fly { config, record, .. } => fly(&config.context("--config")?, record.as_deref())?,
+        Command::Fly { config, record, check, .. } => fly(&config.context("--config")?, record.as_deref(), check)?,
         Command::Deliver { outbox, ground_udp, sbd_port, baud, key, timeout } => {
             let key = MissionKey::from_hex(&key).map_err(anyhow::Error::msg).context("--key")?;
             anyhow::ensure!(outbox.exists(), "no outbox at {}", outbox.display());
@@ -1070,13 +1166,13 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             println!(
-                "flight: {:.0} m in {:.0} s of mission time ({:.0} s wall), {} apertures, {} frames, stop: {:?}, battery {}%",
+                "flight: {:.0} m in {:.0} s of mission time ({:.0} s wall), {} apertures, {} frames, search ended: {}, battery {}%",
                 summary.distance_m,
                 summary.time_s,
                 summary.wall_s,
                 summary.apertures,
                 summary.frames,
-                summary.stop,
+                summary.stop.map_or("not begun", |r| r.label()),
                 summary.battery_pct.map_or("?".into(), |b| b.to_string())
             );
             println!(

@@ -3,59 +3,20 @@
 //! here is the link's own receiver (`proto::link::Inbox`, commit then acknowledge) on a UDP port
 //! of 127.0.0.1; the real ground's durability is tested in `ground/tests/kill.rs`.
 
-use proto::link::{Inbox, Received};
-use proto::wire::{Message, MissionKey, Opener, Sealer};
-use proto::{Direction, DroneId};
+mod common;
+
+use common::{Ground, ground};
+use proto::wire::MissionKey;
 use std::collections::BTreeSet;
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
-
-/// What the test ground has committed, and whether it is deaf (an outage).
-#[derive(Default)]
-struct Ground {
-    committed: Mutex<BTreeSet<u32>>,
-    deaf: AtomicBool,
-    stop: AtomicBool,
-}
-
-fn ground(sock: UdpSocket, key: MissionKey, g: Arc<Ground>) -> std::thread::JoinHandle<()> {
-    std::thread::spawn(move || {
-        let mut inbox = Inbox::new(Opener::new(&key, Direction::Downlink));
-        let mut acks = Sealer::new(&key, DroneId(1), Direction::Uplink, 1);
-        sock.set_read_timeout(Some(Duration::from_millis(20))).unwrap();
-        let mut buf = [0u8; 2048];
-        let t0 = Instant::now();
-        let mut peer = None;
-        while !g.stop.load(Ordering::Relaxed) {
-            if let Ok((n, from)) = sock.recv_from(&mut buf) {
-                if g.deaf.load(Ordering::Relaxed) {
-                    continue;
-                }
-                peer = Some(from);
-                if let Received::New(o) = inbox.receive(&buf[..n], t0.elapsed().as_secs_f64()) {
-                    g.committed.lock().unwrap().insert(o.header.seq);
-                    inbox.commit(o.header.drone, o.header.seq, t0.elapsed().as_secs_f64());
-                }
-            }
-            for (_, ack) in inbox.poll_acks(t0.elapsed().as_secs_f64()) {
-                if let Some(to) = peer {
-                    let _ = sock.send_to(&acks.seal(&Message::Ack(ack)).unwrap().bytes, to);
-                }
-            }
-        }
-    })
-}
 
 #[test]
 fn a_killed_agent_delivers_what_its_outbox_held() {
-    if let Err(e) = agent::detect::onnxruntime_path() {
-        if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() {
-            panic!("ONNX Runtime is required here: {e:#}");
-        }
-        eprintln!("SKIPPED: the simulated mission's detector needs ONNX Runtime: {e:#}");
+    if !common::onnxruntime_or_skip("the simulated mission's detector") {
         return;
     }
     let dir = tempfile::tempdir().unwrap();

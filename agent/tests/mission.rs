@@ -2,6 +2,8 @@
 //! integrator and detector against the simulated MAVLink vehicle; failsafes mid-mission; the
 //! whole simulated search with the shipped detector; `fly` and `sim vehicle` as processes.
 
+mod common;
+
 use agent::autopilot::{Autopilot, AutopilotConfig, Capture};
 use agent::camera::Camera;
 use agent::detect::{Detection, Detector};
@@ -585,16 +587,7 @@ fn frames_without_a_fix_are_not_used() {
 }
 
 fn require_ort() -> bool {
-    match agent::detect::onnxruntime_path() {
-        Ok(_) => true,
-        Err(e) if std::env::var_os("CI").is_some() || std::env::var_os("AOS_REQUIRE_GPU").is_some() => {
-            panic!("ONNX Runtime is required here: {e:#}")
-        }
-        Err(e) => {
-            eprintln!("SKIPPED: {e:#}");
-            false
-        }
-    }
+    common::onnxruntime_or_skip("the shipped detector")
 }
 
 /// The whole simulated search with the shipped detector: rendered frames, integration over the
@@ -702,7 +695,7 @@ fn fly_command_against_the_vehicle_command() {
     let _ = vehicle.wait();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("stop: Some(Covered)"), "{text}");
+    assert!(text.contains("search ended: area covered"), "{text}");
     let cands: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("flight/candidates.json")).unwrap()).unwrap();
     let near = cands.as_array().unwrap().iter().any(|c| {
