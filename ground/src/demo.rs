@@ -292,7 +292,8 @@ pub async fn run(opts: DemoOptions) -> Result<DemoSummary> {
         wall_s: wall.elapsed().as_secs_f64(),
     };
     println!(
-        "persons found {} missed {}; false alerts {}; distance flown {:.0} m; {} bytes sent over the link; alerts delivered {}/{}; median alert latency {}",
+        "search ended: {}; persons found {} missed {}; false alerts {}; distance flown {:.0} m; {} bytes sent over the link; alerts delivered {}/{}; median alert latency {}",
+        summary.stop.map_or("not begun", |r| r.label()),
         s.found,
         s.missed,
         s.false_alerts,

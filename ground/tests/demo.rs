@@ -93,6 +93,9 @@ fn the_demo_over_iridium_sbd() {
         .collect();
     assert!(by.iter().all(|(t, _, _)| t == "rockblock"), "{by:?}");
     assert!(by.iter().any(|(_, k, _)| k == "Evidence"), "{by:?}");
+    // And why the search ended, said on the console too.
+    assert!(by.iter().any(|(_, k, n)| k == "Ended" && *n == 1), "{by:?}");
+    assert!(out.contains("search ended: "), "{out}");
 }
 
 /// Crops wider than an SBD drone sends are refused before anything starts.
