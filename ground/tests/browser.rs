@@ -593,6 +593,9 @@ async fn sigkill(web: PathBuf, driver: PathBuf) {
         bar().await.contains(why)
     })
     .await;
+    // Said once as it happens, too.
+    let toast = b.c.find(Locator::Id("toast")).await.unwrap().text().await.unwrap_or_default();
+    assert_eq!(toast, "search ended: battery at its reserve");
     b.c.refresh().await.unwrap();
     b.wait_map().await;
     wait_until("a fresh page saying it too", Duration::from_secs(10), || async { bar().await.contains(why) }).await;

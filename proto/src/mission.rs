@@ -161,7 +161,7 @@ impl StopReason {
             StopReason::Covered => "area covered",
             StopReason::AutopilotLost => "autopilot link lost",
             StopReason::PilotTookOver => "pilot took over",
-            StopReason::Operator => "called off by the operator",
+            StopReason::Operator => "the operator's order or time limit",
             StopReason::LowBattery => "battery at its reserve",
             StopReason::NoFrames => "no usable camera frames",
             StopReason::Stalled => "vehicle would not fly its leg",

@@ -680,7 +680,14 @@ fn listen(id: i64) {
                     render_bar();
                 }
                 "ended" => {
-                    with_app(|a| a.link.ended = ended(data));
+                    let end = ended(data);
+                    // Said once, as it happens; a fault (no frames, no autopilot) buzzes too.
+                    match &end {
+                        Some((label, true)) => alert(&format!("search ended: {label}")),
+                        Some((label, false)) => toast(&format!("search ended: {label}")),
+                        None => {}
+                    }
+                    with_app(|a| a.link.ended = end);
                     render_bar();
                 }
                 "priors" => apply_priors(data, false),
