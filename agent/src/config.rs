@@ -10,6 +10,7 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 pub const EXAMPLE: &str = r#"# aos-agent mission file. Units: metres, degrees, seconds.
+# Before a flight: aos-agent fly --check --config THIS_FILE (the checklist; nothing moves).
 [mission]
 origin = [48.3328, 14.3302, 300.0]   # latitude, longitude, altitude (m AMSL) of the mission frame
 drone = 1                            # this drone's id within the mission
