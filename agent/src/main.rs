@@ -698,10 +698,11 @@ fn fly(path: &std::path::Path, record: Option<&std::path::Path>, check: bool) ->
             (None, None)
         }
     };
+    // The priors are read before the check too: a bad priors file is no surprise at take-off.
+    let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     if check {
         return check_flight(&m, &out, &ap, &setup, &mut detector, link);
     }
-    let mut search = agent::mission::Search::new(&m.priors()?, m.search.clone());
     let mut sealer = Sealer::new(&key, drone, Direction::Downlink, 1);
     let mut packets = std::io::BufWriter::new(std::fs::File::create(out.join("packets.hex"))?);
     let mut emit = |msg: proto::wire::Message| -> Result<()> {

@@ -633,7 +633,7 @@ fn listen(id: i64) {
                 return;
             }
             let data = &v["data"];
-            if matches!(kind, "detection" | "status") {
+            if matches!(kind, "detection" | "status" | "ended") {
                 // The drone was just heard from.
                 with_app(|a| a.link.contact = Some((0.0, now_ms())));
             }
