@@ -76,6 +76,19 @@ async fn run(web: PathBuf, driver: PathBuf) {
     assert!(bar.contains("no contact yet") && bar.contains("uplink"), "{bar}");
     let tools = c.find(Locator::Id("tools")).await.unwrap().html(true).await.unwrap();
     assert!(!tools.contains("send-priors") && !tools.contains("cmd:"), "a team member has no brush or commands");
+    // The exports for mapping tools are a tap away, and served to a team member's session.
+    let exported = b
+        .js("return Promise.all([...document.querySelectorAll('#tools a[download]')].map(a =>
+               fetch(a.href).then(r => [a.textContent, r.status, r.headers.get('content-type')])))")
+        .await;
+    assert_eq!(
+        exported,
+        serde_json::json!([
+            ["GeoJSON", 200, "application/geo+json"],
+            ["KML", 200, "application/vnd.google-earth.kml+xml"],
+            ["GPX", 200, "application/gpx+xml"]
+        ])
+    );
     let out = b.cells_out_of_view(9).await;
     assert_eq!(out, serde_json::json!([]), "the whole grid is in view of a team member's phone");
     b.shot("1-team-map").await;

@@ -585,7 +585,8 @@ fn paint(cell: u16) {
 }
 
 fn render_tools() {
-    let html = with_app(|a| view::tools(&a.role, a.brush, a.brush_size, a.dirty, a.priors_revision, &a.priors_uplink));
+    let html =
+        with_app(|a| view::tools(a.id, &a.role, a.brush, a.brush_size, a.dirty, a.priors_revision, &a.priors_uplink));
     if let Some(h) = html {
         set_html("tools", &h);
     }

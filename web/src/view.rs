@@ -141,7 +141,7 @@ fn flight_mode(mode: &str) -> (String, &'static str) {
 }
 
 /// The operator's tools (brush, send, commands, share, import) or the team's legend only.
-pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, uplink: &str) -> String {
+pub fn tools(mission: i64, role: &str, brush: f32, size: u32, dirty: bool, revision: u64, uplink: &str) -> String {
     let mut h = String::new();
     let _ = write!(
         h,
@@ -153,6 +153,7 @@ pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, upli
         esc(uplink),
         if dirty { " · <b>painted, not sent</b>" } else { "" }
     );
+    exports(&mut h, mission);
     if role != "operator" {
         if role != "share" {
             h.push_str(r#"<button data-action="logout">log out</button>"#);
@@ -184,6 +185,17 @@ pub fn tools(role: &str, brush: f32, size: u32, dirty: bool, revision: u64, upli
     );
     h.push_str(r#"<div class="row"><button data-action="cmd:pause">pause</button><button data-action="cmd:resume">resume</button><button data-action="cmd:return_home" class="danger">return home</button><button data-action="share">share link</button><button data-action="logout">log out</button></div>"#);
     h
+}
+
+/// The mission's exports for SAR mapping tools (CalTopo and SARTopo read GeoJSON and KML, GPS
+/// units GPX): detections with their checks, the drone's path, the area. Everyone who sees
+/// the map may take them, a share link too.
+fn exports(h: &mut String, mission: i64) {
+    h.push_str(r#"<div class="row">export"#);
+    for (ext, name) in [("geojson", "GeoJSON"), ("kml", "KML"), ("gpx", "GPX")] {
+        let _ = write!(h, r#" <a class="button" href="/api/missions/{mission}/export.{ext}" download>{name}</a>"#);
+    }
+    h.push_str("</div>");
 }
 
 /// How a field check's outcome reads on the map ([`proto::Outcome::label`]); one this UI does
@@ -385,12 +397,19 @@ mod tests {
 
     #[test]
     fn team_members_get_no_tools() {
-        let t = tools("team", 1.0, 1, false, 2, "acknowledged");
+        let t = tools(7, "team", 1.0, 1, false, 2, "acknowledged");
         assert!(!t.contains("send-priors") && !t.contains("cmd:") && t.contains("acknowledged"));
-        let o = tools("operator", 0.5, 3, true, 2, "queued");
+        let o = tools(7, "operator", 0.5, 3, true, 2, "queued");
         assert!(o.contains("send-priors") && !o.contains("send-priors\" class=\"primary\" disabled"));
         assert!(o.contains("cmd:return_home") && o.contains(r#"data-action="brush:0.5" class="on""#));
-        assert!(tools("operator", 1.0, 1, false, 2, "").contains("disabled"), "nothing to send");
+        assert!(tools(7, "operator", 1.0, 1, false, 2, "").contains("disabled"), "nothing to send");
+        // The exports are everyone's, a share link's too.
+        for role in ["team", "share", "operator"] {
+            let h = tools(7, role, 1.0, 1, false, 2, "");
+            for ext in ["geojson", "kml", "gpx"] {
+                assert!(h.contains(&format!(r#"href="/api/missions/7/export.{ext}" download"#)), "{role} {ext}: {h}");
+            }
+        }
     }
 
     fn mode(m: &str) -> Doing<'_> {
