@@ -365,6 +365,10 @@ impl Driver<'_> {
         let t_start = self.now_s();
         let wall_start = Instant::now();
         let mut last_ms = 0;
+        // The nearest the vehicle came, and when: a vehicle that stops short of the target and
+        // stays there (ArduPilot beyond its fence ignores the target, which has no answer) is
+        // stalled long before the leg's budget runs out.
+        let mut nearest = (dist, t_start);
         loop {
             std::thread::sleep(Duration::from_millis(2));
             match self.ap.health() {
@@ -387,8 +391,10 @@ impl Driver<'_> {
                         }
                     }
                     tracing::info!("guided mode is back: resuming");
-                    // Refusals while the pilot had it were the pilot's mode's.
+                    // Refusals while the pilot had it were the pilot's mode's, and so was
+                    // where it went.
                     (mark, refused_at) = (self.ap.acks_seen(), None);
+                    nearest = (f64::INFINITY, self.now_s());
                     self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
                 }
             }
@@ -410,6 +416,16 @@ impl Driver<'_> {
                 return Err(Interrupt::LowBattery);
             }
             let now = self.now_s();
+            let left = (p[0] - target[0]).hypot(p[1] - target[1]) + (p[2] - target[2]).abs();
+            if left < nearest.0 - PROGRESS_M {
+                nearest = (left, now);
+            }
+            if left > STUCK_BEYOND_M && now - nearest.1 > NO_PROGRESS_S {
+                return Err(Interrupt::Stalled(format!(
+                    "no progress toward {target:?} for {NO_PROGRESS_S:.0} s, {left:.0} m short of it (a geofence, \
+                     a headwind beyond the vehicle, a target the autopilot ignores?)"
+                )));
+            }
             // A vehicle that refuses the setpoint holds where it is: better said now than after
             // the leg's time budget of hovering. A refusal or two while a mode changes is not it.
             match self.ap.refusals(mark, MavCmd::MAV_CMD_DO_REPOSITION) {
@@ -900,6 +916,13 @@ pub const UNUSABLE_APERTURES: u32 = 2;
 /// A heartbeat read after a command's answer was sent after it over an ordered link (a
 /// serial radio); this margin is for a link that reorders (UDP).
 const HEARTBEAT_LAG: Duration = Duration::from_millis(100);
+
+/// A leg is stalled when the vehicle, farther than [`STUCK_BEYOND_M`] from its target, came no
+/// [`PROGRESS_M`] nearer for [`NO_PROGRESS_S`] of mission time. Nearer than that the leg's
+/// budget decides: settling on a scan's end to a quarter metre takes its time in gusts.
+const NO_PROGRESS_S: f64 = 20.0;
+const PROGRESS_M: f64 = 1.0;
+const STUCK_BEYOND_M: f64 = 5.0;
 
 /// Refusals of the setpoint in a row, over at least [`REFUSED_FOR_S`] of mission time, that
 /// end a leg: PX4 answers the 4 Hz stream, so three take under a second.

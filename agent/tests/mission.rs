@@ -978,6 +978,18 @@ fn refused_setpoints_end_the_search_soon() {
     assert!(after < 50.0, "ended {after:.0} s of mission time after the refusals began");
 }
 
+/// ArduPilot beyond its fence ignores a guided target, which has no answer: the vehicle stays
+/// where it is, and the leg is given up once it has come no nearer for 20 s, not after its
+/// budget (twice its flight time plus 60 s).
+#[test]
+fn an_ignored_target_ends_the_search_soon() {
+    let (log, e, after) = ended_after_fault(flight(3, 40.0), |f| f.refuse_setpoints = true);
+    assert_eq!((log.stop, e.reason), (Some(StopReason::Stalled), StopReason::Stalled));
+    assert_eq!(log.windows.len(), 1, "the first cell scanned, the leg to the next given up");
+    eprintln!("ignored targets: the search ended {after:.1} s of mission time after they began");
+    assert!(after < 45.0, "ended {after:.0} s of mission time after the targets were ignored");
+}
+
 /// A camera that answers its capture commands with a refusal: the search ends as for a silent
 /// one (two apertures without frames), but without hovering for images that will not come
 /// after each (3 s of wall time, 120 s of mission time at this speed-up).
