@@ -18,7 +18,7 @@ const ORIGIN: Wgs84 = Wgs84 { lat_deg: 48.3328, lon_deg: 14.3302, alt_m: 300.0 }
 /// `grid_origin`; returns the exit status, stdout, stderr and the written checklist.
 fn check(
     dir: &std::path::Path,
-    vehicle: &SimVehicle,
+    autopilot: std::net::SocketAddr,
     ground: std::net::SocketAddr,
     key: &MissionKey,
     grid_origin: [f64; 2],
@@ -38,7 +38,7 @@ fn check(
         key.to_hex(),
         grid_origin[0],
         grid_origin[1],
-        vehicle.addr
+        autopilot
     );
     let cfg = dir.join("mission.toml");
     std::fs::write(&cfg, mission).unwrap();
@@ -69,7 +69,7 @@ fn the_checklist_passes_a_ready_drone_and_moves_nothing() {
     let g = Arc::new(common::Ground::default());
     let rx = common::ground(sock, key.clone(), g.clone());
     let v = SimVehicle::spawn(VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]), "127.0.0.1:0").unwrap();
-    let (code, out, err, list) = check(dir.path(), &v, addr, &key, [-15.0, -15.0]);
+    let (code, out, err, list) = check(dir.path(), v.addr, addr, &key, [-15.0, -15.0]);
     assert_eq!(code, Some(0), "{out}{err}");
     eprintln!("{out}");
     for line in [
@@ -109,7 +109,7 @@ fn the_checklist_names_what_stops_a_flight() {
     let v = SimVehicle::spawn(cfg, "127.0.0.1:0").unwrap();
     v.faults.lock().unwrap().fix_type = Some(1);
     // The grid's origin mistyped by a digit: 5 km away.
-    let (code, out, err, list) = check(dir.path(), &v, deaf.local_addr().unwrap(), &key, [5000.0, -15.0]);
+    let (code, out, err, list) = check(dir.path(), v.addr, deaf.local_addr().unwrap(), &key, [5000.0, -15.0]);
     assert_eq!(code, Some(2), "{out}{err}");
     eprintln!("{out}{err}");
     for line in [
@@ -124,4 +124,27 @@ fn the_checklist_names_what_stops_a_flight() {
     assert_eq!(list.as_array().unwrap().iter().filter(|c| c["verdict"] == "fail").count(), 3, "{list}");
     let t = *v.truth.lock().unwrap();
     assert!(t.target.is_none() && t.position[2] == 0.0, "nothing commanded, still on the ground: {t:?}");
+}
+
+#[test]
+fn the_checklist_without_an_autopilot() {
+    if !common::onnxruntime_or_skip("the checklist's detector item") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    // Nothing answers on either port.
+    let (autopilot, ground) = (UdpSocket::bind("127.0.0.1:0").unwrap(), UdpSocket::bind("127.0.0.1:0").unwrap());
+    let key = MissionKey::from_bytes([6; 32]);
+    let (code, out, err, list) =
+        check(dir.path(), autopilot.local_addr().unwrap(), ground.local_addr().unwrap(), &key, [-15.0, -15.0]);
+    assert_eq!(code, Some(2), "{out}{err}");
+    assert!(
+        out.contains("FAIL autopilot  autopilot at udpout:127.0.0.1:") && out.contains("not ready after 10s"),
+        "{out}"
+    );
+    // What does not need the vehicle is still checked.
+    let items: Vec<&str> = list.as_array().unwrap().iter().map(|c| c["item"].as_str().unwrap()).collect();
+    assert_eq!(items, ["autopilot", "terrain", "detector", "link"], "{list}");
+    assert!(out.contains("WARN link       no position to report"), "{out}");
+    assert!(err.contains("pre-flight check failed: autopilot"), "{err}");
 }
