@@ -148,7 +148,8 @@ pub enum StopReason {
     /// Too few usable frames for several apertures in a row (captures not reported or not
     /// read, or taken without a GPS fix): the drone flies home rather than search blind.
     NoFrames,
-    /// The vehicle did not fly a leg: it refused the setpoints, or did not arrive in time.
+    /// The vehicle did not fly a leg: it refused or ignored its targets (no progress), or did
+    /// not arrive in time.
     Stalled,
 }
 
