@@ -359,8 +359,9 @@ impl Driver<'_> {
         let mut mark = self.ap.acks_seen();
         let mut refused_at: Option<f64> = None;
         self.ap.goto(wgs, speed).map_err(|e| Interrupt::Stalled(e.to_string()))?;
-        let start = self.position().map_or(target, |p| p.0);
-        let dist = (start[0] - target[0]).hypot(start[1] - target[1]) + (start[2] - target[2]).abs();
+        // How far the leg has left from `p`: across, plus up or down.
+        let left_from = |p: [f64; 3]| (p[0] - target[0]).hypot(p[1] - target[1]) + (p[2] - target[2]).abs();
+        let dist = left_from(self.position().map_or(target, |p| p.0));
         let budget_s = dist / speed.max(0.1) * 2.0 + 60.0;
         let t_start = self.now_s();
         let wall_start = Instant::now();
@@ -416,7 +417,7 @@ impl Driver<'_> {
                 return Err(Interrupt::LowBattery);
             }
             let now = self.now_s();
-            let left = (p[0] - target[0]).hypot(p[1] - target[1]) + (p[2] - target[2]).abs();
+            let left = left_from(p);
             if left < nearest.0 - PROGRESS_M {
                 nearest = (left, now);
             }
@@ -503,10 +504,7 @@ pub fn run(
     // Before, a vehicle on the ground was sent to its first aperture, which it did not fly,
     // and the flight ended "stalled" minutes later.
     if ap.landed() {
-        anyhow::ensure!(
-            setup.take_off,
-            "the vehicle is on the ground: take off first, or let the agent do it ([flight] take_off = true)"
-        );
+        anyhow::ensure!(setup.take_off, "the vehicle is {ON_THE_GROUND}");
         take_off(&mut d, search, emit)?;
     }
     ap.wait_connected(Duration::from_secs(30))?;
@@ -908,6 +906,10 @@ pub fn farthest_m(grid: &proto::grid::GridSpec, from: [f64; 3]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// What a vehicle on the ground without `[flight] take_off` needs, as the flight and its
+/// checklist say it.
+pub const ON_THE_GROUND: &str = "on the ground: take off first, or let the agent do it ([flight] take_off = true)";
+
 /// After this many apertures in a row without enough usable frames (a camera gone silent, a
 /// GPS without its fix), the search ends ([`StopReason::NoFrames`]) and the drone flies home:
 /// one may be a hiccup, each one more costs half a minute of battery for nothing.
@@ -1077,28 +1079,49 @@ fn on_the_way<'a>(
 
 fn status(d: &Driver, search: &Search, mode: FlightMode) -> Vec<Status> {
     let st = d.ap.state();
-    let (p, _) = d.position().unwrap_or(([0.0; 3], 0));
-    let ground = d.setup.surface.height(p[0], p[1]).unwrap_or(0.0);
-    let heading = st.attitude.map_or(0.0, |a| a[2]);
-    let cell = search.planner.grid.cell_at(p[0], p[1]).map_or(proto::CellId::NONE, |c| c.0);
+    let p = st.position.map_or([0.0; 3], |pos| {
+        let e = d.setup.mission.to_enu(&pos.wgs84);
+        [e.e, e.n, e.u]
+    });
     let s = Status {
-        time_ds: quant::deciseconds(d.now_s()),
-        east_dm: quant::dm24(p[0]).unwrap_or(0),
-        north_dm: quant::dm24(p[1]).unwrap_or(0),
-        up_dm: quant::dm16(p[2]).unwrap_or(0),
-        agl_dm: quant::udm16(p[2] - ground).unwrap_or(0),
-        heading: quant::heading(heading),
-        battery_pct: st.battery_pct.unwrap_or(0),
-        mode,
-        cell,
         distance_dm: (d.log.distance_m * 10.0).round() as u32,
         frames: d.log.frames as u32,
         detections: search.candidates.len().min(usize::from(u16::MAX)) as u16,
         confirmed: search.confirmed().min(usize::from(u16::MAX)) as u16,
-        coverage: CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+        ..vehicle_status(d.setup, &st, p, &search.planner.grid, d.now_s(), mode)
     };
     let scanned: Vec<bool> = search.planner.scanned.iter().map(|n| *n > 0).collect();
     Status::with_coverage(&s, &scanned)
+}
+
+/// What a status says of the vehicle itself, from one look at it (`st`, at `p` in the mission
+/// frame): its height above the focal surface, heading, battery, the cell under it, at mission
+/// time `time_s`. The search's counters are zero and the coverage empty, for the caller to set.
+pub fn vehicle_status(
+    setup: &FlightSetup,
+    st: &crate::autopilot::VehicleState,
+    p: [f64; 3],
+    grid: &proto::grid::GridSpec,
+    time_s: f64,
+    mode: FlightMode,
+) -> Status {
+    let ground = setup.surface.height(p[0], p[1]).unwrap_or(0.0);
+    Status {
+        time_ds: quant::deciseconds(time_s),
+        east_dm: quant::dm24(p[0]).unwrap_or(0),
+        north_dm: quant::dm24(p[1]).unwrap_or(0),
+        up_dm: quant::dm16(p[2]).unwrap_or(0),
+        agl_dm: quant::udm16(p[2] - ground).unwrap_or(0),
+        heading: quant::heading(st.attitude.map_or(0.0, |a| a[2])),
+        battery_pct: st.battery_pct.unwrap_or(0),
+        mode,
+        cell: grid.cell_at(p[0], p[1]).map_or(proto::CellId::NONE, |c| c.0),
+        distance_dm: 0,
+        frames: 0,
+        detections: 0,
+        confirmed: 0,
+        coverage: CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
+    }
 }
 
 /// A 24 x 24 thumbnail (48 x 48 pixels of the integral, 2 x 2 averaged) around `at`.

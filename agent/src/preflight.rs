@@ -6,7 +6,7 @@
 use crate::autopilot::{Autopilot, Flavour};
 use crate::fly::FlightSetup;
 use proto::grid::GridSpec;
-use proto::wire::{CoverageChunk, FlightMode, Status};
+use proto::wire::{FlightMode, Status};
 use serde::Serialize;
 use std::time::Duration;
 
@@ -109,11 +109,7 @@ pub fn vehicle(ap: &Autopilot, setup: &FlightSetup, grid: &GridSpec, wait: Durat
     let guided = st.flavour.is_some_and(|f| f.is_guided(st.custom_mode));
     out.push(match (ap.landed(), setup.take_off, guided) {
         (true, true, _) => Check::new("state", Pass, "on the ground: the agent arms the vehicle and takes off"),
-        (true, false, _) => Check::new(
-            "state",
-            Fail,
-            "on the ground: take off first, or let the agent do it ([flight] take_off = true)",
-        ),
+        (true, false, _) => Check::new("state", Fail, crate::fly::ON_THE_GROUND),
         (false, _, true) => Check::new("state", Pass, "in the air, in guided mode: the search begins at once"),
         (false, _, false) => Check::new(
             "state",
@@ -143,26 +139,10 @@ pub fn terrain(setup: &FlightSetup, grid: &GridSpec) -> Check {
 /// The drone's status as it stands (landed, or idle in the air), for the ground's map before
 /// the flight and to try the link with; `None` without a position.
 pub fn standing(ap: &Autopilot, setup: &FlightSetup, grid: &GridSpec) -> Option<Vec<Status>> {
-    use proto::wire::quant;
     let st = ap.state();
     let p = setup.mission.to_enu(&st.position?.wgs84);
-    let ground = setup.surface.height(p.e, p.n).unwrap_or(0.0);
-    let s = Status {
-        time_ds: 0,
-        east_dm: quant::dm24(p.e)?,
-        north_dm: quant::dm24(p.n)?,
-        up_dm: quant::dm16(p.u)?,
-        agl_dm: quant::udm16(p.u - ground).unwrap_or(0),
-        heading: quant::heading(st.attitude.map_or(0.0, |a| a[2])),
-        battery_pct: st.battery_pct.unwrap_or(0),
-        mode: if ap.landed() { FlightMode::Landed } else { FlightMode::Idle },
-        cell: grid.cell_at(p.e, p.n).map_or(proto::CellId::NONE, |c| c.0),
-        distance_dm: 0,
-        frames: 0,
-        detections: 0,
-        confirmed: 0,
-        coverage: CoverageChunk { first_cell: 0, total_cells: 0, bits: vec![] },
-    };
+    let mode = if ap.landed() { FlightMode::Landed } else { FlightMode::Idle };
+    let s = crate::fly::vehicle_status(setup, &st, [p.e, p.n, p.u], grid, 0.0, mode);
     Some(Status::with_coverage(&s, &vec![false; grid.cell_count()]))
 }
 

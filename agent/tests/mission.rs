@@ -962,32 +962,24 @@ fn ended_after_fault(
     (log, e, after)
 }
 
-/// A vehicle that refuses its setpoints (PX4 beyond a geofence: every DO_REPOSITION answered
-/// DENIED) ends the search soon after, not after the leg's time budget of hovering (60 s at
-/// the least), and says why: the vehicle would not fly its leg, a fault, not a lost link.
+/// A vehicle beyond its fence that will not fly to a target ends the search soon after, not
+/// after the leg's time budget of hovering (twice its flight time plus 60 s), and says why: it
+/// would not fly its leg, a fault, not a lost link. PX4 answers every DO_REPOSITION with DENIED
+/// (three refusals over 3 s end the leg); ArduPilot's guided target has no answer, and is given
+/// up once the vehicle came no nearer for 20 s.
 #[test]
-fn refused_setpoints_end_the_search_soon() {
-    let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
-    (v.flavour, v.speed) = (agent::autopilot::Flavour::Px4, 40.0);
-    let (log, e, after) = ended_after_fault(flight_of(v, 3), |f| f.refuse_setpoints = true);
-    assert_eq!(log.stop, Some(StopReason::Stalled));
-    assert_eq!(log.windows.len(), 1, "the first cell scanned, the leg to the next refused");
-    assert_eq!(e.reason, StopReason::Stalled);
-    assert!(e.reason.is_fault());
-    eprintln!("refused setpoints: the search ended {after:.1} s of mission time after the refusals began");
-    assert!(after < 50.0, "ended {after:.0} s of mission time after the refusals began");
-}
-
-/// ArduPilot beyond its fence ignores a guided target, which has no answer: the vehicle stays
-/// where it is, and the leg is given up once it has come no nearer for 20 s, not after its
-/// budget (twice its flight time plus 60 s).
-#[test]
-fn an_ignored_target_ends_the_search_soon() {
-    let (log, e, after) = ended_after_fault(flight(3, 40.0), |f| f.refuse_setpoints = true);
-    assert_eq!((log.stop, e.reason), (Some(StopReason::Stalled), StopReason::Stalled));
-    assert_eq!(log.windows.len(), 1, "the first cell scanned, the leg to the next given up");
-    eprintln!("ignored targets: the search ended {after:.1} s of mission time after they began");
-    assert!(after < 45.0, "ended {after:.0} s of mission time after the targets were ignored");
+fn a_vehicle_that_will_not_fly_ends_the_search_soon() {
+    use agent::autopilot::Flavour;
+    for (flavour, within_s) in [(Flavour::Px4, 50.0), (Flavour::ArduPilot, 45.0)] {
+        let mut v = VehicleConfig::new(ORIGIN, [-5.0, -5.0, 35.0]);
+        (v.flavour, v.speed) = (flavour, 40.0);
+        let (log, e, after) = ended_after_fault(flight_of(v, 3), |f| f.refuse_setpoints = true);
+        assert_eq!((log.stop, e.reason), (Some(StopReason::Stalled), StopReason::Stalled), "{flavour:?}");
+        assert!(e.reason.is_fault());
+        assert_eq!(log.windows.len(), 1, "{flavour:?}: the first cell scanned, the leg to the next given up");
+        eprintln!("{flavour:?} refusing its targets: the search ended {after:.1} s of mission time after");
+        assert!(after < within_s, "{flavour:?}: ended {after:.0} s of mission time after the targets were refused");
+    }
 }
 
 /// A camera that answers its capture commands with a refusal: the search ends as for a silent
